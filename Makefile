@@ -1,0 +1,39 @@
+# Two commands from a fresh clone (see README):
+#   make demo   set up, then run the outage experiment on the embedded bag (bags/sim_urban)
+#   make test   set up, then run the whole test suite
+# On a machine with ROS 2 Jazzy sourced (ROS_DISTRO set), the venv sees the system ROS
+# packages and the PyPI ROS wheels are not installed.
+
+VENV ?= .venv
+PYTHON ?= python3
+PY := $(VENV)/bin/python
+REPORT ?= out/report
+ROS_WHEELS := ros-jazzy-rclpy[fastrtps] ros-jazzy-common-interfaces
+
+ifdef ROS_DISTRO
+VENV_FLAGS := --system-site-packages
+ROS_INSTALL := true
+else
+VENV_FLAGS :=
+ROS_INSTALL := $(PY) -m pip install -q $(ROS_WHEELS)
+endif
+
+.PHONY: demo test venv clean
+
+$(VENV)/.installed: setup.py package.xml
+	$(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(ROS_INSTALL)
+	$(PY) -m pip install -q -e '.[test]'
+	touch $@
+
+venv: $(VENV)/.installed
+
+demo: venv
+	$(VENV)/bin/riss_kfpci_evaluate bags/sim_urban --durations 60 120 --count 4 --report $(REPORT)
+
+test: venv
+	$(PY) -m pytest -ra
+
+clean:
+	rm -rf $(VENV) out build install log *.egg-info

@@ -1,0 +1,3 @@
+"""
+Data in and out: bags, dataset importers, simulator, metrics and reports (no rclpy).
+"""

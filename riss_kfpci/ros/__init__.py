@@ -1,0 +1,3 @@
+"""
+The only modules that import rclpy: the node, the bag player and the recorder.
+"""

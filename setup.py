@@ -1,0 +1,38 @@
+"""Setup for the riss_kfpci ament_python package."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'riss_kfpci'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    package_data={PACKAGE: ['params.yaml']},
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml', f'{PACKAGE}/params.yaml']),
+        (f'share/{PACKAGE}/bags', glob('bags/*.md')),
+        (f'share/{PACKAGE}/bags/sim_urban', glob('bags/sim_urban/*')),
+    ],
+    install_requires=['setuptools', 'numpy', 'scipy', 'rosbags>=0.10', 'matplotlib', 'pyyaml'],
+    extras_require={'test': ['pytest']},
+    zip_safe=True,
+    maintainer='riss_kfpci developers',
+    maintainer_email='dev@riss-kfpci.invalid',
+    description='RISS/GPS Kalman filter with Parallel Cascade Identification of azimuth error',
+    license='MIT',
+    entry_points={
+        'console_scripts': [
+            f'riss_kfpci_replay = {PACKAGE}.cli.replay:main',
+            f'riss_kfpci_evaluate = {PACKAGE}.cli.evaluate:main',
+            f'riss_kfpci_import_navinst = {PACKAGE}.cli.import_navinst:main',
+            f'riss_kfpci_simulate = {PACKAGE}.cli.simulate:main',
+            f'riss_kfpci_node = {PACKAGE}.ros.node:main',
+            f'riss_kfpci_play = {PACKAGE}.ros.player:main',
+            f'riss_kfpci_record = {PACKAGE}.ros.recorder:main',
+        ],
+    },
+)
