@@ -1,0 +1,3 @@
+"""
+Navigation core: numpy/scipy only, no ROS, no I/O, no clocks.
+"""

@@ -1,0 +1,186 @@
+"""
+Engine configuration: one frozen dataclass with documented, range-checked defaults.
+
+The same field names are the ROS parameters of the node and the keys of ``params.yaml``.
+"""
+
+from dataclasses import dataclass, field, fields
+import enum
+import math
+from typing import Any, Mapping
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, of the wrong type or out of range."""
+
+
+class ErrorModelKind(enum.Enum):
+    """Which linearized error model the Kalman filter uses."""
+
+    PAPER = 'paper'              # eqs. (1)-(5) as printed
+    CLOSED_LOOP = 'closed_loop'  # stays correct with error feedback and reset (see error_model)
+
+
+class Method(enum.Enum):
+    """What the engine publishes during GPS outages."""
+
+    DR = 'dr'        # RISS dead reckoning with raw sensors (no KF sensor-error estimates)
+    KF = 'kf'        # KF prediction (mechanization with the estimated sensor errors)
+    KFPCI = 'kfpci'  # second RISS mechanization driven by the PCI-corrected azimuth (eq. 13)
+
+
+def _param(default: Any, description: str, low: float | None = None,
+           high: float | None = None):
+    return field(default=default,
+                 metadata={'description': description, 'range': (low, high)})
+
+
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """All tunable parameters of the navigation engine (SI units, radians)."""
+
+    error_model: ErrorModelKind = _param(
+        ErrorModelKind.CLOSED_LOOP, 'KF error model: closed_loop (default) or paper')
+
+    # Gyro (vertical axis) stochastic model, eq. (5).
+    gyro_noise_radps: float = _param(
+        0.05 * DEG, 'white gyro noise per sample-rate-independent 1 s (rad/s/sqrt(Hz))', 0.0, 1.0)
+    gyro_bias_std_radps: float = _param(
+        0.01 * DEG, 'Gauss-Markov gyro bias steady-state std sigma_z (rad/s)', 0.0, 1.0)
+    gyro_bias_corr_time_s: float = _param(
+        600.0, 'Gauss-Markov gyro bias correlation time 1/beta_z (s)', 1.0, 1.0e6)
+    gyro_bias_init_std_radps: float = _param(
+        0.5 * DEG, 'initial gyro bias uncertainty (rad/s)', 0.0, 1.0)
+
+    # Odometer stochastic model.
+    odo_accel_std_mps2: float = _param(
+        0.1, 'paper model: Gauss-Markov std of odometer acceleration error sigma_od', 0.0, 10.0)
+    odo_accel_corr_time_s: float = _param(
+        10.0, 'paper model: correlation time 1/gamma_od (s)', 0.01, 1.0e6)
+    odo_scale_std: float = _param(
+        0.002, 'closed-loop model: Gauss-Markov std of the odometer scale-factor error', 0.0, 1.0)
+    odo_scale_corr_time_s: float = _param(
+        3600.0, 'closed-loop model: scale-factor correlation time (s)', 1.0, 1.0e7)
+    odo_scale_init_std: float = _param(
+        0.03, 'closed-loop model: initial odometer scale-factor uncertainty', 0.0, 1.0)
+    odo_lag_s: float = _param(
+        0.0, 'odometer speed latency compensated by extrapolation (s); negative: it leads', -2.0, 2.0)
+    speed_noise_mps: float = _param(
+        0.15, 'odometer speed noise (m/s)', 0.0, 10.0)
+    velocity_residual_std_mps: float = _param(
+        0.2, 'closed-loop model: std of unmodelled velocity error (lag, slip) (m/s)', 0.0, 10.0)
+    velocity_residual_corr_time_s: float = _param(
+        2.0, 'closed-loop model: correlation time of the unmodelled velocity error (s)',
+        0.01, 1000.0)
+
+    # Initial uncertainty.
+    init_azimuth_std_rad: float = _param(
+        math.pi, 'azimuth std before the heading is initialized from GPS velocity', 0.0, 10.0)
+    heading_init_min_speed_mps: float = _param(
+        3.0, 'GPS and odometer speed above which the azimuth is taken from GPS velocity',
+        0.1, 50.0)
+
+    # GPS measurements.
+    gnss_position_std_floor_m: float = _param(
+        1.0, 'lower bound of the GPS position std (m)', 0.01, 1000.0)
+    gnss_position_std_default_m: float = _param(
+        3.0, 'GPS position std when the receiver gives no covariance (m)', 0.01, 1000.0)
+    gnss_velocity_std_floor_mps: float = _param(
+        0.1, 'lower bound of the GPS velocity std (m/s)', 0.001, 100.0)
+    gnss_velocity_std_default_mps: float = _param(
+        0.1, 'GPS velocity std when none is reported (m/s)', 0.001, 100.0)
+    gnss_gate_probability: float = _param(
+        0.9999, 'chi-square gate: probability that a consistent measurement passes', 0.5,
+        0.999999999)
+    gnss_timeout_s: float = _param(
+        1.5, 'no valid GPS for this long -> outage mode (s)', 0.1, 60.0)
+    gnss_reanchor_count: float = _param(
+        10, 'consecutive gated fixes that agree with each other re-anchor the position '
+        '(longer than a multipath jump)', 2, 1000)
+    gnss_max_latency_s: float = _param(
+        0.5, 'GPS measurements older than the filter time by more than this are dropped (s)',
+        0.0, 5.0)
+
+    # Stop detection (zero angular rate update, heading hold).
+    stop_min_duration_s: float = _param(
+        2.0, 'odometer must read zero this long before the car counts as stopped (s)', 0.0, 60.0)
+    stop_gyro_rate_max_radps: float = _param(
+        2.0 * DEG, 'compensated gyro rate above which the car is not stopped (rad/s)', 0.0, 1.0)
+    stop_gnss_speed_max_mps: float = _param(
+        0.3, 'GPS speed above which the car is not stopped (m/s)', 0.0, 10.0)
+    zaru_std_radps: float = _param(
+        0.02 * DEG, 'noise of one zero-angular-rate update, per gyro sample (rad/s)',
+        1e-9, 1.0)
+
+    # Input handling.
+    speed_timeout_s: float = _param(
+        3.0, 'no odometer speed for this long: speed held at zero-order, diagnostic raised (s)',
+        0.1, 60.0)
+    time_jump_back_s: float = _param(
+        1.0, 'a gyro stamp this far behind the filter time resets the engine (bag loop) (s)',
+        0.01, 1e6)
+    max_gyro_rate_radps: float = _param(
+        10.0, 'gyro readings beyond this magnitude are rejected (rad/s)', 0.1, 100.0)
+    max_speed_mps: float = _param(
+        90.0, 'odometer readings beyond this are rejected (m/s)', 1.0, 300.0)
+    max_gyro_gap_s: float = _param(
+        1.0, 'a longer gap between gyro samples is not integrated across (s)', 0.01, 60.0)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> 'EngineConfig':
+        """Build a config from a flat mapping (yaml, ROS parameters); unknown keys raise."""
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ConfigError(f'unknown parameter(s): {", ".join(unknown)}; '
+                              f'known: {", ".join(sorted(known))}')
+        kwargs = {name: coerce_value(known[name], value) for name, value in values.items()}
+        return cls(**kwargs)
+
+    def to_mapping(self) -> dict[str, Any]:
+        """Flat mapping of plain values (enums as their string value)."""
+        out = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            out[f.name] = value.value if isinstance(value, enum.Enum) else value
+        return out
+
+    def replace(self, **changes: Any) -> 'EngineConfig':
+        """A copy with some values changed (validated like from_mapping)."""
+        merged = self.to_mapping()
+        merged.update(changes)
+        return EngineConfig.from_mapping(merged)
+
+
+def coerce_value(f, value: Any) -> Any:
+    """Validate one value against its field's type and range; raise ConfigError with a reason."""
+    if isinstance(f.default, enum.Enum):
+        enum_type = type(f.default)
+        if isinstance(value, enum_type):
+            return value
+        try:
+            return enum_type(value)
+        except ValueError:
+            choices = ', '.join(m.value for m in enum_type)
+            raise ConfigError(f'{f.name}: {value!r} is not one of {choices}') from None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f'{f.name}: expected a number, got {value!r}')
+    number = float(value)
+    low, high = f.metadata['range']
+    if not math.isfinite(number):
+        raise ConfigError(f'{f.name}: must be finite, got {value!r}')
+    if (low is not None and number < low) or (high is not None and number > high):
+        raise ConfigError(f'{f.name}: {number} outside [{low}, {high}]')
+    return number
+
+
+def describe_parameters() -> list[tuple[str, Any, str, tuple]]:
+    """(name, default, description, range) for every parameter, in declaration order."""
+    out = []
+    for f in fields(EngineConfig):
+        default = f.default.value if isinstance(f.default, enum.Enum) else f.default
+        out.append((f.name, default, f.metadata['description'], f.metadata['range']))
+    return out

@@ -1,0 +1,520 @@
+"""
+The navigation engine: the one stateful orchestrator shared by the node and the offline replay.
+
+Feed it samples in (roughly) stamp order through ``process``; it returns a ``NavSolution`` for
+every gyro sample once the position is initialized. Inside: the primary RISS mechanization with
+the KF's sensor-error estimates, the 7-state error-state KF (closed-loop feedback and reset),
+GPS validity and chi-square gating, stop detection with a zero-angular-rate update and heading
+hold, and, during GPS outages, an optional second mechanization (dead reckoning with raw sensors,
+or the PCI-corrected azimuth of eq. 13).
+"""
+
+from collections import Counter
+from dataclasses import dataclass, field
+import logging
+import math
+from typing import Mapping
+
+import numpy as np
+
+from riss_kfpci.core import error_model, kalman, riss
+from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
+from riss_kfpci.core.earth import EARTH_RATE_RADPS, meridian_radius_m, normal_radius_m
+from riss_kfpci.core.error_model import LinearizationPoint, State
+from riss_kfpci.core.frames import azimuth_from_velocity
+from riss_kfpci.core.gnss import chi_square_gate, fix_problem, velocity_problem
+from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
+                                     Sample, SpeedSample)
+
+_LOG = logging.getLogger(__name__)
+
+NS_PER_S = 1_000_000_000
+STANDSTILL_SPEED_MPS = 0.01    # an odometer reading at or below this is a zero reading
+PROBLEM_MEMORY_S = 10.0        # a problem stays in status().problems this long after it was seen
+MAX_EXTRAPOLATION_S = 1.5      # the odometer speed is extrapolated at most this far
+REANCHOR_AGREEMENT_M = 3.0     # how closely those fixes' innovations agree (plus 2 sigma)
+HEADING_INIT_EXTRA_STD_RAD = math.radians(2.0)
+
+
+@dataclass(frozen=True)
+class EngineStatus:
+    """A snapshot for diagnostics."""
+
+    mode: NavMode
+    initialized: bool
+    heading_initialized: bool
+    stamp_ns: int | None
+    time_since_gnss_s: float
+    distance_since_gnss_m: float
+    gyro_bias_radps: float
+    odometer_scale: float
+    stationary: bool
+    counts: Mapping[str, int] = field(default_factory=dict)
+    problems: tuple[str, ...] = ()
+    pci_state: str = 'disabled'
+    pci_score: float = math.nan
+
+
+class OdometerSpeed:
+    """
+    Forward speed at the gyro epochs from a slower odometer.
+
+    Extrapolates the last reading with the odometer-derived acceleration a_od over the elapsed
+    time plus the odometer's latency (``lag_s``; negative when the odometer leads).
+    """
+
+    def __init__(self, lag_s: float):
+        self.lag_s = lag_s
+        self.last_stamp_ns: int | None = None
+        self.last_mps = 0.0
+        self.accel_mps2 = 0.0
+
+    def add(self, stamp_ns: int, speed_mps: float) -> None:
+        if self.last_stamp_ns is not None:
+            dt_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S
+            self.accel_mps2 = (speed_mps - self.last_mps) / dt_s if 0.0 < dt_s <= 2.0 else 0.0
+        self.last_stamp_ns = stamp_ns
+        self.last_mps = speed_mps
+
+    def at(self, stamp_ns: int) -> float:
+        if self.last_stamp_ns is None or self.last_mps <= STANDSTILL_SPEED_MPS:
+            return 0.0
+        ahead_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S + self.lag_s
+        ahead_s = min(max(ahead_s, 0.0), MAX_EXTRAPOLATION_S)
+        return max(self.last_mps + self.accel_mps2 * ahead_s, 0.0)
+
+    def age_s(self, stamp_ns: int) -> float:
+        if self.last_stamp_ns is None:
+            return math.inf
+        return (stamp_ns - self.last_stamp_ns) / NS_PER_S
+
+
+class NavigationEngine:
+    """
+    RISS/GPS integration with a 7-state error-state KF, KF-only or KF-PCI.
+
+    :param config: all tunable parameters (defaults documented in ``EngineConfig``).
+    :param method: what drives the solution during outages (``Method``).
+    """
+
+    def __init__(self, config: EngineConfig | None = None, method: Method = Method.KF):
+        if method is Method.KFPCI:
+            raise NotImplementedError('method kfpci is not available yet')
+        self.config = config or EngineConfig()
+        self.method = method
+        self._kind = self.config.error_model
+        self._fed_back = list(error_model.fed_back_states(self._kind))
+        self._position_gate = chi_square_gate(2, self.config.gnss_gate_probability)
+        self._velocity_gate = self._position_gate
+        self._zaru_gate = chi_square_gate(1, self.config.gnss_gate_probability)
+        self.counts: Counter[str] = Counter()
+        self.reset()
+
+    # ----------------------------------------------------------------------------------- API
+
+    def reset(self) -> None:
+        """Forget the navigation state; start over from the next samples (counts are kept)."""
+        self._stamp_ns: int | None = None
+        self._nav: riss.RissState | None = None
+        self._secondary: riss.RissState | None = None
+        self._heading_initialized = False
+        self._x = np.zeros(error_model.N_STATES)
+        self._P = np.zeros((error_model.N_STATES, error_model.N_STATES))
+        self._gyro_bias_radps = 0.0
+        self._odometer_scale = 0.0
+        self._speed = OdometerSpeed(self.config.odo_lag_s)
+        self._zero_speed_since_ns: int | None = None
+        self._gnss_speed: tuple[int, float] | None = None
+        self._last_gnss_ns: int | None = None
+        self._distance_since_gnss_m = 0.0
+        self._gated_innovations: list[np.ndarray] = []
+        self._stationary = False
+        self._compensated_rate = 0.0
+        self._problems: dict[str, int] = {}
+
+    def process(self, sample: Sample) -> NavSolution | None:
+        """Consume one sample; return the solution at gyro samples once initialized."""
+        if isinstance(sample, GyroSample):
+            return self._on_gyro(sample)
+        if isinstance(sample, SpeedSample):
+            self._on_speed(sample)
+        elif isinstance(sample, GnssFix):
+            self._on_fix(sample)
+        elif isinstance(sample, GnssVelocity):
+            self._on_velocity(sample)
+        else:
+            raise TypeError(f'not a sample: {sample!r}')
+        return None
+
+    @property
+    def mode(self) -> NavMode:
+        if self._nav is None or self._stamp_ns is None:
+            return NavMode.INITIALIZING
+        if self._time_since_gnss_s() <= self.config.gnss_timeout_s:
+            return NavMode.GNSS if self._heading_initialized else NavMode.INITIALIZING
+        return NavMode.OUTAGE
+
+    def status(self) -> EngineStatus:
+        """Diagnostics snapshot."""
+        now = self._stamp_ns
+        recent = tuple(sorted(
+            name for name, stamp in self._problems.items()
+            if now is None or (now - stamp) / NS_PER_S <= PROBLEM_MEMORY_S))
+        return EngineStatus(
+            mode=self.mode,
+            initialized=self._nav is not None,
+            heading_initialized=self._heading_initialized,
+            stamp_ns=now,
+            time_since_gnss_s=self._time_since_gnss_s(),
+            distance_since_gnss_m=self._distance_since_gnss_m,
+            gyro_bias_radps=self._gyro_bias_radps,
+            odometer_scale=1.0 + self._odometer_scale,
+            stationary=self._stationary,
+            counts=dict(self.counts),
+            problems=recent,
+        )
+
+    def close(self) -> None:
+        """Release background resources (none for KF-only)."""
+
+    # ------------------------------------------------------------------------------- inputs
+
+    def _problem(self, name: str, stamp_ns: int | None) -> None:
+        self.counts[name] += 1
+        self._problems[name] = stamp_ns if stamp_ns is not None else (self._stamp_ns or 0)
+
+    def _on_gyro(self, sample: GyroSample) -> NavSolution | None:
+        cfg = self.config
+        rate = sample.rate_z_radps
+        if not math.isfinite(rate):
+            self._problem('non_finite_gyro', sample.stamp_ns)
+            return None
+        if abs(rate) > cfg.max_gyro_rate_radps:
+            self._problem('gyro_out_of_range', sample.stamp_ns)
+            return None
+        if self._stamp_ns is None:
+            self._stamp_ns = sample.stamp_ns
+            return self._solution()
+        dt_s = (sample.stamp_ns - self._stamp_ns) / NS_PER_S
+        if dt_s <= 0.0:
+            if -dt_s > cfg.time_jump_back_s:
+                _LOG.warning('time jumped back by %.3f s: resetting the engine', -dt_s)
+                self.reset()
+                self._problem('time_jump_back', sample.stamp_ns)
+                self._stamp_ns = sample.stamp_ns
+                return None
+            self._problem('duplicate_gyro' if dt_s == 0.0 else 'out_of_order_gyro',
+                          sample.stamp_ns)
+            return None
+        self._stamp_ns = sample.stamp_ns
+        if self._nav is None:
+            return None
+        if dt_s > cfg.max_gyro_gap_s:
+            self._problem('gyro_gap', sample.stamp_ns)
+            self._predict_covariance(dt_s)
+            return self._solution()
+        self._propagate(sample.stamp_ns, rate, dt_s)
+        return self._solution()
+
+    def _on_speed(self, sample: SpeedSample) -> None:
+        speed = sample.speed_mps
+        if not math.isfinite(speed):
+            self._problem('non_finite_speed', sample.stamp_ns)
+            return
+        if speed < -STANDSTILL_SPEED_MPS or speed > self.config.max_speed_mps:
+            self._problem('speed_out_of_range', sample.stamp_ns)
+            return
+        last = self._speed.last_stamp_ns
+        if last is not None and sample.stamp_ns <= last:
+            if last - sample.stamp_ns > self.config.time_jump_back_s * NS_PER_S:
+                # A loop in the input: the gyro stream resets the engine; follow it.
+                self._speed = OdometerSpeed(self.config.odo_lag_s)
+            else:
+                self._problem('duplicate_speed' if sample.stamp_ns == last
+                              else 'out_of_order_speed', sample.stamp_ns)
+                return
+        speed = max(speed, 0.0)
+        self._speed.add(sample.stamp_ns, speed)
+        if speed <= STANDSTILL_SPEED_MPS:
+            if self._zero_speed_since_ns is None:
+                self._zero_speed_since_ns = sample.stamp_ns
+        else:
+            self._zero_speed_since_ns = None
+
+    def _on_fix(self, fix: GnssFix) -> None:
+        cfg = self.config
+        problem = fix_problem(fix)
+        if problem is not None:
+            self._problem(problem, fix.stamp_ns)
+            return
+        std_north = _std_or_default(fix.std_north_m, cfg.gnss_position_std_default_m,
+                                    cfg.gnss_position_std_floor_m)
+        std_east = _std_or_default(fix.std_east_m, cfg.gnss_position_std_default_m,
+                                   cfg.gnss_position_std_floor_m)
+        if self._nav is None or not self._heading_initialized:
+            azimuth = self._nav.azimuth_rad if self._nav is not None else 0.0
+            self._nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m, azimuth)
+            self._P[State.NORTH, State.NORTH] = std_north ** 2
+            self._P[State.EAST, State.EAST] = std_east ** 2
+            self._mark_gnss(fix.stamp_ns)
+            return
+        lag_s = self._latency_s(fix.stamp_ns)
+        if lag_s is None:
+            return
+        nav = self._nav
+        north_scale = meridian_radius_m(nav.lat_rad) + nav.alt_m
+        east_scale = (normal_radius_m(nav.lat_rad) + nav.alt_m) * math.cos(nav.lat_rad)
+        # Mechanization minus GPS, the mechanization taken back to the fix's stamp.
+        z = np.array([
+            (nav.lat_rad - fix.lat_rad) * north_scale - nav.v_north_mps * lag_s,
+            (nav.lon_rad - fix.lon_rad) * east_scale - nav.v_east_mps * lag_s,
+        ])
+        H = error_model.position_measurement_matrix()
+        R = np.diag([std_north ** 2, std_east ** 2])
+        result = kalman.update(self._x, self._P, z - H @ self._x, H, R, self._position_gate)
+        if not result.accepted:
+            self._problem('gps_fix_rejected_by_gate', fix.stamp_ns)
+            if not self._should_reanchor(result.innovation, max(std_north, std_east)):
+                return
+            _LOG.warning('%d consecutive GPS fixes agree with each other but not with the '
+                         'filter: re-anchoring the position', len(self._gated_innovations))
+            self._problem('gps_reanchor', fix.stamp_ns)
+            self._reanchor(fix, std_north, std_east)
+        else:
+            self._apply(result)
+        self._gated_innovations.clear()
+        nav = self._nav
+        self._nav = riss.RissState(nav.lat_rad, nav.lon_rad, fix.alt_m, nav.azimuth_rad,
+                                   nav.v_east_mps, nav.v_north_mps)
+        self._mark_gnss(fix.stamp_ns)
+
+    def _on_velocity(self, velocity: GnssVelocity) -> None:
+        cfg = self.config
+        problem = velocity_problem(velocity)
+        if problem is not None:
+            self._problem(problem, velocity.stamp_ns)
+            return
+        gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
+        self._gnss_speed = (velocity.stamp_ns, gnss_speed)
+        if self._nav is None:
+            return
+        std = _std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
+                              cfg.gnss_velocity_std_floor_mps)
+        if not self._heading_initialized:
+            if (gnss_speed >= cfg.heading_init_min_speed_mps
+                    and self._speed.at(velocity.stamp_ns) >= cfg.heading_init_min_speed_mps):
+                self._initialize_heading(velocity, gnss_speed, std)
+            return
+        if self._latency_s(velocity.stamp_ns) is None:
+            return
+        speed = self._speed.at(velocity.stamp_ns) * (1.0 + self._odometer_scale)
+        nav = self._nav
+        z = np.array([speed * math.sin(nav.azimuth_rad) - velocity.v_east_mps,
+                      speed * math.cos(nav.azimuth_rad) - velocity.v_north_mps])
+        H = error_model.velocity_measurement_matrix(self._kind, self._point(speed))
+        R = np.eye(2) * std ** 2
+        result = kalman.update(self._x, self._P, z - H @ self._x, H, R, self._velocity_gate)
+        if result.accepted:
+            self._apply(result)
+        else:
+            self._problem('gps_velocity_rejected_by_gate', velocity.stamp_ns)
+
+    # ---------------------------------------------------------------------------- the filter
+
+    def _initialize_heading(self, velocity: GnssVelocity, gnss_speed: float, std: float) -> None:
+        cfg = self.config
+        azimuth = azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)  # eq. (11)
+        nav = self._nav
+        self._nav = riss.RissState(nav.lat_rad, nav.lon_rad, nav.alt_m, azimuth,
+                                   velocity.v_east_mps, velocity.v_north_mps)
+        P = np.zeros((error_model.N_STATES, error_model.N_STATES))
+        P[State.NORTH, State.NORTH] = self._P[State.NORTH, State.NORTH]
+        P[State.EAST, State.EAST] = self._P[State.EAST, State.EAST]
+        P[State.AZIMUTH, State.AZIMUTH] = (std / gnss_speed) ** 2 + HEADING_INIT_EXTRA_STD_RAD ** 2
+        P[State.GYRO, State.GYRO] = cfg.gyro_bias_init_std_radps ** 2
+        if self._kind is ErrorModelKind.PAPER:
+            P[State.VEL_EAST, State.VEL_EAST] = P[State.VEL_NORTH, State.VEL_NORTH] = std ** 2
+            P[State.ODO, State.ODO] = cfg.odo_accel_std_mps2 ** 2
+        else:
+            residual = cfg.velocity_residual_std_mps ** 2
+            P[State.VEL_EAST, State.VEL_EAST] = P[State.VEL_NORTH, State.VEL_NORTH] = residual
+            P[State.ODO, State.ODO] = cfg.odo_scale_init_std ** 2
+        self._P = P
+        self._x[:] = 0.0
+        self._heading_initialized = True
+        _LOG.info('heading initialized from GPS velocity: azimuth %.1f deg',
+                  math.degrees(azimuth))
+
+    def _point(self, speed_mps: float) -> LinearizationPoint:
+        nav = self._nav
+        return LinearizationPoint(nav.lat_rad, nav.alt_m, nav.azimuth_rad, speed_mps,
+                                  self._speed.accel_mps2, self._stationary)
+
+    def _predict_covariance(self, dt_s: float, speed_mps: float = 0.0) -> None:
+        if not self._heading_initialized:
+            return
+        point = self._point(speed_mps)
+        F = error_model.system_matrix(self._kind, point, self.config)
+        q = error_model.process_noise_density(self._kind, point, self.config)
+        phi, qd = error_model.discretize(F, q, dt_s)
+        self._x, self._P = kalman.predict(self._x, self._P, phi, qd)
+
+    def _propagate(self, stamp_ns: int, rate_radps: float, dt_s: float) -> None:
+        cfg = self.config
+        odometer_mps = self._speed.at(stamp_ns)
+        if self._speed.age_s(stamp_ns) > cfg.speed_timeout_s:
+            self._problem('speed_timeout', stamp_ns)
+        speed = odometer_mps * (1.0 + self._odometer_scale)
+        compensated = rate_radps - self._gyro_bias_radps
+        self._compensated_rate = compensated
+        self._stationary = self._detect_stationary(stamp_ns, compensated)
+        if self._secondary is not None or self._should_start_secondary():
+            self._step_secondary(rate_radps, odometer_mps, dt_s)
+        self._nav = riss.step(self._nav, compensated, speed, dt_s,
+                              hold_heading=self._stationary)
+        self._distance_since_gnss_m += speed * dt_s
+        self._predict_covariance(dt_s, speed)
+        if self._stationary and self._heading_initialized:
+            self._zero_rate_update(compensated, dt_s)
+
+    def _detect_stationary(self, stamp_ns: int, compensated_rate: float) -> bool:
+        """
+        A strict stop test: the OBD speed reads zero while the car still creeps or turns.
+
+        Stopped only when the odometer has read zero for ``stop_min_duration_s``, the gyro is
+        quiet and a recent GPS speed (if any) is low.
+        """
+        cfg = self.config
+        if self._zero_speed_since_ns is None:
+            return False
+        if (stamp_ns - self._zero_speed_since_ns) / NS_PER_S < cfg.stop_min_duration_s:
+            return False
+        earth_rate = EARTH_RATE_RADPS * math.sin(self._nav.lat_rad)
+        if abs(compensated_rate - earth_rate) > cfg.stop_gyro_rate_max_radps:
+            return False
+        if self._gnss_speed is not None:
+            stamp, gnss_speed = self._gnss_speed
+            if (stamp_ns - stamp) / NS_PER_S <= 2.0 and gnss_speed > cfg.stop_gnss_speed_max_mps:
+                return False
+        return True
+
+    def _zero_rate_update(self, compensated_rate: float, dt_s: float) -> None:
+        """ZARU: while stopped the compensated rate is the Earth rate plus the bias error."""
+        earth_rate = EARTH_RATE_RADPS * math.sin(self._nav.lat_rad)
+        H = error_model.zero_rate_measurement_matrix()
+        variance = self.config.gyro_noise_radps ** 2 / dt_s + self.config.zaru_std_radps ** 2
+        z = np.array([compensated_rate - earth_rate])
+        result = kalman.update(self._x, self._P, z - H @ self._x, H, np.array([[variance]]),
+                               self._zaru_gate)
+        if result.accepted:
+            self._apply(result)
+
+    def _apply(self, result: kalman.UpdateResult) -> None:
+        """Closed-loop feedback of the estimated errors into the mechanization, then reset."""
+        x = result.x
+        self._nav = riss.corrected(self._nav, x[State.NORTH], x[State.EAST], x[State.AZIMUTH])
+        self._gyro_bias_radps += x[State.GYRO]
+        if self._kind is ErrorModelKind.CLOSED_LOOP:
+            self._odometer_scale -= x[State.ODO]
+        x = x.copy()
+        x[self._fed_back] = 0.0
+        self._x, self._P = x, result.P
+
+    def _should_reanchor(self, innovation: np.ndarray, std_m: float) -> bool:
+        """
+        Whether gated fixes say the filter, not the GPS, is wrong.
+
+        True after ``gnss_reanchor_count`` consecutive gated fixes whose innovations agree with
+        each other (a filter that drifted away), while moving: a stationary receiver repeats a
+        frozen, possibly wrong, fix, and a jumping receiver gives scattered innovations.
+        """
+        self._gated_innovations.append(innovation)
+        count = int(self.config.gnss_reanchor_count)
+        recent = np.array(self._gated_innovations[-count:])
+        if len(recent) < count or self._stationary:
+            return False
+        spread_m = float(np.max(np.linalg.norm(recent - recent.mean(axis=0), axis=1)))
+        return spread_m <= REANCHOR_AGREEMENT_M + 2.0 * std_m
+
+    def _reanchor(self, fix: GnssFix, std_north: float, std_east: float) -> None:
+        nav = self._nav
+        self._nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m, nav.azimuth_rad,
+                                   nav.v_east_mps, nav.v_north_mps)
+        for index in (State.NORTH, State.EAST):
+            self._P[index, :] = 0.0
+            self._P[:, index] = 0.0
+        self._P[State.NORTH, State.NORTH] = std_north ** 2
+        self._P[State.EAST, State.EAST] = std_east ** 2
+        self._x[State.NORTH] = self._x[State.EAST] = 0.0
+
+    def _mark_gnss(self, stamp_ns: int) -> None:
+        # Back from an outage the KF's own mechanization continues: its covariance describes
+        # its error, so the returning fixes are gated against the right uncertainty.
+        self._secondary = None
+        self._last_gnss_ns = stamp_ns
+        self._distance_since_gnss_m = 0.0
+
+    def _latency_s(self, stamp_ns: int) -> float | None:
+        """Seconds the filter is ahead of a measurement, or None if it is too old to use."""
+        lag_s = (self._stamp_ns - stamp_ns) / NS_PER_S if self._stamp_ns is not None else 0.0
+        if lag_s > self.config.gnss_max_latency_s:
+            self._problem('stale_gnss', stamp_ns)
+            return None
+        return lag_s
+
+    def _time_since_gnss_s(self) -> float:
+        if self._last_gnss_ns is None or self._stamp_ns is None:
+            return math.inf
+        return (self._stamp_ns - self._last_gnss_ns) / NS_PER_S
+
+    # ------------------------------------------------------------------ outage mechanization
+
+    def _should_start_secondary(self) -> bool:
+        return (self.method is not Method.KF and self._heading_initialized
+                and self.mode is NavMode.OUTAGE)
+
+    def _step_secondary(self, rate_radps: float, odometer_mps: float, dt_s: float) -> None:
+        if self._secondary is None:
+            self._secondary = self._nav
+        if self.method is Method.DR:
+            # Dead reckoning: the raw sensors, without the KF's sensor-error estimates.
+            self._secondary = riss.step(self._secondary, rate_radps, odometer_mps, dt_s)
+
+    # ------------------------------------------------------------------------------- output
+
+    def _solution(self) -> NavSolution | None:
+        nav = self._secondary if self._secondary is not None else self._nav
+        if nav is None or self._stamp_ns is None:
+            return None
+        P = self._P
+        if self._heading_initialized:
+            std_azimuth = math.sqrt(max(P[State.AZIMUTH, State.AZIMUTH], 0.0))
+            point = self._point(math.hypot(nav.v_east_mps, nav.v_north_mps))
+            H = error_model.velocity_measurement_matrix(self._kind, point)
+            std_velocity = math.sqrt(max(float(np.trace(H @ P @ H.T)) / 2.0, 0.0))
+        else:
+            std_azimuth = self.config.init_azimuth_std_rad
+            std_velocity = self.config.gnss_velocity_std_default_mps
+        return NavSolution(
+            stamp_ns=self._stamp_ns,
+            lat_rad=float(nav.lat_rad),
+            lon_rad=float(nav.lon_rad),
+            alt_m=float(nav.alt_m),
+            v_east_mps=float(nav.v_east_mps),
+            v_north_mps=float(nav.v_north_mps),
+            azimuth_rad=float(nav.azimuth_rad),
+            yaw_rate_radps=float(self._compensated_rate),
+            std_east_m=math.sqrt(max(P[State.EAST, State.EAST], 0.0)),
+            std_north_m=math.sqrt(max(P[State.NORTH, State.NORTH], 0.0)),
+            std_velocity_mps=std_velocity,
+            std_azimuth_rad=std_azimuth,
+            mode=self.mode,
+            stationary=self._stationary,
+        )
+
+
+def _std_or_default(std: float, default: float, floor: float) -> float:
+    """The reported std (floored), or the default when none was reported."""
+    if math.isnan(std):
+        return max(default, floor)
+    return max(std, floor)

@@ -1,0 +1,75 @@
+"""
+GPS validity: fix status, finite values, covariance floors, chi-square gating, simulated outages.
+"""
+
+from dataclasses import dataclass
+import math
+
+from scipy.stats import chi2
+
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, Sample
+
+STATUS_FIX = 0  # sensor_msgs/NavSatStatus.STATUS_FIX: a fix is valid when status >= STATUS_FIX
+
+
+@dataclass(frozen=True)
+class OutageWindow:
+    """A simulated GPS outage [start_ns, start_ns + duration_ns) in bag time."""
+
+    start_ns: int
+    duration_ns: int
+
+    @property
+    def end_ns(self) -> int:
+        return self.start_ns + self.duration_ns
+
+    def contains(self, stamp_ns: int) -> bool:
+        return self.start_ns <= stamp_ns < self.end_ns
+
+
+def in_any_outage(stamp_ns: int, outages) -> bool:
+    """True when ``stamp_ns`` falls inside one of the outage windows."""
+    return any(window.contains(stamp_ns) for window in outages)
+
+
+def drop_gnss_in_outages(samples, outages):
+    """Yield the samples, leaving out GPS position and velocity inside the outage windows."""
+    for sample in samples:
+        if isinstance(sample, (GnssFix, GnssVelocity)) and in_any_outage(sample.stamp_ns, outages):
+            continue
+        yield sample
+
+
+def chi_square_gate(dof: int, probability: float) -> float:
+    """The NIS threshold that a consistent innovation exceeds with 1 - probability."""
+    return float(chi2.ppf(probability, dof))
+
+
+def fix_problem(fix: GnssFix) -> str | None:
+    """Why a fix cannot be used, or None when it is usable."""
+    if fix.status < STATUS_FIX:
+        return 'no_fix_status'
+    if not all(math.isfinite(v) for v in (fix.lat_rad, fix.lon_rad)):
+        return 'non_finite_fix'
+    if abs(fix.lat_rad) > 0.5 * math.pi or abs(fix.lon_rad) > 2.0 * math.pi:
+        return 'fix_out_of_range'
+    for std in (fix.std_east_m, fix.std_north_m):
+        if not math.isnan(std) and not (0.0 < std < 1.0e4):
+            return 'bad_fix_covariance'
+    return None
+
+
+def velocity_problem(velocity: GnssVelocity) -> str | None:
+    """Why a GPS velocity cannot be used, or None when it is usable."""
+    if not (math.isfinite(velocity.v_east_mps) and math.isfinite(velocity.v_north_mps)):
+        return 'non_finite_velocity'
+    if math.hypot(velocity.v_east_mps, velocity.v_north_mps) > 100.0:
+        return 'velocity_out_of_range'
+    if not math.isnan(velocity.std_mps) and not (0.0 < velocity.std_mps < 1.0e3):
+        return 'bad_velocity_covariance'
+    return None
+
+
+def is_gnss(sample: Sample) -> bool:
+    """True for GPS position or velocity samples."""
+    return isinstance(sample, (GnssFix, GnssVelocity))

@@ -1,0 +1,84 @@
+"""
+2D RISS mechanization (paper section 2): one vertical gyro plus odometer speed.
+
+Azimuth A (clockwise from north) from the gyro, compensated for the vertical Earth rate and the
+transport rate; E/N velocity from the speed and azimuth; latitude/longitude integrated on the
+WGS-84 ellipsoid. The step is pure: ``step(state, rate, speed, dt) -> state``.
+"""
+
+from dataclasses import dataclass
+import math
+
+from riss_kfpci.core.earth import EARTH_RATE_RADPS, meridian_radius_m, normal_radius_m
+from riss_kfpci.core.frames import wrap_two_pi
+
+
+@dataclass(frozen=True)
+class RissState:
+    """Navigation state of one RISS mechanization."""
+
+    lat_rad: float
+    lon_rad: float
+    alt_m: float
+    azimuth_rad: float
+    v_east_mps: float = 0.0
+    v_north_mps: float = 0.0
+
+
+def azimuth_rate_radps(rate_z_radps: float, lat_rad: float, alt_m: float,
+                       v_east_mps: float) -> float:
+    """
+    dA/dt from a z-up gyro rate (counter-clockwise positive).
+
+    A_dot = -(w_z - w_ie sin(phi) - V_e tan(phi) / (R_N + h)): the gyro senses the Earth's
+    rotation and the turn of the local-level frame, neither of which changes the azimuth.
+    """
+    earth_rate = EARTH_RATE_RADPS * math.sin(lat_rad)
+    transport_rate = v_east_mps * math.tan(lat_rad) / (normal_radius_m(lat_rad) + alt_m)
+    return -(rate_z_radps - earth_rate - transport_rate)
+
+
+def step(state: RissState, rate_z_radps: float, speed_mps: float, dt_s: float,
+         hold_heading: bool = False) -> RissState:
+    """
+    Advance the mechanization by ``dt_s``.
+
+    :param rate_z_radps: gyro rate with the estimated bias removed (rad/s, z up).
+    :param speed_mps: forward speed with the estimated scale factor applied (m/s).
+    :param hold_heading: keep the azimuth (the vehicle is known to be stationary).
+    """
+    if hold_heading:
+        azimuth_dot = 0.0
+    else:
+        azimuth_dot = azimuth_rate_radps(rate_z_radps, state.lat_rad, state.alt_m,
+                                         state.v_east_mps)
+    azimuth_mid = state.azimuth_rad + 0.5 * azimuth_dot * dt_s
+    v_east = speed_mps * math.sin(azimuth_mid)
+    v_north = speed_mps * math.cos(azimuth_mid)
+    lat_dot = v_north / (meridian_radius_m(state.lat_rad) + state.alt_m)
+    lat_mid = state.lat_rad + 0.5 * lat_dot * dt_s
+    lon_dot = v_east / ((normal_radius_m(lat_mid) + state.alt_m) * math.cos(lat_mid))
+    return RissState(
+        lat_rad=state.lat_rad + lat_dot * dt_s,
+        lon_rad=state.lon_rad + lon_dot * dt_s,
+        alt_m=state.alt_m,
+        azimuth_rad=wrap_two_pi(state.azimuth_rad + azimuth_dot * dt_s),
+        v_east_mps=v_east,
+        v_north_mps=v_north,
+    )
+
+
+def corrected(state: RissState, north_m: float, east_m: float, azimuth_rad: float) -> RissState:
+    """Remove estimated errors (mechanization minus truth) from a state: the KF feedback."""
+    north_scale = meridian_radius_m(state.lat_rad) + state.alt_m
+    east_scale = (normal_radius_m(state.lat_rad) + state.alt_m) * math.cos(state.lat_rad)
+    azimuth = wrap_two_pi(state.azimuth_rad - azimuth_rad)
+    speed = math.hypot(state.v_east_mps, state.v_north_mps)
+    return RissState(
+        lat_rad=state.lat_rad - north_m / north_scale,
+        lon_rad=state.lon_rad - east_m / east_scale,
+        alt_m=state.alt_m,
+        azimuth_rad=azimuth,
+        v_east_mps=speed * math.sin(azimuth),
+        v_north_mps=speed * math.cos(azimuth),
+    )

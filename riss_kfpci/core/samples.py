@@ -1,0 +1,102 @@
+"""
+Sensor samples and navigation outputs exchanged between the core and its shells.
+
+All times are integer nanoseconds from the message header stamp; angles in radians; SI units.
+Unknown standard deviations are ``math.nan``.
+"""
+
+from dataclasses import dataclass
+import enum
+import math
+
+
+@dataclass(frozen=True)
+class GyroSample:
+    """Vertical gyro reading: body z (up) angular rate, counter-clockwise positive (REP-103)."""
+
+    stamp_ns: int
+    rate_z_radps: float
+
+
+@dataclass(frozen=True)
+class SpeedSample:
+    """Forward vehicle speed from the odometer (OBD-II)."""
+
+    stamp_ns: int
+    speed_mps: float
+
+
+@dataclass(frozen=True)
+class GnssFix:
+    """
+    GPS position.
+
+    ``status`` is the NavSatFix status (< 0: no fix). Standard deviations come from the
+    receiver's covariance; ``math.nan`` when the receiver did not report one.
+    """
+
+    stamp_ns: int
+    lat_rad: float
+    lon_rad: float
+    alt_m: float
+    status: int = 0
+    std_east_m: float = math.nan
+    std_north_m: float = math.nan
+
+
+@dataclass(frozen=True)
+class GnssVelocity:
+    """GPS velocity in the local ENU frame."""
+
+    stamp_ns: int
+    v_east_mps: float
+    v_north_mps: float
+    std_mps: float = math.nan
+
+
+@dataclass(frozen=True)
+class ReferencePose:
+    """Ground-truth position (and azimuth, clockwise from north, where known) for evaluation."""
+
+    stamp_ns: int
+    lat_rad: float
+    lon_rad: float
+    alt_m: float = 0.0
+    azimuth_rad: float = math.nan
+
+
+Sample = GyroSample | SpeedSample | GnssFix | GnssVelocity
+
+
+class NavMode(enum.Enum):
+    """What drives the published solution."""
+
+    INITIALIZING = 'initializing'
+    GNSS = 'gnss'
+    OUTAGE = 'outage'
+
+
+@dataclass(frozen=True)
+class NavSolution:
+    """
+    The fused navigation solution at one gyro sample.
+
+    Position is geodetic; velocity ENU; azimuth clockwise from north. The covariance entries are
+    1-sigma values in metres, metres per second and radians.
+    """
+
+    stamp_ns: int
+    lat_rad: float
+    lon_rad: float
+    alt_m: float
+    v_east_mps: float
+    v_north_mps: float
+    azimuth_rad: float
+    yaw_rate_radps: float
+    std_east_m: float
+    std_north_m: float
+    std_velocity_mps: float
+    std_azimuth_rad: float
+    mode: NavMode
+    stationary: bool = False
+    pci_correction_rad: float = 0.0
