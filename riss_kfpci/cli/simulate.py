@@ -1,0 +1,55 @@
+"""
+riss_kfpci_simulate: write a seeded synthetic urban drive (sensors and truth) to a bag.
+
+Example: ``riss_kfpci_simulate bags/sim_urban --seed 7 --duration 900``.
+"""
+
+import argparse
+import logging
+from pathlib import Path
+import sys
+
+from riss_kfpci.io.bags import BagError, BagFormat
+from riss_kfpci.io.gyro_errors import PROFILES
+from riss_kfpci.io.simulator import simulate_drive, SimulationConfig, write_drive_bag
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the command-line interface."""
+    parser = argparse.ArgumentParser(
+        prog='riss_kfpci_simulate',
+        description='Simulate a car drive in Kingston, ON (stops, turns, speed changes) with a '
+                    '10 Hz MEMS gyro, 1 Hz OBD speed, 1 Hz GPS position/velocity and the truth '
+                    'as /reference/fix and /reference/odometry; write it as a bag.',
+        epilog='Sensor and error figures: riss_kfpci/io/simulator.py.')
+    parser.add_argument('out_bag', metavar='OUT_BAG', help='output bag (must not exist)')
+    parser.add_argument('--seed', type=int, default=7, help='random seed (default: %(default)s)')
+    parser.add_argument('--duration', type=float, default=600.0, metavar='S',
+                        help='drive duration in seconds (default: %(default)s)')
+    parser.add_argument('--gyro-errors', choices=PROFILES, default='adi',
+                        help='gyro error profile (default: %(default)s)')
+    parser.add_argument('--storage', choices=[f.value for f in BagFormat], default='mcap',
+                        help='bag storage: mcap, sqlite3 (rosbag2) or ros1 (default: '
+                             '%(default)s)')
+    return parser
+
+
+def main(argv=None) -> int:
+    """Run the simulator; exit code 2 with a message on bad input."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format='%(levelname)s %(name)s: %(message)s')
+    if Path(args.out_bag).exists():
+        parser.exit(2, f'{parser.prog}: error: {args.out_bag} exists already; not overwriting\n')
+    try:
+        drive = simulate_drive(args.seed, args.duration,
+                               SimulationConfig(gyro_profile=args.gyro_errors))
+        counts = write_drive_bag(args.out_bag, drive, BagFormat(args.storage))
+    except (ValueError, BagError) as err:
+        parser.exit(2, f'{parser.prog}: error: {err}\n')
+    logging.getLogger(parser.prog).info('%s: %s', args.out_bag, counts)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

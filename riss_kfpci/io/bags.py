@@ -1,0 +1,434 @@
+"""
+Read input samples from rosbag2 (MCAP, sqlite3) and ROS 1 bags; write input and output bags.
+
+Reading: ``read_bag(path, topics)`` detects each topic's message type from the bag, converts with
+``conversions.INPUT_CONVERTERS``, skips (and counts) non-finite values and non-increasing stamps
+per topic, and returns the samples sorted by header stamp. Writing: ``write_records`` writes
+``MessageSpec`` trees to any of the three formats (log time = header stamp); the sample and
+solution writers are built on it. MCAP output uses zstd chunk compression.
+"""
+
+from collections import Counter, defaultdict
+from contextlib import contextmanager
+from dataclasses import dataclass, fields
+import enum
+import logging
+import math
+from pathlib import Path
+from typing import Iterable, Iterator, NamedTuple, Sequence
+
+import numpy as np
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.typesys import get_typestore, Stores
+
+from riss_kfpci.core.earth import LocalTangentPlane
+from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavSolution,
+                                     ReferencePose, Sample, SpeedSample)
+from riss_kfpci.io import conversions as conv
+
+_LOG = logging.getLogger(__name__)
+
+INPUT_ROLES = ('imu', 'speed', 'gps_fix', 'gps_vel')
+REQUIRED_ROLES = ('imu', 'speed', 'gps_fix')
+OUTPUT_FIX_TOPIC = '/riss_kfpci/fix'
+OUTPUT_ODOMETRY_TOPIC = '/riss_kfpci/odometry'
+HEADING_MATCH_TOLERANCE_NS = 50_000_000  # reference odometry within 50 ms of a reference fix
+
+
+class BagError(Exception):
+    """A bag cannot be read or written, or lacks what is needed."""
+
+
+class BagFormat(enum.Enum):
+    """Storage of a written bag."""
+
+    MCAP = 'mcap'        # rosbag2 directory, MCAP storage
+    SQLITE3 = 'sqlite3'  # rosbag2 directory, sqlite3 storage
+    ROS1 = 'ros1'        # ROS 1 .bag file
+
+
+@dataclass(frozen=True)
+class TopicNames:
+    """Topic of each input role (the field names are the roles of INPUT_CONVERTERS)."""
+
+    imu: str = '/imu/data'
+    speed: str = '/vehicle/speed'
+    gps_fix: str = '/gps/fix'
+    gps_vel: str = '/gps/vel'
+    reference_fix: str = '/reference/fix'
+    reference_odometry: str = '/reference/odometry'
+
+    def items(self) -> list[tuple[str, str]]:
+        """(role, topic) pairs in declaration order."""
+        return [(f.name, getattr(self, f.name)) for f in fields(self)]
+
+
+@dataclass(frozen=True)
+class BagData:
+    """
+    What ``read_bag`` found.
+
+    ``samples`` are sorted by stamp (ties: imu, speed, gps_fix, gps_vel order, then bag order).
+    ``skipped`` counts the dropped messages by reason ('non_finite', 'non_monotonic');
+    ``skipped_by_topic`` by topic and reason. ``topic_types`` and ``message_counts`` cover the
+    topics that were read.
+    """
+
+    path: Path
+    samples: list[Sample]
+    reference: list[ReferencePose]
+    start_ns: int
+    topic_types: dict[str, str]
+    message_counts: dict[str, int]
+    skipped: dict[str, int]
+    skipped_by_topic: dict[str, dict[str, int]]
+
+    @property
+    def end_ns(self) -> int:
+        """Stamp of the last input sample."""
+        return self.samples[-1].stamp_ns
+
+
+@dataclass(frozen=True)
+class BagRecord:
+    """One message to write: topic, the message as a spec, and its log time (ns)."""
+
+    topic: str
+    spec: conv.MessageSpec
+    log_time_ns: int
+
+
+@dataclass(frozen=True)
+class SolutionWriteSummary:
+    """What ``write_solutions`` wrote."""
+
+    solutions_written: int
+    skipped_non_finite: int
+
+
+class SolutionTrack(NamedTuple):
+    """Output track as arrays (azimuth NaN where no odometry matched the fix stamp)."""
+
+    stamp_ns: np.ndarray
+    lat_rad: np.ndarray
+    lon_rad: np.ndarray
+    azimuth_rad: np.ndarray
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+
+
+def _bag_location(path) -> tuple[Path, bool]:
+    """(path to hand to AnyReader, is_rosbag2) for a bag directory, its storage file or a .bag."""
+    bag = Path(path)
+    if not bag.exists():
+        raise BagError(f'no bag at {bag}')
+    if bag.is_file() and bag.suffix == '.bag':
+        return bag, False
+    if bag.is_file() and (bag.parent / 'metadata.yaml').exists():
+        return bag.parent, True
+    if bag.is_dir() and (bag / 'metadata.yaml').exists():
+        return bag, True
+    raise BagError(f'{bag} is neither a rosbag2 directory (with metadata.yaml) nor a ROS 1 '
+                   f'.bag file')
+
+
+@contextmanager
+def open_reader(path) -> Iterator[AnyReader]:
+    """Context manager yielding an open AnyReader; BagError when the bag is unreadable."""
+    location, is_rosbag2 = _bag_location(path)
+    typestore = get_typestore(Stores.ROS2_JAZZY) if is_rosbag2 else None
+    try:
+        reader = AnyReader([location], default_typestore=typestore)
+        reader.open()
+    except Exception as err:  # rosbags raises several unrelated types for a damaged bag
+        raise BagError(f'cannot read bag {location}: {err}') from err
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
+def bag_topics(reader: AnyReader) -> dict[str, str]:
+    """Topic -> message type name of every topic in an open reader."""
+    return {topic: conv.normalize_msgtype(info.msgtype or '?')
+            for topic, info in sorted(reader.topics.items())}
+
+
+def _describe_topics(topic_types: dict[str, str]) -> str:
+    if not topic_types:
+        return '(none)'
+    return ', '.join(f'{topic} [{msgtype}]' for topic, msgtype in topic_types.items())
+
+
+def iter_messages(path, topics: Sequence[str] | None = None
+                  ) -> Iterator[tuple[str, str, int, object]]:
+    """Yield (topic, msgtype, log_time_ns, deserialized message) in log-time order."""
+    with open_reader(path) as reader:
+        connections = [c for c in reader.connections if topics is None or c.topic in topics]
+        if not connections:  # rosbags reads every connection when given none
+            return
+        for connection, log_time_ns, raw in reader.messages(connections=connections):
+            yield (connection.topic, conv.normalize_msgtype(connection.msgtype), log_time_ns,
+                   reader.deserialize(raw, connection.msgtype))
+
+
+def _sample_is_finite(sample) -> bool:
+    if isinstance(sample, GyroSample):
+        values = (sample.rate_z_radps,)
+    elif isinstance(sample, SpeedSample):
+        values = (sample.speed_mps,)
+    elif isinstance(sample, GnssVelocity):
+        values = (sample.v_east_mps, sample.v_north_mps)
+    elif isinstance(sample, conv.ReferenceHeading):
+        values = (sample.azimuth_rad,)
+    else:  # GnssFix, ReferencePose: altitude may be NaN (unknown), stds may be NaN (unknown)
+        values = (sample.lat_rad, sample.lon_rad)
+    return all(math.isfinite(v) for v in values)
+
+
+def _merge_headings(fixes: list[ReferencePose],
+                    headings: list[conv.ReferenceHeading]) -> list[ReferencePose]:
+    """Give each reference fix the azimuth of the nearest reference odometry within 50 ms."""
+    if not headings:
+        return fixes
+    heading_ns = np.array([h.stamp_ns for h in headings], dtype=np.int64)
+    merged = []
+    for fix in fixes:
+        i = int(np.searchsorted(heading_ns, fix.stamp_ns))
+        nearest = min((j for j in (i - 1, i) if 0 <= j < len(headings)),
+                      key=lambda j: abs(int(heading_ns[j]) - fix.stamp_ns))
+        if abs(int(heading_ns[nearest]) - fix.stamp_ns) <= HEADING_MATCH_TOLERANCE_NS:
+            fix = ReferencePose(fix.stamp_ns, fix.lat_rad, fix.lon_rad, fix.alt_m,
+                                headings[nearest].azimuth_rad)
+        merged.append(fix)
+    return merged
+
+
+def read_bag(path, topics: TopicNames = TopicNames()) -> BagData:
+    """
+    Read the input samples and reference track of a rosbag2 directory or ROS 1 bag.
+
+    The message type of each topic is taken from the bag. Raises BagError when the bag is
+    unreadable, a required topic (imu, speed, gps fix) is missing or has an unsupported type.
+    """
+    with open_reader(path) as reader:
+        available = bag_topics(reader)
+        converters = {}
+        for role, topic in topics.items():
+            if topic not in available:
+                if role in REQUIRED_ROLES:
+                    raise BagError(f'{Path(path)}: no {role} topic {topic!r}; the bag has: '
+                                   f'{_describe_topics(available)}')
+                continue
+            try:
+                converters[topic] = (role, conv.input_converter(role, available[topic]))
+            except conv.UnsupportedMessageTypeError as err:
+                if role in REQUIRED_ROLES:
+                    raise BagError(f'{Path(path)}: topic {topic}: {err}') from None
+                _LOG.warning('%s: ignoring topic %s: %s', Path(path), topic, err)
+        connections = [c for c in reader.connections if c.topic in converters]
+        by_role = defaultdict(list)
+        last_ns: dict[str, int] = {}
+        skipped_by_topic: dict[str, Counter] = {topic: Counter() for topic in converters}
+        counts: Counter = Counter()
+        try:
+            for connection, _, raw in reader.messages(connections=connections):
+                role, convert = converters[connection.topic]
+                counts[connection.topic] += 1
+                item = convert(reader.deserialize(raw, connection.msgtype))
+                if not _sample_is_finite(item):
+                    skipped_by_topic[connection.topic]['non_finite'] += 1
+                    continue
+                if item.stamp_ns <= last_ns.get(connection.topic, -1 << 62):
+                    skipped_by_topic[connection.topic]['non_monotonic'] += 1
+                    continue
+                last_ns[connection.topic] = item.stamp_ns
+                by_role[role].append(item)
+        except Exception as err:  # a truncated or corrupt storage file
+            raise BagError(f'cannot read bag {Path(path)}: {err}') from err
+    rank = {role: i for i, role in enumerate(INPUT_ROLES)}
+    keyed = [(s.stamp_ns, rank[role], i, s) for role in INPUT_ROLES
+             for i, s in enumerate(by_role[role])]
+    keyed.sort(key=lambda k: k[:3])
+    samples = [k[3] for k in keyed]
+    if not samples:
+        raise BagError(f'{Path(path)}: no usable input samples')
+    reference = _merge_headings(by_role['reference_fix'], by_role['reference_odometry'])
+    skipped: Counter = Counter()
+    for counter in skipped_by_topic.values():
+        skipped.update(counter)
+    return BagData(
+        path=Path(path), samples=samples, reference=reference, start_ns=samples[0].stamp_ns,
+        topic_types={topic: available[topic] for topic in converters},
+        message_counts={topic: counts[topic] for topic in converters},
+        skipped=dict(skipped),
+        skipped_by_topic={t: dict(c) for t, c in skipped_by_topic.items() if c})
+
+
+def read_solution_track(path, fix_topic: str = OUTPUT_FIX_TOPIC,
+                        odometry_topic: str = OUTPUT_ODOMETRY_TOPIC) -> SolutionTrack:
+    """Read an output bag's fused track back to arrays (lat/lon from fix, azimuth from odom)."""
+    fixes, azimuth_by_stamp = [], {}
+    for topic, _, _, msg in iter_messages(path, [fix_topic, odometry_topic]):
+        if topic == fix_topic:
+            fix = conv.navsatfix_to_reference(msg)
+            fixes.append((fix.stamp_ns, fix.lat_rad, fix.lon_rad))
+        else:
+            heading = conv.odometry_to_heading(msg)
+            azimuth_by_stamp[heading.stamp_ns] = heading.azimuth_rad
+    if not fixes:
+        raise BagError(f'{Path(path)}: no messages on {fix_topic}')
+    stamps = np.array([f[0] for f in fixes], dtype=np.int64)
+    return SolutionTrack(
+        stamp_ns=stamps,
+        lat_rad=np.array([f[1] for f in fixes]),
+        lon_rad=np.array([f[2] for f in fixes]),
+        azimuth_rad=np.array([azimuth_by_stamp.get(int(s), math.nan) for s in stamps]))
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+
+
+class _BagWriter:
+    """Adds a connection per topic on first use and serializes specs for the bag's format."""
+
+    def __init__(self, out_path, storage: BagFormat):
+        out = Path(out_path)
+        if out.exists():
+            raise BagError(f'{out} exists already; not overwriting')
+        self.is_ros1 = storage is BagFormat.ROS1
+        if self.is_ros1 and out.suffix != '.bag':
+            raise BagError(f'{out}: a ROS 1 bag name must end in .bag')
+        self.typestore = get_typestore(Stores.ROS1_NOETIC if self.is_ros1 else Stores.ROS2_JAZZY)
+        self.factory = conv.rosbags_factory(self.typestore)
+        if self.is_ros1:
+            self.writer = Writer1(out)
+        else:
+            plugin = StoragePlugin.MCAP if storage is BagFormat.MCAP else StoragePlugin.SQLITE3
+            self.writer = Writer2(out, version=9, storage_plugin=plugin)
+            if storage is BagFormat.MCAP:
+                self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self.connections: dict[str, object] = {}
+        self.counts: Counter = Counter()
+
+    def __enter__(self) -> '_BagWriter':
+        self.writer.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.writer.close()
+
+    def write(self, record: BagRecord) -> None:
+        msgtype = record.spec.msgtype
+        connection = self.connections.get(record.topic)
+        if connection is None:
+            connection = self.writer.add_connection(record.topic, msgtype,
+                                                    typestore=self.typestore)
+            self.connections[record.topic] = connection
+        elif connection.msgtype != msgtype:
+            raise BagError(f'{record.topic}: {msgtype} after {connection.msgtype}; one type '
+                           f'per topic')
+        msg = conv.build_message(record.spec, self.factory)
+        data = (self.typestore.serialize_ros1(msg, msgtype) if self.is_ros1
+                else self.typestore.serialize_cdr(msg, msgtype))
+        self.writer.write(connection, int(record.log_time_ns), data)
+        self.counts[record.topic] += 1
+
+
+def write_records(out_path, records: Iterable[BagRecord],
+                  storage: BagFormat = BagFormat.MCAP) -> dict[str, int]:
+    """Write records (in the given order) to a new bag; return the messages per topic."""
+    with _BagWriter(out_path, storage) as writer:
+        for record in records:
+            writer.write(record)
+    return dict(writer.counts)
+
+
+def sample_records(samples: Iterable[Sample], topics: TopicNames = TopicNames(),
+                   speed_msgtype: str = conv.TWIST_STAMPED,
+                   gps_vel_msgtype: str = conv.TWIST_WITH_COVARIANCE_STAMPED
+                   ) -> Iterator[BagRecord]:
+    """Yield input samples as records on the input topics, logged at their stamps."""
+    for sample in samples:
+        if isinstance(sample, GyroSample):
+            topic, spec = topics.imu, conv.gyro_spec(sample)
+        elif isinstance(sample, SpeedSample):
+            topic, spec = topics.speed, conv.speed_spec(sample, speed_msgtype)
+        elif isinstance(sample, GnssFix):
+            topic, spec = topics.gps_fix, conv.fix_spec(sample)
+        elif isinstance(sample, GnssVelocity):
+            topic, spec = topics.gps_vel, conv.gnss_velocity_spec(sample, gps_vel_msgtype)
+        else:
+            raise BagError(f'not an input sample: {sample!r}')
+        yield BagRecord(topic, spec, sample.stamp_ns)
+
+
+def reference_records(references: Sequence[ReferencePose], topics: TopicNames = TopicNames(),
+                      velocity_enu_mps: np.ndarray | None = None,
+                      datum: LocalTangentPlane | None = None) -> Iterator[BagRecord]:
+    """
+    Yield reference poses as /reference/fix and, with a known azimuth, /reference/odometry.
+
+    :param velocity_enu_mps: optional (N, 2) east/north reference velocity for the odometry twist.
+    :param datum: odometry ENU datum; default the first reference position.
+    """
+    if not references:
+        return
+    if datum is None:
+        first = references[0]
+        datum = LocalTangentPlane(first.lat_rad, first.lon_rad, first.alt_m)
+    for i, ref in enumerate(references):
+        yield BagRecord(topics.reference_fix, conv.reference_fix_spec(ref), ref.stamp_ns)
+        if math.isfinite(ref.azimuth_rad):
+            v_east, v_north = ((math.nan, math.nan) if velocity_enu_mps is None
+                               else (float(velocity_enu_mps[i][0]),
+                                     float(velocity_enu_mps[i][1])))
+            yield BagRecord(topics.reference_odometry,
+                            conv.reference_odometry_spec(ref, datum, v_east, v_north),
+                            ref.stamp_ns)
+
+
+def write_samples_bag(out_path, samples: Iterable[Sample],
+                      references: Sequence[ReferencePose] = (), *,
+                      topics: TopicNames = TopicNames(),
+                      storage: BagFormat = BagFormat.MCAP,
+                      speed_msgtype: str = conv.TWIST_STAMPED,
+                      gps_vel_msgtype: str = conv.TWIST_WITH_COVARIANCE_STAMPED,
+                      reference_velocity_enu_mps: np.ndarray | None = None,
+                      reference_datum: LocalTangentPlane | None = None) -> dict[str, int]:
+    """Write input samples and reference poses to a new bag in stamp order (stable)."""
+    records = list(sample_records(samples, topics, speed_msgtype, gps_vel_msgtype))
+    records += reference_records(references, topics, reference_velocity_enu_mps,
+                                 reference_datum)
+    records.sort(key=lambda r: r.log_time_ns)
+    return write_records(out_path, records, storage)
+
+
+def write_solutions(out_path, solutions: Iterable[NavSolution], datum: LocalTangentPlane, *,
+                    fix_topic: str = OUTPUT_FIX_TOPIC,
+                    odometry_topic: str = OUTPUT_ODOMETRY_TOPIC) -> SolutionWriteSummary:
+    """
+    Write solutions to a new MCAP rosbag2 as NavSatFix and Odometry stamped with their stamps.
+
+    A solution holding NaN or Inf is not written: it is counted and logged.
+    """
+    written = skipped = 0
+    with _BagWriter(out_path, BagFormat.MCAP) as writer:
+        for solution in solutions:
+            try:
+                fix = conv.solution_fix_spec(solution)
+                odometry = conv.solution_odometry_spec(solution, datum)
+            except conv.NonFiniteSolutionError as err:
+                skipped += 1
+                _LOG.warning('not written: %s', err)
+                continue
+            writer.write(BagRecord(fix_topic, fix, solution.stamp_ns))
+            writer.write(BagRecord(odometry_topic, odometry, solution.stamp_ns))
+            written += 1
+    return SolutionWriteSummary(written, skipped)

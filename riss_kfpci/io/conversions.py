@@ -1,0 +1,564 @@
+"""
+ROS messages <-> core samples, duck-typed for rosbags and rclpy message objects alike.
+
+Inputs: the converters read fields by name (``msg.header.stamp.sec``, ``msg.twist.linear.x``...),
+which rosbags-deserialized messages (ROS 2 and ROS 1) and rclpy messages share.
+``INPUT_CONVERTERS`` maps each input role (the field names of ``bags.TopicNames``) and message
+type name to its converter; ``input_converter(role, msgtype)`` picks one.
+
+Outputs: the ``*_spec`` functions describe a message as a ``MessageSpec`` tree (type name plus
+field values) without touching any message library; ``build_message(spec, factory)`` turns the
+tree into real objects, with ``rosbags_factory(typestore)`` for bag writing and
+``ros_python_factory`` for rclpy publishers. Conventions: ENU positions around a datum, frame
+``map`` and child ``base_link`` for odometry (REP-105), twist in the child frame, yaw via
+``core.frames`` only, covariance from the solution's standard deviations, and a large variance
+(``UNESTIMATED_VARIANCE``) on the axes a 2D solution does not estimate.
+"""
+
+from dataclasses import dataclass, field, fields
+import functools
+import importlib
+import math
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from riss_kfpci.core.earth import LocalTangentPlane
+from riss_kfpci.core.frames import (azimuth_to_yaw, quaternion_to_yaw, yaw_to_azimuth,
+                                    yaw_to_quaternion)
+from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavSolution,
+                                     ReferencePose, SpeedSample)
+
+IMU = 'sensor_msgs/msg/Imu'
+NAV_SAT_FIX = 'sensor_msgs/msg/NavSatFix'
+ODOMETRY = 'nav_msgs/msg/Odometry'
+TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'
+TWIST_WITH_COVARIANCE_STAMPED = 'geometry_msgs/msg/TwistWithCovarianceStamped'
+
+# sensor_msgs/NavSatFix and NavSatStatus constants.
+COVARIANCE_TYPE_UNKNOWN = 0
+COVARIANCE_TYPE_APPROXIMATED = 1
+COVARIANCE_TYPE_DIAGONAL_KNOWN = 2
+STATUS_FIX = 0
+SERVICE_GPS = 1
+
+MAP_FRAME = 'map'
+BASE_FRAME = 'base_link'
+UNESTIMATED_VARIANCE = 1.0e6  # variance of an axis the 2D solution does not estimate
+DEFAULT_YAW_RATE_STD_RADPS = math.radians(0.5)  # ADI gyro bias bound after calibration
+
+
+class ConversionError(ValueError):
+    """A message cannot be converted."""
+
+
+class UnsupportedMessageTypeError(ConversionError):
+    """No converter for this (role, message type)."""
+
+
+class NonFiniteSolutionError(ConversionError):
+    """A navigation solution holds NaN or Inf: it must never be published or written."""
+
+
+@dataclass(frozen=True)
+class ReferenceHeading:
+    """Reference azimuth (clockwise from north) at one stamp, from a reference Odometry."""
+
+    stamp_ns: int
+    azimuth_rad: float
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """A message to build: its type name and field values (nested specs for sub-messages)."""
+
+    msgtype: str
+    fields: Mapping[str, Any] = field(default_factory=dict)
+
+
+MessageFactory = Callable[[str, dict], Any]
+
+
+# ---------------------------------------------------------------------------------------------
+# Inputs: messages -> core samples
+
+
+def normalize_msgtype(msgtype: str) -> str:
+    """'sensor_msgs/Imu' or 'sensor_msgs/msg/Imu' -> 'sensor_msgs/msg/Imu'."""
+    parts = msgtype.split('/')
+    if len(parts) == 2:
+        return f'{parts[0]}/msg/{parts[1]}'
+    return msgtype
+
+
+def stamp_to_ns(stamp) -> int:
+    """builtin_interfaces/Time (sec, nanosec) -> int nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def header_stamp_ns(msg) -> int:
+    """Return the header stamp of a stamped message in int nanoseconds."""
+    return stamp_to_ns(msg.header.stamp)
+
+
+def _std_from_variance(variance: float) -> float:
+    variance = float(variance)
+    return math.sqrt(variance) if math.isfinite(variance) and variance > 0.0 else math.nan
+
+
+def imu_to_gyro(msg) -> GyroSample:
+    """sensor_msgs/Imu -> the vertical gyro rate (angular_velocity.z, rad/s, z up)."""
+    return GyroSample(header_stamp_ns(msg), float(msg.angular_velocity.z))
+
+
+def twist_stamped_to_speed(msg) -> SpeedSample:
+    """geometry_msgs/TwistStamped -> forward speed (twist.linear.x)."""
+    return SpeedSample(header_stamp_ns(msg), float(msg.twist.linear.x))
+
+
+def twist_with_covariance_to_speed(msg) -> SpeedSample:
+    """geometry_msgs/TwistWithCovarianceStamped -> forward speed (twist.twist.linear.x)."""
+    return SpeedSample(header_stamp_ns(msg), float(msg.twist.twist.linear.x))
+
+
+def odometry_to_speed(msg) -> SpeedSample:
+    """nav_msgs/Odometry -> forward speed (twist.twist.linear.x, child frame)."""
+    return SpeedSample(header_stamp_ns(msg), float(msg.twist.twist.linear.x))
+
+
+def navsatfix_to_fix(msg) -> GnssFix:
+    """
+    sensor_msgs/NavSatFix -> GnssFix.
+
+    Degrees -> radians; stds from the ENU covariance diagonal (east var at [0], north var at
+    [4]); NaN std when the covariance type is unknown or the variance is not positive and finite.
+    """
+    covariance = msg.position_covariance
+    known = int(msg.position_covariance_type) != COVARIANCE_TYPE_UNKNOWN
+    return GnssFix(
+        stamp_ns=header_stamp_ns(msg),
+        lat_rad=math.radians(float(msg.latitude)),
+        lon_rad=math.radians(float(msg.longitude)),
+        alt_m=float(msg.altitude),
+        status=int(msg.status.status),
+        std_east_m=_std_from_variance(covariance[0]) if known else math.nan,
+        std_north_m=_std_from_variance(covariance[4]) if known else math.nan,
+    )
+
+
+def twist_with_covariance_to_gnss_velocity(msg) -> GnssVelocity:
+    """Convert TwistWithCovarianceStamped (ENU, as ublox_gps); std from covariance[0]."""
+    linear = msg.twist.twist.linear
+    return GnssVelocity(header_stamp_ns(msg), float(linear.x), float(linear.y),
+                        _std_from_variance(msg.twist.covariance[0]))
+
+
+def twist_stamped_to_gnss_velocity(msg) -> GnssVelocity:
+    """Convert TwistStamped (ENU, as nmea_navsat_driver) to GnssVelocity, std unknown."""
+    linear = msg.twist.linear
+    return GnssVelocity(header_stamp_ns(msg), float(linear.x), float(linear.y))
+
+
+def navsatfix_to_reference(msg) -> ReferencePose:
+    """Convert a reference sensor_msgs/NavSatFix to ReferencePose (azimuth unknown)."""
+    return ReferencePose(header_stamp_ns(msg), math.radians(float(msg.latitude)),
+                         math.radians(float(msg.longitude)), float(msg.altitude))
+
+
+def odometry_azimuth_rad(msg) -> float:
+    """Return the azimuth (clockwise from north) of an Odometry's orientation."""
+    q = msg.pose.pose.orientation
+    return yaw_to_azimuth(quaternion_to_yaw(float(q.x), float(q.y), float(q.z), float(q.w)))
+
+
+def odometry_to_heading(msg) -> ReferenceHeading:
+    """Convert a reference nav_msgs/Odometry to its stamp and azimuth."""
+    return ReferenceHeading(header_stamp_ns(msg), odometry_azimuth_rad(msg))
+
+
+def odometry_to_reference(msg, datum: LocalTangentPlane) -> ReferencePose:
+    """Convert a reference Odometry (ENU pose around ``datum``) to ReferencePose."""
+    p = msg.pose.pose.position
+    lat, lon, alt = datum.to_geodetic(float(p.x), float(p.y), float(p.z))
+    return ReferencePose(header_stamp_ns(msg), float(lat), float(lon), float(alt),
+                         odometry_azimuth_rad(msg))
+
+
+INPUT_CONVERTERS: Mapping[str, Mapping[str, Callable]] = {
+    'imu': {IMU: imu_to_gyro},
+    'speed': {
+        TWIST_STAMPED: twist_stamped_to_speed,
+        TWIST_WITH_COVARIANCE_STAMPED: twist_with_covariance_to_speed,
+        ODOMETRY: odometry_to_speed,
+    },
+    'gps_fix': {NAV_SAT_FIX: navsatfix_to_fix},
+    'gps_vel': {
+        TWIST_WITH_COVARIANCE_STAMPED: twist_with_covariance_to_gnss_velocity,
+        TWIST_STAMPED: twist_stamped_to_gnss_velocity,
+    },
+    'reference_fix': {NAV_SAT_FIX: navsatfix_to_reference},
+    'reference_odometry': {ODOMETRY: odometry_to_heading},
+}
+
+
+def input_converter(role: str, msgtype: str) -> Callable:
+    """Return the converter for an input role ('imu', 'speed', ...) and message type."""
+    if role not in INPUT_CONVERTERS:
+        raise UnsupportedMessageTypeError(
+            f'unknown input role {role!r}; known: {", ".join(INPUT_CONVERTERS)}')
+    by_type = INPUT_CONVERTERS[role]
+    converter = by_type.get(normalize_msgtype(msgtype))
+    if converter is None:
+        raise UnsupportedMessageTypeError(
+            f'{role}: message type {msgtype!r} is not supported; expected one of '
+            f'{", ".join(by_type)}')
+    return converter
+
+
+# ---------------------------------------------------------------------------------------------
+# Outputs: field trees and builders
+
+
+def _time_spec(stamp_ns: int) -> MessageSpec:
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return MessageSpec('builtin_interfaces/msg/Time', {'sec': sec, 'nanosec': nanosec})
+
+
+def header_spec(stamp_ns: int, frame_id: str) -> MessageSpec:
+    """std_msgs/Header with the stamp split into sec and nanosec."""
+    return MessageSpec('std_msgs/msg/Header',
+                       {'stamp': _time_spec(stamp_ns), 'frame_id': frame_id})
+
+
+def _vector3(x: float = 0.0, y: float = 0.0, z: float = 0.0) -> MessageSpec:
+    return MessageSpec('geometry_msgs/msg/Vector3', {'x': float(x), 'y': float(y), 'z': float(z)})
+
+
+def _twist(vx: float = 0.0, vy: float = 0.0, wz: float = 0.0) -> MessageSpec:
+    return MessageSpec('geometry_msgs/msg/Twist',
+                       {'linear': _vector3(vx, vy), 'angular': _vector3(0.0, 0.0, wz)})
+
+
+def _quaternion_from_azimuth(azimuth_rad: float) -> MessageSpec:
+    x, y, z, w = yaw_to_quaternion(azimuth_to_yaw(azimuth_rad))
+    return MessageSpec('geometry_msgs/msg/Quaternion', {'x': x, 'y': y, 'z': z, 'w': w})
+
+
+def _diagonal(variances) -> np.ndarray:
+    return np.diag(np.asarray(variances, dtype=np.float64)).ravel()
+
+
+def body_velocity(v_east_mps: float, v_north_mps: float,
+                  azimuth_rad: float) -> tuple[float, float]:
+    """ENU velocity -> (forward, left) in a body frame heading ``azimuth_rad`` (x fwd, y left)."""
+    s, c = math.sin(azimuth_rad), math.cos(azimuth_rad)
+    return v_east_mps * s + v_north_mps * c, -v_east_mps * c + v_north_mps * s
+
+
+def imu_spec(stamp_ns: int, angular_velocity_radps, linear_acceleration_mps2=None,
+             frame_id: str = BASE_FRAME) -> MessageSpec:
+    """
+    sensor_msgs/Imu without orientation (orientation_covariance[0] = -1).
+
+    :param angular_velocity_radps: (x, y, z) body rates, REP-103 (x forward, y left, z up).
+    :param linear_acceleration_mps2: (x, y, z) specific force, or None (covariance[0] = -1).
+    """
+    not_provided = np.zeros(9)
+    not_provided[0] = -1.0
+    accel = (0.0, 0.0, 0.0) if linear_acceleration_mps2 is None else linear_acceleration_mps2
+    return MessageSpec(IMU, {
+        'header': header_spec(stamp_ns, frame_id),
+        'orientation': MessageSpec('geometry_msgs/msg/Quaternion',
+                                   {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0}),
+        'orientation_covariance': not_provided,
+        'angular_velocity': _vector3(*angular_velocity_radps),
+        'angular_velocity_covariance': np.zeros(9),
+        'linear_acceleration': _vector3(*accel),
+        'linear_acceleration_covariance': (not_provided if linear_acceleration_mps2 is None
+                                           else np.zeros(9)),
+    })
+
+
+def gyro_spec(sample: GyroSample, frame_id: str = BASE_FRAME) -> MessageSpec:
+    """Describe a GyroSample as sensor_msgs/Imu (only angular_velocity.z set)."""
+    return imu_spec(sample.stamp_ns, (0.0, 0.0, sample.rate_z_radps), None, frame_id)
+
+
+def speed_spec(sample: SpeedSample, msgtype: str = TWIST_STAMPED,
+               frame_id: str = BASE_FRAME) -> MessageSpec:
+    """Describe a SpeedSample as TwistStamped, TwistWithCovarianceStamped or Odometry."""
+    msgtype = normalize_msgtype(msgtype)
+    header = header_spec(sample.stamp_ns, frame_id)
+    twist = _twist(sample.speed_mps)
+    if msgtype == TWIST_STAMPED:
+        return MessageSpec(msgtype, {'header': header, 'twist': twist})
+    with_cov = MessageSpec('geometry_msgs/msg/TwistWithCovariance',
+                           {'twist': twist, 'covariance': np.zeros(36)})
+    if msgtype == TWIST_WITH_COVARIANCE_STAMPED:
+        return MessageSpec(msgtype, {'header': header, 'twist': with_cov})
+    if msgtype == ODOMETRY:
+        pose = _pose_with_covariance(0.0, 0.0, 0.0, math.nan, np.zeros(36))
+        return MessageSpec(msgtype, {'header': header_spec(sample.stamp_ns, 'odom'),
+                                     'child_frame_id': frame_id, 'pose': pose,
+                                     'twist': with_cov})
+    raise UnsupportedMessageTypeError(
+        f'speed: cannot write {msgtype!r}; expected one of {", ".join(INPUT_CONVERTERS["speed"])}')
+
+
+def navsatfix_spec(stamp_ns: int, lat_rad: float, lon_rad: float, alt_m: float,
+                   status: int = STATUS_FIX, std_east_m: float = math.nan,
+                   std_north_m: float = math.nan, std_up_m: float = math.nan,
+                   frame_id: str = BASE_FRAME) -> MessageSpec:
+    """
+    sensor_msgs/NavSatFix in degrees with an ENU diagonal covariance.
+
+    Both horizontal stds known: DIAGONAL_KNOWN when ``std_up_m`` is known too, else
+    APPROXIMATED with ``UNESTIMATED_VARIANCE`` vertically. Otherwise UNKNOWN (all zeros).
+    """
+    if math.isfinite(std_east_m) and math.isfinite(std_north_m):
+        up_known = math.isfinite(std_up_m)
+        covariance = _diagonal([std_east_m ** 2, std_north_m ** 2,
+                                std_up_m ** 2 if up_known else UNESTIMATED_VARIANCE])
+        covariance_type = (COVARIANCE_TYPE_DIAGONAL_KNOWN if up_known
+                           else COVARIANCE_TYPE_APPROXIMATED)
+    else:
+        covariance = np.zeros(9)
+        covariance_type = COVARIANCE_TYPE_UNKNOWN
+    return MessageSpec(NAV_SAT_FIX, {
+        'header': header_spec(stamp_ns, frame_id),
+        'status': MessageSpec('sensor_msgs/msg/NavSatStatus',
+                              {'status': int(status), 'service': SERVICE_GPS}),
+        'latitude': math.degrees(lat_rad),
+        'longitude': math.degrees(lon_rad),
+        'altitude': float(alt_m),
+        'position_covariance': covariance,
+        'position_covariance_type': covariance_type,
+    })
+
+
+def fix_spec(fix: GnssFix, std_up_m: float = math.nan,
+             frame_id: str = BASE_FRAME) -> MessageSpec:
+    """Describe a GnssFix as sensor_msgs/NavSatFix."""
+    return navsatfix_spec(fix.stamp_ns, fix.lat_rad, fix.lon_rad, fix.alt_m, fix.status,
+                          fix.std_east_m, fix.std_north_m, std_up_m, frame_id)
+
+
+def gnss_velocity_spec(sample: GnssVelocity, msgtype: str = TWIST_WITH_COVARIANCE_STAMPED,
+                       frame_id: str = BASE_FRAME) -> MessageSpec:
+    """
+    Describe a GnssVelocity as TwistWithCovarianceStamped or TwistStamped (ENU linear x, y).
+
+    The covariance holds the std on vx and vy, ``UNESTIMATED_VARIANCE`` on the rest; all zeros
+    (unknown) when the std is NaN.
+    """
+    msgtype = normalize_msgtype(msgtype)
+    header = header_spec(sample.stamp_ns, frame_id)
+    twist = MessageSpec('geometry_msgs/msg/Twist', {
+        'linear': _vector3(sample.v_east_mps, sample.v_north_mps), 'angular': _vector3()})
+    if msgtype == TWIST_STAMPED:
+        return MessageSpec(msgtype, {'header': header, 'twist': twist})
+    if msgtype != TWIST_WITH_COVARIANCE_STAMPED:
+        raise UnsupportedMessageTypeError(
+            f'gps_vel: cannot write {msgtype!r}; expected one of '
+            f'{", ".join(INPUT_CONVERTERS["gps_vel"])}')
+    if math.isfinite(sample.std_mps):
+        variance = sample.std_mps ** 2
+        covariance = _diagonal([variance, variance] + [UNESTIMATED_VARIANCE] * 4)
+    else:
+        covariance = np.zeros(36)
+    return MessageSpec(msgtype, {'header': header, 'twist': MessageSpec(
+        'geometry_msgs/msg/TwistWithCovariance', {'twist': twist, 'covariance': covariance})})
+
+
+def _pose_with_covariance(east_m: float, north_m: float, up_m: float, azimuth_rad: float,
+                          covariance: np.ndarray) -> MessageSpec:
+    orientation = (_quaternion_from_azimuth(azimuth_rad) if math.isfinite(azimuth_rad) else
+                   MessageSpec('geometry_msgs/msg/Quaternion',
+                               {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0}))
+    pose = MessageSpec('geometry_msgs/msg/Pose', {
+        'position': MessageSpec('geometry_msgs/msg/Point',
+                                {'x': float(east_m), 'y': float(north_m), 'z': float(up_m)}),
+        'orientation': orientation})
+    return MessageSpec('geometry_msgs/msg/PoseWithCovariance',
+                       {'pose': pose, 'covariance': covariance})
+
+
+def planar_covariance(std_x: float, std_y: float, std_yaw: float) -> np.ndarray:
+    """Return a row-major 6x6 diagonal covariance; z, roll, pitch unestimated."""
+    big = UNESTIMATED_VARIANCE
+    return _diagonal([std_x ** 2, std_y ** 2, big, big, big, std_yaw ** 2])
+
+
+def odometry_spec(stamp_ns: int, position_enu_m, azimuth_rad: float, twist_body,
+                  pose_covariance: np.ndarray, twist_covariance: np.ndarray,
+                  frame_id: str = MAP_FRAME, child_frame_id: str = BASE_FRAME) -> MessageSpec:
+    """
+    nav_msgs/Odometry (REP-105): ENU pose in ``frame_id``, twist in ``child_frame_id``.
+
+    :param position_enu_m: (east, north, up) around the datum of ``frame_id``.
+    :param twist_body: (forward_mps, left_mps, yaw_rate_radps), yaw rate counter-clockwise.
+    :param pose_covariance: row-major 6x6 (36 values); zeros mean unknown.
+    """
+    forward, left, yaw_rate = twist_body
+    pose = _pose_with_covariance(*position_enu_m, azimuth_rad,
+                                 np.asarray(pose_covariance, dtype=np.float64))
+    twist = MessageSpec('geometry_msgs/msg/TwistWithCovariance', {
+        'twist': _twist(forward, left, yaw_rate),
+        'covariance': np.asarray(twist_covariance, dtype=np.float64)})
+    return MessageSpec(ODOMETRY, {'header': header_spec(stamp_ns, frame_id),
+                                  'child_frame_id': child_frame_id, 'pose': pose,
+                                  'twist': twist})
+
+
+def reference_fix_spec(reference: ReferencePose, frame_id: str = BASE_FRAME) -> MessageSpec:
+    """Describe a ReferencePose as sensor_msgs/NavSatFix (covariance unknown)."""
+    return navsatfix_spec(reference.stamp_ns, reference.lat_rad, reference.lon_rad,
+                          reference.alt_m, frame_id=frame_id)
+
+
+def reference_odometry_spec(reference: ReferencePose, datum: LocalTangentPlane,
+                            v_east_mps: float = math.nan,
+                            v_north_mps: float = math.nan) -> MessageSpec:
+    """
+    Describe a ReferencePose (with a finite azimuth) as nav_msgs/Odometry around ``datum``.
+
+    The twist is the ENU velocity rotated into the body frame (zero when no velocity is given);
+    covariances are all zero (unknown).
+    """
+    if not math.isfinite(reference.azimuth_rad):
+        raise ConversionError(f'reference at {reference.stamp_ns} ns has no azimuth')
+    east, north, up = datum.to_enu(reference.lat_rad, reference.lon_rad, reference.alt_m)
+    if math.isfinite(v_east_mps) and math.isfinite(v_north_mps):
+        forward, left = body_velocity(v_east_mps, v_north_mps, reference.azimuth_rad)
+    else:
+        forward = left = 0.0
+    return odometry_spec(reference.stamp_ns, (float(east), float(north), float(up)),
+                         reference.azimuth_rad, (forward, left, 0.0), np.zeros(36),
+                         np.zeros(36))
+
+
+_SOLUTION_FLOATS = ('lat_rad', 'lon_rad', 'alt_m', 'v_east_mps', 'v_north_mps', 'azimuth_rad',
+                    'yaw_rate_radps', 'std_east_m', 'std_north_m', 'std_velocity_mps',
+                    'std_azimuth_rad')
+
+
+def check_solution_finite(solution: NavSolution) -> None:
+    """Raise NonFiniteSolutionError naming the fields of ``solution`` that are NaN or Inf."""
+    bad = [name for name in _SOLUTION_FLOATS if not math.isfinite(getattr(solution, name))]
+    if bad:
+        raise NonFiniteSolutionError(
+            f'solution at {solution.stamp_ns} ns has non-finite {", ".join(bad)}')
+
+
+def solution_fix_spec(solution: NavSolution, frame_id: str = BASE_FRAME) -> MessageSpec:
+    """
+    Describe the fused solution as sensor_msgs/NavSatFix.
+
+    Status STATUS_FIX in every mode (the covariance, not the status, says how good it is);
+    covariance APPROXIMATED: the solution's east/north stds, vertical unestimated.
+    """
+    check_solution_finite(solution)
+    return navsatfix_spec(solution.stamp_ns, solution.lat_rad, solution.lon_rad, solution.alt_m,
+                          STATUS_FIX, solution.std_east_m, solution.std_north_m,
+                          frame_id=frame_id)
+
+
+def solution_odometry_spec(solution: NavSolution, datum: LocalTangentPlane,
+                           yaw_rate_std_radps: float = DEFAULT_YAW_RATE_STD_RADPS,
+                           frame_id: str = MAP_FRAME,
+                           child_frame_id: str = BASE_FRAME) -> MessageSpec:
+    """
+    Describe the fused solution as nav_msgs/Odometry.
+
+    ENU pose around ``datum``, yaw = azimuth_to_yaw(azimuth), twist (forward and left speed,
+    yaw rate counter-clockwise) in the child frame.
+    """
+    check_solution_finite(solution)
+    east, north, up = datum.to_enu(solution.lat_rad, solution.lon_rad, solution.alt_m)
+    forward, left = body_velocity(solution.v_east_mps, solution.v_north_mps,
+                                  solution.azimuth_rad)
+    return odometry_spec(
+        solution.stamp_ns, (float(east), float(north), float(up)), solution.azimuth_rad,
+        (forward, left, solution.yaw_rate_radps),
+        planar_covariance(solution.std_east_m, solution.std_north_m, solution.std_azimuth_rad),
+        planar_covariance(solution.std_velocity_mps, solution.std_velocity_mps,
+                          yaw_rate_std_radps),
+        frame_id, child_frame_id)
+
+
+# ---------------------------------------------------------------------------------------------
+# Builders: MessageSpec -> message objects
+
+
+def build_message(spec: MessageSpec, factory: MessageFactory):
+    """Build a message object from ``spec``, nested specs first, with ``factory``."""
+    def value_of(value):
+        if isinstance(value, MessageSpec):
+            return build_message(value, factory)
+        if isinstance(value, list):
+            return [value_of(v) for v in value]
+        return value
+    return factory(spec.msgtype, {name: value_of(v) for name, v in spec.fields.items()})
+
+
+_BASE_DEFAULTS = {'string': '', 'bool': False, 'float32': 0.0, 'float64': 0.0}
+
+
+def rosbags_factory(typestore) -> MessageFactory:
+    """
+    Return a factory that builds rosbags typestore classes.
+
+    Primitive fields missing from a spec (ROS 1 ``Header.seq``) get zero values, so one spec
+    serves ROS 2 and ROS 1 typestores; a missing sub-message raises ConversionError.
+    """
+    classes: dict[str, tuple[type, dict]] = {}
+
+    def make(msgtype: str, values: dict):
+        entry = classes.get(msgtype)
+        if entry is None:
+            _, fielddefs = typestore.fielddefs[msgtype]
+            defaults = {name: _BASE_DEFAULTS.get(detail[0], 0)
+                        for name, (node_type, detail) in fielddefs
+                        if getattr(node_type, 'name', '') == 'BASE'}
+            entry = classes[msgtype] = (typestore.types[msgtype], defaults)
+        cls, defaults = entry
+        try:
+            return cls(**{**defaults, **values})
+        except TypeError as err:
+            raise ConversionError(f'{msgtype}: {err}') from None
+    return make
+
+
+@functools.lru_cache(maxsize=None)
+def _ros_python_class(msgtype: str):
+    package, _, name = normalize_msgtype(msgtype).split('/')
+    cls = getattr(importlib.import_module(f'{package}.msg'), name)
+    return cls, frozenset(cls.get_fields_and_field_types())
+
+
+def ros_python_factory(msgtype: str, values: dict):
+    """
+    Build ROS Python (rclpy) message objects: 'pkg/msg/Type' -> pkg.msg.Type(**values).
+
+    Fields the ROS 2 type lacks (ROS 1 ``Header.seq``) are dropped.
+    """
+    cls, names = _ros_python_class(msgtype)
+    return cls(**{k: v for k, v in values.items() if k in names})
+
+
+def spec_from_message(msg) -> MessageSpec:
+    """
+    Describe a rosbags-deserialized message as a MessageSpec (to rebuild it, e.g. for rclpy).
+
+    ``build_message(spec_from_message(msg), ros_python_factory)`` turns a message read from a
+    bag into the rclpy message a player publishes.
+    """
+    def value_of(value):
+        if hasattr(value, '__msgtype__'):
+            return spec_from_message(value)
+        if isinstance(value, list):
+            return [value_of(v) for v in value]
+        return value
+    values = {f.name: value_of(getattr(msg, f.name)) for f in fields(msg)
+              if not str(f.type).startswith('ClassVar')}  # rosbags lists constants too
+    return MessageSpec(msg.__msgtype__, values)

@@ -1,0 +1,241 @@
+"""
+NavINST Kingston 2008-06-23 .mat files -> an input bag for the engine, with the reference track.
+
+Topics written (``bags.TopicNames`` defaults):
+
+- /imu/data, sensor_msgs/Imu at 10 Hz from ``f_w_IMSseconds_dt.mat``: body axes converted from
+  the dataset's (x right, y forward, z up) to REP-103 (x forward, y left, z up):
+  (x, y, z)_ros = (y, -x, z); so angular_velocity.z = w.z, the vertical gyro (optionally with
+  seeded ``gyro_errors`` added); no orientation (orientation_covariance[0] = -1);
+- /vehicle/speed, geometry_msgs/TwistStamped at 1 Hz: the measured OBD-II CarChip_Speed_1HZ (not
+  the 10/20 Hz interpolations);
+- /gps/fix, sensor_msgs/NavSatFix at 1 Hz from BESTGPSPOS: STATUS_FIX, covariance
+  DIAGONAL_KNOWN from the reported Long/Lat/Alt stds (ENU order);
+- /gps/vel, geometry_msgs/TwistWithCovarianceStamped at 1 Hz: ENU (BGV_ve, BGV_vn), covariance
+  unknown (all zeros); BGV_az is not used (a few values above 360 are artefacts);
+- /reference/fix (NavSatFix) and /reference/odometry (nav_msgs/Odometry: ENU position around
+  the first reference fix, the INS azimuth as orientation, velocity in the body frame) at 1 Hz
+  from INSPVA (SPAN, tactical-grade IMU + GPS): ground truth for evaluation only.
+
+Stamps: GPS seconds of week 1485 -> UTC: 1980-01-06 epoch + week + seconds - 14 leap seconds
+(GPS - UTC in 2008), rounded to the microsecond. Rows with a non-finite value are skipped and
+counted per file.
+"""
+
+from dataclasses import dataclass
+import heapq
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import scipy.io
+
+from riss_kfpci.core.earth import LocalTangentPlane
+from riss_kfpci.core.samples import GnssVelocity, ReferencePose, SpeedSample
+from riss_kfpci.io import bags
+from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.gyro_errors import apply_gyro_errors, PROFILES
+
+_LOG = logging.getLogger(__name__)
+
+GPS_EPOCH_UNIX_S = 315_964_800  # 1980-01-06 00:00:00 UTC
+SECONDS_PER_WEEK = 604_800
+KINGSTON_GPS_WEEK = 1485
+GPS_UTC_LEAP_S_2008 = 14
+
+FILES = {
+    'imu': 'f_w_IMSseconds_dt.mat',
+    'speed': 'OBDII_Speed/CarChip_Speed_interpolated.mat',
+    'gps_fix': 'rover/Mat/BESTGPSPOS.mat',
+    'gps_vel': 'rover/Mat/BESTGPSVEL.mat',
+    'reference': 'rover/Mat/INSPVA.mat',
+}
+
+
+class NavinstError(Exception):
+    """The dataset directory lacks a file or a variable, or holds no usable rows."""
+
+
+@dataclass(frozen=True)
+class NavinstData:
+    """The finite rows of the five files; times in GPS seconds of week, angles in degrees."""
+
+    imu_sow: np.ndarray
+    gyro_radps: np.ndarray      # (N, 3) REP-103 body axes
+    accel_mps2: np.ndarray      # (N, 3) REP-103 body axes
+    speed_sow: np.ndarray
+    speed_mps: np.ndarray
+    gps_sow: np.ndarray
+    gps_lat_deg: np.ndarray
+    gps_lon_deg: np.ndarray
+    gps_alt_m: np.ndarray
+    gps_std_enu_m: np.ndarray   # (N, 3) east (Long), north (Lat), up (Alt)
+    vel_sow: np.ndarray
+    vel_enu_mps: np.ndarray     # (N, 2)
+    ref_sow: np.ndarray
+    ref_lat_deg: np.ndarray
+    ref_lon_deg: np.ndarray
+    ref_alt_m: np.ndarray
+    ref_vel_enu_mps: np.ndarray  # (N, 2)
+    ref_azimuth_deg: np.ndarray
+    skipped_rows: dict[str, int]
+
+
+@dataclass(frozen=True)
+class ImportSummary:
+    """What ``import_navinst`` wrote."""
+
+    out_path: Path
+    messages: dict[str, int]
+    skipped_rows: dict[str, int]
+    gyro_errors: str
+    seed: int
+    start_ns: int
+    end_ns: int
+
+
+def gps_to_unix_ns(seconds_of_week, week: int = KINGSTON_GPS_WEEK,
+                   leap_s: int = GPS_UTC_LEAP_S_2008) -> np.ndarray:
+    """GPS seconds of week -> UTC Unix time (int64 ns), rounded to the microsecond."""
+    us = np.round(np.asarray(seconds_of_week, dtype=np.float64) * 1e6).astype(np.int64)
+    offset_s = GPS_EPOCH_UNIX_S + week * SECONDS_PER_WEEK - leap_s
+    return (us + offset_s * 1_000_000) * 1000
+
+
+def _load(directory: Path, key: str) -> dict:
+    try:
+        return scipy.io.loadmat(directory / FILES[key], squeeze_me=True,
+                                struct_as_record=False)
+    except (OSError, ValueError) as err:
+        raise NavinstError(f'cannot load {directory / FILES[key]}: {err}') from None
+
+
+def _columns(mat: dict, names: list[str], file: str) -> list[np.ndarray]:
+    out = []
+    for name in names:
+        obj = mat
+        for part in name.split('.'):
+            try:
+                obj = obj[part] if isinstance(obj, dict) else getattr(obj, part)
+            except (KeyError, AttributeError):
+                raise NavinstError(f'{file}: no variable {name!r}') from None
+        out.append(np.asarray(obj, dtype=np.float64).ravel())
+    if len({c.size for c in out}) != 1:
+        raise NavinstError(f'{file}: {", ".join(names)} differ in length')
+    return out
+
+
+def _finite_rows(columns: list[np.ndarray], key: str, skipped: dict[str, int]):
+    keep = np.all(np.isfinite(np.vstack(columns)), axis=0)
+    skipped[key] = int(np.count_nonzero(~keep))
+    if not keep.any():
+        raise NavinstError(f'{FILES[key]}: no finite rows')
+    return [c[keep] for c in columns]
+
+
+def load_navinst(directory) -> NavinstData:
+    """Load the five .mat files (see the module docstring); NavinstError names what is missing."""
+    root = Path(directory)
+    if not root.is_dir():
+        raise NavinstError(f'{root}: not a directory')
+    missing = [name for name in FILES.values() if not (root / name).is_file()]
+    if missing:
+        raise NavinstError(f'{root}: missing {", ".join(missing)}')
+    mats = {key: _load(root, key) for key in FILES}
+    skipped: dict[str, int] = {}
+    t, wx, wy, wz, fx, fy, fz = _finite_rows(_columns(
+        mats['imu'], ['IMU_second', 'w.x', 'w.y', 'w.z', 'f.x', 'f.y', 'f.z'], FILES['imu']),
+        'imu', skipped)
+    st, sv = _finite_rows(_columns(
+        mats['speed'], ['CarChip_second_1HZ', 'CarChip_Speed_1HZ'], FILES['speed']),
+        'speed', skipped)
+    gt, glat, glon, galt, slat, slon, salt = _finite_rows(_columns(
+        mats['gps_fix'], ['BGP_second', 'BGP_Lat', 'BGP_Long', 'BGP_Alt', 'BGP_Lat_std',
+                          'BGP_Long_std', 'BGP_Alt_std'], FILES['gps_fix']), 'gps_fix', skipped)
+    vt, ve, vn = _finite_rows(_columns(
+        mats['gps_vel'], ['BGV_second', 'BGV_ve', 'BGV_vn'], FILES['gps_vel']), 'gps_vel',
+        skipped)
+    rt, rlat, rlon, ralt, rve, rvn, raz = _finite_rows(_columns(
+        mats['reference'], ['INS_second', 'INS_Lat', 'INS_Long', 'INS_Alt', 'INS_ve', 'INS_vn',
+                            'INS_Azi'], FILES['reference']), 'reference', skipped)
+    return NavinstData(
+        imu_sow=t, gyro_radps=np.column_stack((wy, -wx, wz)),
+        accel_mps2=np.column_stack((fy, -fx, fz)),
+        speed_sow=st, speed_mps=sv,
+        gps_sow=gt, gps_lat_deg=glat, gps_lon_deg=glon, gps_alt_m=galt,
+        gps_std_enu_m=np.column_stack((slon, slat, salt)),
+        vel_sow=vt, vel_enu_mps=np.column_stack((ve, vn)),
+        ref_sow=rt, ref_lat_deg=rlat, ref_lon_deg=rlon, ref_alt_m=ralt,
+        ref_vel_enu_mps=np.column_stack((rve, rvn)), ref_azimuth_deg=raz,
+        skipped_rows=skipped)
+
+
+def reference_poses(data: NavinstData) -> list[ReferencePose]:
+    """Return the INSPVA reference as ReferencePose (azimuth clockwise from north)."""
+    stamps = gps_to_unix_ns(data.ref_sow)
+    return [ReferencePose(int(s), math.radians(lat), math.radians(lon), float(alt),
+                          math.radians(az) % (2.0 * math.pi))
+            for s, lat, lon, alt, az in zip(stamps, data.ref_lat_deg, data.ref_lon_deg,
+                                            data.ref_alt_m, data.ref_azimuth_deg)]
+
+
+def _imu_records(data: NavinstData, gyro_errors: str, seed: int, topic: str):
+    rates = data.gyro_radps.copy()
+    rates[:, 2] = apply_gyro_errors(data.imu_sow, rates[:, 2], gyro_errors, seed)
+    for stamp, w, f in zip(gps_to_unix_ns(data.imu_sow), rates, data.accel_mps2):
+        yield bags.BagRecord(topic, conv.imu_spec(int(stamp), w, f), int(stamp))
+
+
+def _speed_records(data: NavinstData, topic: str):
+    for stamp, v in zip(gps_to_unix_ns(data.speed_sow), data.speed_mps):
+        yield bags.BagRecord(topic, conv.speed_spec(SpeedSample(int(stamp), float(v))),
+                             int(stamp))
+
+
+def _fix_records(data: NavinstData, topic: str):
+    for stamp, lat, lon, alt, std in zip(gps_to_unix_ns(data.gps_sow), data.gps_lat_deg,
+                                         data.gps_lon_deg, data.gps_alt_m, data.gps_std_enu_m):
+        spec = conv.navsatfix_spec(int(stamp), math.radians(lat), math.radians(lon),
+                                   float(alt), conv.STATUS_FIX, *map(float, std))
+        yield bags.BagRecord(topic, spec, int(stamp))
+
+
+def _velocity_records(data: NavinstData, topic: str):
+    for stamp, (ve, vn) in zip(gps_to_unix_ns(data.vel_sow), data.vel_enu_mps):
+        sample = GnssVelocity(int(stamp), float(ve), float(vn))
+        yield bags.BagRecord(topic, conv.gnss_velocity_spec(sample), int(stamp))
+
+
+def import_navinst(directory, out_path, gyro_errors: str = 'none', seed: int = 0,
+                   topics: bags.TopicNames = bags.TopicNames(),
+                   storage: bags.BagFormat = bags.BagFormat.MCAP) -> ImportSummary:
+    """Convert the dataset in ``directory`` to a new bag at ``out_path`` (see module docstring)."""
+    if gyro_errors not in PROFILES:
+        raise NavinstError(f'unknown gyro error profile {gyro_errors!r}; '
+                           f'known: {", ".join(PROFILES)}')
+    out = Path(out_path)
+    if out.exists():
+        raise bags.BagError(f'{out} exists already; not overwriting')
+    _LOG.info('loading %s', directory)
+    data = load_navinst(directory)
+    if any(data.skipped_rows.values()):
+        _LOG.warning('skipped non-finite rows: %s', data.skipped_rows)
+    references = reference_poses(data)
+    first = references[0]
+    datum = LocalTangentPlane(first.lat_rad, first.lon_rad, first.alt_m)
+    streams = [
+        _imu_records(data, gyro_errors, seed, topics.imu),
+        _speed_records(data, topics.speed),
+        _fix_records(data, topics.gps_fix),
+        _velocity_records(data, topics.gps_vel),
+        bags.reference_records(references, topics, data.ref_vel_enu_mps, datum),
+    ]
+    _LOG.info('writing %s (gyro errors %s, seed %d)', out, gyro_errors, seed)
+    counts = bags.write_records(out, heapq.merge(*streams, key=lambda r: r.log_time_ns),
+                                storage)
+    stamps = np.concatenate([gps_to_unix_ns(t) for t in (data.imu_sow, data.speed_sow,
+                                                         data.gps_sow, data.vel_sow)])
+    _LOG.info('wrote %s', ', '.join(f'{topic}: {n}' for topic, n in counts.items()))
+    return ImportSummary(out, counts, data.skipped_rows, gyro_errors, seed,
+                         int(stamps.min()), int(stamps.max()))

@@ -1,0 +1,241 @@
+"""Tests of message <-> sample conversions on rosbags (ROS 2, ROS 1) and rclpy message objects."""
+
+import math
+
+import numpy as np
+import pytest
+from rosbags.typesys import get_typestore, Stores
+
+from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m
+from riss_kfpci.core.frames import azimuth_to_yaw, yaw_to_quaternion
+from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
+                                     ReferencePose, SpeedSample)
+from riss_kfpci.io import conversions as conv
+
+LAT0 = math.radians(44.2325)
+LON0 = math.radians(-76.4665)
+STAMP_NS = 1_214_244_928_123_456_789
+
+FACTORIES = {
+    'rosbags_ros2': conv.rosbags_factory(get_typestore(Stores.ROS2_JAZZY)),
+    'rosbags_ros1': conv.rosbags_factory(get_typestore(Stores.ROS1_NOETIC)),
+    'rclpy': conv.ros_python_factory,
+}
+
+
+@pytest.fixture(params=sorted(FACTORIES))
+def build(request):
+    """Build a message from a spec with one of the three message libraries."""
+    factory = FACTORIES[request.param]
+    return lambda spec: conv.build_message(spec, factory)
+
+
+def solution(**changes) -> NavSolution:
+    values = dict(stamp_ns=STAMP_NS, lat_rad=LAT0 + 100.0 / (meridian_radius_m(LAT0) + 80.0),
+                  lon_rad=LON0, alt_m=80.0, v_east_mps=0.0, v_north_mps=10.0,
+                  azimuth_rad=0.0, yaw_rate_radps=0.05, std_east_m=2.0, std_north_m=3.0,
+                  std_velocity_mps=0.2, std_azimuth_rad=0.01, mode=NavMode.OUTAGE)
+    values.update(changes)
+    return NavSolution(**values)
+
+
+def test_stamp_splits_into_sec_and_nanosec(build):
+    msg = build(conv.gyro_spec(GyroSample(STAMP_NS, 0.1)))
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1_214_244_928, 123_456_789)
+    assert conv.header_stamp_ns(msg) == STAMP_NS
+
+
+def test_imu_gyro_round_trip(build):
+    msg = build(conv.gyro_spec(GyroSample(STAMP_NS, -0.25)))
+    assert conv.imu_to_gyro(msg) == GyroSample(STAMP_NS, -0.25)
+    assert msg.orientation_covariance[0] == -1.0
+
+
+def test_full_imu_spec_keeps_all_axes(build):
+    msg = build(conv.imu_spec(STAMP_NS, (0.1, 0.2, 0.3), (1.0, 2.0, 9.8)))
+    assert (msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z) == (
+        0.1, 0.2, 0.3)
+    assert msg.linear_acceleration.z == 9.8
+    assert msg.linear_acceleration_covariance[0] == 0.0
+
+
+@pytest.mark.parametrize('msgtype', [conv.TWIST_STAMPED, conv.TWIST_WITH_COVARIANCE_STAMPED,
+                                     conv.ODOMETRY])
+def test_speed_round_trip_for_each_type(build, msgtype):
+    msg = build(conv.speed_spec(SpeedSample(STAMP_NS, 12.5), msgtype))
+    assert conv.input_converter('speed', msgtype)(msg) == SpeedSample(STAMP_NS, 12.5)
+
+
+def test_navsatfix_degrees_and_enu_covariance(build):
+    fix = GnssFix(STAMP_NS, LAT0, LON0, 74.0, 0, std_east_m=1.5, std_north_m=2.5)
+    msg = build(conv.fix_spec(fix, std_up_m=4.0))
+    assert msg.latitude == pytest.approx(44.2325, abs=1e-12)
+    assert msg.longitude == pytest.approx(-76.4665, abs=1e-12)
+    assert msg.position_covariance_type == conv.COVARIANCE_TYPE_DIAGONAL_KNOWN
+    assert list(msg.position_covariance[[0, 4, 8]]) == [2.25, 6.25, 16.0]
+    back = conv.navsatfix_to_fix(msg)
+    assert back.std_east_m == 1.5 and back.std_north_m == 2.5 and back.status == 0
+    assert back.lat_rad == pytest.approx(LAT0, abs=1e-15)
+    assert back.lon_rad == pytest.approx(LON0, abs=1e-15)
+
+
+def test_navsatfix_unknown_or_bad_covariance_gives_nan_std(build):
+    msg = build(conv.fix_spec(GnssFix(STAMP_NS, LAT0, LON0, 74.0, -1)))
+    assert msg.position_covariance_type == conv.COVARIANCE_TYPE_UNKNOWN
+    back = conv.navsatfix_to_fix(msg)
+    assert math.isnan(back.std_east_m) and math.isnan(back.std_north_m)
+    assert back.status == -1
+    msg.position_covariance_type = conv.COVARIANCE_TYPE_DIAGONAL_KNOWN
+    msg.position_covariance[0] = -1.0
+    msg.position_covariance[4] = math.inf
+    back = conv.navsatfix_to_fix(msg)
+    assert math.isnan(back.std_east_m) and math.isnan(back.std_north_m)
+    msg.position_covariance[4] = 9.0
+    assert conv.navsatfix_to_fix(msg).std_north_m == 3.0
+
+
+def test_unknown_vertical_std_is_approximated_not_known(build):
+    msg = build(conv.fix_spec(GnssFix(STAMP_NS, LAT0, LON0, 74.0, 0, 1.0, 1.0)))
+    assert msg.position_covariance_type == conv.COVARIANCE_TYPE_APPROXIMATED
+    assert msg.position_covariance[8] == conv.UNESTIMATED_VARIANCE
+
+
+def test_gnss_velocity_round_trips(build):
+    sample = GnssVelocity(STAMP_NS, 3.0, -4.0, 0.1)
+    msg = build(conv.gnss_velocity_spec(sample))
+    assert conv.twist_with_covariance_to_gnss_velocity(msg) == sample
+    unknown = build(conv.gnss_velocity_spec(GnssVelocity(STAMP_NS, 3.0, -4.0)))
+    assert math.isnan(conv.twist_with_covariance_to_gnss_velocity(unknown).std_mps)
+    plain = build(conv.gnss_velocity_spec(sample, conv.TWIST_STAMPED))
+    back = conv.twist_stamped_to_gnss_velocity(plain)
+    assert (back.v_east_mps, back.v_north_mps) == (3.0, -4.0) and math.isnan(back.std_mps)
+
+
+def test_registry_accepts_ros1_names_and_rejects_others():
+    assert conv.input_converter('imu', 'sensor_msgs/Imu') is conv.imu_to_gyro
+    assert (conv.input_converter('gps_vel', 'geometry_msgs/msg/TwistStamped')
+            is conv.twist_stamped_to_gnss_velocity)
+    with pytest.raises(conv.UnsupportedMessageTypeError, match='TwistStamped') as err:
+        conv.input_converter('speed', 'std_msgs/msg/Float64')
+    assert 'nav_msgs/msg/Odometry' in str(err.value)
+    with pytest.raises(conv.UnsupportedMessageTypeError, match='unknown input role'):
+        conv.input_converter('lidar', conv.IMU)
+
+
+def test_body_velocity_closed_form():
+    forward, left = conv.body_velocity(10.0, 1.0, math.pi / 2)  # heading east, drifting north
+    assert forward == pytest.approx(10.0) and left == pytest.approx(1.0)
+    forward, left = conv.body_velocity(0.0, -5.0, 0.0)  # heading north, reversing
+    assert forward == pytest.approx(-5.0) and left == pytest.approx(0.0)
+
+
+def test_solution_odometry_pose_twist_and_covariance(build):
+    datum = LocalTangentPlane(LAT0, LON0, 80.0)
+    msg = build(conv.solution_odometry_spec(solution(), datum))
+    assert (msg.header.frame_id, msg.child_frame_id) == ('map', 'base_link')
+    p = msg.pose.pose.position
+    assert (p.x, p.y, p.z) == pytest.approx((0.0, 100.0, 0.0), abs=1e-6)
+    q = msg.pose.pose.orientation
+    assert (q.x, q.y, q.z, q.w) == pytest.approx(yaw_to_quaternion(math.pi / 2))
+    assert msg.twist.twist.linear.x == pytest.approx(10.0)
+    assert msg.twist.twist.linear.y == pytest.approx(0.0, abs=1e-12)
+    assert msg.twist.twist.angular.z == 0.05
+    pose_cov = np.asarray(msg.pose.covariance).reshape(6, 6)
+    assert np.diag(pose_cov) == pytest.approx([4.0, 9.0, 1e6, 1e6, 1e6, 1e-4])
+    assert np.count_nonzero(pose_cov - np.diag(np.diag(pose_cov))) == 0
+    twist_cov = np.diag(np.asarray(msg.twist.covariance).reshape(6, 6))
+    assert twist_cov[[0, 1, 5]] == pytest.approx([0.04, 0.04,
+                                                  conv.DEFAULT_YAW_RATE_STD_RADPS ** 2])
+    assert conv.odometry_azimuth_rad(msg) == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize('azimuth_deg', [0.0, 45.0, 135.0, 200.0, 359.0])
+def test_odometry_azimuth_round_trip(azimuth_deg):
+    datum = LocalTangentPlane(LAT0, LON0, 80.0)
+    azimuth = math.radians(azimuth_deg)
+    speed = 7.0
+    sol = solution(azimuth_rad=azimuth, v_east_mps=speed * math.sin(azimuth),
+                   v_north_mps=speed * math.cos(azimuth))
+    msg = conv.build_message(conv.solution_odometry_spec(sol, datum), FACTORIES['rclpy'])
+    back = conv.odometry_azimuth_rad(msg)
+    assert math.remainder(back - azimuth, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+    q = msg.pose.pose.orientation
+    yaw = 2 * math.atan2(q.z, q.w)
+    assert math.remainder(yaw - azimuth_to_yaw(azimuth), 2 * math.pi) == pytest.approx(
+        0.0, abs=1e-12)
+    assert msg.twist.twist.linear.x == pytest.approx(speed)
+
+
+def test_solution_fix_status_and_covariance(build):
+    msg = build(conv.solution_fix_spec(solution()))
+    assert msg.status.status == conv.STATUS_FIX
+    assert msg.position_covariance_type == conv.COVARIANCE_TYPE_APPROXIMATED
+    assert list(msg.position_covariance[[0, 4]]) == [4.0, 9.0]
+    assert math.radians(msg.latitude) == pytest.approx(solution().lat_rad, abs=1e-15)
+
+
+@pytest.mark.parametrize('field', ['lat_rad', 'azimuth_rad', 'std_east_m', 'yaw_rate_radps'])
+def test_non_finite_solution_raises(field):
+    bad = solution(**{field: math.nan})
+    with pytest.raises(conv.NonFiniteSolutionError, match=field):
+        conv.solution_fix_spec(bad)
+    with pytest.raises(conv.NonFiniteSolutionError, match=field):
+        conv.solution_odometry_spec(bad, LocalTangentPlane(LAT0, LON0))
+
+
+def test_reference_odometry_to_reference_pose(build):
+    datum = LocalTangentPlane(LAT0, LON0, 70.0)
+    ref = ReferencePose(STAMP_NS, LAT0 + 1e-4, LON0 - 2e-4, 72.0, math.radians(250.0))
+    msg = build(conv.reference_odometry_spec(ref, datum, 3.0, 4.0))
+    back = conv.odometry_to_reference(msg, datum)
+    assert back.stamp_ns == STAMP_NS
+    assert (back.lat_rad, back.lon_rad, back.alt_m) == pytest.approx(
+        (ref.lat_rad, ref.lon_rad, ref.alt_m), abs=1e-12)
+    assert back.azimuth_rad == pytest.approx(ref.azimuth_rad, abs=1e-12)
+    forward, left = conv.body_velocity(3.0, 4.0, ref.azimuth_rad)
+    assert (msg.twist.twist.linear.x, msg.twist.twist.linear.y) == pytest.approx(
+        (forward, left))
+    assert conv.odometry_to_heading(msg) == conv.ReferenceHeading(STAMP_NS, back.azimuth_rad)
+    ref_fix = build(conv.reference_fix_spec(ref))
+    assert conv.navsatfix_to_reference(ref_fix).lat_rad == pytest.approx(ref.lat_rad, abs=1e-15)
+
+
+def test_reference_without_azimuth_cannot_be_odometry():
+    with pytest.raises(conv.ConversionError, match='no azimuth'):
+        conv.reference_odometry_spec(ReferencePose(STAMP_NS, LAT0, LON0),
+                                     LocalTangentPlane(LAT0, LON0))
+
+
+def test_rosbags_factory_names_a_missing_nested_field():
+    factory = FACTORIES['rosbags_ros2']
+    spec = conv.MessageSpec('geometry_msgs/msg/TwistStamped',
+                            {'header': conv.header_spec(STAMP_NS, 'x')})
+    with pytest.raises(conv.ConversionError, match='twist'):
+        conv.build_message(spec, factory)
+
+
+@pytest.mark.parametrize('store', [Stores.ROS2_JAZZY, Stores.ROS1_NOETIC])
+def test_rosbags_message_to_rclpy_message(store):
+    datum = LocalTangentPlane(LAT0, LON0, 80.0)
+    spec = conv.solution_odometry_spec(solution(azimuth_rad=1.0), datum)
+    typestore = get_typestore(store)
+    bag_msg = conv.build_message(spec, conv.rosbags_factory(typestore))
+    ros_msg = conv.build_message(conv.spec_from_message(bag_msg), conv.ros_python_factory)
+    assert type(ros_msg).__module__.startswith('nav_msgs.msg')
+    assert ros_msg == conv.build_message(spec, conv.ros_python_factory)
+
+
+def test_message_lists_convert_between_libraries():
+    key_value = conv.MessageSpec('diagnostic_msgs/msg/KeyValue', {'key': 'mode', 'value': 'gnss'})
+    status = conv.MessageSpec('diagnostic_msgs/msg/DiagnosticStatus', {
+        'level': 1, 'name': 'riss', 'message': 'ok', 'hardware_id': '',
+        'values': [key_value, key_value]})
+    spec = conv.MessageSpec('diagnostic_msgs/msg/DiagnosticArray', {
+        'header': conv.header_spec(STAMP_NS, ''), 'status': [status]})
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    raw = typestore.serialize_cdr(conv.build_message(spec, conv.rosbags_factory(typestore)),
+                                  spec.msgtype)
+    bag_msg = typestore.deserialize_cdr(raw, spec.msgtype)
+    ros_msg = conv.build_message(conv.spec_from_message(bag_msg), conv.ros_python_factory)
+    assert [kv.value for kv in ros_msg.status[0].values] == ['gnss', 'gnss']
+    assert conv.header_stamp_ns(ros_msg) == STAMP_NS and ros_msg.status[0].name == 'riss'

@@ -1,0 +1,210 @@
+"""Tests of the drive simulator: determinism, physical consistency, sensor error figures."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from riss_kfpci.cli import simulate as cli
+from riss_kfpci.core import riss
+from riss_kfpci.core.earth import (EARTH_RATE_RADPS, LocalTangentPlane, meridian_radius_m,
+                                   normal_radius_m)
+from riss_kfpci.core.samples import GnssFix, GyroSample
+from riss_kfpci.io import bags
+from riss_kfpci.io.gyro_errors import DEG
+from riss_kfpci.io.simulator import simulate_drive, SimulationConfig, write_drive_bag
+
+EMBEDDED_BAG = Path(__file__).resolve().parents[2] / 'bags' / 'sim_urban'
+
+
+@pytest.fixture(scope='module')
+def drive():
+    return simulate_drive(seed=3, duration_s=600.0)
+
+
+def enu(drive, lat, lon):
+    datum = LocalTangentPlane(drive.truth_lat_rad[0], drive.truth_lon_rad[0], 75.0)
+    east, north, _ = datum.to_enu(lat, lon)
+    return east, north
+
+
+def test_deterministic_by_seed(drive):
+    again = simulate_drive(seed=3, duration_s=600.0)
+    for name in ('truth_lat_rad', 'gyro_radps', 'speed_mps', 'gps_lat_rad', 'gps_v_east_mps'):
+        assert np.array_equal(getattr(drive, name), getattr(again, name))
+    other = simulate_drive(seed=4, duration_s=600.0)
+    assert not np.array_equal(drive.truth_lat_rad[-10:], other.truth_lat_rad[-10:])
+
+
+def test_urban_drive_shape(drive):
+    t, v, r = drive.truth_t_s, drive.truth_speed_mps, drive.truth_yaw_rate_radps
+    assert np.all(v[t < 30.0] == 0.0)  # initial stop
+    assert v.max() <= 15.0 and v.min() >= 0.0
+    stopped = v < 1e-6
+    stops = np.count_nonzero(np.diff(stopped.astype(int)) == 1)
+    assert stops >= 3
+    turning = np.abs(r) > 0.05
+    starts = np.flatnonzero(np.diff(turning.astype(int)) == 1)
+    ends = np.flatnonzero(np.diff(turning.astype(int)) == -1)
+    assert len(starts) >= 5
+    heading_changes = [abs(math.degrees(np.sum(r[a:b]) * 0.01)) for a, b in zip(starts, ends)]
+    assert sum(60.0 < h < 100.0 for h in heading_changes) >= 4
+    lateral = np.abs(r * v[:-1])
+    assert lateral.max() < 4.0  # m/s^2: a car, not a race car
+    assert 0.1 < np.mean(stopped) < 0.5
+
+
+def local_steps(lat, lon):
+    """East and north steps between consecutive points with the radii at each start point."""
+    north_scale = np.array([meridian_radius_m(x) for x in lat[:-1]]) + 75.0
+    east_scale = (np.array([normal_radius_m(x) for x in lat[:-1]]) + 75.0) * np.cos(lat[:-1])
+    return np.diff(lon) * east_scale, np.diff(lat) * north_scale
+
+
+def test_reference_positions_follow_speed_and_azimuth(drive):
+    d_east, d_north = local_steps(drive.ref_lat_rad, drive.ref_lon_rad)
+    step = np.hypot(d_east, d_north)
+    # distance per second = integral of the speed over that second
+    per_second = int(round(1.0 / 0.01))
+    travelled = np.add.reduceat(drive.truth_speed_mps[:-1] * 0.01,
+                                np.arange(0, drive.truth_speed_mps.size - 1, per_second))
+    # chord <= arc; 1 cm slack: truth_speed_mps holds node averages of the interval speeds
+    assert np.all(step <= travelled[:step.size] + 0.01)
+    assert np.max(travelled[:step.size] - step) < 0.15  # chord vs arc in turns
+    track_azimuth = np.arctan2(d_east, d_north)
+    mid_azimuth = np.angle(np.exp(1j * drive.ref_azimuth_rad[:-1])
+                           + np.exp(1j * drive.ref_azimuth_rad[1:]))
+    error = np.angle(np.exp(1j * (track_azimuth - mid_azimuth)))
+    turn = np.abs(np.angle(np.exp(1j * np.diff(drive.ref_azimuth_rad))))
+    moving = step > 3.0
+    # the chord lies within the headings traversed: within half the change of their mean
+    assert np.all(np.abs(error[moving]) <= 0.5 * turn[moving] + 1e-6)
+    straight = moving & (turn < 1e-9)
+    assert np.count_nonzero(straight) > 200
+    assert np.max(np.abs(error[straight])) < 1e-6
+    speed = np.hypot(drive.ref_v_east_mps, drive.ref_v_north_mps)
+    assert speed == pytest.approx(drive.truth_speed_mps[::per_second], abs=1e-9)
+
+
+def test_truth_is_consistent_with_the_riss_mechanization(drive):
+    """Error-free gyro and speed through core.riss.step reproduce the truth."""
+    state = riss.RissState(drive.truth_lat_rad[0], drive.truth_lon_rad[0], 75.0,
+                           drive.truth_azimuth_rad[0])
+    speed_10hz = drive.truth_speed_mps[:-1].reshape(-1, 10).mean(axis=1)
+    for k, (rate, speed) in enumerate(zip(drive.gyro_true_radps, speed_10hz)):
+        state = riss.step(state, float(rate), float(speed), 0.1)
+    end = 10 * (k + 1)
+    east, north = enu(drive, np.array([state.lat_rad, drive.truth_lat_rad[end]]),
+                      np.array([state.lon_rad, drive.truth_lon_rad[end]]))
+    assert math.hypot(east[0] - east[1], north[0] - north[1]) < 1.0  # after 600 s, ~5 km
+    azimuth_error = math.remainder(state.azimuth_rad - drive.truth_azimuth_rad[end], 2 * math.pi)
+    assert abs(azimuth_error) < math.radians(0.01)
+
+
+def test_gyro_errors_are_the_documented_sum(drive):
+    measured_minus_true = drive.gyro_radps - drive.gyro_true_radps
+    np.testing.assert_allclose(
+        measured_minus_true,
+        drive.gyro_errors.total_radps + drive.gyro_extra_nonlinear_radps, rtol=0, atol=1e-15)
+    w = drive.gyro_true_radps
+    # the simulation-only nonlinear term: |c2| w^2 + |c3| w^3 magnitudes at 30 deg/s
+    coefficients = np.polyfit(w, drive.gyro_extra_nonlinear_radps, 3)
+    c3, c2 = coefficients[0], coefficients[1]
+    assert abs(c2) * (30 * DEG) ** 2 == pytest.approx(0.3 * DEG, rel=1e-6)
+    assert abs(c3) * (30 * DEG) ** 3 == pytest.approx(0.15 * DEG, rel=1e-6)
+    # stationary: the gyro senses only the vertical Earth rate at the car's latitude
+    node_speed = drive.truth_speed_mps[:10 * w.size + 1]
+    stopped = np.array([np.all(node_speed[10 * k:10 * k + 11] == 0.0) for k in range(w.size)])
+    lat_end = drive.truth_lat_rad[10 * np.arange(1, w.size + 1)]
+    earth_rate = EARTH_RATE_RADPS * np.sin(lat_end)
+    assert np.count_nonzero(stopped) > 600
+    assert w[stopped] == pytest.approx(earth_rate[stopped], rel=1e-9)
+
+
+def test_clean_gyro_profile():
+    clean = simulate_drive(seed=3, duration_s=100.0, config=SimulationConfig(
+        gyro_profile='none', gyro_quadratic_at_30dps_radps=0.0, gyro_cubic_at_30dps_radps=0.0))
+    assert np.array_equal(clean.gyro_radps, clean.gyro_true_radps)
+
+
+def test_odometer_quantized_scaled_and_lagged(drive):
+    quantum = 1.0 / 3.6
+    assert np.allclose(drive.speed_mps / quantum, np.round(drive.speed_mps / quantum))
+    assert -0.012 <= drive.odo_scale_error <= -0.008
+    lagged = np.interp(drive.speed_t_s - 0.2, drive.truth_t_s, drive.truth_speed_mps)
+    residual = drive.speed_mps - (1 + drive.odo_scale_error) * lagged
+    assert np.max(np.abs(residual)) <= 0.5 * quantum + 1e-9
+    unlagged = np.interp(drive.speed_t_s, drive.truth_t_s, drive.truth_speed_mps)
+    assert np.std(drive.speed_mps - (1 + drive.odo_scale_error) * unlagged) > np.std(residual)
+
+
+def test_gps_errors(drive):
+    east, north = enu(drive, drive.gps_lat_rad, drive.gps_lon_rad)
+    true_east, true_north = enu(drive, drive.ref_lat_rad, drive.ref_lon_rad)
+    error = np.hypot(east - true_east, north - true_north)
+    clean = ~drive.gps_jump
+    assert 1.0 < np.sqrt(np.mean(error[clean] ** 2)) < 2.5
+    assert np.count_nonzero(drive.gps_jump) > 0
+    assert error[drive.gps_jump].max() > 10.0
+    np.testing.assert_allclose(np.column_stack((east - true_east, north - true_north)),
+                               drive.gps_error_enu_m, rtol=1e-3, atol=1e-3)
+    assert set(drive.gps_std_m[clean]) == {1.3} and set(drive.gps_std_m[~clean]) == {4.0}
+    velocity_error = np.concatenate((drive.gps_v_east_mps - drive.ref_v_east_mps,
+                                     drive.gps_v_north_mps - drive.ref_v_north_mps))
+    assert np.std(velocity_error) == pytest.approx(0.07, rel=0.1)
+
+
+def test_bag_round_trip(tmp_path, drive):
+    counts = write_drive_bag(tmp_path / 'sim', drive)
+    assert counts == {'/imu/data': 6000, '/vehicle/speed': 601, '/gps/fix': 601,
+                      '/gps/vel': 601, '/reference/fix': 601, '/reference/odometry': 601}
+    data = bags.read_bag(tmp_path / 'sim')
+    assert data.skipped == {}
+    assert [type(s) for s in data.samples] == [type(s) for s in drive.samples()]
+    gyro = [s.rate_z_radps for s in data.samples if isinstance(s, GyroSample)]
+    assert np.array_equal(gyro, drive.gyro_radps)
+    assert data.start_ns == drive.start_ns
+    azimuth_error = np.angle(np.exp(1j * (np.array([r.azimuth_rad for r in data.reference])
+                                          - drive.ref_azimuth_rad)))
+    assert np.max(np.abs(azimuth_error)) < 1e-12
+
+
+def test_cli(tmp_path, capsys):
+    out = tmp_path / 'cli_sim'
+    assert cli.main([str(out), '--seed', '2', '--duration', '60']) == 0
+    data = bags.read_bag(out)
+    assert sum(isinstance(s, GyroSample) for s in data.samples) == 600
+    assert sum(isinstance(s, GnssFix) for s in data.samples) == 61
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main([str(out)])
+    assert exit_info.value.code == 2 and 'exists already' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main([str(tmp_path / 'short'), '--duration', '5'])
+    assert exit_info.value.code == 2 and 'duration must exceed' in capsys.readouterr().err
+
+
+def test_embedded_bag_matches_its_recipe():
+    """bags/sim_urban is what bags/README.md says: riss_kfpci_simulate --seed 7 --duration 900."""
+    data = bags.read_bag(EMBEDDED_BAG)
+    assert data.message_counts == {'/imu/data': 9000, '/vehicle/speed': 901, '/gps/fix': 901,
+                                   '/gps/vel': 901, '/reference/fix': 901,
+                                   '/reference/odometry': 901}
+    recipe = simulate_drive(seed=7, duration_s=900.0)
+    assert data.samples == recipe.samples() or _same_within_degree_rounding(
+        data.samples, recipe.samples())
+    assert sum(f.stat().st_size for f in EMBEDDED_BAG.iterdir()) < 3_000_000
+
+
+def _same_within_degree_rounding(read, made) -> bool:
+    """Equal apart from the deg <-> rad round trip of NavSatFix latitude and longitude."""
+    if [type(s) for s in read] != [type(s) for s in made]:
+        return False
+    for a, b in zip(read, made):
+        if isinstance(a, GnssFix):
+            if (abs(a.lat_rad - b.lat_rad) > 1e-15 or abs(a.lon_rad - b.lon_rad) > 1e-15
+                    or (a.stamp_ns, a.alt_m, a.std_east_m) != (b.stamp_ns, b.alt_m, b.std_east_m)):
+                return False
+        elif a != b:
+            return False
+    return True
