@@ -1,0 +1,484 @@
+"""
+Evaluation metrics of the paper's section 5: horizontal error during simulated GPS outages.
+
+A solution track is interpolated (linearly) to the reference times it covers; for each outage
+window [t0, t0 + d) the reference times inside it give the RMS and max horizontal error, the time
+until the error first reaches 5 m (Figs 18-19; the whole duration if it never does) and, where the
+reference has a heading, the max absolute azimuth error (Fig. 10). Over the outages: mean and worst
+values, and the improvement of method B over A, 1 - mean_max(B) / mean_max(A).
+
+Outage placement (:func:`place_outages`) follows a stated, seeded rule; see :class:`PlacementRule`.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Sequence
+
+import numpy as np
+
+from riss_kfpci.core.earth import horizontal_distance_m
+from riss_kfpci.core.frames import wrap_pi
+from riss_kfpci.core.gnss import OutageWindow
+
+NS_PER_S = 1_000_000_000
+ERROR_THRESHOLD_M = 5.0
+DEFAULT_MAX_GAP_S = 2.0
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """
+    A time-ordered geodetic track (solutions or reference).
+
+    Arrays of equal length; stamps int64 nanoseconds, strictly increasing; azimuth clockwise
+    from north, NaN where unknown.
+    """
+
+    stamps_ns: np.ndarray
+    lat_rad: np.ndarray
+    lon_rad: np.ndarray
+    azimuth_rad: np.ndarray
+
+    def __post_init__(self):
+        stamps = np.asarray(self.stamps_ns, dtype=np.int64)
+        arrays = [np.asarray(a, dtype=float)
+                  for a in (self.lat_rad, self.lon_rad, self.azimuth_rad)]
+        if stamps.ndim != 1 or any(a.shape != stamps.shape for a in arrays):
+            raise ValueError('track arrays must be one-dimensional and of equal length')
+        if stamps.size > 1 and np.any(np.diff(stamps) <= 0):
+            raise ValueError('track stamps must be strictly increasing')
+        object.__setattr__(self, 'stamps_ns', stamps)
+        for name, array in zip(('lat_rad', 'lon_rad', 'azimuth_rad'), arrays):
+            object.__setattr__(self, name, array)
+
+    def __len__(self) -> int:
+        return int(self.stamps_ns.size)
+
+    @property
+    def has_azimuth(self) -> bool:
+        return bool(np.any(np.isfinite(self.azimuth_rad)))
+
+
+def track_from_poses(poses: Sequence) -> Track:
+    """
+    Build a track from NavSolution or ReferencePose objects (duck-typed).
+
+    Poses with a non-finite position are left out; of poses with equal stamps the last is kept;
+    the result is sorted by stamp.
+    """
+    by_stamp = {}
+    for pose in poses:
+        if math.isfinite(pose.lat_rad) and math.isfinite(pose.lon_rad):
+            by_stamp[int(pose.stamp_ns)] = pose
+    ordered = [by_stamp[stamp] for stamp in sorted(by_stamp)]
+    return Track(
+        stamps_ns=np.array([p.stamp_ns for p in ordered], dtype=np.int64),
+        lat_rad=np.array([p.lat_rad for p in ordered], dtype=float),
+        lon_rad=np.array([p.lon_rad for p in ordered], dtype=float),
+        azimuth_rad=np.array([getattr(p, 'azimuth_rad', math.nan) for p in ordered],
+                             dtype=float))
+
+
+def _coverage(stamps_ns: np.ndarray, query_ns: np.ndarray, max_gap_s: float | None):
+    """Mask of query times inside the track's span (and not inside a gap longer than max)."""
+    if stamps_ns.size == 0:
+        return np.zeros(query_ns.shape, dtype=bool)
+    inside = (query_ns >= stamps_ns[0]) & (query_ns <= stamps_ns[-1])
+    if max_gap_s is None or stamps_ns.size == 1:
+        return inside
+    right = np.clip(np.searchsorted(stamps_ns, query_ns, side='right'), 1, stamps_ns.size - 1)
+    gap_ns = stamps_ns[right] - stamps_ns[right - 1]
+    exact = query_ns == stamps_ns[right - 1]
+    return inside & ((gap_ns <= max_gap_s * NS_PER_S) | exact)
+
+
+def interpolate_track(track: Track, query_ns, max_gap_s: float | None = DEFAULT_MAX_GAP_S
+                      ) -> Track:
+    """
+    Interpolate a track linearly to the query times (azimuth unwrapped, result in [-pi, pi)).
+
+    Query times outside the track's span, or between two track points further apart than
+    ``max_gap_s`` (None: no limit), get NaN. ``query_ns`` must be strictly increasing.
+    """
+    query = np.asarray(query_ns, dtype=np.int64)
+    lat = np.full(query.shape, math.nan)
+    lon = np.full(query.shape, math.nan)
+    azimuth = np.full(query.shape, math.nan)
+    valid = _coverage(track.stamps_ns, query, max_gap_s)
+    if np.any(valid):
+        origin = track.stamps_ns[0]
+        t = (track.stamps_ns - origin).astype(float)
+        tq = (query[valid] - origin).astype(float)
+        lat[valid] = np.interp(tq, t, track.lat_rad)
+        lon[valid] = np.interp(tq, t, track.lon_rad)
+        known = np.isfinite(track.azimuth_rad)
+        if np.any(known):
+            az_valid = valid & _coverage(track.stamps_ns[known], query, max_gap_s)
+            unwrapped = np.unwrap(track.azimuth_rad[known])
+            azimuth[az_valid] = wrap_pi(np.interp((query[az_valid] - origin).astype(float),
+                                                  t[known], unwrapped))
+    return Track(stamps_ns=query, lat_rad=lat, lon_rad=lon, azimuth_rad=azimuth)
+
+
+@dataclass(frozen=True, eq=False)
+class ErrorSeries:
+    """Solution minus reference at the reference times the solution covers."""
+
+    stamps_ns: np.ndarray
+    horizontal_m: np.ndarray
+    azimuth_rad: np.ndarray  # wrapped to [-pi, pi); NaN where either azimuth is unknown
+
+    def select(self, start_ns: int, end_ns: int) -> 'ErrorSeries':
+        """Return the part with start_ns <= stamp < end_ns."""
+        mask = (self.stamps_ns >= start_ns) & (self.stamps_ns < end_ns)
+        return ErrorSeries(self.stamps_ns[mask], self.horizontal_m[mask],
+                           self.azimuth_rad[mask])
+
+
+def error_series(solution: Track, reference: Track,
+                 max_gap_s: float | None = DEFAULT_MAX_GAP_S) -> ErrorSeries:
+    """Horizontal and azimuth error of the solution at every covered reference time."""
+    at_reference = interpolate_track(solution, reference.stamps_ns, max_gap_s)
+    covered = np.isfinite(at_reference.lat_rad)
+    horizontal = horizontal_distance_m(reference.lat_rad[covered], reference.lon_rad[covered],
+                                       at_reference.lat_rad[covered],
+                                       at_reference.lon_rad[covered])
+    azimuth = wrap_pi(at_reference.azimuth_rad[covered] - reference.azimuth_rad[covered])
+    return ErrorSeries(stamps_ns=reference.stamps_ns[covered],
+                       horizontal_m=np.asarray(horizontal, dtype=float),
+                       azimuth_rad=np.asarray(azimuth, dtype=float))
+
+
+@dataclass(frozen=True)
+class OutageResult:
+    """
+    Error of one method during one outage window (NaN values when no reference point is covered).
+
+    ``time_to_threshold_s``: from the window start to the first reference time whose error is
+    at least ``threshold_m`` (so the running max reaches it; Fig. 19); the window duration if it
+    never does. ``time_to_threshold_rms_s``: the same for the running RMS (Fig. 18). Resolution:
+    the reference period.
+    """
+
+    number: int
+    window: OutageWindow
+    points: int
+    rms_m: float
+    max_m: float
+    final_m: float
+    threshold_m: float
+    time_to_threshold_s: float
+    time_to_threshold_rms_s: float
+    reached_threshold: bool
+    max_abs_azimuth_error_rad: float
+
+    @property
+    def duration_s(self) -> float:
+        return self.window.duration_ns / NS_PER_S
+
+
+def _time_to_threshold(stamps_ns, values, threshold_m, window: OutageWindow) -> float:
+    reached = np.flatnonzero(values >= threshold_m)
+    if reached.size == 0:
+        return window.duration_ns / NS_PER_S
+    return (int(stamps_ns[reached[0]]) - window.start_ns) / NS_PER_S
+
+
+def outage_result(series: ErrorSeries, window: OutageWindow, number: int,
+                  threshold_m: float = ERROR_THRESHOLD_M) -> OutageResult:
+    """Metrics of one outage window from the method's error series."""
+    part = series.select(window.start_ns, window.end_ns)
+    errors = part.horizontal_m
+    if errors.size == 0:
+        return OutageResult(number, window, 0, math.nan, math.nan, math.nan, threshold_m,
+                            math.nan, math.nan, False, math.nan)
+    running_rms = np.sqrt(np.cumsum(errors ** 2) / np.arange(1, errors.size + 1))
+    azimuth = np.abs(part.azimuth_rad[np.isfinite(part.azimuth_rad)])
+    return OutageResult(
+        number=number, window=window, points=int(errors.size),
+        rms_m=float(running_rms[-1]), max_m=float(errors.max()), final_m=float(errors[-1]),
+        threshold_m=threshold_m,
+        time_to_threshold_s=_time_to_threshold(part.stamps_ns, errors, threshold_m, window),
+        time_to_threshold_rms_s=_time_to_threshold(part.stamps_ns, running_rms, threshold_m,
+                                                   window),
+        reached_threshold=bool(errors.max() >= threshold_m),
+        max_abs_azimuth_error_rad=float(azimuth.max()) if azimuth.size else math.nan)
+
+
+@dataclass(frozen=True)
+class GnssAvailableError:
+    """Horizontal error at the reference times outside every outage window."""
+
+    points: int
+    median_m: float
+    p95_m: float
+
+
+def gnss_available_error(series: ErrorSeries, windows: Sequence[OutageWindow]
+                         ) -> GnssAvailableError:
+    """Median and 95th percentile horizontal error while GPS is available (outside outages)."""
+    outside = np.ones(series.stamps_ns.shape, dtype=bool)
+    for window in windows:
+        outside &= ~((series.stamps_ns >= window.start_ns) & (series.stamps_ns < window.end_ns))
+    errors = series.horizontal_m[outside]
+    if errors.size == 0:
+        return GnssAvailableError(0, math.nan, math.nan)
+    return GnssAvailableError(int(errors.size), float(np.median(errors)),
+                              float(np.percentile(errors, 95.0)))
+
+
+def _mean(values) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if finite else math.nan
+
+
+def _worst(values) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(max(finite)) if finite else math.nan
+
+
+@dataclass(frozen=True)
+class MethodSummary:
+    """Summary of one method over the outages (means and worst over evaluated windows)."""
+
+    method: str
+    outages: int
+    evaluated: int
+    mean_max_m: float
+    worst_max_m: float
+    mean_rms_m: float
+    worst_rms_m: float
+    mean_time_to_threshold_s: float
+    mean_time_to_threshold_rms_s: float
+    mean_max_abs_azimuth_error_rad: float
+    worst_max_abs_azimuth_error_rad: float
+    gnss: GnssAvailableError
+
+
+def summarize(method: str, results: Sequence[OutageResult],
+              gnss: GnssAvailableError) -> MethodSummary:
+    """Mean and worst per-outage figures; windows without reference coverage are left out."""
+    return MethodSummary(
+        method=method, outages=len(results),
+        evaluated=sum(1 for r in results if r.points > 0),
+        mean_max_m=_mean(r.max_m for r in results),
+        worst_max_m=_worst(r.max_m for r in results),
+        mean_rms_m=_mean(r.rms_m for r in results),
+        worst_rms_m=_worst(r.rms_m for r in results),
+        mean_time_to_threshold_s=_mean(r.time_to_threshold_s for r in results),
+        mean_time_to_threshold_rms_s=_mean(r.time_to_threshold_rms_s for r in results),
+        mean_max_abs_azimuth_error_rad=_mean(r.max_abs_azimuth_error_rad for r in results),
+        worst_max_abs_azimuth_error_rad=_worst(r.max_abs_azimuth_error_rad for r in results),
+        gnss=gnss)
+
+
+def improvement(mean_a: float, mean_b: float) -> float:
+    """Improvement of B over A for an error (lower is better): 1 - B / A; NaN if undefined."""
+    if not (math.isfinite(mean_a) and math.isfinite(mean_b)) or mean_a <= 0.0:
+        return math.nan
+    return 1.0 - mean_b / mean_a
+
+
+def time_improvement(mean_a_s: float, mean_b_s: float) -> float:
+    """
+    Improvement of B over A for a time to threshold (higher is better): 1 - A / B.
+
+    This reading of the paper's "improvement in the duration" (section 5.3) keeps it in [0, 1)
+    when B holds 5 m longer, like the error improvement; NaN if undefined.
+    """
+    return improvement(mean_b_s, mean_a_s)
+
+
+@dataclass(frozen=True, eq=False)
+class MethodEvaluation:
+    """Everything measured for one method in one run: error series, outages, summary."""
+
+    method: str
+    track: Track
+    errors: ErrorSeries
+    outages: tuple[OutageResult, ...]
+    summary: MethodSummary
+
+
+def evaluate_method(method: str, solution: Track, reference: Track,
+                    windows: Sequence[OutageWindow], threshold_m: float = ERROR_THRESHOLD_M,
+                    max_gap_s: float | None = DEFAULT_MAX_GAP_S) -> MethodEvaluation:
+    """Error series, per-outage results (numbered from 1 in time order) and their summary."""
+    series = error_series(solution, reference, max_gap_s)
+    ordered = sorted(windows, key=lambda w: w.start_ns)
+    results = tuple(outage_result(series, window, number, threshold_m)
+                    for number, window in enumerate(ordered, start=1))
+    summary = summarize(method, results, gnss_available_error(series, ordered))
+    return MethodEvaluation(method, solution, series, results, summary)
+
+
+def path_length_m(track: Track, window: OutageWindow) -> float:
+    """Distance travelled along the track's points inside the window (m)."""
+    mask = (track.stamps_ns >= window.start_ns) & (track.stamps_ns < window.end_ns)
+    if np.count_nonzero(mask) < 2:
+        return 0.0
+    lat, lon = track.lat_rad[mask], track.lon_rad[mask]
+    return float(np.sum(horizontal_distance_m(lat[:-1], lon[:-1], lat[1:], lon[1:])))
+
+
+@dataclass(frozen=True)
+class PlacementRule:
+    """
+    How outage windows are placed (state it with every result table).
+
+    - First motion: the first odometer speed above ``motion_speed_mps``; the filter gets its
+      heading from GPS velocity once moving. The first window starts no earlier than
+      ``warmup_s`` of GPS time after the later of first motion and the first heading (if known).
+    - Each window [t0, t0 + d) lies inside the drive, and the car moves (odometer speed above
+      ``moving_speed_mps``) for at least ``min_moving_fraction`` of it.
+    - Consecutive windows are separated by at least ``min_spacing_s`` of GPS time.
+    - Spread: the span of admissible starts is cut into ``count`` equal slots, one window per
+      slot, drawn uniformly among the admissible starts of the slot (numpy default_rng(seed));
+      with ``seed`` None the admissible start nearest the slot centre. A slot without one takes
+      the nearest admissible start outside it. Starts lie on a ``step_s`` grid. The choice never
+      prevents the remaining windows from fitting, so fewer than ``count`` windows are placed
+      only when the drive cannot hold them.
+    """
+
+    duration_s: float
+    count: int
+    seed: int | None = 0
+    motion_speed_mps: float = 3.0
+    warmup_s: float = 120.0
+    moving_speed_mps: float = 1.0
+    min_moving_fraction: float = 0.5
+    min_spacing_s: float = 60.0
+    step_s: float = 1.0
+
+    def __post_init__(self):
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0.0):
+            raise ValueError(f'outage duration must be positive, got {self.duration_s}')
+        if self.count < 1:
+            raise ValueError(f'outage count must be at least 1, got {self.count}')
+        if not 0.0 <= self.min_moving_fraction <= 1.0:
+            raise ValueError('min_moving_fraction must be in [0, 1]')
+        if self.step_s <= 0.0 or self.warmup_s < 0.0 or self.min_spacing_s < 0.0:
+            raise ValueError('step_s must be positive; warmup_s and min_spacing_s non-negative')
+
+    def describe(self) -> str:
+        """One-paragraph statement of the rule for reports."""
+        seed = ('nearest the slot centres (no seed)' if self.seed is None
+                else f'drawn with seed {self.seed}')
+        return (f'{self.count} windows of {self.duration_s:g} s, starting at least '
+                f'{self.warmup_s:g} s of GPS time after the first motion '
+                f'(odometer > {self.motion_speed_mps:g} m/s) and heading; moving '
+                f'(> {self.moving_speed_mps:g} m/s) for at least '
+                f'{100.0 * self.min_moving_fraction:g} % of each window; at least '
+                f'{self.min_spacing_s:g} s of GPS between windows; one window per equal slot of '
+                f'the admissible span, {seed}, on a {self.step_s:g} s grid.')
+
+
+@dataclass(frozen=True)
+class OutagePlacement:
+    """The placed windows (in time order), their moving fractions, and the rule used."""
+
+    windows: tuple[OutageWindow, ...]
+    moving_fractions: tuple[float, ...]
+    rule: PlacementRule
+    first_motion_ns: int | None
+    earliest_start_ns: int | None
+    warning: str | None
+
+    def describe(self, origin_ns: int) -> str:
+        """State the rule and seed, with first motion and earliest start (s after origin_ns)."""
+        text = self.rule.describe()
+        if self.first_motion_ns is not None and self.earliest_start_ns is not None:
+            text += (f' First motion {(self.first_motion_ns - origin_ns) / NS_PER_S:.0f} s '
+                     f'after the bag start; earliest admissible start '
+                     f'{(self.earliest_start_ns - origin_ns) / NS_PER_S:.0f} s.')
+        return text
+
+
+def moving_fraction(speed_stamps_ns, speed_mps, window: OutageWindow,
+                    moving_speed_mps: float = 1.0, step_s: float = 1.0) -> float:
+    """Fraction of the window in which the (linearly interpolated) speed exceeds the threshold."""
+    stamps = np.asarray(speed_stamps_ns, dtype=np.int64)
+    speeds = np.asarray(speed_mps, dtype=float)
+    if stamps.size == 0:
+        return 0.0
+    samples = max(1, int(round(window.duration_ns / (step_s * NS_PER_S))))
+    offsets = (np.arange(samples) + 0.5) * (window.duration_ns / samples)
+    t = (window.start_ns - stamps[0]) + offsets
+    speed = np.interp(t, (stamps - stamps[0]).astype(float), speeds)
+    return float(np.mean(speed > moving_speed_mps))
+
+
+def _choose(candidates: np.ndarray, low: int, high: int, rng) -> int:
+    in_slot = candidates[(candidates >= low) & (candidates < high)]
+    if in_slot.size:
+        if rng is None:
+            centre = 0.5 * (low + high - 1)
+            return int(in_slot[np.argmin(np.abs(in_slot - centre))])
+        return int(rng.choice(in_slot))
+    distance = np.where(candidates < low, low - candidates, candidates - (high - 1))
+    return int(candidates[np.argmin(distance)])
+
+
+def place_outages(speed_stamps_ns, speed_mps, start_ns: int, end_ns: int, rule: PlacementRule,
+                  first_heading_ns: int | None = None) -> OutagePlacement:
+    """
+    Place outage windows in [start_ns, end_ns] by ``rule`` from the odometer speed.
+
+    Deterministic for a given rule (seed included). When the drive cannot hold ``rule.count``
+    windows, returns as many as fit and a warning; windows never overlap.
+    """
+    stamps = np.asarray(speed_stamps_ns, dtype=np.int64)
+    speeds = np.asarray(speed_mps, dtype=float)
+    keep = np.isfinite(speeds)
+    stamps, speeds = stamps[keep], speeds[keep]
+    order = np.argsort(stamps, kind='stable')
+    stamps, speeds = stamps[order], speeds[order]
+
+    def empty(warning: str, first_motion=None, earliest=None) -> OutagePlacement:
+        return OutagePlacement((), (), rule, first_motion, earliest, warning)
+
+    moving = np.flatnonzero(speeds > rule.motion_speed_mps)
+    if moving.size == 0:
+        return empty(f'no outage placed: the odometer never exceeds {rule.motion_speed_mps:g} m/s')
+    first_motion_ns = int(stamps[moving[0]])
+    anchor_ns = max(first_motion_ns, start_ns,
+                    first_heading_ns if first_heading_ns is not None else start_ns)
+    earliest_ns = anchor_ns + int(round(rule.warmup_s * NS_PER_S))
+    duration_ns = int(round(rule.duration_s * NS_PER_S))
+    latest_ns = end_ns - duration_ns
+    if latest_ns < earliest_ns:
+        return empty(f'no outage placed: no {rule.duration_s:g} s window fits between the '
+                     f'warm-up end and the end of the drive', first_motion_ns, earliest_ns)
+
+    step_ns = int(round(rule.step_s * NS_PER_S))
+    starts_ns = earliest_ns + step_ns * np.arange((latest_ns - earliest_ns) // step_ns + 1)
+    fractions = np.array([moving_fraction(stamps, speeds, OutageWindow(int(s), duration_ns),
+                                          rule.moving_speed_mps, rule.step_s)
+                          for s in starts_ns])
+    admissible = fractions >= rule.min_moving_fraction
+    jump = -(-(duration_ns + int(round(rule.min_spacing_s * NS_PER_S))) // step_ns)
+    slots = starts_ns.size
+    # fit[k]: most windows that can still be placed with all starts at grid index >= k.
+    fit = np.zeros(slots + 1 + jump, dtype=int)
+    for k in range(slots - 1, -1, -1):
+        fit[k] = max(fit[k + 1], 1 + fit[k + jump] if admissible[k] else 0)
+    count = min(rule.count, int(fit[0]))
+    rng = None if rule.seed is None else np.random.default_rng(rule.seed)
+    chosen = []
+    minimum = 0
+    for i in range(count):
+        need = count - i
+        candidates = np.flatnonzero(admissible & (np.arange(slots) >= minimum)
+                                    & (1 + fit[np.arange(slots) + jump] >= need))
+        k = _choose(candidates, (i * slots) // count, ((i + 1) * slots) // count, rng)
+        chosen.append(k)
+        minimum = k + jump
+    warning = None
+    if count < rule.count:
+        warning = (f'the drive holds only {count} of the {rule.count} requested '
+                   f'{rule.duration_s:g} s windows under the placement rule')
+    return OutagePlacement(
+        windows=tuple(OutageWindow(int(starts_ns[k]), duration_ns) for k in chosen),
+        moving_fractions=tuple(float(fractions[k]) for k in chosen),
+        rule=rule, first_motion_ns=first_motion_ns, earliest_start_ns=earliest_ns,
+        warning=warning)

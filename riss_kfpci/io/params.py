@@ -1,0 +1,124 @@
+"""
+Engine parameters from a yaml file: a flat mapping or the ROS 2 parameter-file form.
+
+Accepted forms::
+
+    gyro_noise_radps: 0.001          # flat: EngineConfig keys (and node keys)
+
+    riss_kfpci_node:                 # ROS 2: also '/riss_kfpci_node', '/ns/riss_kfpci_node',
+      ros__parameters:               # and the wildcard '/**' (applied first, then the node's)
+        gyro_noise_radps: 0.001
+
+Nested mappings inside ``ros__parameters`` become dotted names, as in ROS. Entries for other
+nodes are ignored. A key that is neither an EngineConfig field nor a known node parameter is an
+error (ConfigError), so a misspelt parameter never passes silently.
+"""
+
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+from riss_kfpci.core.config import ConfigError, EngineConfig
+
+NODE_NAME = 'riss_kfpci_node'
+WILDCARD = '/**'
+
+# Parameters of the node (or of ROS itself) that are not EngineConfig fields.
+NODE_PARAMETERS = frozenset({
+    'use_sim_time',            # ROS: take time from /clock
+    'method',                  # dr | kf | kfpci: what is published during GPS outages
+    'imu_topic', 'speed_topic', 'gnss_fix_topic', 'gnss_velocity_topic',
+    'speed_message_type',      # TwistStamped | TwistWithCovarianceStamped | Odometry
+    'gnss_velocity_message_type',
+    'odometry_topic', 'fix_topic', 'map_frame', 'base_frame', 'publish_tf',
+    'diagnostics_period_s',
+})
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """A parameter file split into the engine configuration and the node-only values."""
+
+    engine: EngineConfig
+    node: Mapping[str, Any]
+
+
+def _flatten(values: Mapping, prefix: str = '') -> dict[str, Any]:
+    out = {}
+    for key, value in values.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            out.update(_flatten(value, f'{name}.'))
+        else:
+            out[name] = value
+    return out
+
+
+def _is_node_entry(key: str, node_name: str) -> bool:
+    return key == WILDCARD or key.lstrip('/') == node_name or key.endswith(f'/{node_name}')
+
+
+def _ros_parameters(document: Mapping, node_name: str, source: str) -> dict[str, Any]:
+    merged = {}
+    entries = [(key, value) for key, value in document.items()
+               if isinstance(value, Mapping) and 'ros__parameters' in value]
+    if len(entries) != len(document):
+        raise ConfigError(f'{source}: mixes ROS node entries (with ros__parameters) and plain '
+                          f'keys')
+    matching = sorted((e for e in entries if _is_node_entry(str(e[0]), node_name)),
+                      key=lambda e: e[0] != WILDCARD)
+    if not matching:
+        raise ConfigError(f'{source}: no parameters for node {node_name!r} (or {WILDCARD!r}); '
+                          f'found {", ".join(str(k) for k, _ in entries)}')
+    for _, entry in matching:
+        params = entry['ros__parameters'] or {}
+        if not isinstance(params, Mapping):
+            raise ConfigError(f'{source}: ros__parameters must be a mapping')
+        merged.update(_flatten(params))
+    return merged
+
+
+def read_parameter_mapping(path: str | Path, node_name: str = NODE_NAME) -> dict[str, Any]:
+    """Read the flat parameter mapping of a yaml file in either form; ConfigError if bad."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding='utf-8')
+    except OSError as error:
+        raise ConfigError(f'cannot read parameter file {source}: {error.strerror}') from None
+    try:
+        document = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ConfigError(f'{source}: not valid yaml ({error})') from None
+    if document is None:
+        return {}
+    if not isinstance(document, Mapping):
+        raise ConfigError(f'{source}: expected a mapping at the top level')
+    if any(isinstance(v, Mapping) and 'ros__parameters' in v for v in document.values()):
+        return _ros_parameters(document, node_name, source)
+    return _flatten(document)
+
+
+def load_parameters(path: str | Path, node_parameters: Iterable[str] = NODE_PARAMETERS,
+                    node_name: str = NODE_NAME) -> Parameters:
+    """Split a parameter file into an EngineConfig and the node parameters; unknown keys raise."""
+    values = read_parameter_mapping(path, node_name)
+    engine_keys = {f.name for f in fields(EngineConfig)}
+    node_keys = set(node_parameters)
+    unknown = sorted(set(values) - engine_keys - node_keys)
+    if unknown:
+        raise ConfigError(f'{path}: unknown parameter(s): {", ".join(unknown)}; engine '
+                          f'parameters: {", ".join(sorted(engine_keys))}; node parameters: '
+                          f'{", ".join(sorted(node_keys))}')
+    try:
+        engine = EngineConfig.from_mapping({k: v for k, v in values.items() if k in engine_keys})
+    except ConfigError as error:
+        raise ConfigError(f'{path}: {error}') from None
+    return Parameters(engine=engine,
+                      node={k: v for k, v in values.items() if k not in engine_keys})
+
+
+def load_engine_config(path: str | Path) -> EngineConfig:
+    """Load the EngineConfig of a parameter file (node parameters accepted, not returned)."""
+    return load_parameters(path).engine
