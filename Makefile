@@ -18,7 +18,7 @@ VENV_FLAGS :=
 ROS_INSTALL := $(PY) -m pip install -q $(ROS_WHEELS)
 endif
 
-.PHONY: demo test venv clean
+.PHONY: demo test venv clean kingston
 
 $(VENV)/.installed: setup.py package.xml
 	$(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
@@ -37,3 +37,24 @@ test: venv
 
 clean:
 	rm -rf $(VENV) out build install log *.egg-info
+
+# The paper's experiment on the real Kingston drive (../shared dataset; bags built into out/,
+# never committed): KF (closed_loop and paper models) with the unmodified and the ADI gyro.
+KINGSTON ?= ../shared/datasets/navinst-kingston-2008-06-23
+METHODS ?= dr kf
+
+out/kingston_%/metadata.yaml: | venv
+	@mkdir -p out
+	rm -rf out/kingston_$*
+	$(VENV)/bin/riss_kfpci_import_navinst $(KINGSTON) out/kingston_$* --gyro-errors $* --seed 0
+
+kingston: out/kingston_none/metadata.yaml out/kingston_adi/metadata.yaml
+	set -e; for gyro in none adi; do \
+	  params=riss_kfpci/params/kingston_$$( [ $$gyro = none ] && echo hg1700 || echo adi ).yaml; \
+	  for model in closed_loop paper; do \
+	    $(VENV)/bin/riss_kfpci_evaluate out/kingston_$$gyro --params $$params \
+	      --error-model $$model --methods $(METHODS) --report out/kingston_$${gyro}_$$model -q \
+	      > out/kingston_$${gyro}_$$model.txt; \
+	    cat out/kingston_$${gyro}_$$model.txt; \
+	  done; \
+	done

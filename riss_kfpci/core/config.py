@@ -49,9 +49,10 @@ class EngineConfig:
     gyro_noise_radps: float = _param(
         0.05 * DEG, 'white gyro noise per sample-rate-independent 1 s (rad/s/sqrt(Hz))', 0.0, 1.0)
     gyro_bias_std_radps: float = _param(
-        0.01 * DEG, 'Gauss-Markov gyro bias steady-state std sigma_z (rad/s)', 0.0, 1.0)
+        0.03 * DEG, 'Gauss-Markov gyro bias steady-state std sigma_z (rad/s); MEMS default',
+        0.0, 1.0)
     gyro_bias_corr_time_s: float = _param(
-        600.0, 'Gauss-Markov gyro bias correlation time 1/beta_z (s)', 1.0, 1.0e6)
+        300.0, 'Gauss-Markov gyro bias correlation time 1/beta_z (s)', 1.0, 1.0e6)
     gyro_bias_init_std_radps: float = _param(
         0.5 * DEG, 'initial gyro bias uncertainty (rad/s)', 0.0, 1.0)
 
