@@ -21,6 +21,13 @@ class ErrorModelKind(enum.Enum):
     CLOSED_LOOP = 'closed_loop'  # stays correct with error feedback and reset (see error_model)
 
 
+class PciInput(enum.Enum):
+    """What the PCI model maps to the azimuth error (see core.training)."""
+
+    PAPER = 'paper'  # input dA_KF, target dA_R = A_mech - dA_KF - A_GPS (eqs. 11-13)
+    RATE = 'rate'    # input the gyro rate, target the KF's per-epoch azimuth correction
+
+
 class Method(enum.Enum):
     """What the engine publishes during GPS outages."""
 
@@ -129,6 +136,35 @@ class EngineConfig:
         90.0, 'odometer readings beyond this are rejected (m/s)', 1.0, 300.0)
     max_gyro_gap_s: float = _param(
         1.0, 'a longer gap between gyro samples is not integrated across (s)', 0.01, 60.0)
+
+    # KF-PCI (method kfpci): training and the safety gate.
+    pci_input: PciInput = _param(
+        PciInput.RATE, 'PCI formulation: rate (project, gated) or paper (eqs. 11-13)')
+    pci_memory_length: float = _param(
+        8, 'PCI linear element memory R (GPS epochs)', 0, 100)
+    pci_polynomial_degree: float = _param(
+        3, 'PCI static polynomial degree D', 1, 12)
+    pci_max_cascades: float = _param(
+        10, 'most PCI cascades per model (fewer are chosen on held-out data)', 1, 200)
+    pci_train_interval_s: float = _param(
+        120.0, 'train a new model every this much GPS time (s)', 1.0, 1.0e5)
+    pci_window_s: float = _param(
+        1800.0, 'training window: the most recent GPS epochs kept (s)', 60.0, 1.0e5)
+    pci_min_train_s: float = _param(
+        300.0, 'GPS epochs needed before the first training (s)', 20.0, 1.0e5)
+    pci_holdout_fraction: float = _param(
+        0.3, 'newest fraction of the window held out to score the model', 0.05, 0.9)
+    pci_shadow_length_s: float = _param(
+        60.0, 'length of the held-out shadow outages that score a model (s)', 5.0, 1000.0)
+    pci_min_score: float = _param(
+        0.3, 'a rate model is used only if it cut the shadow cross-track SSE by this fraction',
+        0.0, 1.0)
+    pci_max_correction_radps: float = _param(
+        0.05 * DEG, 'bound of the PCI azimuth correction rate (rad/s)', 0.0, 1.0)
+    pci_max_total_correction_rad: float = _param(
+        5.0 * DEG, 'bound of the accumulated PCI azimuth correction in one outage (rad)',
+        0.0, math.pi)
+    pci_seed: float = _param(0, 'seed of the PCI random candidates', 0, 2 ** 31)
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> 'EngineConfig':

@@ -10,18 +10,18 @@ or the PCI-corrected azimuth of eq. 13).
 """
 
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import logging
 import math
 from typing import Mapping
 
 import numpy as np
 
-from riss_kfpci.core import error_model, kalman, riss
-from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
+from riss_kfpci.core import error_model, kalman, riss, training
+from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method, PciInput
 from riss_kfpci.core.earth import EARTH_RATE_RADPS, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.error_model import LinearizationPoint, State
-from riss_kfpci.core.frames import azimuth_from_velocity
+from riss_kfpci.core.frames import azimuth_from_velocity, wrap_pi, wrap_two_pi
 from riss_kfpci.core.gnss import chi_square_gate, fix_problem, velocity_problem
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
                                      Sample, SpeedSample)
@@ -34,6 +34,8 @@ PROBLEM_MEMORY_S = 10.0        # a problem stays in status().problems this long 
 MAX_EXTRAPOLATION_S = 1.5      # the odometer speed is extrapolated at most this far
 REANCHOR_AGREEMENT_M = 3.0     # how closely those fixes' innovations agree (plus 2 sigma)
 HEADING_INIT_EXTRA_STD_RAD = math.radians(2.0)
+GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
+STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odometer is silent
 
 
 @dataclass(frozen=True)
@@ -95,13 +97,17 @@ class NavigationEngine:
 
     :param config: all tunable parameters (defaults documented in ``EngineConfig``).
     :param method: what drives the solution during outages (``Method``).
+    :param background_training: train PCI in a worker thread (live use); otherwise train inline
+        on a fixed schedule of GPS time, so offline replays are reproducible.
     """
 
-    def __init__(self, config: EngineConfig | None = None, method: Method = Method.KF):
-        if method is Method.KFPCI:
-            raise NotImplementedError('method kfpci is not available yet')
+    def __init__(self, config: EngineConfig | None = None, method: Method = Method.KF,
+                 background_training: bool = False):
         self.config = config or EngineConfig()
         self.method = method
+        self._pci_settings = training.settings_from_config(self.config)
+        self._trainer = (training.BackgroundTrainer(self._pci_settings)
+                         if method is Method.KFPCI and background_training else None)
         self._kind = self.config.error_model
         self._fed_back = list(error_model.fed_back_states(self._kind))
         self._position_gate = chi_square_gate(2, self.config.gnss_gate_probability)
@@ -128,9 +134,21 @@ class NavigationEngine:
         self._last_gnss_ns: int | None = None
         self._distance_since_gnss_m = 0.0
         self._gated_innovations: list[np.ndarray] = []
+        self._init_fix_std_m = 0.0
         self._stationary = False
         self._compensated_rate = 0.0
         self._problems: dict[str, int] = {}
+        # KF-PCI: training epochs (one per GPS velocity), the model, the outage corrector.
+        self._training = (training.TrainingBuffer(self._pci_settings.buffer_epochs)
+                          if self.method is Method.KFPCI else None)
+        self._azimuth_model: training.AzimuthModel | None = None
+        self._model_version = 0
+        self._last_training_ns: int | None = None
+        self._epoch_rate_sum = 0.0
+        self._epoch_time_s = 0.0
+        self._epoch_correction_rad = 0.0
+        self._corrector: training.OutageCorrector | None = None
+        self._applied_correction_rad = 0.0
 
     def process(self, sample: Sample) -> NavSolution | None:
         """Consume one sample; return the solution at gyro samples once initialized."""
@@ -172,10 +190,20 @@ class NavigationEngine:
             stationary=self._stationary,
             counts=dict(self.counts),
             problems=recent,
+            pci_state=self._pci_state(),
+            pci_score=self._azimuth_model.score if self._azimuth_model else math.nan,
         )
 
+    @property
+    def azimuth_model(self) -> training.AzimuthModel | None:
+        """The latest trained PCI azimuth model (usable or not), if any."""
+        return self._azimuth_model
+
     def close(self) -> None:
-        """Release background resources (none for KF-only)."""
+        """Stop and join the background trainer, if any."""
+        if self._trainer is not None:
+            self._trainer.close()
+            self._trainer = None
 
     # ------------------------------------------------------------------------------- inputs
 
@@ -210,9 +238,11 @@ class NavigationEngine:
         if self._nav is None:
             return None
         if dt_s > cfg.max_gyro_gap_s:
+            # Carry on through the gap with this rate and the odometer, and say what a turn
+            # unseen by the gyro may have done to the heading.
             self._problem('gyro_gap', sample.stamp_ns)
-            self._predict_covariance(dt_s)
-            return self._solution()
+            if self._heading_initialized:
+                self._P[State.AZIMUTH, State.AZIMUTH] += (GAP_TURN_RATE_RADPS * dt_s) ** 2
         self._propagate(sample.stamp_ns, rate, dt_s)
         return self._solution()
 
@@ -256,6 +286,7 @@ class NavigationEngine:
             self._nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m, azimuth)
             self._P[State.NORTH, State.NORTH] = std_north ** 2
             self._P[State.EAST, State.EAST] = std_east ** 2
+            self._init_fix_std_m = max(std_north, std_east)
             self._mark_gnss(fix.stamp_ns)
             return
         lag_s = self._latency_s(fix.stamp_ns)
@@ -314,10 +345,14 @@ class NavigationEngine:
         H = error_model.velocity_measurement_matrix(self._kind, self._point(speed))
         R = np.eye(2) * std ** 2
         result = kalman.update(self._x, self._P, z - H @ self._x, H, R, self._velocity_gate)
+        azimuth_estimate = 0.0
         if result.accepted:
+            azimuth_estimate = float(result.x[State.AZIMUTH])
             self._apply(result)
         else:
             self._problem('gps_velocity_rejected_by_gate', velocity.stamp_ns)
+        if self._training is not None and self._secondary is None:
+            self._close_training_epoch(velocity, gnss_speed, nav.azimuth_rad, azimuth_estimate)
 
     # ---------------------------------------------------------------------------- the filter
 
@@ -368,13 +403,27 @@ class NavigationEngine:
         compensated = rate_radps - self._gyro_bias_radps
         self._compensated_rate = compensated
         self._stationary = self._detect_stationary(stamp_ns, compensated)
+        self._epoch_rate_sum += compensated * dt_s
+        self._epoch_time_s += dt_s
         if self._secondary is not None or self._should_start_secondary():
-            self._step_secondary(rate_radps, odometer_mps, dt_s)
+            self._step_secondary(rate_radps, odometer_mps, compensated, speed, dt_s)
+        self._distance_since_gnss_m += speed * dt_s
+        if not self._heading_initialized:
+            # No heading yet: hold the position at the last fix; its std grows with the
+            # distance driven since.
+            growth = self._init_fix_std_m + self._distance_since_gnss_m
+            self._P[State.NORTH, State.NORTH] = self._P[State.EAST, State.EAST] = growth ** 2
+            self._nav = replace(self._nav, azimuth_rad=riss.step(
+                self._nav, compensated, 0.0, dt_s, hold_heading=self._stationary).azimuth_rad)
+            return
         self._nav = riss.step(self._nav, compensated, speed, dt_s,
                               hold_heading=self._stationary)
-        self._distance_since_gnss_m += speed * dt_s
         self._predict_covariance(dt_s, speed)
-        if self._stationary and self._heading_initialized:
+        if self._speed.age_s(stamp_ns) > MAX_EXTRAPOLATION_S:
+            # A silent odometer: the speed is held, the car may be speeding up or braking.
+            for index in (State.VEL_EAST, State.VEL_NORTH):
+                self._P[index, index] += STALE_SPEED_ACCEL_MPS2 ** 2 * dt_s
+        if self._stationary:
             self._zero_rate_update(compensated, dt_s)
 
     def _detect_stationary(self, stamp_ns: int, compensated_rate: float) -> bool:
@@ -414,6 +463,7 @@ class NavigationEngine:
         x = result.x
         self._nav = riss.corrected(self._nav, x[State.NORTH], x[State.EAST], x[State.AZIMUTH])
         self._gyro_bias_radps += x[State.GYRO]
+        self._epoch_correction_rad += x[State.AZIMUTH]
         if self._kind is ErrorModelKind.CLOSED_LOOP:
             self._odometer_scale -= x[State.ODO]
         x = x.copy()
@@ -424,8 +474,9 @@ class NavigationEngine:
         """
         Whether gated fixes say the filter, not the GPS, is wrong.
 
-        True after ``gnss_reanchor_count`` consecutive gated fixes whose innovations agree with
-        each other (a filter that drifted away), while moving: a stationary receiver repeats a
+        True after ``gnss_reanchor_count`` consecutive gated fixes that form a smooth track
+        against the filter (their innovations change little from fix to fix: the filter drifted
+        away, or the fixes share one offset), while moving: a stationary receiver repeats a
         frozen, possibly wrong, fix, and a jumping receiver gives scattered innovations.
         """
         self._gated_innovations.append(innovation)
@@ -433,24 +484,25 @@ class NavigationEngine:
         recent = np.array(self._gated_innovations[-count:])
         if len(recent) < count or self._stationary:
             return False
-        spread_m = float(np.max(np.linalg.norm(recent - recent.mean(axis=0), axis=1)))
-        return spread_m <= REANCHOR_AGREEMENT_M + 2.0 * std_m
+        step_m = float(np.max(np.linalg.norm(np.diff(recent, axis=0), axis=1)))
+        return step_m <= REANCHOR_AGREEMENT_M + 2.0 * std_m
 
     def _reanchor(self, fix: GnssFix, std_north: float, std_east: float) -> None:
-        nav = self._nav
-        self._nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m, nav.azimuth_rad,
-                                   nav.v_east_mps, nav.v_north_mps)
-        for index in (State.NORTH, State.EAST):
-            self._P[index, :] = 0.0
-            self._P[:, index] = 0.0
+        """Re-initialize from the fix; the heading comes again from the next GPS velocity."""
+        self._nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m, self._nav.azimuth_rad)
+        self._P[:] = 0.0
         self._P[State.NORTH, State.NORTH] = std_north ** 2
         self._P[State.EAST, State.EAST] = std_east ** 2
-        self._x[State.NORTH] = self._x[State.EAST] = 0.0
+        self._x[:] = 0.0
+        self._init_fix_std_m = max(std_north, std_east)
+        self._heading_initialized = False
 
     def _mark_gnss(self, stamp_ns: int) -> None:
         # Back from an outage the KF's own mechanization continues: its covariance describes
         # its error, so the returning fixes are gated against the right uncertainty.
         self._secondary = None
+        self._corrector = None
+        self._applied_correction_rad = 0.0
         self._last_gnss_ns = stamp_ns
         self._distance_since_gnss_m = 0.0
 
@@ -473,14 +525,114 @@ class NavigationEngine:
         return (self.method is not Method.KF and self._heading_initialized
                 and self.mode is NavMode.OUTAGE)
 
-    def _step_secondary(self, rate_radps: float, odometer_mps: float, dt_s: float) -> None:
+    def _step_secondary(self, rate_radps: float, odometer_mps: float, compensated: float,
+                        speed_mps: float, dt_s: float) -> None:
         if self._secondary is None:
-            self._secondary = self._nav
+            self._start_outage()
         if self.method is Method.DR:
             # Dead reckoning: the raw sensors, without the KF's sensor-error estimates.
             self._secondary = riss.step(self._secondary, rate_radps, odometer_mps, dt_s)
+            return
+        # RISS mechanization II (paper Fig. 4), driven by the corrected azimuth of eq. (13).
+        self._secondary = riss.step(self._secondary, compensated, speed_mps, dt_s,
+                                    hold_heading=self._stationary)
+        if self._corrector is not None and self._epoch_time_s >= 1.0:
+            mean_rate = self._epoch_rate_sum / self._epoch_time_s
+            total = self._corrector.epoch(mean_rate)
+            step = total - self._applied_correction_rad
+            self._applied_correction_rad = total
+            self._secondary = replace(self._secondary,
+                                      azimuth_rad=wrap_two_pi(self._secondary.azimuth_rad - step))
+            self._reset_epoch()
+
+    def _start_outage(self) -> None:
+        self._secondary = self._nav
+        self._applied_correction_rad = 0.0
+        self._reset_epoch()
+        if self._training is None:
+            return
+        self._training.break_segment()
+        model = self._azimuth_model
+        if model is not None and model.usable:
+            history = self._training.recent_inputs(model.pci_model.memory_length)
+            self._corrector = training.OutageCorrector(model, history, self._pci_settings)
+            _LOG.info('outage: PCI correction active (%s)', model.reason)
+
+    # ------------------------------------------------------------------------------- KF-PCI
+
+    def _reset_epoch(self) -> None:
+        self._epoch_rate_sum = 0.0
+        self._epoch_time_s = 0.0
+        self._epoch_correction_rad = 0.0
+
+    def _close_training_epoch(self, velocity: GnssVelocity, gnss_speed: float,
+                              mech_azimuth_rad: float, azimuth_estimate_rad: float) -> None:
+        """One training pair per GPS velocity epoch (section 4)."""
+        if self._epoch_time_s > 0.0:
+            if self._pci_settings.input_kind is PciInput.PAPER:
+                if gnss_speed >= self.config.heading_init_min_speed_mps:
+                    gps_azimuth = azimuth_from_velocity(velocity.v_east_mps,
+                                                        velocity.v_north_mps)  # eq. (11)
+                    residual = wrap_pi(mech_azimuth_rad - azimuth_estimate_rad
+                                       - gps_azimuth)  # eq. (12)
+                    self._training.add(azimuth_estimate_rad, residual, gnss_speed,
+                                       self._gyro_bias_radps)
+            else:
+                mean_rate = self._epoch_rate_sum / self._epoch_time_s
+                self._training.add(mean_rate, self._epoch_correction_rad, gnss_speed,
+                                   self._gyro_bias_radps)
+        self._reset_epoch()
+        self._poll_trainer()
+        self._schedule_training(velocity.stamp_ns)
+
+    def _schedule_training(self, stamp_ns: int) -> None:
+        interval_ns = self.config.pci_train_interval_s * NS_PER_S
+        if self._last_training_ns is not None and stamp_ns - self._last_training_ns < interval_ns:
+            return
+        if len(self._training) < self._pci_settings.min_epochs:
+            return
+        if self._trainer is not None and self._trainer.busy:
+            return
+        self._last_training_ns = stamp_ns
+        self._model_version += 1
+        data = self._training.arrays()
+        if self._trainer is not None:
+            self._trainer.submit(data, self._model_version)
+        else:
+            self._install(training.train_model(data, self._pci_settings, self._model_version))
+
+    def _poll_trainer(self) -> None:
+        if self._trainer is None:
+            return
+        current = self._azimuth_model.version if self._azimuth_model is not None else 0
+        model = self._trainer.slot.take_newer(current)
+        if model is not None:
+            self._install(model)
+
+    def _install(self, model: training.AzimuthModel) -> None:
+        self._azimuth_model = model
+        _LOG.info('PCI model %d: %s', model.version, model.reason)
+
+    def _pci_state(self) -> str:
+        if self._training is None:
+            return 'disabled'
+        model = self._azimuth_model
+        if self._corrector is not None:
+            return 'correcting'
+        if model is None:
+            return f'collecting ({len(self._training)} epochs)'
+        return ('ready: ' if model.usable else 'not used: ') + model.reason
 
     # ------------------------------------------------------------------------------- output
+
+    def _published_std(self, variance: float) -> float:
+        """
+        Position std for users: the KF's, floored by the GPS std floor.
+
+        The filter treats fixes as independent, but real GPS errors are correlated over tens of
+        seconds, so the KF's own std under GPS is too small by that much.
+        """
+        return max(math.sqrt(max(variance, 0.0)), self.config.gnss_position_std_floor_m)
 
     def _solution(self) -> NavSolution | None:
         nav = self._secondary if self._secondary is not None else self._nav
@@ -504,12 +656,13 @@ class NavigationEngine:
             v_north_mps=float(nav.v_north_mps),
             azimuth_rad=float(nav.azimuth_rad),
             yaw_rate_radps=float(self._compensated_rate),
-            std_east_m=math.sqrt(max(P[State.EAST, State.EAST], 0.0)),
-            std_north_m=math.sqrt(max(P[State.NORTH, State.NORTH], 0.0)),
+            std_east_m=self._published_std(P[State.EAST, State.EAST]),
+            std_north_m=self._published_std(P[State.NORTH, State.NORTH]),
             std_velocity_mps=std_velocity,
             std_azimuth_rad=std_azimuth,
             mode=self.mode,
             stationary=self._stationary,
+            pci_correction_rad=self._applied_correction_rad,
         )
 
 

@@ -104,6 +104,10 @@ def system_matrix(kind: ErrorModelKind, point: LinearizationPoint,
     F[State.EAST, State.AZIMUTH] = ve_a
     F[State.EAST, State.ODO] = ve_k
     F[State.EAST, State.VEL_EAST] = 1.0
+    # dE = (R_N + h) cos(phi) d(lambda): meridian convergence moves east errors with latitude.
+    tan_over_radius = math.tan(lat) / (meridian_radius_m(lat) + point.alt_m)
+    F[State.EAST, State.NORTH] = point.speed_mps * sin_a * tan_over_radius
+    F[State.EAST, State.EAST] = -point.speed_mps * cos_a * tan_over_radius
     # Earth-rate and transport-rate coupling into the azimuth (the HO terms of eq. 4, kept):
     # A_dot = -w + w_ie sin(phi) + V_e tan(phi) / (R_N + h).
     if not point.stationary:

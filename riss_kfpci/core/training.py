@@ -1,0 +1,339 @@
+"""
+PCI azimuth-error models for KF-PCI (paper section 4): training data, training, safety gate,
+the outage corrector, and a background trainer with a model slot.
+
+Two formulations (``PciInput``):
+
+``paper`` (eqs. 11-13): one training pair per GPS epoch while the car moves, input the KF azimuth
+error estimate dA_KF, target dA_R = A_mech - dA_KF - A_GPS. With closed-loop feedback the KF's
+*predicted* dA is identically zero (the error is reset after every update), so the input used is
+the update's estimate; during an outage the KF only predicts, dA_KF = 0, and the model gives a
+constant dA_R: A_corr = A_mech - dA_R (eq. 13). Kept as printed; its score is reported, it is
+not gated.
+
+``rate`` (the project's): input the compensated gyro rate averaged over the epoch (the physics of
+MEMS scale-factor and rate-nonlinearity errors, with PCI's memory as the rate history), target
+the azimuth correction the KF applied in that epoch, i.e. the azimuth error the mechanization
+made in it. In an outage the model predicts that per-epoch error from the gyro alone and the
+second mechanization subtracts it. A model is used only when it reduced the cross-track error of
+shadow outages (bias-frozen copies of the filter) on held-out recent GPS data; per-epoch and
+total corrections are bounded.
+"""
+
+from collections import deque
+from dataclasses import dataclass, replace
+import logging
+import math
+import threading
+
+import numpy as np
+
+from riss_kfpci.core import pci
+from riss_kfpci.core.config import EngineConfig, PciInput
+
+_LOG = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainingSettings:
+    """The training and safety knobs (built from EngineConfig's ``pci_*`` fields)."""
+
+    input_kind: PciInput = PciInput.RATE
+    memory_length: int = 8
+    polynomial_degree: int = 3
+    max_cascades: int = 10
+    buffer_epochs: int = 1800
+    min_epochs: int = 300
+    holdout_fraction: float = 0.3
+    shadow_length_epochs: int = 60
+    shadow_spacing_epochs: int = 10
+    min_score: float = 0.3
+    max_correction_per_epoch_rad: float = math.radians(0.05)
+    max_total_correction_rad: float = math.radians(5.0)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class AzimuthModel:
+    """A trained model with its held-out score; ``usable`` models drive the outage solution."""
+
+    pci_model: pci.PciModel | None
+    input_kind: PciInput
+    score: float
+    usable: bool
+    n_epochs: int
+    version: int
+    reason: str
+
+    @property
+    def n_cascades(self) -> int:
+        return 0 if self.pci_model is None else self.pci_model.n_cascades
+
+
+class TrainingBuffer:
+    """
+    A bounded window of 1 Hz-ish training epochs.
+
+    Each epoch: input, target, GPS speed (m/s), the KF gyro bias estimate (rad/s), segment id.
+    """
+
+    def __init__(self, max_epochs: int):
+        self._epochs: deque[tuple[float, float, float, float, int]] = deque(maxlen=max_epochs)
+        self._segment = 0
+
+    def __len__(self) -> int:
+        return len(self._epochs)
+
+    def add(self, input_value: float, target: float, speed_mps: float,
+            gyro_bias_radps: float) -> None:
+        self._epochs.append((input_value, target, speed_mps, gyro_bias_radps, self._segment))
+
+    def break_segment(self) -> None:
+        """The next epoch does not follow the previous one (an outage or a gap)."""
+        self._segment += 1
+
+    def arrays(self) -> 'TrainingData':
+        data = np.array(self._epochs, dtype=float).reshape(-1, 5)
+        return TrainingData(data[:, 0], data[:, 1], data[:, 2], data[:, 3])
+
+    def recent_inputs(self, count: int) -> np.ndarray:
+        """The last ``count`` inputs of the current segment (the model's history)."""
+        out = []
+        for input_value, _, _, _, segment in reversed(self._epochs):
+            if segment != self._segment or len(out) >= count:
+                break
+            out.append(input_value)
+        return np.array(out[::-1], dtype=float)
+
+
+@dataclass(frozen=True)
+class TrainingData:
+    """A snapshot of the training window, one entry per epoch."""
+
+    inputs: np.ndarray
+    targets: np.ndarray
+    speed_mps: np.ndarray
+    gyro_bias_radps: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.inputs)
+
+    def tail(self, start: int) -> 'TrainingData':
+        return TrainingData(self.inputs[start:], self.targets[start:], self.speed_mps[start:],
+                            self.gyro_bias_radps[start:])
+
+
+def settings_from_config(config: EngineConfig) -> TrainingSettings:
+    """TrainingSettings from the engine's ``pci_*`` parameters (1 s GPS epochs)."""
+    return TrainingSettings(
+        input_kind=config.pci_input,
+        memory_length=int(config.pci_memory_length),
+        polynomial_degree=int(config.pci_polynomial_degree),
+        max_cascades=int(config.pci_max_cascades),
+        buffer_epochs=int(config.pci_window_s),
+        min_epochs=int(config.pci_min_train_s),
+        holdout_fraction=config.pci_holdout_fraction,
+        shadow_length_epochs=int(config.pci_shadow_length_s),
+        min_score=config.pci_min_score,
+        max_correction_per_epoch_rad=config.pci_max_correction_radps,
+        max_total_correction_rad=config.pci_max_total_correction_rad,
+        seed=int(config.pci_seed),
+    )
+
+
+def pci_config(settings: TrainingSettings) -> pci.PciConfig:
+    return pci.PciConfig(memory_length=settings.memory_length,
+                         polynomial_degree=settings.polynomial_degree,
+                         max_cascades=settings.max_cascades)
+
+
+def shadow_score(data: TrainingData, predicted: np.ndarray,
+                 settings: TrainingSettings) -> float:
+    """
+    Score of a model on shadow outages of the held-out data; <= 0 means it does not help.
+
+    A shadow outage over epochs [s, s + L) is a copy of the filter without GPS from s on: its
+    gyro bias stays at the estimate of epoch s, so its per-epoch azimuth error is the KF's
+    correction of that epoch minus the bias the KF learned since s (1 s epochs). The error
+    accumulates, and the cross-track error grows as cumsum(speed * azimuth error). The score is
+    1 - SSE(with model) / SSE(without), summed over the shadows, and 0 unless the model also
+    helps in most of them (median per-shadow reduction > 0).
+    """
+    length = settings.shadow_length_epochs
+    without, with_model, per_shadow = 0.0, 0.0, []
+    for start in range(0, max(len(data) - length, 0) + 1, settings.shadow_spacing_epochs):
+        window = slice(start, start + length)
+        frozen_bias = data.gyro_bias_radps[start]
+        error = data.targets[window] - (data.gyro_bias_radps[window] - frozen_bias)
+        speed = data.speed_mps[window]
+        cross_without = np.cumsum(speed * np.cumsum(error))
+        cross_with = np.cumsum(speed * np.cumsum(error - predicted[window]))
+        sse_without = float(cross_without @ cross_without)
+        sse_with = float(cross_with @ cross_with)
+        without += sse_without
+        with_model += sse_with
+        if sse_without > 0.0:
+            per_shadow.append(1.0 - sse_with / sse_without)
+    if without <= 0.0 or not per_shadow or np.median(per_shadow) <= 0.0:
+        return 0.0
+    return 1.0 - with_model / without
+
+
+def _truncated(model: pci.PciModel, n_cascades: int) -> pci.PciModel:
+    return replace(model, kernels=model.kernels[:n_cascades],
+                   coefficients=model.coefficients[:n_cascades],
+                   u_low=model.u_low[:n_cascades], u_high=model.u_high[:n_cascades])
+
+
+def rate_error(model: pci.PciModel, rates: np.ndarray, settings: TrainingSettings) -> np.ndarray:
+    """
+    Per-epoch azimuth error predicted from the gyro rate, zero at zero rate, bounded.
+
+    The model's output for a car that does not turn is removed: a constant rate error is the gyro
+    bias, which the KF estimates; PCI corrects only what depends on the rate (scale factor,
+    nonlinearity, their dynamics), the errors that persist through an outage.
+    """
+    at_rest = float(model.predict(np.zeros(model.memory_length + 1))[-1])
+    limit = settings.max_correction_per_epoch_rad
+    return np.clip(model.predict(rates) - at_rest, -limit, limit)
+
+
+def train_model(data: TrainingData, settings: TrainingSettings, version: int) -> AzimuthModel:
+    """
+    Fit PCI on the older part of the window, choose the number of cascades on the newer part.
+
+    ``paper`` models are fitted on the whole window and never gated (the paper has no gate);
+    their held-out score is still computed and reported.
+    """
+    n = len(data)
+    inputs, targets = data.inputs, data.targets
+    rng = np.random.default_rng([settings.seed, version])
+
+    def result(model, score, usable, reason):
+        return AzimuthModel(model, settings.input_kind, score, usable, n, version, reason)
+
+    if n < settings.min_epochs:
+        return result(None, math.nan, False, f'only {n} epochs')
+    split = int(round(n * (1.0 - settings.holdout_fraction)))
+    config = pci_config(settings)
+    try:
+        if settings.input_kind is PciInput.PAPER:
+            model = pci.fit(inputs, targets, config, rng)
+            predicted = model.predict(inputs)[split:]
+            score = shadow_score(data.tail(split), predicted, settings)
+            return result(model, score, model.n_cascades > 0, 'paper: no gate')
+        model = pci.fit(inputs[:split], targets[:split], config, rng)
+    except pci.PciError as error:
+        return result(None, math.nan, False, f'PCI fit failed: {error}')
+    best_k, best_score = 0, 0.0
+    for k in range(1, model.n_cascades + 1):
+        predicted = rate_error(_truncated(model, k), inputs, settings)[split:]
+        score = shadow_score(data.tail(split), predicted, settings)
+        if score > best_score:
+            best_k, best_score = k, score
+    if best_k == 0 or best_score < settings.min_score:
+        return result(None, best_score, False,
+                      f'held-out shadow score {best_score:.3f} < {settings.min_score}')
+    return result(_truncated(model, best_k), best_score, True,
+                  f'{best_k} of {model.n_cascades} cascades, held-out score {best_score:.3f}')
+
+
+class OutageCorrector:
+    """
+    The azimuth correction of eq. (13) during one outage, one epoch at a time.
+
+    ``paper``: dA_R predicted from dA_KF = 0 (the KF prediction in an outage), a level.
+    ``rate``: per-epoch errors predicted from the gyro rate history, accumulated.
+    """
+
+    def __init__(self, model: AzimuthModel, history: np.ndarray, settings: TrainingSettings):
+        self._model = model
+        self._settings = settings
+        memory = model.pci_model.memory_length
+        self._inputs = deque(history[-memory:].tolist(), maxlen=memory + 1)
+        self.total_rad = 0.0
+
+    def epoch(self, input_value: float) -> float:
+        """Close an outage epoch with its input; return the total correction so far (rad)."""
+        settings = self._settings
+        model = self._model.pci_model
+        if self._model.input_kind is PciInput.PAPER:
+            zeros = np.zeros(model.memory_length + 1)
+            self.total_rad = float(model.predict(zeros)[-1])
+        else:
+            self._inputs.append(input_value)
+            self.total_rad += float(rate_error(model, np.array(self._inputs), settings)[-1])
+        limit = settings.max_total_correction_rad
+        self.total_rad = min(max(self.total_rad, -limit), limit)
+        return self.total_rad
+
+
+class ModelSlot:
+    """Hands a trained model from the trainer thread to the filter thread (lock + version)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._model: AzimuthModel | None = None
+
+    def put(self, model: AzimuthModel) -> None:
+        with self._lock:
+            if self._model is None or model.version > self._model.version:
+                self._model = model
+
+    def take_newer(self, version: int) -> AzimuthModel | None:
+        with self._lock:
+            if self._model is not None and self._model.version > version:
+                return self._model
+            return None
+
+
+class BackgroundTrainer:
+    """
+    One worker thread that trains on snapshots; the filter never waits for it.
+
+    ``submit`` drops a job while the previous one is still training. Stopped by ``close``
+    (an Event), which joins the thread.
+    """
+
+    def __init__(self, settings: TrainingSettings):
+        self.settings = settings
+        self.slot = ModelSlot()
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._job: tuple | None = None
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, name='pci-trainer', daemon=True)
+        self._thread.start()
+
+    def submit(self, data: TrainingData, version: int) -> bool:
+        with self._lock:
+            if self._job is not None:
+                return False
+            self._job = (data, version)
+        self._wake.set()
+        return True
+
+    @property
+    def busy(self) -> bool:
+        with self._lock:
+            return self._job is not None
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(0.5)
+            self._wake.clear()
+            with self._lock:
+                job = self._job
+            if job is None:
+                continue
+            try:
+                self.slot.put(train_model(job[0], self.settings, job[1]))
+            except Exception:  # noqa: B902 - a failed training must not kill the thread
+                _LOG.exception('PCI training failed')
+            with self._lock:
+                self._job = None
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._thread.join()
