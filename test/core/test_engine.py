@@ -1,0 +1,567 @@
+"""
+Tests of the navigation engine on seeded simulated drives (riss_kfpci.io.simulator).
+
+One 480 s drive (seed 7, no multipath jumps) with a 60 s outage starting at 300 s is run once per
+method / error model and shared by the tests of a module-scoped fixture. Truth is at 100 Hz and
+the gyro at 10 Hz on the same grid, so every solution has an exact truth sample.
+
+The drive (seed 7): initial stop to 30 s; stops at 143.1-148.9 s, 196.1-229.7 s, 275.8-298.9 s
+and 462.8-468.0 s; the outage window [300, 360) s is 99 % moving at 8-15 m/s.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
+from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m
+from riss_kfpci.core.engine import NavigationEngine
+from riss_kfpci.core.gnss import OutageWindow
+from riss_kfpci.core.replay import run_offline
+from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
+                                     SpeedSample)
+from riss_kfpci.io.simulator import simulate_drive, SimulationConfig
+
+NS_PER_S = 1_000_000_000
+SEED = 7
+DURATION_S = 480.0
+OUTAGE_START_S = 300.0
+OUTAGE_S = 60.0
+STOP_S = (196.06, 229.74)
+RECOVERED_S = OUTAGE_START_S + OUTAGE_S + 10.0
+JUMP_S = (150.0, 155.0)
+NO_JUMPS = SimulationConfig(gps_jump_mean_interval_s=1e9)
+CLEAN_SENSORS = SimulationConfig(gyro_profile='none', gyro_quadratic_at_30dps_radps=0.0,
+                                 gyro_cubic_at_30dps_radps=0.0, odo_lag_s=0.0,
+                                 odo_scale_error=(0.0, 0.0), odo_quantum_mps=0.01,
+                                 gps_jump_mean_interval_s=1e9)
+
+
+@dataclasses.dataclass
+class Run:
+    """Solutions of one replay with their truth errors."""
+
+    drive: object
+    solutions: list
+    t_s: np.ndarray
+    error_east_m: np.ndarray
+    error_north_m: np.ndarray
+    std_east_m: np.ndarray
+    std_north_m: np.ndarray
+    modes: np.ndarray
+
+    @property
+    def horizontal_m(self) -> np.ndarray:
+        return np.hypot(self.error_east_m, self.error_north_m)
+
+    def between(self, start_s: float, end_s: float) -> np.ndarray:
+        return (self.t_s >= start_s) & (self.t_s < end_s)
+
+
+def truth_errors(drive, solutions) -> Run:
+    index = np.array([round((s.stamp_ns - drive.start_ns) / 1e7) for s in solutions])
+    datum = LocalTangentPlane(drive.truth_lat_rad[0], drive.truth_lon_rad[0], 75.0)
+    east, north, _ = datum.to_enu(np.array([s.lat_rad for s in solutions]),
+                                  np.array([s.lon_rad for s in solutions]))
+    true_east, true_north, _ = datum.to_enu(drive.truth_lat_rad[index], drive.truth_lon_rad[index])
+    return Run(drive, solutions, index * 0.01, east - true_east, north - true_north,
+               np.array([s.std_east_m for s in solutions]),
+               np.array([s.std_north_m for s in solutions]),
+               np.array([s.mode for s in solutions]))
+
+
+def replay(drive, config=None, method=Method.KF, outages=(), end_s=math.inf) -> Run:
+    samples = [s for s in drive.samples() if s.stamp_ns <= drive.stamp_ns(min(end_s, 1e6))]
+    return truth_errors(drive, run_offline(samples, config, method, outages))
+
+
+def outage_window(drive) -> OutageWindow:
+    return OutageWindow(drive.stamp_ns(OUTAGE_START_S), int(OUTAGE_S * NS_PER_S))
+
+
+def heading_init_s(run: Run) -> float:
+    return float(run.t_s[np.flatnonzero(run.modes == NavMode.GNSS)[0]])
+
+
+def with_gps(run: Run) -> np.ndarray:
+    """Epochs with GPS after the heading is known, away from the outage and its recovery."""
+    return ((run.t_s > heading_init_s(run) + 30.0)
+            & ~run.between(OUTAGE_START_S, OUTAGE_START_S + OUTAGE_S + 30.0))
+
+
+def assert_all_finite(solutions):
+    for solution in solutions:
+        for f in dataclasses.fields(NavSolution):
+            value = getattr(solution, f.name)
+            if isinstance(value, float):
+                assert math.isfinite(value), (f.name, solution)
+
+
+@pytest.fixture(scope='module')
+def drive():
+    return simulate_drive(seed=SEED, duration_s=DURATION_S, config=NO_JUMPS)
+
+
+@pytest.fixture(scope='module')
+def kf(drive):
+    return replay(drive, outages=[outage_window(drive)])
+
+
+@pytest.fixture(scope='module')
+def dr(drive):
+    """Run dead reckoning to 10 s after the outage."""
+    return replay(drive, method=Method.DR, outages=[outage_window(drive)], end_s=RECOVERED_S)
+
+
+@pytest.fixture(scope='module')
+def paper(drive):
+    """Run the paper's error model to 10 s after the outage."""
+    return replay(drive, EngineConfig(error_model=ErrorModelKind.PAPER),
+                  outages=[outage_window(drive)], end_s=RECOVERED_S)
+
+
+# ------------------------------------------------------------------------------ with GPS
+
+
+def test_accuracy_with_gps(kf):
+    """
+    Median horizontal error with GPS below 1.5 m.
+
+    The simulated GPS error is Gauss-Markov (1.2 m, 30 s) plus 0.3 m white per axis, which no
+    filter averages away within its correlation time (measured median: 1.0 m).
+    """
+    assert np.median(kf.horizontal_m[with_gps(kf)]) < 1.5
+    assert np.percentile(kf.horizontal_m[with_gps(kf)], 95) < 3.0
+    assert_all_finite(kf.solutions)
+
+
+def test_one_solution_per_gyro_sample_after_the_first_fix(drive, kf):
+    first_fix_ns = min(s.stamp_ns for s in drive.samples() if isinstance(s, GnssFix))
+    gyro = [s.stamp_ns for s in drive.samples() if isinstance(s, GyroSample)]
+    expected = [stamp for stamp in gyro if stamp > first_fix_ns]
+    assert [s.stamp_ns for s in kf.solutions] == expected
+
+
+def test_heading_uncertainty_before_and_after_initialization(kf):
+    """Until the car moves the azimuth is unknown (std pi); from GPS velocity it is degrees."""
+    init_s = heading_init_s(kf)
+    assert 30.0 < init_s < 40.0  # the car starts at 30 s; 3 m/s is reached within seconds
+    std = np.array([s.std_azimuth_rad for s in kf.solutions])
+    before = kf.t_s < init_s
+    assert np.all(std[before] == EngineConfig().init_azimuth_std_rad)
+    assert np.all(kf.modes[before] == NavMode.INITIALIZING)
+    assert np.degrees(std[kf.t_s >= init_s][0]) < 5.0
+    assert np.degrees(np.max(std[kf.between(init_s + 60.0, OUTAGE_START_S)])) < 1.5
+
+
+def test_azimuth_accuracy_with_gps(kf):
+    drive = kf.drive
+    index = np.round(kf.t_s / 0.01).astype(int)
+    azimuth = np.array([s.azimuth_rad for s in kf.solutions])
+    error = np.angle(np.exp(1j * (azimuth - drive.truth_azimuth_rad[index])))
+    moving = drive.truth_speed_mps[index] > 3.0
+    assert np.degrees(np.median(np.abs(error[with_gps(kf) & moving]))) < 1.0
+
+
+def test_position_nees_with_white_gps_errors():
+    """
+    Mean position NEES close to 2 when the GPS errors are white.
+
+    The filter is consistent with its own model: GPS errors white with the reported std
+    (1.3 m) give a mean position NEES (2 dof) of 1.9 (measured). The published std floor, meant
+    for time-correlated real GPS errors, is lowered so the KF's own covariance is what is tested.
+    """
+    white = SimulationConfig(gps_jump_mean_interval_s=1e9, gps_gm_std_m=0.0,
+                             gps_white_std_m=1.3)
+    config = EngineConfig(gnss_position_std_floor_m=0.01)
+    run = replay(simulate_drive(seed=SEED, duration_s=200.0, config=white), config)
+    nees = (run.error_east_m / run.std_east_m) ** 2 + (run.error_north_m / run.std_north_m) ** 2
+    mean = nees[run.t_s > heading_init_s(run) + 30.0].mean()
+    assert 0.6 < mean < 6.0
+
+
+def test_position_nees_with_realistic_gps_errors(kf):
+    """
+    Mean position NEES within 0.3-3 x dof while GPS is available.
+
+    NEES (2 dof) from std_east/std_north and the truth error, on the simulator's default,
+    time-correlated GPS errors (Gauss-Markov 1.2 m, 30 s).
+    """
+    nees = (kf.error_east_m / kf.std_east_m) ** 2 + (kf.error_north_m / kf.std_north_m) ** 2
+    mean = nees[with_gps(kf)].mean()
+    assert 0.6 < mean < 6.0, (
+        f'mean NEES {mean:.1f}: std {np.median(kf.std_east_m[with_gps(kf)]):.2f} m, '
+        f'RMS error east {np.sqrt(np.mean(kf.error_east_m[with_gps(kf)] ** 2)):.2f} m')
+
+
+# -------------------------------------------------------------------------------- outage
+
+
+def test_mode_switches_to_outage_after_the_timeout_and_back(kf):
+    config = EngineConfig()
+    last_fix_s = OUTAGE_START_S - 1.0  # fixes at whole seconds; the one at 300 s is withheld
+    switch_s = last_fix_s + config.gnss_timeout_s
+    init_s = heading_init_s(kf)
+    assert np.all(kf.modes[kf.between(init_s, switch_s + 1e-6)] == NavMode.GNSS)
+    assert np.all(kf.modes[kf.between(switch_s + 0.05, OUTAGE_START_S + OUTAGE_S)]
+                  == NavMode.OUTAGE)
+    # the gyro sample at 360 s comes before the fix with the same stamp
+    assert kf.modes[kf.t_s == OUTAGE_START_S + OUTAGE_S][0] is NavMode.OUTAGE
+    assert np.all(kf.modes[kf.t_s > OUTAGE_START_S + OUTAGE_S + 0.05] == NavMode.GNSS)
+
+
+def test_error_in_a_60_s_outage_is_bounded(kf):
+    """
+    The error in a 60 s outage stays below 20 m.
+
+    Measured: max 9.8 m, RMS 6.2 m (KF only, 'adi' gyro with its nonlinear terms, 8-15 m/s, two
+    turns). The bound doubles the measured max: a regression in the bias or scale estimation
+    or the mechanization gives tens to hundreds of metres (dead reckoning: 140 m).
+    """
+    inside = kf.between(OUTAGE_START_S, OUTAGE_START_S + OUTAGE_S)
+    assert kf.horizontal_m[inside].max() < 20.0
+    assert np.sqrt(np.mean(kf.horizontal_m[inside] ** 2)) < 12.0
+    # back on GPS the error returns to the GPS level within 30 s
+    after = kf.between(OUTAGE_START_S + OUTAGE_S + 30.0, DURATION_S)
+    assert np.median(kf.horizontal_m[after]) < 2.0
+
+
+def test_reported_std_grows_in_the_outage_and_bounds_the_error(kf):
+    inside = kf.between(OUTAGE_START_S, OUTAGE_START_S + OUTAGE_S)
+    std = np.hypot(kf.std_east_m, kf.std_north_m)[inside]
+    assert std[-1] > 5.0 * std[0]
+    assert np.all(np.diff(std) > -1e-9)  # prediction only: the covariance never shrinks
+    bounded = ((np.abs(kf.error_east_m[inside]) < 3.0 * kf.std_east_m[inside])
+               & (np.abs(kf.error_north_m[inside]) < 3.0 * kf.std_north_m[inside]))
+    assert np.mean(bounded) >= 0.9
+    # the published std drops back once the fixes return
+    after = kf.between(OUTAGE_START_S + OUTAGE_S + 10.0, OUTAGE_START_S + OUTAGE_S + 11.0)
+    assert np.all(np.hypot(kf.std_east_m, kf.std_north_m)[after] < 2.0)
+
+
+def outage_max_m(run: Run) -> float:
+    return float(run.horizontal_m[run.between(OUTAGE_START_S, OUTAGE_START_S + OUTAGE_S)].max())
+
+
+def test_dead_reckoning_is_worse_than_the_kf_in_the_outage(kf, dr):
+    """Measured: 140 m (raw gyro bias 0.35 deg/s, odometer 1 % low) against 9.8 m."""
+    assert outage_max_m(dr) > 3.0 * outage_max_m(kf)
+    # DR only replaces the solution in the outage: identical before it
+    before = np.count_nonzero(kf.t_s < OUTAGE_START_S)
+    assert dr.solutions[:before] == kf.solutions[:before]
+    assert_all_finite(dr.solutions)
+
+
+def test_paper_and_closed_loop_error_models_both_run(kf, paper):
+    """
+    Both error models run end to end and follow the GPS while it is there.
+
+    With 1 Hz GPS fixes both must stay within a few metres of them. In the outage the
+    closed-loop model is better: after feedback the printed model no longer maps an azimuth
+    error into position (see error_model).
+    """
+    assert_all_finite(paper.solutions)
+    assert paper.solutions[-1].stamp_ns == kf.drive.stamp_ns(RECOVERED_S)
+    assert len(paper.solutions) == np.count_nonzero(kf.t_s <= RECOVERED_S)
+    assert outage_max_m(kf) < outage_max_m(paper)
+    for name, run in (('closed_loop', kf), ('paper', paper)):
+        median = np.median(run.horizontal_m[with_gps(run)])
+        gated = np.count_nonzero(run.modes[with_gps(run)] == NavMode.OUTAGE) / 10.0
+        assert median < 5.0, (f'{name}: median error with GPS {median:.0f} m, '
+                              f'{gated:.0f} s in outage mode with GPS available')
+
+
+# --------------------------------------------------------------------------- stop detection
+
+
+def test_stop_detection_holds_the_heading(kf):
+    """
+    While stopped the solution is stationary and the azimuth does not follow the gyro.
+
+    In the 34 s stop the odometer reads zero from ~197 s; after stop_min_duration_s the car is
+    stationary and the azimuth is held: the raw gyro (0.45 deg/s of error here) would turn it
+    by 13 deg. Only the zero-rate and GPS updates move it, by the azimuth error they reveal
+    through the correlation with the gyro bias (measured: 0.4 deg in all).
+    """
+    start_s, end_s = STOP_S
+    inside = kf.between(start_s + 4.0, end_s)
+    stationary = np.array([s.stationary for s in kf.solutions])
+    assert np.all(stationary[inside])
+    azimuth = np.array([s.azimuth_rad for s in kf.solutions])[inside]
+    change = np.angle(np.exp(1j * (azimuth - azimuth[0])))
+    assert np.degrees(np.max(np.abs(change))) < 1.0
+    drive = kf.drive
+    gyro = (drive.gyro_t_s > start_s + 4.0) & (drive.gyro_t_s < end_s)
+    assert np.degrees(abs(np.sum(drive.gyro_radps[gyro]) * 0.1)) > 10.0
+    index = np.round(kf.t_s / 0.01).astype(int)
+    error = np.angle(np.exp(1j * (np.array([s.azimuth_rad for s in kf.solutions])
+                                  - drive.truth_azimuth_rad[index])))
+    assert np.degrees(np.max(np.abs(error[inside]))) < 0.5
+    # never stationary while the car moves
+    moving = drive.truth_speed_mps[index] > 0.5
+    assert not np.any(stationary[moving & (kf.t_s > 31.0)])
+    assert np.all(np.array([s.yaw_rate_radps for s in kf.solutions])[inside] != 0.0)
+
+
+def test_stop_keeps_the_position(kf):
+    start_s, end_s = STOP_S
+    inside = kf.between(start_s + 4.0, end_s)
+    assert np.max(kf.horizontal_m[inside]) < 3.0
+    speeds = [math.hypot(s.v_east_mps, s.v_north_mps)
+              for s, flag in zip(kf.solutions, inside) if flag]
+    assert max(speeds) == 0.0
+
+
+# ------------------------------------------------------------------------ sensor estimation
+
+
+def test_gyro_bias_and_odometer_scale_are_estimated():
+    """
+    A known gyro bias and odometer scale error are estimated.
+
+    Clean gyro plus a constant 0.3 deg/s bias; speed scaled by 0.98: after 4 min with GPS the
+    engine reports the bias within 10 % and the odometer scale 1 / 0.98 within 0.5 %
+    (measured: 0.299 deg/s; 1.0194, 0.1 % low).
+    """
+    drive = simulate_drive(seed=SEED, duration_s=240.0, config=CLEAN_SENSORS)
+    bias_radps = math.radians(0.3)
+    drive = dataclasses.replace(drive, gyro_radps=drive.gyro_true_radps + bias_radps,
+                                speed_mps=drive.speed_mps * 0.98)
+    engine = NavigationEngine()
+    solutions = [s for s in map(engine.process, drive.samples()) if s is not None]
+    status = engine.status()
+    assert status.gyro_bias_radps == pytest.approx(bias_radps, rel=0.1)
+    assert status.odometer_scale == pytest.approx(1.0 / 0.98, rel=0.005)
+    assert status.counts == {} and status.problems == ()
+    assert status.mode is NavMode.GNSS
+    assert status.initialized and status.heading_initialized
+    assert status.stamp_ns == drive.stamp_ns(240.0)
+    assert status.time_since_gnss_s == 0.0 and status.distance_since_gnss_m == 0.0
+    assert not status.stationary
+    assert status.pci_state == 'disabled' and math.isnan(status.pci_score)
+    run = truth_errors(drive, solutions)
+    assert np.median(run.horizontal_m[run.t_s > 90.0]) < 1.5
+
+
+# ------------------------------------------------------------------------------ bad input
+
+
+@dataclasses.dataclass
+class BadInputRun:
+    drive: object
+    solutions: list
+    status: object
+    loop_start: int
+    statuses: dict
+
+
+def bad_input_samples(drive):
+    """
+    Return the drive's samples with every kind of bad input, then a loop back to the start.
+
+    Injected (seconds of the drive): no-fix status before 20 s; NaN gyro x3 and a 20 rad/s gyro;
+    NaN and negative speed; NaN and bad-covariance fixes; NaN velocity; a duplicated and a
+    swapped pair of gyro samples; a duplicated and a late speed sample; a 2 s gyro gap; a 5 s
+    speed gap; a 100 m GPS jump for 5 fixes; then the first 60 s again.
+    """
+    clean = drive.samples()
+    samples = []
+    for sample in clean:
+        t_s = (sample.stamp_ns - drive.start_ns) / NS_PER_S
+        if isinstance(sample, GnssFix) and t_s < 20.0:
+            sample = dataclasses.replace(sample, status=-1 if t_s < 19.0 else -2)
+        elif isinstance(sample, GyroSample):
+            if t_s in (50.5, 80.5, 81.0):
+                sample = dataclasses.replace(sample, rate_z_radps=math.nan)
+            elif t_s == 90.5:
+                sample = dataclasses.replace(sample, rate_z_radps=20.0)
+            elif 120.0 < t_s < 122.0:
+                continue  # a gyro gap of 2 s > max_gyro_gap_s
+        elif isinstance(sample, SpeedSample):
+            if t_s == 60.0:
+                sample = dataclasses.replace(sample, speed_mps=math.nan)
+            elif t_s == 61.0:
+                sample = dataclasses.replace(sample, speed_mps=-5.0)
+            elif 170.0 <= t_s < 175.0:
+                continue  # 5 s without odometer > speed_timeout_s
+        elif isinstance(sample, GnssFix):
+            if t_s == 100.0:
+                sample = dataclasses.replace(sample, lat_rad=math.nan)
+            elif t_s == 101.0:
+                sample = dataclasses.replace(sample, std_east_m=-1.0)
+            elif JUMP_S[0] <= t_s < JUMP_S[1]:
+                lat = sample.lat_rad + 100.0 / (meridian_radius_m(sample.lat_rad) + 75.0)
+                sample = dataclasses.replace(sample, lat_rad=lat)
+        elif isinstance(sample, GnssVelocity) and t_s == 102.0:
+            sample = dataclasses.replace(sample, v_east_mps=math.nan)
+        samples.append(sample)
+        if isinstance(sample, GyroSample) and t_s == 70.0:
+            samples.append(sample)  # duplicate
+        if isinstance(sample, SpeedSample) and t_s == 65.0:
+            samples.append(sample)  # duplicate
+        if isinstance(sample, SpeedSample) and t_s == 66.0:
+            samples.append(dataclasses.replace(sample, stamp_ns=sample.stamp_ns - NS_PER_S // 2))
+    # swap two gyro samples: the later one first, then the earlier one is out of order
+    first, second = [i for i, s in enumerate(samples) if isinstance(s, GyroSample)
+                     and (s.stamp_ns - drive.start_ns) / NS_PER_S in (110.0, 110.1)]
+    samples[first], samples[second] = samples[second], samples[first]
+    loop = [s for s in clean if s.stamp_ns - drive.start_ns <= 60 * NS_PER_S]
+    return samples + loop
+
+
+@pytest.fixture(scope='module')
+def bad_input():
+    drive = simulate_drive(seed=5, duration_s=240.0, config=NO_JUMPS)
+    engine = NavigationEngine()
+    solutions, statuses = [], {}
+    for sample in bad_input_samples(drive):
+        solution = engine.process(sample)
+        if solution is not None:
+            solutions.append(solution)
+            t_s = (solution.stamp_ns - drive.start_ns) / NS_PER_S
+            if t_s in (52.0, 65.0) and t_s not in statuses:
+                statuses[t_s] = engine.status()
+    stamps = np.array([s.stamp_ns for s in solutions])
+    loop_start = int(np.flatnonzero(np.diff(stamps) < 0)[0]) + 1
+    return BadInputRun(drive, solutions, engine.status(), loop_start, statuses)
+
+
+def test_bad_input_never_gives_a_non_finite_solution(bad_input):
+    assert len(bad_input.solutions) > 2500
+    assert_all_finite(bad_input.solutions)
+
+
+def test_bad_input_counts_name_each_problem(bad_input):
+    counts = bad_input.status.counts
+    expected = {'no_fix_status': 20, 'non_finite_gyro': 3, 'gyro_out_of_range': 1,
+                'non_finite_speed': 1, 'speed_out_of_range': 1, 'non_finite_fix': 1,
+                'bad_fix_covariance': 1, 'non_finite_velocity': 1, 'duplicate_gyro': 1,
+                'out_of_order_gyro': 1, 'duplicate_speed': 1, 'out_of_order_speed': 1,
+                'gyro_gap': 1, 'gps_fix_rejected_by_gate': 5, 'time_jump_back': 1}
+    assert {name: counts.get(name, 0) for name in expected} == expected
+    assert counts['speed_timeout'] >= 10  # every gyro sample while the odometer is silent
+    # the loop's first fix and velocity arrive before the gyro shows the jump: too old
+    assert counts['stale_gnss'] == 2
+    assert set(counts) - set(expected) <= {'speed_timeout', 'stale_gnss'}, counts
+
+
+def test_status_problems_are_recent(bad_input):
+    """status().problems lists the problems of the last 10 s, sorted."""
+    assert bad_input.statuses[52.0].problems == ('non_finite_gyro',)  # 1.5 s ago
+    # 60 and 61 s: bad speeds; the NaN gyro of 50.5 s is 14.5 s old
+    assert bad_input.statuses[65.0].problems == ('non_finite_speed', 'speed_out_of_range')
+    # the end of the loop, 60 s after the reset: nothing recent
+    assert bad_input.status.problems == ()
+
+
+def test_first_solution_only_after_the_first_valid_fix(bad_input):
+    first = bad_input.solutions[0]
+    assert bad_input.drive.stamp_ns(20.0) < first.stamp_ns <= bad_input.drive.stamp_ns(20.1)
+    assert first.mode is NavMode.INITIALIZING
+
+
+def test_gps_jump_is_rejected_and_does_not_pull_the_position(bad_input):
+    first_pass = truth_errors(bad_input.drive, bad_input.solutions[:bad_input.loop_start])
+    jump = first_pass.between(JUMP_S[0], JUMP_S[1] + 5.0)
+    before = first_pass.between(JUMP_S[0] - 15.0, JUMP_S[0])
+    assert np.max(first_pass.horizontal_m[jump]) < np.max(first_pass.horizontal_m[before]) + 2.0
+    assert np.max(first_pass.horizontal_m[jump]) < 4.0
+
+
+def test_time_jump_back_resets_and_reinitializes(bad_input):
+    looped = bad_input.solutions[bad_input.loop_start:]
+    # the reset forgets the navigation state: it starts again from the next valid fix
+    assert bad_input.drive.stamp_ns(1.0) < looped[0].stamp_ns <= bad_input.drive.stamp_ns(1.1)
+    assert looped[0].mode is NavMode.INITIALIZING
+    assert looped[0].std_azimuth_rad == EngineConfig().init_azimuth_std_rad
+    run = truth_errors(bad_input.drive, looped)
+    assert np.max(run.horizontal_m[run.modes == NavMode.GNSS]) < 4.0
+    assert np.count_nonzero(run.modes == NavMode.GNSS) > 200
+    status = bad_input.status
+    assert status.initialized and status.heading_initialized
+    assert status.stamp_ns == bad_input.drive.stamp_ns(60.0)
+
+
+def test_solution_stamps_increase_apart_from_the_loop(bad_input):
+    stamps = np.array([s.stamp_ns for s in bad_input.solutions])
+    assert np.all(np.diff(stamps[:bad_input.loop_start]) > 0)
+    assert np.all(np.diff(stamps[bad_input.loop_start:]) > 0)
+
+
+@pytest.fixture(scope='module')
+def gap_drive():
+    """Seed 5 drive at 8.8 m/s straight from 110 to 125 s, accelerating 8.6-12.5 m/s at 170-175."""
+    return simulate_drive(seed=5, duration_s=200.0, config=NO_JUMPS)
+
+
+def test_gyro_gap_while_driving_keeps_gps_usable(gap_drive):
+    """
+    After a gyro gap while driving the next fixes are accepted.
+
+    2 s without gyro at 8.8 m/s: the mechanization does not integrate across the gap, so the
+    position falls 18 m behind. The covariance must say so (or the position be carried on with
+    the odometer), else the next fixes are gated for gnss_reanchor_count seconds.
+    """
+    samples = [s for s in gap_drive.samples() if not (
+        isinstance(s, GyroSample) and gap_drive.stamp_ns(120.0) < s.stamp_ns
+        < gap_drive.stamp_ns(122.0))]
+    engine = NavigationEngine()
+    run = truth_errors(gap_drive, [s for s in map(engine.process, samples) if s is not None])
+    counts = engine.status().counts
+    assert counts.get('gyro_gap') == 1
+    assert counts.get('gps_fix_rejected_by_gate', 0) == 0, counts
+    assert np.max(run.horizontal_m[run.between(124.0, 140.0)]) < 5.0
+
+
+def test_speed_gap_while_accelerating_keeps_gps_usable(gap_drive):
+    """
+    After an odometer gap while accelerating the next fixes are accepted.
+
+    5 s without odometer while accelerating from 8.6 to 12.5 m/s: the speed is held after
+    1.5 s of extrapolation, 14 m of position error. The covariance must grow with the stale
+    speed, else the next fixes are gated for gnss_reanchor_count seconds.
+    """
+    samples = [s for s in gap_drive.samples() if not (
+        isinstance(s, SpeedSample) and gap_drive.stamp_ns(170.0) <= s.stamp_ns
+        < gap_drive.stamp_ns(175.0))]
+    engine = NavigationEngine()
+    run = truth_errors(gap_drive, [s for s in map(engine.process, samples) if s is not None])
+    counts = engine.status().counts
+    assert counts.get('speed_timeout', 0) > 0
+    assert counts.get('gps_fix_rejected_by_gate', 0) == 0, counts
+    assert np.max(run.horizontal_m[run.between(177.0, 195.0)]) < 5.0
+
+
+def test_position_before_the_heading_is_known_stays_within_its_std(kf):
+    """
+    Before the heading is known the published position is within 3 sigma of the truth.
+
+    Between the car starting (30 s) and the heading from GPS velocity (36 s) the published
+    position must stay within 3 sigma per axis of the truth, like every published solution.
+    """
+    initializing = kf.modes == NavMode.INITIALIZING
+    ratio_east = np.abs(kf.error_east_m[initializing]) / kf.std_east_m[initializing]
+    ratio_north = np.abs(kf.error_north_m[initializing]) / kf.std_north_m[initializing]
+    assert max(ratio_east.max(), ratio_north.max()) < 3.0
+
+
+def test_unknown_sample_type_raises():
+    with pytest.raises(TypeError):
+        NavigationEngine().process(object())
+
+
+def test_reset_keeps_counts_and_forgets_the_state(drive):
+    engine = NavigationEngine()
+    for sample in drive.samples()[:2000]:
+        engine.process(sample)
+    engine.process(GyroSample(drive.stamp_ns(1000.0), math.nan))
+    assert engine.status().initialized
+    engine.reset()
+    status = engine.status()
+    assert not status.initialized and not status.heading_initialized
+    assert status.mode is NavMode.INITIALIZING
+    assert status.counts == {'non_finite_gyro': 1}
+    assert math.isinf(status.time_since_gnss_s)
+    assert engine.process(GyroSample(drive.stamp_ns(1.0), 0.0)) is None

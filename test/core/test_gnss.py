@@ -1,0 +1,122 @@
+"""Tests of GPS validity checks, chi-square gates and simulated outages."""
+
+import math
+
+import pytest
+from scipy.stats import chi2
+
+from riss_kfpci.core.gnss import (chi_square_gate, drop_gnss_in_outages, fix_problem,
+                                  in_any_outage, is_gnss, OutageWindow, STATUS_FIX,
+                                  velocity_problem)
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
+
+LAT = math.radians(44.2325)
+LON = math.radians(-76.4665)
+S = 1_000_000_000
+
+
+def fix(**changes):
+    values = dict(stamp_ns=10 * S, lat_rad=LAT, lon_rad=LON, alt_m=75.0, status=0,
+                  std_east_m=1.3, std_north_m=1.3)
+    values.update(changes)
+    return GnssFix(**values)
+
+
+def velocity(**changes):
+    values = dict(stamp_ns=10 * S, v_east_mps=3.0, v_north_mps=-4.0, std_mps=0.08)
+    values.update(changes)
+    return GnssVelocity(**values)
+
+
+def test_a_good_fix_has_no_problem():
+    assert STATUS_FIX == 0
+    assert fix_problem(fix()) is None
+    assert fix_problem(fix(status=2)) is None  # GBAS fix
+    assert fix_problem(fix(std_east_m=math.nan, std_north_m=math.nan)) is None  # no covariance
+
+
+@pytest.mark.parametrize('changes, problem', [
+    ({'status': -1}, 'no_fix_status'),        # STATUS_NO_FIX
+    ({'status': -2}, 'no_fix_status'),        # STATUS_UNKNOWN, the Jazzy default
+    ({'lat_rad': math.nan}, 'non_finite_fix'),
+    ({'lon_rad': math.inf}, 'non_finite_fix'),
+    ({'lat_rad': 1.6}, 'fix_out_of_range'),
+    ({'lon_rad': -7.0}, 'fix_out_of_range'),
+    ({'std_east_m': 0.0}, 'bad_fix_covariance'),
+    ({'std_north_m': -1.0}, 'bad_fix_covariance'),
+    ({'std_north_m': 1e5}, 'bad_fix_covariance'),
+    ({'std_east_m': math.inf}, 'bad_fix_covariance'),
+])
+def test_fix_problems(changes, problem):
+    assert fix_problem(fix(**changes)) == problem
+
+
+def test_status_is_checked_first():
+    assert fix_problem(fix(status=-1, lat_rad=math.nan)) == 'no_fix_status'
+
+
+def test_a_good_velocity_has_no_problem():
+    assert velocity_problem(velocity()) is None
+    assert velocity_problem(velocity(std_mps=math.nan)) is None
+
+
+@pytest.mark.parametrize('changes, problem', [
+    ({'v_east_mps': math.nan}, 'non_finite_velocity'),
+    ({'v_north_mps': -math.inf}, 'non_finite_velocity'),
+    ({'v_east_mps': 80.0, 'v_north_mps': 80.0}, 'velocity_out_of_range'),
+    ({'std_mps': 0.0}, 'bad_velocity_covariance'),
+    ({'std_mps': -0.1}, 'bad_velocity_covariance'),
+    ({'std_mps': 5e3}, 'bad_velocity_covariance'),
+])
+def test_velocity_problems(changes, problem):
+    assert velocity_problem(velocity(**changes)) == problem
+
+
+def test_chi_square_gate():
+    assert chi_square_gate(2, 0.99) == pytest.approx(9.2103, abs=1e-4)
+    assert chi_square_gate(1, 0.95) == pytest.approx(3.8415, abs=1e-4)
+    assert chi_square_gate(2, 0.9999) == pytest.approx(chi2.ppf(0.9999, 2))
+    # for 2 dof the quantile is -2 ln(1 - p)
+    assert chi_square_gate(2, 0.9999) == pytest.approx(-2.0 * math.log(1e-4))
+
+
+def test_outage_window_contains_is_half_open():
+    window = OutageWindow(start_ns=100 * S, duration_ns=60 * S)
+    assert window.end_ns == 160 * S
+    assert window.contains(100 * S)
+    assert window.contains(159 * S + S - 1)
+    assert not window.contains(160 * S)
+    assert not window.contains(100 * S - 1)
+    empty = OutageWindow(start_ns=5 * S, duration_ns=0)
+    assert not empty.contains(5 * S)
+
+
+def test_in_any_outage():
+    windows = [OutageWindow(10 * S, 5 * S), OutageWindow(30 * S, 5 * S)]
+    assert in_any_outage(12 * S, windows)
+    assert in_any_outage(34 * S, windows)
+    assert not in_any_outage(20 * S, windows)
+    assert not in_any_outage(12 * S, [])
+
+
+def test_drop_gnss_in_outages_keeps_everything_else():
+    samples = []
+    for second in range(0, 20):
+        stamp = second * S
+        samples += [GyroSample(stamp, 0.01), SpeedSample(stamp, 5.0),
+                    fix(stamp_ns=stamp), velocity(stamp_ns=stamp)]
+    windows = [OutageWindow(5 * S, 3 * S), OutageWindow(15 * S, 2 * S)]
+    kept = list(drop_gnss_in_outages(iter(samples), windows))
+    dropped = [s for s in samples if s not in kept]
+    assert all(is_gnss(s) for s in dropped)
+    assert sorted({s.stamp_ns // S for s in dropped}) == [5, 6, 7, 15, 16]
+    assert len(dropped) == 2 * 5
+    assert sum(isinstance(s, GyroSample) for s in kept) == 20
+    assert sum(isinstance(s, SpeedSample) for s in kept) == 20
+    assert [s for s in samples if s in kept] == kept  # order kept
+    assert list(drop_gnss_in_outages(samples, [])) == samples
+
+
+def test_is_gnss():
+    assert is_gnss(fix()) and is_gnss(velocity())
+    assert not is_gnss(GyroSample(0, 0.0)) and not is_gnss(SpeedSample(0, 0.0))
