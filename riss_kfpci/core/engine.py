@@ -462,6 +462,11 @@ class NavigationEngine:
         """Closed-loop feedback of the estimated errors into the mechanization, then reset."""
         x = result.x
         self._nav = riss.corrected(self._nav, x[State.NORTH], x[State.EAST], x[State.AZIMUTH])
+        if self._secondary is not None and self.method is Method.KFPCI:
+            # Updates inside an outage (the zero-rate update at stops) correct mechanization II
+            # as well: it differs from the KF's only by the PCI correction.
+            self._secondary = riss.corrected(self._secondary, x[State.NORTH], x[State.EAST],
+                                             x[State.AZIMUTH])
         self._gyro_bias_radps += x[State.GYRO]
         self._epoch_correction_rad += x[State.AZIMUTH]
         if self._kind is ErrorModelKind.CLOSED_LOOP:

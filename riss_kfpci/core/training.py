@@ -61,6 +61,7 @@ class AzimuthModel:
     input_kind: PciInput
     score: float
     usable: bool
+    gain: float
     n_epochs: int
     version: int
     reason: str
@@ -147,36 +148,52 @@ def pci_config(settings: TrainingSettings) -> pci.PciConfig:
                          max_cascades=settings.max_cascades)
 
 
-def shadow_score(data: TrainingData, predicted: np.ndarray,
-                 settings: TrainingSettings) -> float:
+def shadow_cross_track(data: TrainingData, predicted: np.ndarray,
+                       settings: TrainingSettings) -> tuple[np.ndarray, np.ndarray]:
     """
-    Score of a model on shadow outages of the held-out data; <= 0 means it does not help.
+    Cross-track errors of shadow outages without and from the model's correction.
 
     A shadow outage over epochs [s, s + L) is a copy of the filter without GPS from s on: its
     gyro bias stays at the estimate of epoch s, so its per-epoch azimuth error is the KF's
     correction of that epoch minus the bias the KF learned since s (1 s epochs). The error
-    accumulates, and the cross-track error grows as cumsum(speed * azimuth error). The score is
-    1 - SSE(with model) / SSE(without), summed over the shadows, and 0 unless the model also
-    helps in most of them (median per-shadow reduction > 0).
+    accumulates, and the cross-track error grows as cumsum(speed * azimuth error).
+    :return: (shadows x L) cross-track error without a model, and the part the model removes.
     """
     length = settings.shadow_length_epochs
-    without, with_model, per_shadow = 0.0, 0.0, []
+    without, removed = [], []
     for start in range(0, max(len(data) - length, 0) + 1, settings.shadow_spacing_epochs):
         window = slice(start, start + length)
         frozen_bias = data.gyro_bias_radps[start]
         error = data.targets[window] - (data.gyro_bias_radps[window] - frozen_bias)
         speed = data.speed_mps[window]
-        cross_without = np.cumsum(speed * np.cumsum(error))
-        cross_with = np.cumsum(speed * np.cumsum(error - predicted[window]))
-        sse_without = float(cross_without @ cross_without)
-        sse_with = float(cross_with @ cross_with)
-        without += sse_without
-        with_model += sse_with
-        if sse_without > 0.0:
-            per_shadow.append(1.0 - sse_with / sse_without)
-    if without <= 0.0 or not per_shadow or np.median(per_shadow) <= 0.0:
-        return 0.0
-    return 1.0 - with_model / without
+        without.append(np.cumsum(speed * np.cumsum(error)))
+        removed.append(np.cumsum(speed * np.cumsum(predicted[window])))
+    return np.array(without).reshape(-1, length), np.array(removed).reshape(-1, length)
+
+
+def shadow_score(data: TrainingData, predicted: np.ndarray,
+                 settings: TrainingSettings) -> tuple[float, float]:
+    """
+    (score, gain) of a model on the held-out shadow outages; score <= 0: it does not help.
+
+    The gain in [0, 1] scales the correction to minimize the cross-track SSE (least squares on
+    the held-out shadows: a model that explains part of the error is trusted for that part).
+    score = 1 - SSE(with gain * model) / SSE(without), and 0 unless the scaled model also helps
+    in most shadows (median per-shadow reduction > 0).
+    """
+    without, removed = shadow_cross_track(data, predicted, settings)
+    energy = float(np.sum(removed * removed))
+    sse_without = float(np.sum(without * without))
+    if energy <= 0.0 or sse_without <= 0.0:
+        return 0.0, 0.0
+    gain = min(max(float(np.sum(without * removed)) / energy, 0.0), 1.0)
+    residual = without - gain * removed
+    per_shadow_without = np.sum(without * without, axis=1)
+    per_shadow_with = np.sum(residual * residual, axis=1)
+    helped = per_shadow_with < per_shadow_without
+    if gain <= 0.0 or np.mean(helped) <= 0.5:
+        return 0.0, 0.0
+    return 1.0 - float(np.sum(residual * residual)) / sse_without, gain
 
 
 def _truncated(model: pci.PciModel, n_cascades: int) -> pci.PciModel:
@@ -209,8 +226,8 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
     inputs, targets = data.inputs, data.targets
     rng = np.random.default_rng([settings.seed, version])
 
-    def result(model, score, usable, reason):
-        return AzimuthModel(model, settings.input_kind, score, usable, n, version, reason)
+    def result(model, score, usable, reason, gain=1.0):
+        return AzimuthModel(model, settings.input_kind, score, usable, gain, n, version, reason)
 
     if n < settings.min_epochs:
         return result(None, math.nan, False, f'only {n} epochs')
@@ -220,22 +237,23 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
         if settings.input_kind is PciInput.PAPER:
             model = pci.fit(inputs, targets, config, rng)
             predicted = model.predict(inputs)[split:]
-            score = shadow_score(data.tail(split), predicted, settings)
+            score, _ = shadow_score(data.tail(split), predicted, settings)
             return result(model, score, model.n_cascades > 0, 'paper: no gate')
         model = pci.fit(inputs[:split], targets[:split], config, rng)
     except pci.PciError as error:
         return result(None, math.nan, False, f'PCI fit failed: {error}')
-    best_k, best_score = 0, 0.0
+    best_k, best_score, best_gain = 0, 0.0, 0.0
     for k in range(1, model.n_cascades + 1):
         predicted = rate_error(_truncated(model, k), inputs, settings)[split:]
-        score = shadow_score(data.tail(split), predicted, settings)
+        score, gain = shadow_score(data.tail(split), predicted, settings)
         if score > best_score:
-            best_k, best_score = k, score
+            best_k, best_score, best_gain = k, score, gain
     if best_k == 0 or best_score < settings.min_score:
         return result(None, best_score, False,
                       f'held-out shadow score {best_score:.3f} < {settings.min_score}')
     return result(_truncated(model, best_k), best_score, True,
-                  f'{best_k} of {model.n_cascades} cascades, held-out score {best_score:.3f}')
+                  f'{best_k} of {model.n_cascades} cascades, gain {best_gain:.2f}, '
+                  f'held-out score {best_score:.3f}', best_gain)
 
 
 class OutageCorrector:
@@ -262,7 +280,8 @@ class OutageCorrector:
             self.total_rad = float(model.predict(zeros)[-1])
         else:
             self._inputs.append(input_value)
-            self.total_rad += float(rate_error(model, np.array(self._inputs), settings)[-1])
+            error = float(rate_error(model, np.array(self._inputs), settings)[-1])
+            self.total_rad += self._model.gain * error
         limit = settings.max_total_correction_rad
         self.total_rad = min(max(self.total_rad, -limit), limit)
         return self.total_rad
