@@ -5,6 +5,8 @@ The bags are imported into tmp_path at test time (the dataset is never copied in
 Bounds are a little looser than the figures measured with seed 0 (README, issue 2 note):
 unmodified gyro 60 s 3.2 / 5.1 m, 120 s 5.2 / 10.8 m; ADI gyro 60 s 6.0 / 15.7 m, 120 s
 10.2 / 25.5 m (mean / worst of the per-outage max horizontal error); GPS-available median 0.8 m.
+KF-PCI must stay within the issue's safety bound of the KF alone: mean of the per-outage max error
+at most 5 % above, no single outage worse than 1.5 times.
 """
 
 import json
@@ -35,7 +37,7 @@ CASES = {
 
 @pytest.fixture(scope='module')
 def kingston_results(tmp_path_factory):
-    """Import both gyro profiles and evaluate the closed-loop KF at 60 s and 120 s."""
+    """Import both gyro profiles and evaluate the closed-loop KF and KF-PCI at 60 s and 120 s."""
     work = tmp_path_factory.mktemp('kingston')
     results = {}
     for gyro, (params, _) in CASES.items():
@@ -43,16 +45,20 @@ def kingston_results(tmp_path_factory):
         assert import_navinst.main([str(DATASET), str(bag), '--gyro-errors', gyro,
                                     '--seed', '0']) == 0
         report = work / f'report_{gyro}'
-        assert evaluate.main([str(bag), '--params', str(PARAMS / params), '--methods', 'kf',
+        assert evaluate.main([str(bag), '--params', str(PARAMS / params), '--methods', 'kf', 'kfpci',
                               '--report', str(report), '--no-plots', '-q']) == 0
         results[gyro] = json.loads((report / 'results.json').read_text())
     return results
 
 
-def _summary(results: dict, duration_s: int) -> dict:
+def _case(results: dict, duration_s: int) -> dict:
     case = next(c for c in results['cases'] if c['name'] == f'outages_{duration_s}s')
     assert len(case['windows']) == 10
-    return case['methods']['kf']['summary']
+    return case
+
+
+def _summary(results: dict, duration_s: int, method: str = 'kf') -> dict:
+    return _case(results, duration_s)['methods'][method]['summary']
 
 
 @pytest.mark.parametrize('gyro', sorted(CASES))
@@ -70,3 +76,15 @@ def test_gnss_available_error(kingston_results, gyro):
     summary = _summary(kingston_results[gyro], 60)
     assert summary['gnss_median_m'] <= 1.0
     assert summary['gnss_p95_m'] <= 4.0
+
+
+@pytest.mark.parametrize('gyro', sorted(CASES))
+@pytest.mark.parametrize('duration_s', [60, 120])
+def test_kfpci_never_much_worse_than_kf(kingston_results, gyro, duration_s):
+    case = _case(kingston_results[gyro], duration_s)
+    kf = case['methods']['kf']
+    kfpci = case['methods']['kfpci']
+    assert kfpci['summary']['mean_max_m'] <= 1.05 * kf['summary']['mean_max_m']
+    for with_pci, alone in zip(kfpci['outages'], kf['outages']):
+        assert with_pci['number'] == alone['number']
+        assert with_pci['max_m'] <= 1.5 * alone['max_m']

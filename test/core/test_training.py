@@ -1,0 +1,137 @@
+"""
+Tests of the KF-PCI training, safety gate and outage corrector (core/training.py).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from riss_kfpci.core import training
+from riss_kfpci.core.config import EngineConfig, Method, PciInput
+from riss_kfpci.core.gnss import OutageWindow
+from riss_kfpci.core.replay import run_offline
+from riss_kfpci.io.simulator import simulate_drive
+
+SETTINGS = training.TrainingSettings(min_epochs=200)
+N_EPOCHS = 1200
+
+
+def coloured_rates(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Turn-like gyro rates (rad/s): smoothed bursts, mostly near zero."""
+    bursts = rng.standard_normal(n) * (rng.random(n) < 0.2)
+    return np.convolve(bursts, np.ones(4) / 2.0, mode='same') * math.radians(10.0)
+
+
+def epochs(targets: np.ndarray, rates: np.ndarray) -> training.TrainingData:
+    n = len(rates)
+    return training.TrainingData(rates, targets, np.full(n, 10.0), np.zeros(n))
+
+
+def test_a_rate_dependent_error_is_learned_and_passes_the_gate():
+    rng = np.random.default_rng(1)
+    rates = coloured_rates(rng, N_EPOCHS)
+    # Per-epoch azimuth error of an even rate nonlinearity k w^2 (1 s epochs), plus KF noise.
+    k = 0.2 / math.radians(30.0) ** 2 * math.radians(1.0)
+    truth = k * rates ** 2
+    targets = truth + rng.normal(0.0, 0.2 * truth.std(), N_EPOCHS)
+    model = training.train_model(epochs(targets, rates), SETTINGS, version=1)
+    assert model.usable, model.reason
+    assert model.score > 0.5
+    assert 0.0 < model.gain <= 1.0
+    predicted = training.rate_error(model.pci_model, rates, SETTINGS)
+    # Zero at rest: a constant error is the gyro bias, the KF's job.
+    assert abs(training.rate_error(model.pci_model, np.zeros(20), SETTINGS)[-1]) < 1e-12
+    held_out = slice(int(0.7 * N_EPOCHS), None)
+    assert np.corrcoef(predicted[held_out], truth[held_out])[0, 1] > 0.9
+
+
+def test_pure_noise_targets_are_rejected_by_the_gate():
+    rng = np.random.default_rng(2)
+    rates = coloured_rates(rng, N_EPOCHS)
+    targets = rng.normal(0.0, math.radians(0.05), N_EPOCHS)
+    model = training.train_model(epochs(targets, rates), SETTINGS, version=1)
+    assert not model.usable
+    assert model.score < SETTINGS.min_score
+
+
+def test_too_few_epochs_give_no_model():
+    rng = np.random.default_rng(3)
+    rates = coloured_rates(rng, 50)
+    model = training.train_model(epochs(rates, rates), SETTINGS, version=1)
+    assert model.pci_model is None and not model.usable
+
+
+def test_shadow_score_of_the_exact_error_is_one_and_of_nothing_zero():
+    rng = np.random.default_rng(4)
+    rates = coloured_rates(rng, 300)
+    data = epochs(0.01 * rates, rates)
+    score, gain = training.shadow_score(data, 0.01 * rates, SETTINGS)
+    assert score == pytest.approx(1.0)
+    assert gain == pytest.approx(1.0)
+    assert training.shadow_score(data, np.zeros(300), SETTINGS) == (0.0, 0.0)
+
+
+def test_shadow_error_includes_the_bias_learned_after_the_shadow_start():
+    """A shadow keeps the bias of its first epoch: later KF bias changes are its error."""
+    n = 60
+    settings = training.TrainingSettings(shadow_length_epochs=n, shadow_spacing_epochs=n)
+    bias = np.linspace(0.0, 1e-3, n)
+    data = training.TrainingData(np.zeros(n), np.zeros(n), np.ones(n), bias)
+    without, removed = training.shadow_cross_track(data, np.zeros(n), settings)
+    expected = np.cumsum(np.cumsum(-(bias - bias[0])))
+    np.testing.assert_allclose(without[0], expected)
+    assert np.all(removed == 0.0)
+
+
+def test_corrector_accumulates_bounded_corrections():
+    rng = np.random.default_rng(5)
+    rates = coloured_rates(rng, N_EPOCHS)
+    k = 0.2 / math.radians(30.0) ** 2 * math.radians(1.0)
+    model = training.train_model(epochs(k * rates ** 2, rates), SETTINGS, version=1)
+    assert model.usable
+    settings = training.TrainingSettings(max_total_correction_rad=math.radians(0.5))
+    corrector = training.OutageCorrector(model, rates[:20], settings)
+    totals = [corrector.epoch(math.radians(30.0)) for _ in range(200)]
+    assert np.all(np.diff(np.abs(totals)) >= 0.0)
+    assert abs(totals[-1]) == pytest.approx(math.radians(0.5))
+
+
+def test_model_slot_hands_over_only_newer_models():
+    slot = training.ModelSlot()
+    older = training.AzimuthModel(None, PciInput.RATE, 0.0, False, 1.0, 10, 1, 'a')
+    newer = training.AzimuthModel(None, PciInput.RATE, 0.0, False, 1.0, 10, 2, 'b')
+    slot.put(newer)
+    slot.put(older)
+    assert slot.take_newer(1) is newer
+    assert slot.take_newer(2) is None
+
+
+def test_background_trainer_trains_and_stops():
+    rng = np.random.default_rng(6)
+    rates = coloured_rates(rng, N_EPOCHS)
+    trainer = training.BackgroundTrainer(SETTINGS)
+    try:
+        assert trainer.submit(epochs(0.001 * rates ** 2, rates), version=1)
+        for _ in range(200):
+            model = trainer.slot.take_newer(0)
+            if model is not None:
+                break
+            trainer._thread.join(0.05)
+        assert model is not None and model.version == 1
+    finally:
+        trainer.close()
+    assert not trainer._thread.is_alive()
+
+
+def test_kfpci_without_a_usable_model_is_exactly_the_kf():
+    """The safety net: until a model passes the gate, KF-PCI publishes the KF's solution."""
+    drive = simulate_drive(seed=11, duration_s=400.0)
+    samples = drive.samples()
+    outage = OutageWindow(drive.stamp_ns(250.0), 60 * 1_000_000_000)
+    config = EngineConfig(pci_min_train_s=1.0e5)  # never enough epochs to train
+    kf = run_offline(samples, config, Method.KF, [outage])
+    kfpci = run_offline(samples, config, Method.KFPCI, [outage])
+    assert len(kf) == len(kfpci)
+    for a, b in zip(kf, kfpci):
+        assert (a.lat_rad, a.lon_rad, a.azimuth_rad) == (b.lat_rad, b.lon_rad, b.azimuth_rad)
