@@ -142,28 +142,6 @@ def test_replay_errors_are_one_line_with_status_2(bag, tmp_path, capsys, argv, m
     assert not (tmp_path / 'out').exists()
 
 
-class UnavailableEngine:
-    """Stands in for an engine that lacks a method."""
-
-    def __init__(self, config=None, method=None):
-        raise NotImplementedError(f'method {method.value} is not available yet')
-
-
-def test_unavailable_method_is_reported_or_skipped(bag, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(evaluate, 'NavigationEngine', UnavailableEngine)
-    code, _, stderr = run(evaluate, [bag, '--methods', 'kfpci'], capsys)
-    assert code == 2 and 'not available in this engine: kfpci' in stderr
-
-    def unavailable(*args, **kwargs):
-        raise NotImplementedError('method kfpci is not available yet')
-
-    monkeypatch.setattr(replay, 'run_offline', unavailable)
-    code, _, stderr = run(replay, [bag, '--output', tmp_path / 'out', '--method', 'kfpci'],
-                          capsys)
-    assert code == 2 and 'method kfpci is not available' in stderr
-    assert not (tmp_path / 'out').exists()
-
-
 def test_console_error_has_no_traceback(tmp_path):
     result = subprocess.run(
         [sys.executable, '-m', 'riss_kfpci.cli.replay', str(tmp_path / 'missing'), '--output',

@@ -23,13 +23,11 @@ from pathlib import Path
 import sys
 from typing import Sequence
 
-from riss_kfpci.cli.replay import (check_bag_path, CliError, configure_logging, EXIT_ERROR,
-                                   load_config, OnelineParser, outage_spec,
-                                   outage_windows, run_method)
+from riss_kfpci.cli.common import (check_bag_path, CliError, load_config, OnelineParser,
+                                   outage_spec, outage_windows, run_cli, run_method)
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
-from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.samples import GnssVelocity, SpeedSample
-from riss_kfpci.io.bags import BagError, read_bag
+from riss_kfpci.io.bags import read_bag
 from riss_kfpci.io.metrics import (ERROR_THRESHOLD_M, evaluate_method, moving_fraction,
                                    NS_PER_S, place_outages, PlacementRule, track_from_poses)
 from riss_kfpci.io.report import EvaluationCase, method_label, text_report, write_report
@@ -71,29 +69,11 @@ def positive_int(text: str) -> int:
     return value
 
 
-def available(method: Method, config: EngineConfig) -> bool:
-    """Whether the engine implements the method (it raises NotImplementedError otherwise)."""
-    try:
-        engine = NavigationEngine(config, method)
-    except NotImplementedError:
-        return False
-    engine.close()
-    return True
-
-
-def choose_methods(requested: Sequence[str] | None, config: EngineConfig) -> list[Method]:
-    """Return the requested methods (CliError if one is unavailable) or the available defaults."""
+def choose_methods(requested: Sequence[str] | None) -> list[Method]:
+    """The requested methods in order without repeats, or the defaults."""
     if requested:
-        methods = list(dict.fromkeys(Method(m) for m in requested))
-        missing = [m.value for m in methods if not available(m, config)]
-        if missing:
-            raise CliError(f'method(s) not available in this engine: {", ".join(missing)}')
-        return methods
-    methods = [m for m in DEFAULT_METHODS if available(m, config)]
-    skipped = [m.value for m in DEFAULT_METHODS if m not in methods]
-    if skipped:
-        _LOG.warning('skipping unavailable method(s): %s', ', '.join(skipped))
-    return methods
+        return list(dict.fromkeys(Method(m) for m in requested))
+    return list(DEFAULT_METHODS)
 
 
 def first_heading_ns(samples, min_speed_mps: float) -> int | None:
@@ -174,7 +154,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-plots', action='store_true',
                         help='with --report: write report.md and results.json only')
     parser.add_argument('--methods', nargs='+', choices=[m.value for m in Method], default=None,
-                        help='methods to compare (default: dr kf kfpci, those available)')
+                        help='methods to compare (default: dr kf kfpci)')
     parser.add_argument('--params', type=Path, default=None,
                         help='yaml parameters (flat EngineConfig keys or the ROS 2 form)')
     parser.add_argument('--error-model', choices=[k.value for k in ErrorModelKind],
@@ -206,7 +186,7 @@ def _evaluate(args) -> int:
         raise CliError(f'report path exists and is not a folder: {args.report}')
     given_groups(args.outage)
     config, _ = load_config(args.params, args.error_model)
-    methods = choose_methods(args.methods, config)
+    methods = choose_methods(args.methods)
     data = read_bag(args.bag)
     if not data.reference:
         raise CliError(f'{args.bag}: no reference track (/reference/fix) to evaluate against')
@@ -248,19 +228,7 @@ def _evaluate(args) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point; returns the exit status."""
-    try:
-        args = _parser().parse_args(argv)
-    except SystemExit as exit_:  # --help, or a usage error already reported in one line
-        return int(exit_.code or 0)
-    configure_logging(args.quiet)
-    try:
-        return _evaluate(args)
-    except (CliError, BagError) as error:
-        print(f'riss_kfpci_evaluate: error: {error}', file=sys.stderr)
-        return EXIT_ERROR
-    except KeyboardInterrupt:
-        print('riss_kfpci_evaluate: interrupted', file=sys.stderr)
-        return 130
+    return run_cli('riss_kfpci_evaluate', _parser(), _evaluate, argv)
 
 
 if __name__ == '__main__':
