@@ -18,7 +18,7 @@ VENV_FLAGS :=
 ROS_INSTALL := $(PY) -m pip install -q $(ROS_WHEELS)
 endif
 
-.PHONY: demo test venv clean kingston
+.PHONY: demo test venv clean kingston test-py312
 
 $(VENV)/.installed: setup.py package.xml
 	$(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
@@ -58,3 +58,20 @@ kingston: out/kingston_none/metadata.yaml out/kingston_adi/metadata.yaml
 	    cat out/kingston_$${gyro}_$$model.txt; \
 	  done; \
 	done
+
+# The same core, io and CLI tests under Python 3.12 (ROS 2 Jazzy's Python on Ubuntu 24.04), in a
+# second venv; skipped with a note where no python3.12 is found.
+PYTHON312 ?= $(shell for p in $$(ls -d $$(pyenv root 2>/dev/null)/versions/3.12*/bin/python3.12 2>/dev/null) $$(command -v python3.12); do "$$p" --version >/dev/null 2>&1 && echo "$$p" && break; done)
+VENV312 ?= .venv312
+
+$(VENV312)/.installed: setup.py package.xml
+	$(PYTHON312) -m venv $(VENV312)
+	$(VENV312)/bin/python -m pip install -q --upgrade pip
+	$(VENV312)/bin/python -m pip install -q $(ROS_WHEELS)
+	$(VENV312)/bin/python -m pip install -q -e '.[test]'
+	touch $@
+
+test-py312:
+	@if [ -z "$(PYTHON312)" ]; then echo "test-py312: no python3.12 found, skipped"; else \
+	  $(MAKE) $(VENV312)/.installed && \
+	  $(VENV312)/bin/python -m pytest -q -m "not slow" --ignore=test/ros test/core test/io test/test_cli_evaluate.py; fi
