@@ -199,6 +199,20 @@ class NavigationEngine:
         """The latest trained PCI azimuth model (usable or not), if any."""
         return self._azimuth_model
 
+    def save_pci_model(self, path) -> None:
+        """Save the current PCI model (ValueError if none was trained; OSError on I/O)."""
+        model = self._azimuth_model
+        if model is None or model.pci_model is None:
+            raise ValueError('no PCI model has been trained yet')
+        training.save_model(model, path)
+
+    def load_pci_model(self, path) -> None:
+        """Load a saved PCI model and use it from the next outage on (ValueError, OSError)."""
+        if self._training is None:
+            raise ValueError('PCI models are used with method kfpci only')
+        self._model_version += 1
+        self._install(training.load_model(path, self._model_version))
+
     def close(self) -> None:
         """Stop and join the background trainer, if any."""
         if self._trainer is not None:
@@ -281,6 +295,10 @@ class NavigationEngine:
                                     cfg.gnss_position_std_floor_m)
         std_east = _std_or_default(fix.std_east_m, cfg.gnss_position_std_default_m,
                                    cfg.gnss_position_std_floor_m)
+        if not math.isfinite(fix.alt_m):
+            # 2D navigation: keep the previous altitude (it only scales the Earth radii).
+            self._problem('non_finite_altitude', fix.stamp_ns)
+            fix = replace(fix, alt_m=self._nav.alt_m if self._nav is not None else 0.0)
         if self._nav is None or not self._heading_initialized:
             azimuth = self._nav.azimuth_rad if self._nav is not None else 0.0
             self._nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m, azimuth)
@@ -388,19 +406,22 @@ class NavigationEngine:
     def _predict_covariance(self, dt_s: float, speed_mps: float = 0.0) -> None:
         if not self._heading_initialized:
             return
-        point = self._point(speed_mps)
-        F = error_model.system_matrix(self._kind, point, self.config)
-        q = error_model.process_noise_density(self._kind, point, self.config)
-        phi, qd = error_model.discretize(F, q, dt_s)
-        self._x, self._P = kalman.predict(self._x, self._P, phi, qd)
+        try:
+            predictor = self._predictor
+        except AttributeError:  # made on first use: one per engine, it holds work arrays
+            predictor = self._predictor = error_model.CovariancePredictor(self._kind,
+                                                                          self.config)
+        self._x = predictor.predict(self._x, self._P, self._point(speed_mps), dt_s)
 
     def _propagate(self, stamp_ns: int, rate_radps: float, dt_s: float) -> None:
         cfg = self.config
         odometer_mps = self._speed.at(stamp_ns)
-        if self._speed.age_s(stamp_ns) > cfg.speed_timeout_s:
+        speed_age_s = self._speed.age_s(stamp_ns)
+        if speed_age_s > cfg.speed_timeout_s:
             self._problem('speed_timeout', stamp_ns)
-        speed = odometer_mps * (1.0 + self._odometer_scale)
-        compensated = rate_radps - self._gyro_bias_radps
+        # Plain floats: the estimates fed back from x are numpy scalars, slow in scalar maths.
+        speed = float(odometer_mps * (1.0 + self._odometer_scale))
+        compensated = float(rate_radps - self._gyro_bias_radps)
         self._compensated_rate = compensated
         self._stationary = self._detect_stationary(stamp_ns, compensated)
         self._epoch_rate_sum += compensated * dt_s
@@ -412,16 +433,17 @@ class NavigationEngine:
             # No heading yet: hold the position at the last fix; its std grows with the
             # distance driven since.
             growth = self._init_fix_std_m + self._distance_since_gnss_m
-            self._P[State.NORTH, State.NORTH] = self._P[State.EAST, State.EAST] = growth ** 2
+            north, east = error_model.IDX.NORTH, error_model.IDX.EAST
+            self._P[north, north] = self._P[east, east] = growth ** 2
             self._nav = replace(self._nav, azimuth_rad=riss.step(
                 self._nav, compensated, 0.0, dt_s, hold_heading=self._stationary).azimuth_rad)
             return
         self._nav = riss.step(self._nav, compensated, speed, dt_s,
                               hold_heading=self._stationary)
         self._predict_covariance(dt_s, speed)
-        if self._speed.age_s(stamp_ns) > MAX_EXTRAPOLATION_S:
+        if speed_age_s > MAX_EXTRAPOLATION_S:
             # A silent odometer: the speed is held, the car may be speeding up or braking.
-            for index in (State.VEL_EAST, State.VEL_NORTH):
+            for index in (error_model.IDX.VEL_EAST, error_model.IDX.VEL_NORTH):
                 self._P[index, index] += STALE_SPEED_ACCEL_MPS2 ** 2 * dt_s
         if self._stationary:
             self._zero_rate_update(compensated, dt_s)
@@ -516,6 +538,10 @@ class NavigationEngine:
         lag_s = (self._stamp_ns - stamp_ns) / NS_PER_S if self._stamp_ns is not None else 0.0
         if lag_s > self.config.gnss_max_latency_s:
             self._problem('stale_gnss', stamp_ns)
+            return None
+        if -lag_s > self.config.gnss_max_latency_s + self.config.max_gyro_gap_s:
+            # Far ahead of the gyro stream: extrapolating the mechanization that far is a guess.
+            self._problem('future_gnss', stamp_ns)
             return None
         return lag_s
 
@@ -644,11 +670,12 @@ class NavigationEngine:
         if nav is None or self._stamp_ns is None:
             return None
         P = self._P
+        idx = error_model.IDX  # plain-int state indices
         if self._heading_initialized:
-            std_azimuth = math.sqrt(max(P[State.AZIMUTH, State.AZIMUTH], 0.0))
+            std_azimuth = math.sqrt(max(P.item(idx.AZIMUTH, idx.AZIMUTH), 0.0))
             point = self._point(math.hypot(nav.v_east_mps, nav.v_north_mps))
-            H = error_model.velocity_measurement_matrix(self._kind, point)
-            std_velocity = math.sqrt(max(float(np.trace(H @ P @ H.T)) / 2.0, 0.0))
+            variance = error_model.velocity_variance(self._kind, point, P)  # trace(H P H^T) / 2
+            std_velocity = math.sqrt(max(variance, 0.0))
         else:
             std_azimuth = self.config.init_azimuth_std_rad
             std_velocity = self.config.gnss_velocity_std_default_mps
@@ -661,8 +688,8 @@ class NavigationEngine:
             v_north_mps=float(nav.v_north_mps),
             azimuth_rad=float(nav.azimuth_rad),
             yaw_rate_radps=float(self._compensated_rate),
-            std_east_m=self._published_std(P[State.EAST, State.EAST]),
-            std_north_m=self._published_std(P[State.NORTH, State.NORTH]),
+            std_east_m=self._published_std(P.item(idx.EAST, idx.EAST)),
+            std_north_m=self._published_std(P.item(idx.NORTH, idx.NORTH)),
             std_velocity_mps=std_velocity,
             std_azimuth_rad=std_azimuth,
             mode=self.mode,

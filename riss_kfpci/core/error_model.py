@@ -20,6 +20,7 @@ azimuth or scale error into position error at the right rate.
 
 import enum
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -41,6 +42,23 @@ class State(enum.IntEnum):
 
 N_STATES = len(State)
 NAV_STATES = (State.NORTH, State.EAST, State.AZIMUTH)
+
+
+class StateIndex(NamedTuple):
+    """The State indices as plain ints, for per-sample code."""
+
+    NORTH: int
+    EAST: int
+    VEL_EAST: int
+    VEL_NORTH: int
+    AZIMUTH: int
+    ODO: int
+    GYRO: int
+
+
+# Indexing an array with an IntEnum member costs about five times as much as with an int
+# (CPython 3.11): the per-sample code indexes with IDX.AZIMUTH, not State.AZIMUTH.
+IDX = StateIndex(*(int(state) for state in State))
 
 
 def fed_back_states(kind: ErrorModelKind) -> tuple[State, ...]:
@@ -76,54 +94,64 @@ def velocity_jacobian(point: LinearizationPoint) -> tuple[float, float, float, f
     return v * cos_a, v * sin_a, -v * sin_a, v * cos_a
 
 
-def system_matrix(kind: ErrorModelKind, point: LinearizationPoint,
-                  config: EngineConfig) -> np.ndarray:
-    """Continuous-time F of d(x)/dt = F x + G w (eqs. 2-5)."""
-    F = np.zeros((N_STATES, N_STATES))
+def system_matrix(kind: ErrorModelKind, point: LinearizationPoint, config: EngineConfig,
+                  out: np.ndarray | None = None) -> np.ndarray:
+    """
+    Continuous-time F of d(x)/dt = F x + G w (eqs. 2-5).
+
+    :param out: an (N_STATES, N_STATES) array to fill and return instead of a new one.
+    """
+    if out is None:
+        F = np.zeros((N_STATES, N_STATES))
+    else:
+        F = out
+        F.fill(0.0)
+    north, east, vel_east, vel_north, azimuth, odo, gyro = IDX  # plain-int indices
     sin_a, cos_a = math.sin(point.azimuth_rad), math.cos(point.azimuth_rad)
     lat = point.lat_rad
     # Azimuth error from the gyro bias error (eq. 4); nothing while the heading is held.
     if not point.stationary:
-        F[State.AZIMUTH, State.GYRO] = -1.0
+        F[azimuth, gyro] = -1.0
     # Eq. (5): first-order Gauss-Markov sensor errors.
-    F[State.GYRO, State.GYRO] = -1.0 / config.gyro_bias_corr_time_s
+    F[gyro, gyro] = -1.0 / config.gyro_bias_corr_time_s
     if kind is ErrorModelKind.PAPER:
-        F[State.NORTH, State.VEL_NORTH] = 1.0   # eq. (2)
-        F[State.EAST, State.VEL_EAST] = 1.0
-        F[State.VEL_EAST, State.ODO] = sin_a    # eq. (3)
-        F[State.VEL_EAST, State.AZIMUTH] = point.accel_mps2 * cos_a
-        F[State.VEL_NORTH, State.ODO] = cos_a
-        F[State.VEL_NORTH, State.AZIMUTH] = -point.accel_mps2 * sin_a
-        F[State.ODO, State.ODO] = -1.0 / config.odo_accel_corr_time_s
+        F[north, vel_north] = 1.0   # eq. (2)
+        F[east, vel_east] = 1.0
+        F[vel_east, odo] = sin_a    # eq. (3)
+        F[vel_east, azimuth] = point.accel_mps2 * cos_a
+        F[vel_north, odo] = cos_a
+        F[vel_north, azimuth] = -point.accel_mps2 * sin_a
+        F[odo, odo] = -1.0 / config.odo_accel_corr_time_s
         return F
     ve_a, ve_k, vn_a, vn_k = velocity_jacobian(point)
     # Eq. (2) with the algebraic velocity error of the closed-loop mechanization.
-    F[State.NORTH, State.AZIMUTH] = vn_a
-    F[State.NORTH, State.ODO] = vn_k
-    F[State.NORTH, State.VEL_NORTH] = 1.0
-    F[State.EAST, State.AZIMUTH] = ve_a
-    F[State.EAST, State.ODO] = ve_k
-    F[State.EAST, State.VEL_EAST] = 1.0
+    F[north, azimuth] = vn_a
+    F[north, odo] = vn_k
+    F[north, vel_north] = 1.0
+    F[east, azimuth] = ve_a
+    F[east, odo] = ve_k
+    F[east, vel_east] = 1.0
     # dE = (R_N + h) cos(phi) d(lambda): meridian convergence moves east errors with latitude.
-    tan_over_radius = math.tan(lat) / (meridian_radius_m(lat) + point.alt_m)
-    F[State.EAST, State.NORTH] = point.speed_mps * sin_a * tan_over_radius
-    F[State.EAST, State.EAST] = -point.speed_mps * cos_a * tan_over_radius
+    radius_m = meridian_radius_m(lat) + point.alt_m
+    tan_lat = math.tan(lat)
+    tan_over_radius = tan_lat / radius_m
+    F[east, north] = point.speed_mps * sin_a * tan_over_radius
+    F[east, east] = -point.speed_mps * cos_a * tan_over_radius
     # Earth-rate and transport-rate coupling into the azimuth (the HO terms of eq. 4, kept):
     # A_dot = -w + w_ie sin(phi) + V_e tan(phi) / (R_N + h).
     if not point.stationary:
-        radius_m = meridian_radius_m(lat) + point.alt_m
         radius_n = normal_radius_m(lat) + point.alt_m
-        transport = math.tan(lat) / radius_n
+        transport = tan_lat / radius_n
         v_east = point.speed_mps * sin_a
-        F[State.AZIMUTH, State.NORTH] = (
+        F[azimuth, north] = (
             EARTH_RATE_RADPS * math.cos(lat) + v_east / (radius_n * math.cos(lat) ** 2)
         ) / radius_m
-        F[State.AZIMUTH, State.AZIMUTH] = transport * ve_a
-        F[State.AZIMUTH, State.ODO] = transport * ve_k
-        F[State.AZIMUTH, State.VEL_EAST] = transport
-    F[State.VEL_EAST, State.VEL_EAST] = -1.0 / config.velocity_residual_corr_time_s
-    F[State.VEL_NORTH, State.VEL_NORTH] = -1.0 / config.velocity_residual_corr_time_s
-    F[State.ODO, State.ODO] = -1.0 / config.odo_scale_corr_time_s
+        F[azimuth, azimuth] = transport * ve_a
+        F[azimuth, odo] = transport * ve_k
+        F[azimuth, vel_east] = transport
+    F[vel_east, vel_east] = -1.0 / config.velocity_residual_corr_time_s
+    F[vel_north, vel_north] = -1.0 / config.velocity_residual_corr_time_s
+    F[odo, odo] = -1.0 / config.odo_scale_corr_time_s
     return F
 
 
@@ -163,6 +191,88 @@ def discretize(F: np.ndarray, q_diag: np.ndarray, dt_s: float,
     qd = 0.5 * ((phi * q_dt) @ phi.T)
     qd[np.diag_indices(N_STATES)] += 0.5 * q_dt
     return phi, qd
+
+
+class CovariancePredictor:
+    """
+    The per-sample KF prediction of one error model, in preallocated arrays.
+
+    ``predict(x, P, point, dt_s)`` returns Phi x and overwrites P with Phi P Phi^T + Qd
+    (symmetrized): ``kalman.predict(x, P, *discretize(F, q, dt_s))`` for F of ``system_matrix``
+    and q of ``process_noise_density``, operation for operation (so to the last bit), without
+    allocating a matrix. One per filter: the work arrays are reused from call to call.
+    """
+
+    def __init__(self, kind: ErrorModelKind, config: EngineConfig):
+        self.kind = kind
+        self.config = config
+        shape = (N_STATES, N_STATES)
+        self._identity = np.eye(N_STATES)
+        self._F = np.zeros(shape)
+        self._F_dt = np.zeros(shape)
+        self._phi = np.zeros(shape)
+        self._qd = np.zeros(shape)
+        self._qd_diagonal = self._qd.reshape(-1)[::N_STATES + 1]  # a view
+        self._work = np.zeros(shape)
+        self._product = np.zeros(shape)
+        # q depends on the linearization point only through the stationary flag.
+        self._q = {stationary: process_noise_density(
+            kind, LinearizationPoint(0.0, 0.0, 0.0, 0.0, stationary=stationary), config)
+            for stationary in (False, True)}
+        self._q_dt_key: tuple[bool, float] | None = None  # (stationary, dt_s) of q_dt
+        self._q_dt = np.zeros(N_STATES)
+        self._half_q_dt = np.zeros(N_STATES)
+
+    def predict(self, x: np.ndarray, P: np.ndarray, point: LinearizationPoint,
+                dt_s: float) -> np.ndarray:
+        """Return Phi x; P becomes Phi P Phi^T + Qd (in place)."""
+        F = system_matrix(self.kind, point, self.config, out=self._F)
+        F_dt, phi, qd, work, product = self._F_dt, self._phi, self._qd, self._work, self._product
+        # Phi = I + F dt + (F dt)^2 / 2
+        np.multiply(F, dt_s, out=F_dt)
+        np.add(self._identity, F_dt, out=phi)
+        np.dot(F_dt, F_dt, out=work)
+        work *= 0.5
+        phi += work
+        # Qd = (Phi Q Phi^T + Q) dt / 2, Q diagonal; Q dt is kept while dt repeats
+        q_dt, half_q_dt = self._q_dt, self._half_q_dt
+        if self._q_dt_key != (point.stationary, dt_s):
+            self._q_dt_key = (point.stationary, dt_s)
+            np.multiply(self._q[point.stationary], dt_s, out=q_dt)
+            np.multiply(q_dt, 0.5, out=half_q_dt)
+        np.multiply(phi, q_dt, out=work)
+        np.dot(work, phi.T, out=qd)
+        qd *= 0.5
+        self._qd_diagonal += half_q_dt
+        # P = Phi P Phi^T + Qd, symmetrized
+        np.dot(phi, P, out=work)
+        np.dot(work, phi.T, out=product)
+        product += qd
+        np.add(product, product.T, out=P)
+        P *= 0.5
+        return np.dot(phi, x)
+
+
+def velocity_variance(kind: ErrorModelKind, point: LinearizationPoint, P: np.ndarray) -> float:
+    """
+    Mean variance of the two velocity components: trace(H P H^T) / 2, H of
+    ``velocity_measurement_matrix``, in closed form (P symmetric).
+
+    closed_loop: h_e = e_Ve + (dVe/dA) e_A + (dVe/dk) e_k and h_n likewise; paper: h = e_V.
+    """
+    _, _, vel_east, vel_north, azimuth, odo, _ = IDX
+    var_east = P.item(vel_east, vel_east)
+    var_north = P.item(vel_north, vel_north)
+    if kind is ErrorModelKind.CLOSED_LOOP:
+        ve_a, ve_k, vn_a, vn_k = velocity_jacobian(point)
+        p_aa, p_kk, p_ak = P.item(azimuth, azimuth), P.item(odo, odo), P.item(azimuth, odo)
+        var_east += (2.0 * (ve_a * P.item(vel_east, azimuth) + ve_k * P.item(vel_east, odo)
+                            + ve_a * ve_k * p_ak)
+                     + ve_a * ve_a * p_aa + ve_k * ve_k * p_kk)
+        var_north += (2.0 * (vn_a * P.item(vel_north, azimuth) + vn_k * P.item(vel_north, odo)
+                             + vn_a * vn_k * p_ak)
+                      + vn_a * vn_a * p_aa + vn_k * vn_k * p_kk)
+    return 0.5 * (var_east + var_north)
 
 
 def position_measurement_matrix() -> np.ndarray:

@@ -5,7 +5,7 @@ GPS validity: fix status, finite values, covariance floors, chi-square gating, s
 from dataclasses import dataclass
 import math
 
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, Sample
 
@@ -42,7 +42,7 @@ def drop_gnss_in_outages(samples, outages):
 
 def chi_square_gate(dof: int, probability: float) -> float:
     """The NIS threshold that a consistent innovation exceeds with 1 - probability."""
-    return float(chi2.ppf(probability, dof))
+    return float(chdtri(dof, 1.0 - probability))  # the chi-square quantile
 
 
 def fix_problem(fix: GnssFix) -> str | None:

@@ -13,7 +13,7 @@ from riss_kfpci.core.earth import EARTH_RATE_RADPS, meridian_radius_m, normal_ra
 from riss_kfpci.core.frames import wrap_two_pi
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class RissState:
     """Navigation state of one RISS mechanization."""
 
@@ -58,18 +58,19 @@ def step(state: RissState, rate_z_radps: float, speed_mps: float, dt_s: float,
     lat_dot = v_north / (meridian_radius_m(state.lat_rad) + state.alt_m)
     lat_mid = state.lat_rad + 0.5 * lat_dot * dt_s
     lon_dot = v_east / ((normal_radius_m(lat_mid) + state.alt_m) * math.cos(lat_mid))
-    return RissState(
-        lat_rad=state.lat_rad + lat_dot * dt_s,
-        lon_rad=state.lon_rad + lon_dot * dt_s,
-        alt_m=state.alt_m,
-        azimuth_rad=wrap_two_pi(state.azimuth_rad + azimuth_dot * dt_s),
-        v_east_mps=v_east,
-        v_north_mps=v_north,
-    )
+    return RissState(state.lat_rad + lat_dot * dt_s,  # positional: the per-sample path
+                     state.lon_rad + lon_dot * dt_s,
+                     state.alt_m,
+                     wrap_two_pi(state.azimuth_rad + azimuth_dot * dt_s),
+                     v_east,
+                     v_north)
 
 
 def corrected(state: RissState, north_m: float, east_m: float, azimuth_rad: float) -> RissState:
     """Remove estimated errors (mechanization minus truth) from a state: the KF feedback."""
+    # The estimates come from the KF state vector: keep the state in plain floats, which the
+    # per-sample scalar maths handles several times faster than numpy scalars.
+    north_m, east_m, azimuth_rad = float(north_m), float(east_m), float(azimuth_rad)
     north_scale = meridian_radius_m(state.lat_rad) + state.alt_m
     east_scale = (normal_radius_m(state.lat_rad) + state.alt_m) * math.cos(state.lat_rad)
     azimuth = wrap_two_pi(state.azimuth_rad - azimuth_rad)

@@ -21,9 +21,11 @@ total corrections are bounded.
 """
 
 from collections import deque
+import json
 from dataclasses import dataclass, replace
 import logging
 import math
+from pathlib import Path
 import threading
 
 import numpy as np
@@ -285,6 +287,28 @@ class OutageCorrector:
         limit = settings.max_total_correction_rad
         self.total_rad = min(max(self.total_rad, -limit), limit)
         return self.total_rad
+
+
+def save_model(model: AzimuthModel, path) -> None:
+    """Write the PCI model (.npz) and its gate result (a .json beside it)."""
+    path = Path(path)
+    model.pci_model.save(path)
+    meta = {'input_kind': model.input_kind.value, 'score': model.score, 'usable': model.usable,
+            'gain': model.gain, 'n_epochs': model.n_epochs, 'reason': model.reason}
+    path.with_suffix('.json').write_text(json.dumps(meta, indent=1))
+
+
+def load_model(path, version: int) -> AzimuthModel:
+    """Read a model written by ``save_model``; ValueError on a bad file."""
+    path = Path(path)
+    try:
+        meta = json.loads(path.with_suffix('.json').read_text())
+        pci_model = pci.PciModel.load(path)
+        return AzimuthModel(pci_model, PciInput(meta['input_kind']), float(meta['score']),
+                            bool(meta['usable']), float(meta['gain']), int(meta['n_epochs']),
+                            version, f'loaded from {path}: {meta["reason"]}')
+    except (KeyError, TypeError, json.JSONDecodeError, pci.PciError) as error:
+        raise ValueError(f'{path}: not a saved PCI model ({error})') from None
 
 
 class ModelSlot:

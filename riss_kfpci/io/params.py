@@ -26,15 +26,15 @@ NODE_NAME = 'riss_kfpci_node'
 WILDCARD = '/**'
 
 # Parameters of the node (or of ROS itself) that are not EngineConfig fields.
-NODE_PARAMETERS = frozenset({
-    'use_sim_time',            # ROS: take time from /clock
-    'method',                  # dr | kf | kfpci: what is published during GPS outages
-    'imu_topic', 'speed_topic', 'gnss_fix_topic', 'gnss_velocity_topic',
-    'speed_message_type',      # TwistStamped | TwistWithCovarianceStamped | Odometry
-    'gnss_velocity_message_type',
-    'odometry_topic', 'fix_topic', 'map_frame', 'base_frame', 'publish_tf',
-    'diagnostics_period_s',
-})
+def _node_parameter_names() -> frozenset[str]:
+    """The node's own parameters: the keys of the package's params.yaml that are not engine keys."""
+    defaults = Path(__file__).resolve().parents[1] / 'params.yaml'
+    node_section = yaml.safe_load(defaults.read_text())[NODE_NAME]['ros__parameters']
+    engine_keys = {f.name for f in fields(EngineConfig)}
+    return frozenset(set(node_section) - engine_keys) | {'use_sim_time'}
+
+
+NODE_PARAMETERS = _node_parameter_names()
 
 
 @dataclass(frozen=True)

@@ -135,3 +135,20 @@ def test_kfpci_without_a_usable_model_is_exactly_the_kf():
     assert len(kf) == len(kfpci)
     for a, b in zip(kf, kfpci):
         assert (a.lat_rad, a.lon_rad, a.azimuth_rad) == (b.lat_rad, b.lon_rad, b.azimuth_rad)
+
+
+def test_saved_model_loads_back_and_predicts_the_same(tmp_path):
+    rng = np.random.default_rng(7)
+    rates = coloured_rates(rng, N_EPOCHS)
+    k = 0.2 / math.radians(30.0) ** 2 * math.radians(1.0)
+    model = training.train_model(epochs(k * rates ** 2, rates), SETTINGS, version=3)
+    path = tmp_path / 'pci_model.npz'
+    training.save_model(model, path)
+    loaded = training.load_model(path, version=9)
+    assert loaded.version == 9 and loaded.usable == model.usable
+    assert loaded.gain == model.gain and loaded.score == model.score
+    np.testing.assert_array_equal(loaded.pci_model.predict(rates), model.pci_model.predict(rates))
+    (tmp_path / 'bad.npz').write_bytes(b'not a model')
+    (tmp_path / 'bad.json').write_text('{}')
+    with pytest.raises(ValueError):
+        training.load_model(tmp_path / 'bad.npz', version=1)
