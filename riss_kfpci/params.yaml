@@ -1,0 +1,157 @@
+# Default parameters of riss_kfpci_node (ROS 2 parameter-file form).
+# Use: ros2 run riss_kfpci riss_kfpci_node --ros-args --params-file FILE
+# Regenerate: riss_kfpci_node --dump-params > riss_kfpci/params.yaml
+riss_kfpci_node:
+  ros__parameters:
+    # --- engine (core/config.py EngineConfig)
+    # KF error model: closed_loop (default) or paper; one of: paper, closed_loop
+    error_model: 'closed_loop'
+    # white gyro noise per sample-rate-independent 1 s (rad/s/sqrt(Hz)); range [0.0, 1.0]
+    gyro_noise_radps: 0.0008726646259971648
+    # Gauss-Markov gyro bias steady-state std sigma_z (rad/s); MEMS default; range [0.0, 1.0]
+    gyro_bias_std_radps: 0.0005235987755982988
+    # Gauss-Markov gyro bias correlation time 1/beta_z (s); range [1.0, 1000000.0]
+    gyro_bias_corr_time_s: 300.0
+    # initial gyro bias uncertainty (rad/s); range [0.0, 1.0]
+    gyro_bias_init_std_radps: 0.008726646259971648
+    # paper model: Gauss-Markov std of odometer acceleration error sigma_od; range [0.0, 10.0]
+    odo_accel_std_mps2: 0.1
+    # paper model: correlation time 1/gamma_od (s); range [0.01, 1000000.0]
+    odo_accel_corr_time_s: 10.0
+    # closed-loop model: Gauss-Markov std of the odometer scale-factor error; range [0.0, 1.0]
+    odo_scale_std: 0.002
+    # closed-loop model: scale-factor correlation time (s); range [1.0, 10000000.0]
+    odo_scale_corr_time_s: 3600.0
+    # closed-loop model: initial odometer scale-factor uncertainty; range [0.0, 1.0]
+    odo_scale_init_std: 0.03
+    # odometer speed latency compensated by extrapolation (s); negative: it leads; range [-2.0,
+    # 2.0]
+    odo_lag_s: 0.0
+    # odometer speed noise (m/s); range [0.0, 10.0]
+    speed_noise_mps: 0.15
+    # closed-loop model: std of unmodelled velocity error (lag, slip) (m/s); range [0.0, 10.0]
+    velocity_residual_std_mps: 0.2
+    # closed-loop model: correlation time of the unmodelled velocity error (s); range [0.01,
+    # 1000.0]
+    velocity_residual_corr_time_s: 2.0
+    # azimuth std before the heading is initialized from GPS velocity; range [0.0, 10.0]
+    init_azimuth_std_rad: 3.141592653589793
+    # GPS and odometer speed above which the azimuth is taken from GPS velocity; range [0.1, 50.0]
+    heading_init_min_speed_mps: 3.0
+    # lower bound of the GPS position std (m); range [0.01, 1000.0]
+    gnss_position_std_floor_m: 1.0
+    # GPS position std when the receiver gives no covariance (m); range [0.01, 1000.0]
+    gnss_position_std_default_m: 3.0
+    # lower bound of the GPS velocity std (m/s); range [0.001, 100.0]
+    gnss_velocity_std_floor_mps: 0.1
+    # GPS velocity std when none is reported (m/s); range [0.001, 100.0]
+    gnss_velocity_std_default_mps: 0.1
+    # chi-square gate: probability that a consistent measurement passes; range [0.5, 0.999999999]
+    gnss_gate_probability: 0.9999
+    # no valid GPS for this long -> outage mode (s); range [0.1, 60.0]
+    gnss_timeout_s: 1.5
+    # consecutive gated fixes that agree with each other re-anchor the position (longer than a
+    # multipath jump); range [2, 1000]
+    gnss_reanchor_count: 10.0
+    # GPS measurements older than the filter time by more than this are dropped (s); range [0.0,
+    # 5.0]
+    gnss_max_latency_s: 0.5
+    # odometer must read zero this long before the car counts as stopped (s); range [0.0, 60.0]
+    stop_min_duration_s: 2.0
+    # compensated gyro rate above which the car is not stopped (rad/s); range [0.0, 1.0]
+    stop_gyro_rate_max_radps: 0.03490658503988659
+    # GPS speed above which the car is not stopped (m/s); range [0.0, 10.0]
+    stop_gnss_speed_max_mps: 0.3
+    # noise of one zero-angular-rate update, per gyro sample (rad/s); range [1e-09, 1.0]
+    zaru_std_radps: 0.00034906585039886593
+    # no odometer speed for this long: speed held at zero-order, diagnostic raised (s); range [0.1,
+    # 60.0]
+    speed_timeout_s: 3.0
+    # a gyro stamp this far behind the filter time resets the engine (bag loop) (s); range [0.01,
+    # 1000000.0]
+    time_jump_back_s: 1.0
+    # gyro readings beyond this magnitude are rejected (rad/s); range [0.1, 100.0]
+    max_gyro_rate_radps: 10.0
+    # odometer readings beyond this are rejected (m/s); range [1.0, 300.0]
+    max_speed_mps: 90.0
+    # a longer gap between gyro samples is not integrated across (s); range [0.01, 60.0]
+    max_gyro_gap_s: 1.0
+    # PCI formulation: rate (project, gated) or paper (eqs. 11-13); one of: paper, rate
+    pci_input: 'rate'
+    # PCI linear element memory R (GPS epochs); range [0, 100]
+    pci_memory_length: 8.0
+    # PCI static polynomial degree D; range [1, 12]
+    pci_polynomial_degree: 3.0
+    # most PCI cascades per model (fewer are chosen on held-out data); range [1, 200]
+    pci_max_cascades: 10.0
+    # train a new model every this much GPS time (s); range [1.0, 100000.0]
+    pci_train_interval_s: 120.0
+    # training window: the most recent GPS epochs kept (s); range [60.0, 100000.0]
+    pci_window_s: 1800.0
+    # GPS epochs needed before the first training (s); range [20.0, 100000.0]
+    pci_min_train_s: 300.0
+    # newest fraction of the window held out to score the model; range [0.05, 0.9]
+    pci_holdout_fraction: 0.3
+    # length of the held-out shadow outages that score a model (s); range [5.0, 1000.0]
+    pci_shadow_length_s: 60.0
+    # a rate model is used only if it cut the shadow cross-track SSE by this fraction; range [0.0,
+    # 1.0]
+    pci_min_score: 0.3
+    # bound of the PCI azimuth correction rate (rad/s); range [0.0, 1.0]
+    pci_max_correction_radps: 0.0008726646259971648
+    # bound of the accumulated PCI azimuth correction in one outage (rad); range [0.0,
+    # 3.141592653589793]
+    pci_max_total_correction_rad: 0.08726646259971647
+    # seed of the PCI random candidates; range [0, 2147483648]
+    pci_seed: 0.0
+    # --- node
+    # what drives the solution in GPS outages: kf (KF prediction), kfpci (PCI azimuth correction,
+    # paper Fig. 4) or dr (raw dead reckoning); one of: dr, kf, kfpci
+    method: 'kf'
+    # sensor_msgs/Imu input (angular_velocity.z); read-only after start
+    imu_topic: '/imu/data'
+    # forward speed input (linear.x, m/s); read-only after start
+    speed_topic: '/vehicle/speed'
+    # message type of speed_topic; one of: TwistStamped, TwistWithCovarianceStamped, Odometry;
+    # read-only after start
+    speed_msg_type: 'TwistStamped'
+    # sensor_msgs/NavSatFix GPS position input; read-only after start
+    gps_fix_topic: '/gps/fix'
+    # GPS velocity input (linear.x east, .y north); read-only after start
+    gps_vel_topic: '/gps/vel'
+    # message type of gps_vel_topic; one of: TwistWithCovarianceStamped, TwistStamped; read-only
+    # after start
+    gps_vel_msg_type: 'TwistWithCovarianceStamped'
+    # nav_msgs/Odometry output (local ENU around the datum); read-only after start
+    odometry_topic: '/riss_kfpci/odometry'
+    # sensor_msgs/NavSatFix output; read-only after start
+    fix_topic: '/riss_kfpci/fix'
+    # frame of the odometry pose (REP-105 map)
+    frame_id: 'map'
+    # vehicle frame: odometry child frame and NavSatFix frame
+    child_frame_id: 'base_link'
+    # latitude of the ENU datum (deg); NaN: the first solution (first valid fix); range [-90.0,
+    # 90.0]; read-only after start
+    datum_lat_deg: .nan
+    # longitude of the ENU datum (deg); NaN: the first solution (first valid fix); range [-180.0,
+    # 180.0]; read-only after start
+    datum_lon_deg: .nan
+    # altitude of the ENU datum (m); NaN: the altitude of the first solution; read-only after start
+    datum_alt_m: .nan
+    # period of /diagnostics on the node clock (s); range [0.05, 60.0]
+    diagnostics_period_s: 1.0
+    # IMU stamp rate above which /diagnostics warns imu_rate_high (Hz); range [1.0, 100000.0]
+    max_imu_rate_hz: 500.0
+    # queue depth of the input subscriptions; range [1, 100000]; read-only after start
+    input_queue_depth: 1000
+    # inputs are processed in stamp order this far behind the newest gyro stamp (s): 0 processes
+    # each gyro sample at once; a window makes the order immune to arrival jitter of that size at
+    # the price of that much output latency; range [0.0, 5.0]; read-only after start
+    reorder_window_s: 0.0
+    # QoS of the input subscriptions: best_effort (sensor data, matches any publisher) or reliable
+    # (lossless, needs reliable publishers, e.g. a bag player); one of: best_effort, reliable;
+    # read-only after start
+    input_reliability: 'best_effort'
+    # file for ~/save_pci_model and ~/load_pci_model (loaded at start-up when it exists and method
+    # is kfpci)
+    pci_model_path: ''

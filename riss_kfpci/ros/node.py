@@ -1,0 +1,813 @@
+"""
+riss_kfpci_node: the real-time RISS/GPS navigation node.
+
+A thin shell around ``core.engine.NavigationEngine``: subscriptions convert messages to samples
+(``io.conversions``), the engine does the navigation on the executor thread, and every solution
+is published as ``nav_msgs/Odometry`` and ``sensor_msgs/NavSatFix``. Time comes from the message
+stamps only; the node clock (wall or ``/clock`` with ``use_sim_time``) only paces
+``/diagnostics``. Every EngineConfig field is a parameter, validated on set; a change re-creates
+the engine. Nothing non-finite is ever published.
+"""
+
+import argparse
+from collections import Counter, deque
+from dataclasses import dataclass, fields
+import enum
+import importlib.resources
+import logging
+import math
+from pathlib import Path
+import sys
+import textwrap
+from typing import Any, Callable, Sequence, TYPE_CHECKING
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
+from nav_msgs.msg import Odometry
+import numpy as np
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Imu, NavSatFix
+from std_srvs.srv import Trigger
+import yaml
+
+from riss_kfpci.core.config import ConfigError, EngineConfig, Method
+from riss_kfpci.core.earth import LocalTangentPlane
+from riss_kfpci.core.samples import NavMode, NavSolution
+from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.params import read_parameter_mapping
+from riss_kfpci.ros.reorder import StampOrderBuffer
+from riss_kfpci.ros.runtime import (
+    EXECUTORS, reliable_qos, ros_session, sensor_qos, spin_until_stopped, split_ros_args)
+
+if TYPE_CHECKING:
+    from riss_kfpci.core.engine import NavigationEngine
+
+NODE_NAME = 'riss_kfpci_node'
+PACKAGE = 'riss_kfpci'
+NS_PER_S = 1_000_000_000
+OUTPUT_QUEUE_DEPTH = 1000
+RATE_MESSAGES = 50             # input rates are measured over this many recent messages
+PROBLEM_MEMORY_S = 10.0        # a node-level problem stays listed this long (stamp time)
+JUMP_BACK_NS = NS_PER_S        # an input stamp this far behind the latest restarts its rate
+REORDER_HOLD_LIMIT_S = 10.0    # inputs stamped further ahead of the gyro are not held back
+IDLE_FLUSH_PERIOD_S = 0.5      # held inputs are released after this long without gyro data
+IMU_SILENCE_S = 1.0            # no IMU message for this long (node clock): imu_topic_silent
+UNSET = ''
+
+SPEED_MSG_TYPES = {
+    'TwistStamped': (TwistStamped, conv.TWIST_STAMPED),
+    'TwistWithCovarianceStamped': (TwistWithCovarianceStamped,
+                                   conv.TWIST_WITH_COVARIANCE_STAMPED),
+    'Odometry': (Odometry, conv.ODOMETRY),
+}
+GPS_VEL_MSG_TYPES = {
+    'TwistWithCovarianceStamped': (TwistWithCovarianceStamped,
+                                   conv.TWIST_WITH_COVARIANCE_STAMPED),
+    'TwistStamped': (TwistStamped, conv.TWIST_STAMPED),
+}
+
+INPUT_ROLES = ('imu', 'speed', 'gps_fix', 'gps_vel')
+
+# Problems the node itself names (the engine names the others, see status().problems).
+ERROR_PROBLEMS = frozenset({'non_finite_solution', 'imu_topic_silent'})
+NOTE_PROBLEMS = frozenset({'unknown_fix_covariance'})
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One ROS parameter: default, description, allowed values, and whether it can change."""
+
+    name: str
+    default: Any
+    description: str
+    choices: tuple[str, ...] = ()
+    value_range: tuple[float | None, float | None] = (None, None)
+    read_only: bool = False
+    engine: bool = False
+
+    def descriptor(self) -> ParameterDescriptor:
+        """Build the ROS descriptor, with the range or the choices as constraints."""
+        descriptor = ParameterDescriptor(name=self.name, type=_parameter_type(self.default),
+                                         description=self.description,
+                                         read_only=self.read_only)
+        if self.choices:
+            descriptor.additional_constraints = f'one of: {", ".join(self.choices)}'
+        low, high = self.value_range
+        nan_default = isinstance(self.default, float) and math.isnan(self.default)
+        if (low, high) != (None, None) and not nan_default:  # ROS ranges reject NaN
+            low = -sys.float_info.max if low is None else low
+            high = sys.float_info.max if high is None else high
+            if isinstance(self.default, float):
+                descriptor.floating_point_range = [
+                    FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+            else:
+                descriptor.integer_range = [
+                    IntegerRange(from_value=int(max(low, -2 ** 63)),
+                                 to_value=int(min(high, 2 ** 63 - 1)), step=0)]
+        return descriptor
+
+    def check(self, value: Any) -> str | None:
+        """Why ``value`` is not acceptable (node parameters; engine ones go to EngineConfig)."""
+        if self.choices and value not in self.choices:
+            return f'{self.name}: {value!r} is not one of {", ".join(self.choices)}'
+        if isinstance(self.default, str) and self.name.endswith('_topic') and not value:
+            return f'{self.name}: a topic name must not be empty'
+        low, high = self.value_range
+        if isinstance(value, float) and not math.isnan(value) and (
+                (low is not None and value < low) or (high is not None and value > high)):
+            return f'{self.name}: {value} outside [{low}, {high}]'
+        return None
+
+
+def _parameter_type(default: Any) -> int:
+    if isinstance(default, bool):
+        return ParameterType.PARAMETER_BOOL
+    if isinstance(default, int):
+        return ParameterType.PARAMETER_INTEGER
+    if isinstance(default, float):
+        return ParameterType.PARAMETER_DOUBLE
+    return ParameterType.PARAMETER_STRING
+
+
+NODE_PARAMETERS = (
+    ParameterSpec('method', Method.KF.value,
+                  'what drives the solution in GPS outages: kf (KF prediction), kfpci (PCI '
+                  'azimuth correction, paper Fig. 4) or dr (raw dead reckoning)',
+                  choices=tuple(m.value for m in Method)),
+    ParameterSpec('imu_topic', '/imu/data', 'sensor_msgs/Imu input (angular_velocity.z)',
+                  read_only=True),
+    ParameterSpec('speed_topic', '/vehicle/speed', 'forward speed input (linear.x, m/s)',
+                  read_only=True),
+    ParameterSpec('speed_msg_type', 'TwistStamped', 'message type of speed_topic',
+                  choices=tuple(SPEED_MSG_TYPES), read_only=True),
+    ParameterSpec('gps_fix_topic', '/gps/fix', 'sensor_msgs/NavSatFix GPS position input',
+                  read_only=True),
+    ParameterSpec('gps_vel_topic', '/gps/vel', 'GPS velocity input (linear.x east, .y north)',
+                  read_only=True),
+    ParameterSpec('gps_vel_msg_type', 'TwistWithCovarianceStamped',
+                  'message type of gps_vel_topic', choices=tuple(GPS_VEL_MSG_TYPES),
+                  read_only=True),
+    ParameterSpec('odometry_topic', '/riss_kfpci/odometry',
+                  'nav_msgs/Odometry output (local ENU around the datum)', read_only=True),
+    ParameterSpec('fix_topic', '/riss_kfpci/fix', 'sensor_msgs/NavSatFix output',
+                  read_only=True),
+    ParameterSpec('frame_id', conv.MAP_FRAME, 'frame of the odometry pose (REP-105 map)'),
+    ParameterSpec('child_frame_id', conv.BASE_FRAME,
+                  'vehicle frame: odometry child frame and NavSatFix frame'),
+    ParameterSpec('datum_lat_deg', math.nan,
+                  'latitude of the ENU datum (deg); NaN: the first solution (first valid fix)',
+                  value_range=(-90.0, 90.0), read_only=True),
+    ParameterSpec('datum_lon_deg', math.nan,
+                  'longitude of the ENU datum (deg); NaN: the first solution (first valid fix)',
+                  value_range=(-180.0, 180.0), read_only=True),
+    ParameterSpec('datum_alt_m', math.nan,
+                  'altitude of the ENU datum (m); NaN: the altitude of the first solution',
+                  read_only=True),
+    ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics on the node clock (s)',
+                  value_range=(0.05, 60.0)),
+    ParameterSpec('max_imu_rate_hz', 500.0,
+                  'IMU stamp rate above which /diagnostics warns imu_rate_high (Hz)',
+                  value_range=(1.0, 100000.0)),
+    ParameterSpec('input_queue_depth', 1000, 'queue depth of the input subscriptions',
+                  value_range=(1, 100000), read_only=True),
+    ParameterSpec('reorder_window_s', 0.0,
+                  'inputs are processed in stamp order this far behind the newest gyro stamp '
+                  '(s): 0 processes each gyro sample at once; a window makes the order immune '
+                  'to arrival jitter of that size at the price of that much output latency',
+                  value_range=(0.0, 5.0), read_only=True),
+    ParameterSpec('input_reliability', 'best_effort',
+                  'QoS of the input subscriptions: best_effort (sensor data, matches any '
+                  'publisher) or reliable (lossless, needs reliable publishers, e.g. a bag '
+                  'player)',
+                  choices=('best_effort', 'reliable'), read_only=True),
+    ParameterSpec('pci_model_path', UNSET,
+                  'file for ~/save_pci_model and ~/load_pci_model (loaded at start-up when it '
+                  'exists and method is kfpci)'),
+)
+
+
+def engine_parameters() -> tuple[ParameterSpec, ...]:
+    """Describe the EngineConfig fields as parameter specs (description, range, choices)."""
+    specs = []
+    for f in fields(EngineConfig):
+        choices = ()
+        default = f.default
+        if isinstance(default, enum.Enum):
+            choices = tuple(m.value for m in type(default))
+            default = default.value
+        elif f.type in (float, 'float'):
+            default = float(default)  # the ROS type follows the annotation, not the literal
+        specs.append(ParameterSpec(f.name, default, f.metadata['description'], choices,
+                                   f.metadata['range'], engine=True))
+    return tuple(specs)
+
+
+def all_parameters() -> tuple[ParameterSpec, ...]:
+    """Engine parameters first, then the node's own."""
+    return engine_parameters() + NODE_PARAMETERS
+
+
+def default_params_file() -> Path | None:
+    """Find the installed params.yaml: ament share directory, else the Python package data."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidate = Path(get_package_share_directory(PACKAGE)) / 'params.yaml'
+        if candidate.is_file():
+            return candidate
+    except (ImportError, LookupError, OSError, ValueError):
+        pass  # a pip install: no ament index (AMENT_PREFIX_PATH unset)
+    candidate = Path(str(importlib.resources.files(PACKAGE) / 'params.yaml'))
+    return candidate if candidate.is_file() else None
+
+
+def _yaml_scalar(value: Any) -> str:
+    if isinstance(value, float):
+        if math.isnan(value):
+            return '.nan'
+        return repr(value)
+    if isinstance(value, str):
+        return f"'{value}'"
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def render_params_yaml(specs: Sequence[ParameterSpec] | None = None) -> str:
+    """Render the default parameter file in ROS form, each parameter with its comment."""
+    specs = all_parameters() if specs is None else specs
+    lines = ['# Default parameters of riss_kfpci_node (ROS 2 parameter-file form).',
+             '# Use: ros2 run riss_kfpci riss_kfpci_node --ros-args --params-file FILE',
+             '# Regenerate: riss_kfpci_node --dump-params > riss_kfpci/params.yaml',
+             f'{NODE_NAME}:', '  ros__parameters:']
+    section = None
+    for spec in specs:
+        heading = 'engine (core/config.py EngineConfig)' if spec.engine else 'node'
+        if heading != section:
+            lines.append(f'    # --- {heading}')
+            section = heading
+        notes = [spec.description]
+        if spec.choices:
+            notes.append(f'one of: {", ".join(spec.choices)}')
+        if spec.value_range != (None, None):
+            notes.append(f'range [{spec.value_range[0]}, {spec.value_range[1]}]')
+        if spec.read_only:
+            notes.append('read-only after start')
+        lines += [f'    # {line}' for line in textwrap.wrap('; '.join(notes), 93)]
+        lines.append(f'    {spec.name}: {_yaml_scalar(spec.default)}')
+    return '\n'.join(lines) + '\n'
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Help text (handled before rclpy starts) and the node's own options."""
+    parameter_lines = []
+    for spec in all_parameters():
+        default = _yaml_scalar(spec.default if not isinstance(spec.default, float)
+                               else float(f'{spec.default:.6g}'))
+        parameter_lines.append(f'  {spec.name} = {default}')
+        notes = spec.description + (f' [{"|".join(spec.choices)}]' if spec.choices else '')
+        parameter_lines += [f'      {line}' for line in textwrap.wrap(notes, 72)]
+    parameter_lines = '\n'.join(parameter_lines)
+    default_file = default_params_file()
+    epilog = f"""\
+topics (defaults; set by the *_topic parameters):
+  in   /imu/data              sensor_msgs/Imu (angular_velocity.z, rad/s, z up)
+  in   /vehicle/speed         geometry_msgs/TwistStamped (or speed_msg_type)
+  in   /gps/fix               sensor_msgs/NavSatFix (valid when status >= STATUS_FIX)
+  in   /gps/vel               geometry_msgs/TwistWithCovarianceStamped (or gps_vel_msg_type)
+  out  /riss_kfpci/odometry   nav_msgs/Odometry (frame_id map, child base_link, ENU)
+  out  /riss_kfpci/fix        sensor_msgs/NavSatFix of the fused solution
+  out  /diagnostics           diagnostic_msgs/DiagnosticArray every diagnostics_period_s
+services:
+  ~/reset                     std_srvs/Trigger: restart the filter
+  ~/save_pci_model            std_srvs/Trigger: save the PCI model to pci_model_path
+  ~/load_pci_model            std_srvs/Trigger: load the PCI model from pci_model_path
+parameters (name, default, description):
+{parameter_lines}
+default parameter file: {default_file or '(not found)'}
+examples:
+  riss_kfpci_node --ros-args --params-file my_params.yaml -p method:=kfpci
+  riss_kfpci_node --ros-args -p use_sim_time:=true -r /imu/data:=/vehicle/imu
+"""
+    parser = argparse.ArgumentParser(
+        prog='riss_kfpci_node', formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=textwrap.fill(
+            'Real-time 2D RISS/GPS Kalman filter with PCI azimuth-error modelling (Iqbal et al. '
+            '2010). Parameters and remappings are ROS arguments: --ros-args --params-file FILE, '
+            '-p NAME:=VALUE, -r FROM:=TO.', 79),
+        epilog=epilog)
+    parser.add_argument('--dump-params', action='store_true',
+                        help='print the default parameter file (ROS form) and exit')
+    parser.add_argument('--executor', choices=EXECUTORS, default='events',
+                        help='rclpy executor: events (EventsExecutor, default, less CPU per '
+                             'message) or single (SingleThreadedExecutor)')
+    return parser
+
+
+class InputMonitor:
+    """Per-input message count, first and newest stamp, and the stamp rate of recent messages."""
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.first_stamp_ns: int | None = None
+        self.last_stamp_ns: int | None = None
+        self._stamps: deque[int] = deque(maxlen=RATE_MESSAGES)
+
+    def add(self, stamp_ns: int) -> None:
+        self.received += 1
+        if self.last_stamp_ns is None or stamp_ns < self.last_stamp_ns - JUMP_BACK_NS:
+            self._stamps.clear()  # the first message, or time jumped back (a bag loop)
+            self.first_stamp_ns = self.last_stamp_ns = stamp_ns
+        self.last_stamp_ns = max(self.last_stamp_ns, stamp_ns)
+        self._stamps.append(stamp_ns)
+
+    def rate_hz(self) -> float:
+        """Messages per second of stamp time over the last RATE_MESSAGES (0 with fewer than 2)."""
+        span_ns = self._stamps[-1] - self._stamps[0] if len(self._stamps) > 1 else 0
+        return (len(self._stamps) - 1) * NS_PER_S / span_ns if span_ns > 0 else 0.0
+
+
+def spec_is_finite(spec: conv.MessageSpec) -> bool:
+    """Check that every float (and float array) of a message spec tree is finite."""
+    for value in spec.fields.values():
+        if isinstance(value, conv.MessageSpec):
+            if not spec_is_finite(value):
+                return False
+        elif isinstance(value, float):
+            if not math.isfinite(value):
+                return False
+        elif isinstance(value, np.ndarray) and value.dtype.kind == 'f':
+            if not np.isfinite(value).all():
+                return False
+    return True
+
+
+def fill_message(msg, spec: conv.MessageSpec):
+    """Set the fields of an existing ROS message from a spec tree (reused output messages)."""
+    for name, value in spec.fields.items():
+        if isinstance(value, conv.MessageSpec):
+            fill_message(getattr(msg, name), value)
+        else:
+            setattr(msg, name, value)
+    return msg
+
+
+def fix_message_problems(msg) -> list[str]:
+    """
+    Name what the engine cannot see in a NavSatFix (its conversion makes these "unknown").
+
+    A covariance that is zero, negative or non-finite (the engine falls back to the default
+    std), an unknown covariance (the same, but normal for some receivers: a note), and a
+    non-finite altitude.
+    """
+    problems = []
+    if int(msg.position_covariance_type) == conv.COVARIANCE_TYPE_UNKNOWN:
+        problems.append('unknown_fix_covariance')
+    else:
+        east, north = float(msg.position_covariance[0]), float(msg.position_covariance[4])
+        if not (math.isfinite(east) and math.isfinite(north) and east > 0.0 and north > 0.0):
+            problems.append('bad_fix_covariance')
+    if not math.isfinite(msg.altitude):
+        problems.append('non_finite_fix_altitude')
+    return problems
+
+
+class _RosLogHandler(logging.Handler):
+    """Forwards the core's Python logging (engine warnings) to the node's ROS logger."""
+
+    def __init__(self, node: Node) -> None:
+        super().__init__(logging.INFO)
+        self._logger = node.get_logger()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = f'{record.name}: {record.getMessage()}'
+        if record.levelno >= logging.ERROR:
+            self._logger.error(text)
+        elif record.levelno >= logging.WARNING:
+            self._logger.warning(text)
+        else:
+            self._logger.info(text)
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, float):
+        return f'{value:.6g}' if math.isfinite(value) else 'n/a'
+    return str(value)
+
+
+class NavigationNode(Node):
+    """Subscriptions -> NavigationEngine -> odometry, fix and diagnostics publishers."""
+
+    def __init__(self, defaults: dict[str, Any] | None = None) -> None:
+        """
+        Declare the parameters (``defaults`` override the built-in ones), then start.
+
+        :raises ConfigError: when the parameter values are not acceptable.
+        """
+        super().__init__(NODE_NAME)
+        values = self._declare_parameters(defaults or {})
+        self._config = self._engine_config(values)
+        self._method = Method(values['method'])
+        self._engine = self._make_engine(self._config, self._method)
+        self._pending_engine: tuple['NavigationEngine', EngineConfig, Method] | None = None
+        self._log_handler = _RosLogHandler(self)
+        logging.getLogger(PACKAGE).addHandler(self._log_handler)
+        logging.getLogger(PACKAGE).setLevel(logging.INFO)
+        self._frame_id = values['frame_id']
+        self._child_frame_id = values['child_frame_id']
+        self._max_imu_rate_hz = values['max_imu_rate_hz']
+        self._pci_model_path = values['pci_model_path']
+        self._datum: LocalTangentPlane | None = None
+        self._datum_setting = (values['datum_lat_deg'], values['datum_lon_deg'],
+                               values['datum_alt_m'])
+        self._odometry_msg, self._fix_msg = Odometry(), NavSatFix()
+        self._reorder_window_s = values['reorder_window_s']
+        self._order = self._make_order_buffer()
+        self._monitors = {role: InputMonitor() for role in INPUT_ROLES}
+        self._node_counts: Counter[str] = Counter()
+        self._node_problems: dict[str, int] = {}
+        self._counts_at_check: dict[str, int] = {}
+        self._imu_received_at_report = self._imu_received_at_flush = 0
+        self._imu_seen_at_ns = self.get_clock().now().nanoseconds
+        self._published = 0
+        self._load_pci_model_at_start()
+        self._create_interfaces(values)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    def _declare_parameters(self, defaults: dict[str, Any]) -> dict[str, Any]:
+        """Declare every parameter with its descriptor; the values in effect, checked."""
+        self._specs = {spec.name: spec for spec in all_parameters()}
+        for spec in self._specs.values():
+            try:
+                self.declare_parameter(spec.name, defaults.get(spec.name, spec.default),
+                                       spec.descriptor())
+            except (InvalidParameterTypeException, InvalidParameterValueException) as err:
+                raise ConfigError(f'parameter {spec.name}: {err}') from None
+        values = {name: self.get_parameter(name).value for name in self._specs}
+        problems = [p for p in (self._specs[n].check(v) for n, v in values.items()) if p]
+        if problems:
+            raise ConfigError('; '.join(problems))
+        return values
+
+    def _create_interfaces(self, values: dict[str, Any]) -> None:
+        """Subscriptions, publishers, the diagnostics timer and the services."""
+        qos = (reliable_qos if values['input_reliability'] == 'reliable' else sensor_qos)(
+            values['input_queue_depth'])
+        speed_class, speed_type = SPEED_MSG_TYPES[values['speed_msg_type']]
+        vel_class, vel_type = GPS_VEL_MSG_TYPES[values['gps_vel_msg_type']]
+        inputs = (('imu', Imu, conv.IMU, values['imu_topic']),
+                  ('speed', speed_class, speed_type, values['speed_topic']),
+                  ('gps_fix', NavSatFix, conv.NAV_SAT_FIX, values['gps_fix_topic']),
+                  ('gps_vel', vel_class, vel_type, values['gps_vel_topic']))
+        self._inputs = []
+        for role, msg_class, msgtype, topic in inputs:
+            convert = conv.input_converter(role, msgtype)
+            callback = (self._fix_callback(convert) if role == 'gps_fix'
+                        else self._sample_callback(role, convert))
+            self._inputs.append(self.create_subscription(msg_class, topic, callback, qos))
+        self._odometry_pub = self.create_publisher(Odometry, values['odometry_topic'],
+                                                   reliable_qos(OUTPUT_QUEUE_DEPTH))
+        self._fix_pub = self.create_publisher(NavSatFix, values['fix_topic'],
+                                              reliable_qos(OUTPUT_QUEUE_DEPTH))
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                      reliable_qos(10))
+        self._diagnostics_timer = self.create_timer(values['diagnostics_period_s'],
+                                                    self._publish_diagnostics)
+        # Wall time, not the (maybe stopped) sim clock: release what waits for gyro samples.
+        self._flush_timer = self.create_timer(IDLE_FLUSH_PERIOD_S, self._flush_when_idle,
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._trigger_services = [
+            self.create_service(Trigger, '~/reset', self._on_reset),
+            self.create_service(Trigger, '~/save_pci_model', self._on_save),
+            self.create_service(Trigger, '~/load_pci_model', self._on_load),
+        ]
+        self.get_logger().info(
+            f'method {self._method.value}, error model {self._config.error_model.value}; '
+            f'inputs {", ".join(topic for *_, topic in inputs)}')
+
+    # ---------------------------------------------------------------------------- engine
+
+    @staticmethod
+    def _engine_config(values: dict[str, Any]) -> EngineConfig:
+        names = {f.name for f in fields(EngineConfig)}
+        return EngineConfig.from_mapping({k: v for k, v in values.items() if k in names})
+
+    @staticmethod
+    def _make_engine(config: EngineConfig, method: Method) -> 'NavigationEngine':
+        # Imported here: scipy takes seconds to load, and --help should not wait for it.
+        from riss_kfpci.core.engine import NavigationEngine
+        try:
+            if method is Method.KFPCI:
+                return NavigationEngine(config, method, background_training=True)
+            return NavigationEngine(config, method)
+        except (NotImplementedError, ValueError) as err:
+            raise ConfigError(f'method {method.value}: {err}') from None
+
+    def _make_order_buffer(self) -> StampOrderBuffer:
+        return StampOrderBuffer(round(self._reorder_window_s * NS_PER_S),
+                                round(REORDER_HOLD_LIMIT_S * NS_PER_S),
+                                round(self._config.time_jump_back_s * NS_PER_S))
+
+    def _load_pci_model_at_start(self) -> None:
+        if self._method is Method.KFPCI and self._pci_model_path and Path(
+                self._pci_model_path).is_file():
+            ok, message = self._pci_model_io('load_pci_model')
+            (self.get_logger().info if ok else self.get_logger().warning)(message)
+
+    # ----------------------------------------------------------------------- parameters
+
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """Reject bad values with a reason; build the new engine if engine values change."""
+        changes = {p.name: p.value for p in parameters if p.name in self._specs}
+        for name, value in changes.items():
+            reason = self._specs[name].check(value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        engine_changes = {k: v for k, v in changes.items() if self._specs[k].engine}
+        if not engine_changes and 'method' not in changes:
+            return SetParametersResult(successful=True)
+        try:
+            config = self._config.replace(**engine_changes)
+            method = Method(changes.get('method', self._method.value))
+            engine = self._make_engine(config, method)
+        except ConfigError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        if self._pending_engine is not None:
+            self._pending_engine[0].close()
+        self._pending_engine = (engine, config, method)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        for parameter in parameters:
+            if parameter.name == 'frame_id':
+                self._frame_id = parameter.value
+            elif parameter.name == 'child_frame_id':
+                self._child_frame_id = parameter.value
+            elif parameter.name == 'max_imu_rate_hz':
+                self._max_imu_rate_hz = parameter.value
+            elif parameter.name == 'pci_model_path':
+                self._pci_model_path = parameter.value
+            elif parameter.name == 'diagnostics_period_s':
+                self.destroy_timer(self._diagnostics_timer)
+                self._diagnostics_timer = self.create_timer(parameter.value,
+                                                            self._publish_diagnostics)
+        if self._pending_engine is not None:
+            engine, self._config, self._method = self._pending_engine
+            self._pending_engine = None
+            self._engine.close()
+            self._engine = engine
+            self._order = self._make_order_buffer()
+            self.get_logger().warning(
+                f'parameters changed: engine re-created (method {self._method.value}); '
+                'the filter restarts from the next valid fix')
+
+    # -------------------------------------------------------------------------- inputs
+
+    def _sample_callback(self, role: str, convert: Callable) -> Callable:
+        monitor = self._monitors[role]
+
+        def callback(msg) -> None:
+            sample = convert(msg)
+            monitor.add(sample.stamp_ns)
+            if role == 'imu' and monitor.rate_hz() > self._max_imu_rate_hz:
+                self._node_problem('imu_rate_high', sample.stamp_ns)
+            self._process(self._order.push(sample))
+        return callback
+
+    def _process(self, samples: list) -> None:
+        for sample in samples:
+            solution = self._engine.process(sample)
+            if solution is not None:
+                self._publish(solution)
+
+    def _fix_callback(self, convert: Callable) -> Callable:
+        monitor = self._monitors['gps_fix']
+
+        def callback(msg: NavSatFix) -> None:
+            sample = convert(msg)
+            monitor.add(sample.stamp_ns)
+            if sample.status >= conv.STATUS_FIX:
+                for problem in fix_message_problems(msg):
+                    self._node_problem(problem, sample.stamp_ns)
+            self._process(self._order.push(sample))
+        return callback
+
+    def _flush_when_idle(self) -> None:
+        """Process the held samples when no gyro sample came since the last call."""
+        received = self._monitors['imu'].received
+        if received == self._imu_received_at_flush and len(self._order):
+            self._process(self._order.flush())
+        self._imu_received_at_flush = received
+
+    def _node_problem(self, name: str, stamp_ns: int) -> None:
+        self._node_counts[name] += 1
+        self._node_problems[name] = stamp_ns
+
+    # ------------------------------------------------------------------------- outputs
+
+    def _datum_for(self, solution: NavSolution) -> LocalTangentPlane:
+        if self._datum is None:
+            lat_deg, lon_deg, alt_m = self._datum_setting
+            use_setting = math.isfinite(lat_deg) and math.isfinite(lon_deg)
+            self._datum = LocalTangentPlane(
+                math.radians(lat_deg) if use_setting else solution.lat_rad,
+                math.radians(lon_deg) if use_setting else solution.lon_rad,
+                alt_m if math.isfinite(alt_m) else solution.alt_m)
+            self.get_logger().info(
+                f'ENU datum: lat {math.degrees(self._datum.lat0_rad):.7f} deg, '
+                f'lon {math.degrees(self._datum.lon0_rad):.7f} deg, '
+                f'alt {self._datum.alt0_m:.1f} m'
+                + ('' if use_setting else ' (first solution)'))
+        return self._datum
+
+    def _publish(self, solution: NavSolution) -> None:
+        try:
+            conv.check_solution_finite(solution)
+            odometry = conv.solution_odometry_spec(
+                solution, self._datum_for(solution), frame_id=self._frame_id,
+                child_frame_id=self._child_frame_id)
+            fix = conv.solution_fix_spec(solution, self._child_frame_id)
+        except conv.NonFiniteSolutionError as err:
+            self._non_finite(solution.stamp_ns, str(err))
+            return
+        if not (spec_is_finite(odometry) and spec_is_finite(fix)):
+            self._non_finite(solution.stamp_ns, 'non-finite value in an output message')
+            return
+        self._odometry_pub.publish(fill_message(self._odometry_msg, odometry))
+        self._fix_pub.publish(fill_message(self._fix_msg, fix))
+        self._published += 1
+
+    def _non_finite(self, stamp_ns: int, reason: str) -> None:
+        self._node_problem('non_finite_solution', stamp_ns)
+        self.get_logger().error(f'not published: {reason}', throttle_duration_sec=5.0)
+
+    # --------------------------------------------------------------------- diagnostics
+
+    def _current_problems(self, status, imu_silent_s: float) -> list[str]:
+        """
+        Engine problems plus the node's own, recent in stamp time.
+
+        :param imu_silent_s: node-clock time since the last report that saw new IMU messages.
+        """
+        problems = set(status.problems)
+        imu, speed = self._monitors['imu'], self._monitors['speed']
+        now_ns = imu.last_stamp_ns
+        for name, stamp_ns in self._node_problems.items():
+            if now_ns is None or abs(now_ns - stamp_ns) <= PROBLEM_MEMORY_S * NS_PER_S:
+                problems.add(name)
+        if now_ns is None:
+            return sorted(problems | {'no_imu_data_yet'})
+        speed_ns = speed.last_stamp_ns if speed.last_stamp_ns is not None else imu.first_stamp_ns
+        if now_ns - speed_ns > self._config.speed_timeout_s * NS_PER_S:
+            problems.add('speed_topic_silent')
+        if imu_silent_s > IMU_SILENCE_S:
+            problems.add('imu_topic_silent')
+        return sorted(problems)
+
+    def _publish_diagnostics(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        received = self._monitors['imu'].received
+        if received != self._imu_received_at_report:
+            self._imu_received_at_report, self._imu_seen_at_ns = received, now_ns
+        imu_silent_s = (now_ns - self._imu_seen_at_ns) / NS_PER_S
+        status = self._engine.status()
+        counts = Counter(status.counts)
+        counts.update(self._node_counts)
+        new_counts = sorted(k for k, v in counts.items() if v > self._counts_at_check.get(k, 0))
+        self._counts_at_check = dict(counts)
+        # Recent in stamp time, or new since the last report: every problem is named once.
+        problems = sorted(set(self._current_problems(status, imu_silent_s)) | set(new_counts))
+        errors = [p for p in problems if p in ERROR_PROBLEMS]
+        notes = [p for p in problems if p in NOTE_PROBLEMS]
+        warnings = [p for p in problems if p not in ERROR_PROBLEMS and p not in NOTE_PROBLEMS]
+        level = (DiagnosticStatus.ERROR if errors else
+                 DiagnosticStatus.WARN if warnings or status.mode is NavMode.OUTAGE else
+                 DiagnosticStatus.OK)
+        summary = status.mode.value
+        if errors or warnings:
+            summary += ': ' + ', '.join(errors + warnings)
+        if notes:
+            summary += f' (note: {", ".join(notes)})'
+        navigation = [
+            ('mode', status.mode.value), ('method', self._method.value),
+            ('error_model', self._config.error_model.value),
+            ('initialized', status.initialized),
+            ('heading_initialized', status.heading_initialized),
+            ('time_since_gnss_s', status.time_since_gnss_s),
+            ('distance_since_gnss_m', status.distance_since_gnss_m),
+            ('gyro_bias_deg_per_h', math.degrees(status.gyro_bias_radps) * 3600.0),
+            ('odometer_scale', status.odometer_scale), ('stationary', status.stationary),
+            ('pci_state', status.pci_state), ('pci_score', status.pci_score),
+            ('solutions_published', self._published),
+            ('problems', ', '.join(problems) or 'none'),
+        ]
+        inputs = [(f'rate_{role}_hz', monitor.rate_hz())
+                  for role, monitor in self._monitors.items()]
+        inputs += [(f'received_{role}', monitor.received)
+                   for role, monitor in self._monitors.items()]
+        inputs += [(f'count_{name}', count) for name, count in sorted(counts.items())]
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [
+            DiagnosticStatus(level=level, name=f'{NODE_NAME}: navigation', message=summary,
+                             hardware_id=PACKAGE,
+                             values=[KeyValue(key=k, value=_format(v)) for k, v in navigation]),
+            DiagnosticStatus(level=DiagnosticStatus.WARN if new_counts else DiagnosticStatus.OK,
+                             name=f'{NODE_NAME}: inputs',
+                             message=('rejected or dropped since the last report: '
+                                      + ', '.join(new_counts) if new_counts else 'ok'),
+                             hardware_id=PACKAGE,
+                             values=[KeyValue(key=k, value=_format(v)) for k, v in inputs]),
+        ]
+        self._diagnostics_pub.publish(array)
+
+    # ------------------------------------------------------------------------ services
+
+    def _on_reset(self, _request, response):
+        self._engine.reset()
+        self._order.clear()
+        self._node_problems.clear()
+        response.success = True
+        response.message = 'engine reset: waiting for the next valid fix'
+        self.get_logger().info(response.message)
+        return response
+
+    def _pci_model_io(self, operation: str) -> tuple[bool, str]:
+        path = self._pci_model_path
+        if not path:
+            return False, 'parameter pci_model_path is not set'
+        handler = getattr(self._engine, operation, None)
+        if handler is None:
+            return False, f'the engine has no {operation} (method {self._method.value})'
+        try:
+            handler(path)
+        except (OSError, ValueError, RuntimeError) as err:
+            return False, f'{operation} {path}: {err}'
+        return True, f'{operation}: {path}'
+
+    def _on_save(self, _request, response):
+        response.success, response.message = self._pci_model_io('save_pci_model')
+        return response
+
+    def _on_load(self, _request, response):
+        response.success, response.message = self._pci_model_io('load_pci_model')
+        return response
+
+    # ------------------------------------------------------------------------ shutdown
+
+    def destroy_node(self) -> None:
+        """Stop the engine (joins the PCI trainer thread) and release the ROS entities."""
+        if self._pending_engine is not None:
+            self._pending_engine[0].close()
+            self._pending_engine = None
+        self._engine.close()
+        logging.getLogger(PACKAGE).removeHandler(self._log_handler)
+        super().destroy_node()
+
+
+def load_defaults(path: Path | None) -> dict[str, Any]:
+    """Read the values of the default parameter file (empty when there is none)."""
+    if path is None:
+        return {}
+    known = {spec.name for spec in all_parameters()} | {'use_sim_time'}
+    values = read_parameter_mapping(path, NODE_NAME)
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ConfigError(f'{path}: unknown parameter(s): {", ".join(unknown)}')
+    values.pop('use_sim_time', None)
+    return values
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``riss_kfpci_node``."""
+    own_args, ros_argv = split_ros_args(argv)
+    args = build_parser().parse_args(own_args)
+    if args.dump_params:
+        sys.stdout.write(render_params_yaml())
+        return 0
+    try:
+        defaults = load_defaults(default_params_file())
+    except (ConfigError, yaml.YAMLError) as err:
+        sys.stderr.write(f'riss_kfpci_node: error: default parameters: {err}\n')
+        return 2
+    with ros_session(ros_argv) as stop:
+        try:
+            node = NavigationNode(defaults)
+        except (ConfigError, ParameterException) as err:
+            sys.stderr.write(f'riss_kfpci_node: error: {err}\n')
+            return 2
+        try:
+            spin_until_stopped(node, stop, executor_kind=args.executor)
+            if stop.requested:
+                node.get_logger().info(f'{stop.signal_name}: shutting down')
+        finally:
+            node.destroy_node()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

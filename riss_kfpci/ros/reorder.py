@@ -1,0 +1,78 @@
+"""
+Stamp order of the inputs restored before the engine, within a window of stamp time.
+
+DDS delivers each topic in order, but the executor serves the subscriptions in its own order,
+so a GPS fix can be taken before gyro samples stamped earlier (more so when the node is behind
+and the gyro queue holds a backlog), and under scheduling jitter a speed sample can arrive after
+a gyro sample stamped later. Samples are released in the order of the offline replay
+(``io.bags.read_bag``: by stamp, ties as gyro, speed, fix, velocity) once the gyro stream has
+passed their stamp by ``delay_ns``. With no delay a gyro sample is processed at once and only
+samples stamped ahead of the gyro stream wait; a delay makes the order immune to arrival jitter
+up to that size, at the price of that much output latency.
+"""
+
+import heapq
+import itertools
+
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, Sample, SpeedSample
+
+RANK = {GyroSample: 0, SpeedSample: 1, GnssFix: 2, GnssVelocity: 3}
+
+
+class StampOrderBuffer:
+    """
+    Holds samples until the gyro stream is ``delay_ns`` past them; releases them in order.
+
+    :param delay_ns: how far behind the newest gyro stamp samples are released.
+    :param hold_limit_ns: a non-gyro sample stamped further ahead of the newest gyro sample is
+        not held (clock offsets between sensors, or the gyro silent): it is released at once.
+    :param jump_back_ns: a gyro stamp this far behind the newest one is a jump back in time (a
+        bag loop): everything held is released before it.
+    :param max_held: bound on the held samples (the gyro silent for long).
+    """
+
+    def __init__(self, delay_ns: int, hold_limit_ns: int, jump_back_ns: int,
+                 max_held: int = 10000) -> None:
+        self.delay_ns = delay_ns
+        self.hold_limit_ns = hold_limit_ns
+        self.jump_back_ns = jump_back_ns
+        self.max_held = max_held
+        self.last_gyro_ns: int | None = None
+        self._held: list[tuple[int, int, int, Sample]] = []
+        self._sequence = itertools.count()
+
+    def __len__(self) -> int:
+        return len(self._held)
+
+    def push(self, sample: Sample) -> list[Sample]:
+        """Add a sample; return the samples to process now, in order."""
+        out = []
+        if isinstance(sample, GyroSample):
+            last = self.last_gyro_ns
+            if last is not None and sample.stamp_ns < last - self.jump_back_ns:
+                out = self.flush()
+                last = None
+            self.last_gyro_ns = sample.stamp_ns if last is None else max(last, sample.stamp_ns)
+        elif self.last_gyro_ns is None:
+            return [sample]  # nothing to order against yet
+        elif sample.stamp_ns - self.last_gyro_ns > self.hold_limit_ns:
+            return self.flush() + [sample]  # everything held is stamped before it
+        heapq.heappush(self._held, (sample.stamp_ns, RANK[type(sample)], next(self._sequence),
+                                    sample))
+        if len(self._held) > self.max_held:
+            return out + self.flush()
+        until_ns = self.last_gyro_ns - self.delay_ns
+        while self._held and self._held[0][0] <= until_ns:
+            out.append(heapq.heappop(self._held)[3])
+        return out
+
+    def flush(self) -> list[Sample]:
+        """Release everything held, in order."""
+        out = [entry[3] for entry in sorted(self._held)]
+        self._held.clear()
+        return out
+
+    def clear(self) -> None:
+        """Forget the held samples and the gyro time (engine reset)."""
+        self._held.clear()
+        self.last_gyro_ns = None
