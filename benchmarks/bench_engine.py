@@ -1,0 +1,150 @@
+"""
+Benchmark of the engine step: CPU time per IMU sample over a whole drive, against floors.
+
+Run from the repository root:
+``PYTHONPATH=. .venv/bin/python benchmarks/bench_engine.py [--drive kingston|sim] [--repeats N]``.
+
+The samples are read once; then ``run_offline`` runs over them (KF and KF-PCI, the drive's
+outages withheld), and its process CPU time (and wall time) is divided by the number of IMU
+samples: predict, mechanization, stop detection and zero-rate updates, the solution, and the
+GPS fix/velocity updates (one of each per ten IMU samples on these drives) all fall in it.
+Floors measured in the same run: the loop over the samples with the type dispatch and one
+NavSolution built per IMU sample (what any engine returns), and that plus one RISS
+mechanization step per IMU sample. Per-phase figures time each part over the same inputs.
+"""
+
+import argparse
+import logging
+import math
+import time
+
+import numpy as np
+
+from common import kingston_bag, kingston_config, load, machine_line, outages, SIM_BAG
+from riss_kfpci.core import error_model, kalman, riss
+from riss_kfpci.core.config import EngineConfig, Method
+from riss_kfpci.core.engine import NavigationEngine
+from riss_kfpci.core.error_model import LinearizationPoint
+from riss_kfpci.core.gnss import drop_gnss_in_outages
+from riss_kfpci.core.replay import run_offline
+from riss_kfpci.core.samples import GyroSample, NavMode, NavSolution
+
+
+def cpu_and_wall(function, repeats: int) -> tuple[float, float]:
+    """Smallest process CPU time and smallest wall time (s) of ``repeats`` calls."""
+    cpu, wall = [], []
+    for _ in range(repeats):
+        start, start_cpu = time.perf_counter(), time.process_time()
+        function()
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return min(cpu), min(wall)
+
+
+def loop_floor(samples) -> None:
+    """Dispatch every sample on its type and build one solution per gyro sample."""
+    out = []
+    for sample in samples:
+        if isinstance(sample, GyroSample):
+            out.append(NavSolution(sample.stamp_ns, 0.77, -1.33, 75.0, 1.0, 2.0, 0.5,
+                                   sample.rate_z_radps, 1.0, 1.0, 0.1, 0.01, NavMode.GNSS))
+
+
+def mechanization_floor(samples) -> None:
+    """loop_floor plus one RISS step per gyro sample."""
+    state = riss.RissState(0.77, -1.33, 75.0, 0.5)
+    out = []
+    for sample in samples:
+        if isinstance(sample, GyroSample):
+            state = riss.step(state, sample.rate_z_radps, 10.0, 0.1)
+            out.append(NavSolution(sample.stamp_ns, state.lat_rad, state.lon_rad, 75.0,
+                                   state.v_east_mps, state.v_north_mps, state.azimuth_rad,
+                                   sample.rate_z_radps, 1.0, 1.0, 0.1, 0.01, NavMode.GNSS))
+
+
+def phase_costs(config: EngineConfig, n: int = 20000) -> dict[str, float]:
+    """Microseconds per call of the filter's parts, on a moving closed-loop state."""
+    rng = np.random.default_rng(0)
+    engine = NavigationEngine(config, Method.KF)
+    engine._nav = riss.RissState(0.77, -1.33, 75.0, 0.5, 5.0, 8.0)
+    engine._heading_initialized = True
+    engine._stamp_ns = 1
+    a = rng.normal(size=(7, 7))
+    engine._P = 1e-4 * (a @ a.T + 7.0 * np.eye(7))
+    P0 = engine._P.copy()
+    point = LinearizationPoint(0.77, 75.0, 0.5, 10.0, 0.2)
+    H = error_model.position_measurement_matrix()
+    R = np.eye(2) * 4.0
+    nu = np.array([0.3, -0.2])
+    H1 = error_model.zero_rate_measurement_matrix()
+    calls = {
+        'covariance predict (_predict_covariance)':
+            lambda: engine._predict_covariance(0.1, 10.0),
+        '  F (system_matrix)': lambda: error_model.system_matrix(config.error_model, point,
+                                                                 config),
+        'mechanization (riss.step)': lambda: riss.step(engine._nav, 0.01, 10.0, 0.1),
+        'solution (_solution)': engine._solution,
+        'position update (kalman.update, 2 rows)':
+            lambda: kalman.update(engine._x, P0, nu, H, R),
+        'zero-rate update (kalman.update, 1 row)':
+            lambda: kalman.update(engine._x, P0, np.array([1e-4]), H1, np.array([[1e-6]])),
+    }
+    costs = {}
+    for name, call in calls.items():
+        engine._P = P0.copy()
+        best = math.inf
+        for _ in range(3):
+            start = time.process_time()
+            for _ in range(n // 10):
+                call()
+            best = min(best, time.process_time() - start)
+        costs[name] = 1e6 * best / (n // 10)
+    return costs
+
+
+def main():
+    """Print the engine figures."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip())
+    parser.add_argument('--drive', choices=('kingston', 'sim'), default='kingston')
+    parser.add_argument('--repeats', type=int, default=3)
+    parser.add_argument('--no-parts', action='store_true', help='skip the per-part figures')
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.ERROR)
+    if args.drive == 'kingston':
+        data, config = load(kingston_bag()), kingston_config()
+        windows = outages(data, config, 10)
+    else:
+        data, config = load(SIM_BAG), EngineConfig()
+        windows = outages(data, config, 4)
+    samples = list(drop_gnss_in_outages(data.samples, windows))
+    n_imu = sum(isinstance(s, GyroSample) for s in samples)
+    print(machine_line())
+    print(f'drive: {data.path} ({args.drive}), {len(samples)} samples after the '
+          f'{len(windows)} outages of 60 s, {n_imu} IMU samples; best of {args.repeats}')
+    print()
+    print('| case | CPU us / IMU sample | wall us / IMU sample | x loop floor |')
+    print('| --- | ---: | ---: | ---: |')
+    floor_cpu, floor_wall = cpu_and_wall(lambda: loop_floor(samples), args.repeats)
+    rows = [('floor: dispatch + NavSolution', floor_cpu, floor_wall)]
+    rows.append(('floor + riss.step',
+                 *cpu_and_wall(lambda: mechanization_floor(samples), args.repeats)))
+    for method in (Method.KF, Method.KFPCI):
+        rows.append((f'engine {method.value} ({config.error_model.value})',
+                     *cpu_and_wall(lambda: run_offline(samples, config, method), args.repeats)))
+    paper = config.replace(error_model='paper')
+    rows.append(('engine kf (paper)',
+                 *cpu_and_wall(lambda: run_offline(samples, paper, Method.KF), args.repeats)))
+    for name, cpu_s, wall_s in rows:
+        print(f'| {name} | {1e6 * cpu_s / n_imu:.1f} | {1e6 * wall_s / n_imu:.1f} | '
+              f'{cpu_s / floor_cpu:.2f} |')
+    if args.no_parts:
+        return
+    print()
+    print('| part (closed_loop) | CPU us / call |')
+    print('| --- | ---: |')
+    for name, cost in phase_costs(config).items():
+        print(f'| {name} | {cost:.1f} |')
+
+
+if __name__ == '__main__':
+    main()
