@@ -18,7 +18,7 @@ setup(
         (f'share/{PACKAGE}/bags/sim_urban', glob('bags/sim_urban/*')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'rosbags>=0.10', 'matplotlib', 'pyyaml'],
-    extras_require={'test': ['pytest']},
+    extras_require={'test': ['pytest', 'colcon-common-extensions']},
     zip_safe=True,
     maintainer='riss_kfpci developers',
     maintainer_email='dev@riss-kfpci.invalid',
