@@ -78,29 +78,39 @@ OUTAGES_S = ((300.0, 60.0), (600.0, 60.0))
 GPS_TIMEOUT_S = 1.5  # EngineConfig.gnss_timeout_s: outage mode after this long without GPS
 
 
-@pytest.fixture(scope='module')
-def replay_run(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp('replay_run')
+def live_replay(tmp: Path, bag: Path, outages_s, rate: float, node_args=(),
+                config: EngineConfig | None = None) -> dict:
+    """
+    Play ``bag`` into the node with /clock and GPS dropped in ``outages_s``; run it offline too.
+
+    :return: the node's outputs by topic, the bag data, the offline solutions with the same
+        outages and config, the node's exit code on SIGINT and its output.
+    """
     log_dir = tmp / 'logs'
     log_dir.mkdir()
     ros = Processes(unique_domain_id(), log_dir)
     collector = Collector(ros.domain_id, OUTPUTS)
-    drops = [arg for start, duration in OUTAGES_S for topic in ('/gps/fix', '/gps/vel')
+    drops = [arg for start, duration in outages_s for topic in ('/gps/fix', '/gps/vel')
              for arg in ('--drop', f'{topic}:{start}:{duration}')]
     try:
-        node = ros.node('-p', 'use_sim_time:=true', '-p', 'diagnostics_period_s:=2.0',
-                        *DETERMINISTIC)
-        replay_into_node(ros, collector, EMBEDDED_BAG, '--rate', '30', '--clock', *drops)
+        node = ros.node('-p', 'use_sim_time:=true', *DETERMINISTIC, *node_args)
+        replay_into_node(ros, collector, bag, '--rate', str(rate), '--clock', *drops)
         exit_code = node.stop(signal.SIGINT)
-        data = bags.read_bag(EMBEDDED_BAG)
+        data = bags.read_bag(bag)
         outages = [OutageWindow(data.start_ns + round(start * 1e9), round(duration * 1e9))
-                   for start, duration in OUTAGES_S]
-        yield {'data': data, 'offline': run_offline(data.samples, outages=outages),
-               'exit_code': exit_code, 'node_output': node.output(),
-               **{topic: collector.get(topic) for topic in OUTPUTS}}
+                   for start, duration in outages_s]
+        return {'data': data, 'offline': run_offline(data.samples, config, outages=outages),
+                'exit_code': exit_code, 'node_output': node.output(),
+                **{topic: collector.get(topic) for topic in OUTPUTS}}
     finally:
         collector.close()
         ros.stop_all()
+
+
+@pytest.fixture(scope='module')
+def replay_run(tmp_path_factory):
+    return live_replay(tmp_path_factory.mktemp('replay_run'), EMBEDDED_BAG, OUTAGES_S, rate=30,
+                       node_args=('-p', 'diagnostics_period_s:=2.0'))
 
 
 def _track(run) -> np.ndarray:

@@ -5,21 +5,17 @@ The bag is imported from ../shared into tmp_path at test time (never into the pr
 """
 
 import os
-import signal
 
 import numpy as np
 import pytest
 
 from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.earth import horizontal_distance_m
-from riss_kfpci.core.gnss import OutageWindow
-from riss_kfpci.core.replay import run_offline
-from riss_kfpci.io import bags
 from riss_kfpci.io.conversions import header_stamp_ns
 from riss_kfpci.io.navinst import import_navinst
 from riss_kfpci.io.params import load_engine_config
-from ros_helpers import Collector, Processes, PROJECT_ROOT, unique_domain_id
-from test_node import DETERMINISTIC, navigation, OUTPUTS, replay_into_node
+from ros_helpers import PROJECT_ROOT
+from test_node import live_replay, navigation
 
 DATASET = PROJECT_ROOT.parent / 'shared' / 'datasets' / 'navinst-kingston-2008-06-23'
 PARAMS = PROJECT_ROOT / 'riss_kfpci' / 'params' / 'kingston_hg1700.yaml'
@@ -46,25 +42,8 @@ def kingston_run(tmp_path_factory):
     bag = tmp / 'kingston'
     import_navinst(DATASET, bag)
     config = load_engine_config(PARAMS)
-    log_dir = tmp / 'logs'
-    log_dir.mkdir()
-    ros = Processes(unique_domain_id(), log_dir)
-    collector = Collector(ros.domain_id, OUTPUTS)
-    drops = [arg for start, duration in OUTAGES_S for topic in ('/gps/fix', '/gps/vel')
-             for arg in ('--drop', f'{topic}:{start}:{duration}')]
-    try:
-        node = ros.node('-p', 'use_sim_time:=true', '-p', 'diagnostics_period_s:=5.0',
-                        *DETERMINISTIC, *_ros_parameters(config))
-        replay_into_node(ros, collector, bag, '--rate', '40', '--clock', *drops)
-        exit_code = node.stop(signal.SIGINT)
-        data = bags.read_bag(bag)
-        outages = [OutageWindow(data.start_ns + round(start * 1e9), round(duration * 1e9))
-                   for start, duration in OUTAGES_S]
-        yield {'data': data, 'offline': run_offline(data.samples, config, outages=outages),
-               'exit_code': exit_code, **{topic: collector.get(topic) for topic in OUTPUTS}}
-    finally:
-        collector.close()
-        ros.stop_all()
+    return live_replay(tmp, bag, OUTAGES_S, rate=40, config=config,
+                       node_args=('-p', 'diagnostics_period_s:=5.0', *_ros_parameters(config)))
 
 
 def _errors(run) -> tuple[np.ndarray, np.ndarray]:
