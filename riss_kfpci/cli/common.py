@@ -13,7 +13,7 @@ from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.core.samples import NavSolution, Sample
-from riss_kfpci.io.bags import BagError
+from riss_kfpci.io.bags import BagError, BagFormat
 from riss_kfpci.io.params import load_parameters
 
 _LOG = logging.getLogger('riss_kfpci')
@@ -129,3 +129,10 @@ def run_cli(prog: str, parser: argparse.ArgumentParser, action: Callable[[argpar
     except KeyboardInterrupt:
         print(f'{prog}: interrupted', file=sys.stderr)
         return 130
+
+
+def add_storage_argument(parser: argparse.ArgumentParser) -> None:
+    """The --storage option of the tools that write input bags."""
+    parser.add_argument('--storage', choices=[f.value for f in BagFormat], default='mcap',
+                        help='bag storage: mcap, sqlite3 (rosbag2) or ros1 (default: '
+                             '%(default)s)')

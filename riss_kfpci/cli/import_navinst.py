@@ -9,6 +9,7 @@ import argparse
 import logging
 import sys
 
+from riss_kfpci.cli.common import add_storage_argument
 from riss_kfpci.io.bags import BagError, BagFormat
 from riss_kfpci.io.gyro_errors import PROFILES
 from riss_kfpci.io.navinst import FILES, import_navinst, NavinstError
@@ -31,9 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='gyro error profile added to w.z (default: %(default)s)')
     parser.add_argument('--seed', type=int, default=0,
                         help='seed of the gyro errors (default: %(default)s)')
-    parser.add_argument('--storage', choices=[f.value for f in BagFormat], default='mcap',
-                        help='bag storage: mcap, sqlite3 (rosbag2) or ros1 (default: '
-                             '%(default)s)')
+    add_storage_argument(parser)
     return parser
 
 

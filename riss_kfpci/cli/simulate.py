@@ -9,6 +9,7 @@ import logging
 from pathlib import Path
 import sys
 
+from riss_kfpci.cli.common import add_storage_argument
 from riss_kfpci.io.bags import BagError, BagFormat
 from riss_kfpci.io.gyro_errors import PROFILES
 from riss_kfpci.io.simulator import simulate_drive, SimulationConfig, write_drive_bag
@@ -28,9 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='drive duration in seconds (default: %(default)s)')
     parser.add_argument('--gyro-errors', choices=PROFILES, default='adi',
                         help='gyro error profile (default: %(default)s)')
-    parser.add_argument('--storage', choices=[f.value for f in BagFormat], default='mcap',
-                        help='bag storage: mcap, sqlite3 (rosbag2) or ros1 (default: '
-                             '%(default)s)')
+    add_storage_argument(parser)
     return parser
 
 
