@@ -89,16 +89,16 @@ riss_kfpci_node:
     # training window: the most recent GPS epochs kept (s); range [60.0, 100000.0]
     pci_window_s: 1800.0
     # GPS epochs needed before the first training (s); range [20.0, 100000.0]
-    pci_min_train_s: 300.0
+    pci_min_train_s: 900.0
     # newest fraction of the window held out to score the model; range [0.05, 0.9]
     pci_holdout_fraction: 0.3
     # length of the held-out shadow outages that score a model (s); range [5.0, 1000.0]
     pci_shadow_length_s: 60.0
     # a rate model is used only if it cut the shadow cross-track SSE by this fraction; range [0.0,
     # 1.0]
-    pci_min_score: 0.3
-    # bound of the PCI azimuth correction rate (rad/s); range [0.0, 1.0]
-    pci_max_correction_radps: 0.0008726646259971648
+    pci_min_score: 0.1
+    # bound of the rate model's gyro error, as a fraction of the turn rate; range [0.0, 1.0]
+    pci_max_rate_error_fraction: 0.1
     # bound of the accumulated PCI azimuth correction in one outage (rad); range [0.0,
     # 3.141592653589793]
     pci_max_total_correction_rad: 0.08726646259971647

@@ -25,7 +25,7 @@ class PciInput(enum.Enum):
     """What the PCI model maps to the azimuth error (see core.training)."""
 
     PAPER = 'paper'  # input dA_KF, target dA_R = A_mech - dA_KF - A_GPS (eqs. 11-13)
-    RATE = 'rate'    # input the gyro rate, target the KF's per-epoch azimuth correction
+    RATE = 'rate'    # input the gyro rate, target the per-epoch azimuth error against the GPS
 
 
 class Method(enum.Enum):
@@ -151,16 +151,16 @@ class EngineConfig:
     pci_window_s: float = _param(
         1800.0, 'training window: the most recent GPS epochs kept (s)', 60.0, 1.0e5)
     pci_min_train_s: float = _param(
-        300.0, 'GPS epochs needed before the first training (s)', 20.0, 1.0e5)
+        900.0, 'GPS epochs needed before the first training (s)', 20.0, 1.0e5)
     pci_holdout_fraction: float = _param(
         0.3, 'newest fraction of the window held out to score the model', 0.05, 0.9)
     pci_shadow_length_s: float = _param(
         60.0, 'length of the held-out shadow outages that score a model (s)', 5.0, 1000.0)
     pci_min_score: float = _param(
-        0.3, 'a rate model is used only if it cut the shadow cross-track SSE by this fraction',
+        0.1, 'a rate model is used only if it cut the shadow cross-track SSE by this fraction',
         0.0, 1.0)
-    pci_max_correction_radps: float = _param(
-        0.05 * DEG, 'bound of the PCI azimuth correction rate (rad/s)', 0.0, 1.0)
+    pci_max_rate_error_fraction: float = _param(
+        0.1, 'bound of the rate model\'s gyro error, as a fraction of the turn rate', 0.0, 1.0)
     pci_max_total_correction_rad: float = _param(
         5.0 * DEG, 'bound of the accumulated PCI azimuth correction in one outage (rad)',
         0.0, math.pi)

@@ -147,8 +147,11 @@ class NavigationEngine:
         self._epoch_rate_sum = 0.0
         self._epoch_time_s = 0.0
         self._epoch_correction_rad = 0.0
-        self._corrector: training.OutageCorrector | None = None
+        self._corrector: training.AzimuthCorrector | None = None
         self._applied_correction_rad = 0.0
+        self._gps_heading_residual_rad: float | None = None  # A_KF+ - A_GPS, last epoch
+        self._gnss_corrector: training.AzimuthCorrector | None = None  # rate model with GPS
+        self._gnss_correction_rad = 0.0  # its correction in the current epoch
 
     def process(self, sample: Sample) -> NavSolution | None:
         """Consume one sample; return the solution at gyro samples once initialized."""
@@ -356,6 +359,7 @@ class NavigationEngine:
             return
         if self._latency_s(velocity.stamp_ns) is None:
             return
+        self._apply_rate_model()
         speed = self._speed.at(velocity.stamp_ns) * (1.0 + self._odometer_scale)
         nav = self._nav
         z = np.array([speed * math.sin(nav.azimuth_rad) - velocity.v_east_mps,
@@ -583,10 +587,11 @@ class NavigationEngine:
         if self._training is None:
             return
         self._training.break_segment()
+        self._gps_heading_residual_rad = None
         model = self._azimuth_model
         if model is not None and model.usable:
             history = self._training.recent_inputs(model.pci_model.memory_length)
-            self._corrector = training.OutageCorrector(model, history, self._pci_settings)
+            self._corrector = training.AzimuthCorrector(model, history, self._pci_settings)
             _LOG.info('outage: PCI correction active (%s)', model.reason)
 
     # ------------------------------------------------------------------------------- KF-PCI
@@ -599,22 +604,42 @@ class NavigationEngine:
     def _close_training_epoch(self, velocity: GnssVelocity, gnss_speed: float,
                               mech_azimuth_rad: float, azimuth_estimate_rad: float) -> None:
         """One training pair per GPS velocity epoch (section 4)."""
-        if self._epoch_time_s > 0.0:
+        moving = gnss_speed >= self.config.heading_init_min_speed_mps
+        gps_azimuth = (azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)
+                       if moving else math.nan)  # eq. (11)
+        if self._epoch_time_s > 0.0 and moving:
             if self._pci_settings.input_kind is PciInput.PAPER:
-                if gnss_speed >= self.config.heading_init_min_speed_mps:
-                    gps_azimuth = azimuth_from_velocity(velocity.v_east_mps,
-                                                        velocity.v_north_mps)  # eq. (11)
-                    residual = wrap_pi(mech_azimuth_rad - azimuth_estimate_rad
-                                       - gps_azimuth)  # eq. (12)
-                    self._training.add(azimuth_estimate_rad, residual, gnss_speed,
-                                       self._gyro_bias_radps)
-            else:
+                residual = wrap_pi(mech_azimuth_rad - azimuth_estimate_rad
+                                   - gps_azimuth)  # eq. (12)
+                self._training.add(azimuth_estimate_rad, residual, self._epoch_correction_rad,
+                                   gnss_speed, self._gyro_bias_radps)
+            elif self._gps_heading_residual_rad is not None:
+                # The azimuth error the mechanization made in this epoch, against the GPS
+                # course: (A_mech- - A_GPS)_k - (A_KF+ - A_GPS)_(k-1).
                 mean_rate = self._epoch_rate_sum / self._epoch_time_s
-                self._training.add(mean_rate, self._epoch_correction_rad, gnss_speed,
-                                   self._gyro_bias_radps)
+                made = wrap_pi(wrap_pi(mech_azimuth_rad - gps_azimuth)
+                               - self._gps_heading_residual_rad) + self._gnss_correction_rad
+                self._training.add(mean_rate, made,
+                                   self._epoch_correction_rad + self._gnss_correction_rad,
+                                   gnss_speed, self._gyro_bias_radps)
+        if moving:
+            self._gps_heading_residual_rad = wrap_pi(self._nav.azimuth_rad - gps_azimuth)
+        else:
+            self._gps_heading_residual_rad = None
+            self._training.break_segment()
         self._reset_epoch()
         self._poll_trainer()
         self._schedule_training(velocity.stamp_ns)
+
+    def _apply_rate_model(self) -> None:
+        """With GPS, a usable rate model corrects mechanization I's azimuth for the epoch."""
+        self._gnss_correction_rad = 0.0
+        if (self._gnss_corrector is None or self._secondary is not None
+                or self._epoch_time_s <= 0.0):
+            return
+        error = self._gnss_corrector.epoch_error(self._epoch_rate_sum / self._epoch_time_s)
+        self._gnss_correction_rad = error
+        self._nav = replace(self._nav, azimuth_rad=wrap_two_pi(self._nav.azimuth_rad - error))
 
     def _schedule_training(self, stamp_ns: int) -> None:
         interval_ns = self.config.pci_train_interval_s * NS_PER_S
@@ -642,6 +667,11 @@ class NavigationEngine:
 
     def _install(self, model: training.AzimuthModel) -> None:
         self._azimuth_model = model
+        if model.usable and model.input_kind is PciInput.RATE:
+            history = self._training.recent_inputs(model.pci_model.memory_length)
+            self._gnss_corrector = training.AzimuthCorrector(model, history, self._pci_settings)
+        else:
+            self._gnss_corrector = None
         _LOG.info('PCI model %d: %s', model.version, model.reason)
 
     def _pci_state(self) -> str:

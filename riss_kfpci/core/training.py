@@ -13,11 +13,14 @@ not gated.
 
 ``rate`` (the project's): input the compensated gyro rate averaged over the epoch (the physics of
 MEMS scale-factor and rate-nonlinearity errors, with PCI's memory as the rate history), target
-the azimuth correction the KF applied in that epoch, i.e. the azimuth error the mechanization
-made in it. In an outage the model predicts that per-epoch error from the gyro alone and the
-second mechanization subtracts it. A model is used only when it reduced the cross-track error of
-shadow outages (bias-frozen copies of the filter) on held-out recent GPS data; per-epoch and
-total corrections are bounded.
+the azimuth error the mechanization made in that epoch, measured against the GPS course:
+(A_mech- - A_GPS)_k - (A_KF+ - A_GPS)_(k-1) (the KF's own per-epoch corrections spread a turn's
+error over many epochs and into the bias). A model is used only when it reduced the cross-track
+error of shadow outages (bias-frozen copies of the filter) on held-out recent GPS data; it then
+corrects the azimuth of both mechanizations every epoch, so the KF's bias estimate is not
+polluted by the rate-dependent error it cannot model, and the target adds the correction back
+(the model always learns the whole rate-dependent error). Corrections are bounded per epoch
+(a fraction of the turn) and per outage.
 """
 
 from collections import deque
@@ -50,7 +53,7 @@ class TrainingSettings:
     shadow_length_epochs: int = 60
     shadow_spacing_epochs: int = 10
     min_score: float = 0.3
-    max_correction_per_epoch_rad: float = math.radians(0.05)
+    max_rate_error_fraction: float = 0.1
     max_total_correction_rad: float = math.radians(5.0)
     seed: int = 0
 
@@ -77,35 +80,38 @@ class TrainingBuffer:
     """
     A bounded window of 1 Hz-ish training epochs.
 
-    Each epoch: input, target, GPS speed (m/s), the KF gyro bias estimate (rad/s), segment id.
+    Each epoch: input, target, the KF's azimuth correction in the epoch (rad), GPS speed (m/s),
+    the KF gyro bias estimate (rad/s), segment id.
     """
 
     def __init__(self, max_epochs: int):
-        self._epochs: deque[tuple[float, float, float, float, int]] = deque(maxlen=max_epochs)
+        self._epochs: deque[tuple[float, float, float, float, float, int]] = deque(
+            maxlen=max_epochs)
         self._segment = 0
 
     def __len__(self) -> int:
         return len(self._epochs)
 
-    def add(self, input_value: float, target: float, speed_mps: float,
-            gyro_bias_radps: float) -> None:
-        self._epochs.append((input_value, target, speed_mps, gyro_bias_radps, self._segment))
+    def add(self, input_value: float, target: float, kf_correction_rad: float,
+            speed_mps: float, gyro_bias_radps: float) -> None:
+        self._epochs.append((input_value, target, kf_correction_rad, speed_mps,
+                             gyro_bias_radps, self._segment))
 
     def break_segment(self) -> None:
         """The next epoch does not follow the previous one (an outage or a gap)."""
         self._segment += 1
 
     def arrays(self) -> 'TrainingData':
-        data = np.array(self._epochs, dtype=float).reshape(-1, 5)
-        return TrainingData(data[:, 0], data[:, 1], data[:, 2], data[:, 3])
+        data = np.array(self._epochs, dtype=float).reshape(-1, 6)
+        return TrainingData(*(data[:, column].copy() for column in range(5)))
 
     def recent_inputs(self, count: int) -> np.ndarray:
         """The last ``count`` inputs of the current segment (the model's history)."""
         out = []
-        for input_value, _, _, _, segment in reversed(self._epochs):
-            if segment != self._segment or len(out) >= count:
+        for epoch in reversed(self._epochs):
+            if epoch[-1] != self._segment or len(out) >= count:
                 break
-            out.append(input_value)
+            out.append(epoch[0])
         return np.array(out[::-1], dtype=float)
 
 
@@ -115,6 +121,7 @@ class TrainingData:
 
     inputs: np.ndarray
     targets: np.ndarray
+    kf_correction_rad: np.ndarray
     speed_mps: np.ndarray
     gyro_bias_radps: np.ndarray
 
@@ -122,7 +129,8 @@ class TrainingData:
         return len(self.inputs)
 
     def tail(self, start: int) -> 'TrainingData':
-        return TrainingData(self.inputs[start:], self.targets[start:], self.speed_mps[start:],
+        return TrainingData(self.inputs[start:], self.targets[start:],
+                            self.kf_correction_rad[start:], self.speed_mps[start:],
                             self.gyro_bias_radps[start:])
 
 
@@ -138,16 +146,22 @@ def settings_from_config(config: EngineConfig) -> TrainingSettings:
         holdout_fraction=config.pci_holdout_fraction,
         shadow_length_epochs=int(config.pci_shadow_length_s),
         min_score=config.pci_min_score,
-        max_correction_per_epoch_rad=config.pci_max_correction_radps,
+        max_rate_error_fraction=config.pci_max_rate_error_fraction,
         max_total_correction_rad=config.pci_max_total_correction_rad,
         seed=int(config.pci_seed),
     )
 
 
 def pci_config(settings: TrainingSettings) -> pci.PciConfig:
+    """
+    PCI as printed: cascades kept by the eq. (10) test alone (chance_multiple 0).
+
+    The targets are noisy per-epoch errors of which a turn explains little; the held-out shadow
+    gate, not a stricter in-sample test, decides whether a model is used.
+    """
     return pci.PciConfig(memory_length=settings.memory_length,
                          polynomial_degree=settings.polynomial_degree,
-                         max_cascades=settings.max_cascades)
+                         max_cascades=settings.max_cascades, chance_multiple=0.0)
 
 
 def shadow_cross_track(data: TrainingData, predicted: np.ndarray,
@@ -166,7 +180,7 @@ def shadow_cross_track(data: TrainingData, predicted: np.ndarray,
     for start in range(0, max(len(data) - length, 0) + 1, settings.shadow_spacing_epochs):
         window = slice(start, start + length)
         frozen_bias = data.gyro_bias_radps[start]
-        error = data.targets[window] - (data.gyro_bias_radps[window] - frozen_bias)
+        error = data.kf_correction_rad[window] - (data.gyro_bias_radps[window] - frozen_bias)
         speed = data.speed_mps[window]
         without.append(np.cumsum(speed * np.cumsum(error)))
         removed.append(np.cumsum(speed * np.cumsum(predicted[window])))
@@ -210,10 +224,11 @@ def rate_error(model: pci.PciModel, rates: np.ndarray, settings: TrainingSetting
 
     The model's output for a car that does not turn is removed: a constant rate error is the gyro
     bias, which the KF estimates; PCI corrects only what depends on the rate (scale factor,
-    nonlinearity, their dynamics), the errors that persist through an outage.
+    nonlinearity, their dynamics). The error is at most ``max_rate_error_fraction`` of the
+    epoch's turn (1 s epochs).
     """
     at_rest = float(model.predict(np.zeros(model.memory_length + 1))[-1])
-    limit = settings.max_correction_per_epoch_rad
+    limit = settings.max_rate_error_fraction * np.abs(rates)
     return np.clip(model.predict(rates) - at_rest, -limit, limit)
 
 
@@ -258,12 +273,13 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
                   f'held-out score {best_score:.3f}', best_gain)
 
 
-class OutageCorrector:
+class AzimuthCorrector:
     """
-    The azimuth correction of eq. (13) during one outage, one epoch at a time.
+    A model's azimuth correction, one epoch at a time.
 
-    ``paper``: dA_R predicted from dA_KF = 0 (the KF prediction in an outage), a level.
-    ``rate``: per-epoch errors predicted from the gyro rate history, accumulated.
+    In an outage (``epoch``), eq. (13): ``paper``: dA_R predicted from dA_KF = 0 (the KF
+    prediction in an outage), a level; ``rate``: per-epoch errors predicted from the gyro rate
+    history, accumulated. With GPS (``epoch_error``, ``rate`` only): the epoch's error alone.
     """
 
     def __init__(self, model: AzimuthModel, history: np.ndarray, settings: TrainingSettings):
@@ -273,6 +289,13 @@ class OutageCorrector:
         self._inputs = deque(history[-memory:].tolist(), maxlen=memory + 1)
         self.total_rad = 0.0
 
+    def epoch_error(self, input_value: float) -> float:
+        """The azimuth error predicted for an epoch with this mean rate (rad, ``rate`` only)."""
+        self._inputs.append(input_value)
+        model = self._model.pci_model
+        error = float(rate_error(model, np.array(self._inputs), self._settings)[-1])
+        return self._model.gain * error
+
     def epoch(self, input_value: float) -> float:
         """Close an outage epoch with its input; return the total correction so far (rad)."""
         settings = self._settings
@@ -281,9 +304,7 @@ class OutageCorrector:
             zeros = np.zeros(model.memory_length + 1)
             self.total_rad = float(model.predict(zeros)[-1])
         else:
-            self._inputs.append(input_value)
-            error = float(rate_error(model, np.array(self._inputs), settings)[-1])
-            self.total_rad += self._model.gain * error
+            self.total_rad += self.epoch_error(input_value)
         limit = settings.max_total_correction_rad
         self.total_rad = min(max(self.total_rad, -limit), limit)
         return self.total_rad

@@ -22,6 +22,7 @@ from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
                                      SpeedSample)
+from riss_kfpci.io.metrics import place_outages, PlacementRule
 from riss_kfpci.io.simulator import simulate_drive, SimulationConfig
 
 NS_PER_S = 1_000_000_000
@@ -565,3 +566,34 @@ def test_reset_keeps_counts_and_forgets_the_state(drive):
     assert status.counts == {'non_finite_gyro': 1}
     assert math.isinf(status.time_since_gnss_s)
     assert engine.process(GyroSample(drive.stamp_ns(1.0), 0.0)) is None
+
+
+@pytest.mark.slow
+def test_kfpci_beats_the_kf_on_a_strongly_nonlinear_gyro():
+    """
+    A gyro with a strong even + odd rate nonlinearity (1 deg/s + 0.5 deg/s at 30 deg/s, on top
+    of the ``adi`` profile): the KF's bias state cannot model it, PCI on the gyro rate can.
+
+    Measured (seed 7, 3600 s, 8 x 120 s outages): mean per-outage max error 24.3 m (KF) ->
+    16.4 m (KF-PCI); about 10 m with the exact nonlinearity as the model or without the
+    nonlinearity in the gyro at all.
+    """
+    drive = simulate_drive(seed=SEED, duration_s=3600.0, config=SimulationConfig(
+        gyro_quadratic_at_30dps_radps=math.radians(1.0),
+        gyro_cubic_at_30dps_radps=math.radians(0.5)))
+    samples = drive.samples()
+    speeds = [s for s in samples if isinstance(s, SpeedSample)]
+    outages = place_outages(np.array([s.stamp_ns for s in speeds]),
+                            np.array([s.speed_mps for s in speeds]), samples[0].stamp_ns,
+                            samples[-1].stamp_ns,
+                            PlacementRule(120.0, 8, seed=0, warmup_s=600.0)).windows
+    runs = {method: replay(drive, None, method, outages) for method in (Method.KF, Method.KFPCI)}
+
+    def outage_maxima(run: Run) -> np.ndarray:
+        starts_s = [(window.start_ns - drive.start_ns) / NS_PER_S for window in outages]
+        return np.array([run.horizontal_m[run.between(start, start + 120.0)].max()
+                         for start in starts_s])
+
+    kf, kfpci = outage_maxima(runs[Method.KF]), outage_maxima(runs[Method.KFPCI])
+    assert any(s.pci_correction_rad != 0.0 for s in runs[Method.KFPCI].solutions)
+    assert kfpci.mean() <= 0.8 * kf.mean(), (kf.round(1), kfpci.round(1))

@@ -24,8 +24,9 @@ def coloured_rates(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def epochs(targets: np.ndarray, rates: np.ndarray) -> training.TrainingData:
+    """Epochs at 10 m/s of a KF whose per-epoch azimuth correction is the error made."""
     n = len(rates)
-    return training.TrainingData(rates, targets, np.full(n, 10.0), np.zeros(n))
+    return training.TrainingData(rates, targets, targets, np.full(n, 10.0), np.zeros(n))
 
 
 def test_a_rate_dependent_error_is_learned_and_passes_the_gate():
@@ -40,8 +41,9 @@ def test_a_rate_dependent_error_is_learned_and_passes_the_gate():
     assert model.score > 0.5
     assert 0.0 < model.gain <= 1.0
     predicted = training.rate_error(model.pci_model, rates, SETTINGS)
-    # Zero at rest: a constant error is the gyro bias, the KF's job.
+    # Zero at rest: a constant error is the gyro bias, the KF's job; bounded by the turn.
     assert abs(training.rate_error(model.pci_model, np.zeros(20), SETTINGS)[-1]) < 1e-12
+    assert np.all(np.abs(predicted) <= SETTINGS.max_rate_error_fraction * np.abs(rates))
     held_out = slice(int(0.7 * N_EPOCHS), None)
     assert np.corrcoef(predicted[held_out], truth[held_out])[0, 1] > 0.9
 
@@ -77,7 +79,7 @@ def test_shadow_error_includes_the_bias_learned_after_the_shadow_start():
     n = 60
     settings = training.TrainingSettings(shadow_length_epochs=n, shadow_spacing_epochs=n)
     bias = np.linspace(0.0, 1e-3, n)
-    data = training.TrainingData(np.zeros(n), np.zeros(n), np.ones(n), bias)
+    data = training.TrainingData(np.zeros(n), np.zeros(n), np.zeros(n), np.ones(n), bias)
     without, removed = training.shadow_cross_track(data, np.zeros(n), settings)
     expected = np.cumsum(np.cumsum(-(bias - bias[0])))
     np.testing.assert_allclose(without[0], expected)
@@ -91,7 +93,7 @@ def test_corrector_accumulates_bounded_corrections():
     model = training.train_model(epochs(k * rates ** 2, rates), SETTINGS, version=1)
     assert model.usable
     settings = training.TrainingSettings(max_total_correction_rad=math.radians(0.5))
-    corrector = training.OutageCorrector(model, rates[:20], settings)
+    corrector = training.AzimuthCorrector(model, rates[:20], settings)
     totals = [corrector.epoch(math.radians(30.0)) for _ in range(200)]
     assert np.all(np.diff(np.abs(totals)) >= 0.0)
     assert abs(totals[-1]) == pytest.approx(math.radians(0.5))
