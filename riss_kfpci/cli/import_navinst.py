@@ -11,7 +11,7 @@ import sys
 
 from riss_kfpci.cli.common import add_storage_argument
 from riss_kfpci.io.bags import BagError, BagFormat
-from riss_kfpci.io.gyro_errors import PROFILES
+from riss_kfpci.io.gyro_errors import ERROR_TERMS, PROFILES
 from riss_kfpci.io.navinst import FILES, import_navinst, NavinstError
 
 
@@ -32,6 +32,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help='gyro error profile added to w.z (default: %(default)s)')
     parser.add_argument('--seed', type=int, default=0,
                         help='seed of the gyro errors (default: %(default)s)')
+    parser.add_argument('--gyro-error-terms', nargs='+', choices=ERROR_TERMS,
+                        default=list(ERROR_TERMS), metavar='TERM',
+                        help='add only these terms of the profile, the others dropped from the '
+                             'same realization (an ablation); one or more of '
+                             f'{", ".join(ERROR_TERMS)} (default: all)')
     add_storage_argument(parser)
     return parser
 
@@ -43,7 +48,8 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format='%(levelname)s %(name)s: %(message)s')
     try:
         summary = import_navinst(args.directory, args.out_bag, args.gyro_errors, args.seed,
-                                 storage=BagFormat(args.storage))
+                                 storage=BagFormat(args.storage),
+                                 gyro_error_terms=tuple(args.gyro_error_terms))
     except (NavinstError, BagError) as err:
         parser.exit(2, f'{parser.prog}: error: {err}\n')
     total = sum(summary.messages.values())

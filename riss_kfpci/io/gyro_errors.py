@@ -30,7 +30,8 @@ with
   phase ~ U(0, 2 pi).
 
 All draws come from ``numpy.random.default_rng(seed)`` in a fixed order: the same seed and stamps
-give the same errors.
+give the same errors. A subset of the terms (``ERROR_TERMS``) can be applied for ablations: the
+others keep the same realization.
 """
 
 from dataclasses import dataclass, field
@@ -40,6 +41,8 @@ import numpy as np
 
 DEG = math.pi / 180.0
 PROFILES = ('none', 'adi')
+ERROR_TERMS = ('constant_bias', 'scale_factor', 'nonlinearity', 'bias_instability',
+               'white_noise', 'thermal_drift')
 
 
 @dataclass(frozen=True)
@@ -77,9 +80,24 @@ class GyroErrorComponents:
     @property
     def total_radps(self) -> np.ndarray:
         """Sum of all terms: measured minus true rate."""
-        return (self.constant_bias_radps + self.scale_error_radps + self.nonlinear_error_radps
-                + self.bias_instability_radps + self.white_noise_radps
-                + self.thermal_drift_radps)
+        return self.sum_of(ERROR_TERMS)
+
+    def sum_of(self, terms) -> np.ndarray:
+        """Sum of the named terms (``ERROR_TERMS``), rad/s per sample."""
+        unknown = set(terms) - set(ERROR_TERMS)
+        if unknown:
+            raise ValueError(f'unknown gyro error terms {sorted(unknown)}; '
+                             f'known: {", ".join(ERROR_TERMS)}')
+        values = {'constant_bias': self.constant_bias_radps,
+                  'scale_factor': self.scale_error_radps,
+                  'nonlinearity': self.nonlinear_error_radps,
+                  'bias_instability': self.bias_instability_radps,
+                  'white_noise': self.white_noise_radps,
+                  'thermal_drift': self.thermal_drift_radps}
+        total = np.zeros_like(self.scale_error_radps)
+        for term in terms:
+            total = total + values[term]
+        return total
 
 
 def sample_intervals_s(stamp_s: np.ndarray) -> np.ndarray:
@@ -140,7 +158,7 @@ def gyro_error_components(stamp_s: np.ndarray, rate_radps: np.ndarray, profile: 
 
 
 def apply_gyro_errors(stamp_s: np.ndarray, rate_radps: np.ndarray, profile: str,
-                      seed: int) -> np.ndarray:
-    """Return the rates as the ``profile`` gyro would measure them (module docstring)."""
+                      seed: int, terms=ERROR_TERMS) -> np.ndarray:
+    """Return the rates as the ``profile`` gyro would measure them, with these terms only."""
     components = gyro_error_components(stamp_s, rate_radps, profile, seed)
-    return np.asarray(rate_radps, dtype=np.float64) + components.total_radps
+    return np.asarray(rate_radps, dtype=np.float64) + components.sum_of(terms)

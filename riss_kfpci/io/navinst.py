@@ -35,7 +35,7 @@ from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import GnssVelocity, ReferencePose, SpeedSample
 from riss_kfpci.io import bags
 from riss_kfpci.io import conversions as conv
-from riss_kfpci.io.gyro_errors import apply_gyro_errors, PROFILES
+from riss_kfpci.io.gyro_errors import apply_gyro_errors, ERROR_TERMS, PROFILES
 
 _LOG = logging.getLogger(__name__)
 
@@ -91,6 +91,7 @@ class ImportSummary:
     skipped_rows: dict[str, int]
     gyro_errors: str
     seed: int
+    gyro_error_terms: tuple[str, ...]
     start_ns: int
     end_ns: int
 
@@ -180,9 +181,10 @@ def reference_poses(data: NavinstData) -> list[ReferencePose]:
                                             data.ref_alt_m, data.ref_azimuth_deg)]
 
 
-def _imu_records(data: NavinstData, gyro_errors: str, seed: int, topic: str):
+def _imu_records(data: NavinstData, gyro_errors: str, seed: int, terms: tuple[str, ...],
+                 topic: str):
     rates = data.gyro_radps.copy()
-    rates[:, 2] = apply_gyro_errors(data.imu_sow, rates[:, 2], gyro_errors, seed)
+    rates[:, 2] = apply_gyro_errors(data.imu_sow, rates[:, 2], gyro_errors, seed, terms)
     for stamp, w, f in zip(gps_to_unix_ns(data.imu_sow), rates, data.accel_mps2):
         yield bags.BagRecord(topic, conv.imu_spec(int(stamp), w, f), int(stamp))
 
@@ -209,11 +211,20 @@ def _velocity_records(data: NavinstData, topic: str):
 
 def import_navinst(directory, out_path, gyro_errors: str = 'none', seed: int = 0,
                    topics: bags.TopicNames = bags.TopicNames(),
-                   storage: bags.BagFormat = bags.BagFormat.MCAP) -> ImportSummary:
-    """Convert the dataset in ``directory`` to a new bag at ``out_path`` (see module docstring)."""
+                   storage: bags.BagFormat = bags.BagFormat.MCAP,
+                   gyro_error_terms: tuple[str, ...] = ERROR_TERMS) -> ImportSummary:
+    """
+    Convert the dataset in ``directory`` to a new bag at ``out_path`` (see module docstring).
+
+    ``gyro_error_terms``: the terms of the profile to add (all by default; a subset for ablations).
+    """
     if gyro_errors not in PROFILES:
         raise NavinstError(f'unknown gyro error profile {gyro_errors!r}; '
                            f'known: {", ".join(PROFILES)}')
+    unknown = set(gyro_error_terms) - set(ERROR_TERMS)
+    if unknown:
+        raise NavinstError(f'unknown gyro error terms {sorted(unknown)}; '
+                           f'known: {", ".join(ERROR_TERMS)}')
     out = Path(out_path)
     if out.exists():
         raise bags.BagError(f'{out} exists already; not overwriting')
@@ -225,17 +236,18 @@ def import_navinst(directory, out_path, gyro_errors: str = 'none', seed: int = 0
     first = references[0]
     datum = LocalTangentPlane(first.lat_rad, first.lon_rad, first.alt_m)
     streams = [
-        _imu_records(data, gyro_errors, seed, topics.imu),
+        _imu_records(data, gyro_errors, seed, tuple(gyro_error_terms), topics.imu),
         _speed_records(data, topics.speed),
         _fix_records(data, topics.gps_fix),
         _velocity_records(data, topics.gps_vel),
         bags.reference_records(references, topics, data.ref_vel_enu_mps, datum),
     ]
-    _LOG.info('writing %s (gyro errors %s, seed %d)', out, gyro_errors, seed)
+    _LOG.info('writing %s (gyro errors %s: %s, seed %d)', out, gyro_errors,
+              ', '.join(gyro_error_terms), seed)
     counts = bags.write_records(out, heapq.merge(*streams, key=lambda r: r.log_time_ns),
                                 storage)
     stamps = np.concatenate([gps_to_unix_ns(t) for t in (data.imu_sow, data.speed_sow,
                                                          data.gps_sow, data.vel_sow)])
     _LOG.info('wrote %s', ', '.join(f'{topic}: {n}' for topic, n in counts.items()))
     return ImportSummary(out, counts, data.skipped_rows, gyro_errors, seed,
-                         int(stamps.min()), int(stamps.max()))
+                         tuple(gyro_error_terms), int(stamps.min()), int(stamps.max()))

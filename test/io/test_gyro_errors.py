@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from riss_kfpci.io.gyro_errors import (AdiGyroSpec, apply_gyro_errors, DEG,
+from riss_kfpci.io.gyro_errors import (AdiGyroSpec, apply_gyro_errors, DEG, ERROR_TERMS,
                                        gyro_error_components, sample_intervals_s)
 
 SPEC = AdiGyroSpec()
@@ -39,6 +39,21 @@ def test_apply_is_rate_plus_all_components():
     rate = np.full(1000, 0.2)
     parts = gyro_error_components(t, rate, 'adi', 5)
     assert np.array_equal(apply_gyro_errors(t, rate, 'adi', 5), rate + parts.total_radps)
+
+
+def test_a_subset_of_terms_keeps_the_same_realization_of_each():
+    t = np.arange(1000) * DT_S
+    rate = 0.3 * np.sin(t)
+    parts = gyro_error_components(t, rate, 'adi', 5)
+    only_noise = apply_gyro_errors(t, rate, 'adi', 5, ('white_noise',))
+    assert np.array_equal(only_noise, rate + parts.white_noise_radps)
+    without_noise = apply_gyro_errors(t, rate, 'adi', 5,
+                                      [term for term in ERROR_TERMS if term != 'white_noise'])
+    np.testing.assert_allclose(only_noise + without_noise - rate,
+                               rate + parts.total_radps, atol=1e-15)
+    assert np.array_equal(apply_gyro_errors(t, rate, 'adi', 5, ()), rate)
+    with pytest.raises(ValueError, match='unknown gyro error terms'):
+        apply_gyro_errors(t, rate, 'adi', 5, ('temperature',))
 
 
 def test_deterministic_by_seed():
