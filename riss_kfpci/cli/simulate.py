@@ -6,6 +6,7 @@ Example: ``riss_kfpci_simulate bags/sim_urban --seed 7 --duration 900``.
 
 import argparse
 import logging
+import math
 from pathlib import Path
 import sys
 
@@ -29,6 +30,15 @@ def build_parser() -> argparse.ArgumentParser:
                         help='drive duration in seconds (default: %(default)s)')
     parser.add_argument('--gyro-errors', choices=PROFILES, default='adi',
                         help='gyro error profile (default: %(default)s)')
+    defaults = SimulationConfig()
+    parser.add_argument('--gyro-quadratic', type=float, metavar='DEG_S',
+                        default=math.degrees(defaults.gyro_quadratic_at_30dps_radps),
+                        help='even rate nonlinearity on top of the profile: its error at 30 deg/s '
+                             'in deg/s (default: %(default).2f)')
+    parser.add_argument('--gyro-cubic', type=float, metavar='DEG_S',
+                        default=math.degrees(defaults.gyro_cubic_at_30dps_radps),
+                        help='odd (cubic) rate nonlinearity: its error at 30 deg/s in deg/s '
+                             '(default: %(default).2f)')
     add_storage_argument(parser)
     return parser
 
@@ -41,8 +51,10 @@ def main(argv=None) -> int:
     if Path(args.out_bag).exists():
         parser.exit(2, f'{parser.prog}: error: {args.out_bag} exists already; not overwriting\n')
     try:
-        drive = simulate_drive(args.seed, args.duration,
-                               SimulationConfig(gyro_profile=args.gyro_errors))
+        drive = simulate_drive(args.seed, args.duration, SimulationConfig(
+            gyro_profile=args.gyro_errors,
+            gyro_quadratic_at_30dps_radps=math.radians(args.gyro_quadratic),
+            gyro_cubic_at_30dps_radps=math.radians(args.gyro_cubic)))
         counts = write_drive_bag(args.out_bag, drive, BagFormat(args.storage))
     except (ValueError, BagError) as err:
         parser.exit(2, f'{parser.prog}: error: {err}\n')

@@ -184,6 +184,21 @@ def test_cli(tmp_path, capsys):
     assert exit_info.value.code == 2 and 'duration must exceed' in capsys.readouterr().err
 
 
+def test_cli_rate_nonlinearity_options(tmp_path):
+    out = tmp_path / 'nonlinear'
+    assert cli.main([str(out), '--seed', '2', '--duration', '60', '--gyro-quadratic', '1.0',
+                     '--gyro-cubic', '0']) == 0
+    recipe = simulate_drive(seed=2, duration_s=60.0, config=SimulationConfig(
+        gyro_quadratic_at_30dps_radps=math.radians(1.0), gyro_cubic_at_30dps_radps=0.0))
+    rates = [s.rate_z_radps for s in bags.read_bag(out).samples if isinstance(s, GyroSample)]
+    np.testing.assert_allclose(rates, recipe.gyro_radps, rtol=0.0, atol=1e-12)
+    true_rate = recipe.gyro_true_radps
+    np.testing.assert_allclose(recipe.gyro_extra_nonlinear_radps,
+                               np.sign(recipe.gyro_extra_nonlinear_radps.sum())
+                               * math.radians(1.0) * (true_rate / math.radians(30.0)) ** 2,
+                               rtol=1e-9, atol=1e-15)
+
+
 def test_embedded_bag_matches_its_recipe():
     """bags/sim_urban is what bags/README.md says: riss_kfpci_simulate --seed 7 --duration 900."""
     data = bags.read_bag(EMBEDDED_BAG)
