@@ -325,20 +325,21 @@ class _BagWriter:
         self.writer.close()
 
     def write(self, record: BagRecord) -> None:
-        msgtype = record.spec.msgtype
-        connection = self.connections.get(record.topic)
+        self.write_message(record.topic, record.spec.msgtype,
+                           conv.build_message(record.spec, self.factory), record.log_time_ns)
+
+    def write_message(self, topic: str, msgtype: str, msg, log_time_ns: int) -> None:
+        """Serialize and write a message built with ``self.factory``."""
+        connection = self.connections.get(topic)
         if connection is None:
-            connection = self.writer.add_connection(record.topic, msgtype,
-                                                    typestore=self.typestore)
-            self.connections[record.topic] = connection
+            connection = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
+            self.connections[topic] = connection
         elif connection.msgtype != msgtype:
-            raise BagError(f'{record.topic}: {msgtype} after {connection.msgtype}; one type '
-                           f'per topic')
-        msg = conv.build_message(record.spec, self.factory)
+            raise BagError(f'{topic}: {msgtype} after {connection.msgtype}; one type per topic')
         data = (self.typestore.serialize_ros1(msg, msgtype) if self.is_ros1
                 else self.typestore.serialize_cdr(msg, msgtype))
-        self.writer.write(connection, int(record.log_time_ns), data)
-        self.counts[record.topic] += 1
+        self.writer.write(connection, int(log_time_ns), data)
+        self.counts[topic] += 1
 
 
 def write_records(out_path, records: Iterable[BagRecord],
@@ -420,15 +421,15 @@ def write_solutions(out_path, solutions: Iterable[NavSolution], datum: LocalTang
     """
     written = skipped = 0
     with _BagWriter(out_path, BagFormat.MCAP) as writer:
+        odometry, fix = conv.solution_messages(writer.factory)
         for solution in solutions:
             try:
-                fix = conv.solution_fix_spec(solution)
-                odometry = conv.solution_odometry_spec(solution, datum)
+                conv.fill_solution_messages(odometry, fix, solution, datum)
             except conv.NonFiniteSolutionError as err:
                 skipped += 1
                 _LOG.warning('not written: %s', err)
                 continue
-            writer.write(BagRecord(fix_topic, fix, solution.stamp_ns))
-            writer.write(BagRecord(odometry_topic, odometry, solution.stamp_ns))
+            writer.write_message(fix_topic, conv.NAV_SAT_FIX, fix, solution.stamp_ns)
+            writer.write_message(odometry_topic, conv.ODOMETRY, odometry, solution.stamp_ns)
             written += 1
     return SolutionWriteSummary(written, skipped)

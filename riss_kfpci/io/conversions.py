@@ -9,10 +9,13 @@ type name to its converter; ``input_converter(role, msgtype)`` picks one.
 Outputs: the ``*_spec`` functions describe a message as a ``MessageSpec`` tree (type name plus
 field values) without touching any message library; ``build_message(spec, factory)`` turns the
 tree into real objects, with ``rosbags_factory(typestore)`` for bag writing and
-``ros_python_factory`` for rclpy publishers. Conventions: ENU positions around a datum, frame
-``map`` and child ``base_link`` for odometry (REP-105), twist in the child frame, yaw via
-``core.frames`` only, covariance from the solution's standard deviations, and a large variance
-(``UNESTIMATED_VARIANCE``) on the axes a 2D solution does not estimate.
+``ros_python_factory`` for rclpy publishers. Solutions, one per IMU sample, skip the tree:
+``solution_messages(factory)`` builds an Odometry and a NavSatFix once, and
+``fill_solution_messages`` sets both in place for each solution.
+Conventions: ENU positions around a datum, frame ``map`` and child ``base_link`` for odometry
+(REP-105), twist in the child frame, yaw via ``core.frames`` only, covariance from the
+solution's standard deviations, and a large variance (``UNESTIMATED_VARIANCE``) on the axes a
+2D solution does not estimate.
 """
 
 from dataclasses import dataclass, field, fields
@@ -383,12 +386,6 @@ def _pose_with_covariance(east_m: float, north_m: float, up_m: float, azimuth_ra
                        {'pose': pose, 'covariance': covariance})
 
 
-def planar_covariance(std_x: float, std_y: float, std_yaw: float) -> np.ndarray:
-    """Return a row-major 6x6 diagonal covariance; z, roll, pitch unestimated."""
-    big = UNESTIMATED_VARIANCE
-    return _diagonal([std_x ** 2, std_y ** 2, big, big, big, std_yaw ** 2])
-
-
 def odometry_spec(stamp_ns: int, position_enu_m, azimuth_rad: float, twist_body,
                   pose_covariance: np.ndarray, twist_covariance: np.ndarray,
                   frame_id: str = MAP_FRAME, child_frame_id: str = BASE_FRAME) -> MessageSpec:
@@ -450,40 +447,83 @@ def check_solution_finite(solution: NavSolution) -> None:
             f'solution at {solution.stamp_ns} ns has non-finite {", ".join(bad)}')
 
 
-def solution_fix_spec(solution: NavSolution, frame_id: str = BASE_FRAME) -> MessageSpec:
+def solution_messages(factory: MessageFactory) -> tuple[Any, Any]:
     """
-    Describe the fused solution as sensor_msgs/NavSatFix.
+    Build an Odometry and a NavSatFix with ``factory`` (rclpy or rosbags classes).
 
-    Status STATUS_FIX in every mode (the covariance, not the status, says how good it is);
-    covariance APPROXIMATED: the solution's east/north stds, vertical unestimated.
+    ``fill_solution_messages`` sets them for solution after solution: the node publishes them,
+    the bag writer serializes them.
+    """
+    odometry = odometry_spec(0, (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), np.zeros(36),
+                             np.zeros(36))
+    return build_message(odometry, factory), build_message(navsatfix_spec(0, 0.0, 0.0, 0.0),
+                                                           factory)
+
+
+def fill_solution_messages(odometry, fix, solution: NavSolution, datum: LocalTangentPlane,
+                           frame_id: str = MAP_FRAME, child_frame_id: str = BASE_FRAME,
+                           yaw_rate_std_radps: float = DEFAULT_YAW_RATE_STD_RADPS) -> None:
+    """
+    Set the messages of ``solution_messages`` to the fused solution, in place.
+
+    Odometry (REP-105): ENU pose around ``datum`` in ``frame_id``, yaw =
+    azimuth_to_yaw(azimuth), twist (forward and left speed, yaw rate counter-clockwise) in
+    ``child_frame_id``; pose covariance from the east, north and azimuth stds, twist covariance
+    from the velocity std and ``yaw_rate_std_radps``, ``UNESTIMATED_VARIANCE`` on the axes a 2D
+    solution does not estimate. NavSatFix in ``child_frame_id``: status STATUS_FIX in every
+    mode (the covariance, not the status, says how good it is), covariance APPROXIMATED (the
+    east/north stds, vertical unestimated).
+
+    :raises NonFiniteSolutionError: when the solution, or a value derived from it, is NaN or
+        Inf; the messages are then left unchanged.
     """
     check_solution_finite(solution)
-    return navsatfix_spec(solution.stamp_ns, solution.lat_rad, solution.lon_rad, solution.alt_m,
-                          STATUS_FIX, solution.std_east_m, solution.std_north_m,
-                          frame_id=frame_id)
-
-
-def solution_odometry_spec(solution: NavSolution, datum: LocalTangentPlane,
-                           yaw_rate_std_radps: float = DEFAULT_YAW_RATE_STD_RADPS,
-                           frame_id: str = MAP_FRAME,
-                           child_frame_id: str = BASE_FRAME) -> MessageSpec:
-    """
-    Describe the fused solution as nav_msgs/Odometry.
-
-    ENU pose around ``datum``, yaw = azimuth_to_yaw(azimuth), twist (forward and left speed,
-    yaw rate counter-clockwise) in the child frame.
-    """
-    check_solution_finite(solution)
-    east, north, up = datum.to_enu(solution.lat_rad, solution.lon_rad, solution.alt_m)
+    east, north, up = (float(v) for v in datum.to_enu(solution.lat_rad, solution.lon_rad,
+                                                       solution.alt_m))
     forward, left = body_velocity(solution.v_east_mps, solution.v_north_mps,
                                   solution.azimuth_rad)
-    return odometry_spec(
-        solution.stamp_ns, (float(east), float(north), float(up)), solution.azimuth_rad,
-        (forward, left, solution.yaw_rate_radps),
-        planar_covariance(solution.std_east_m, solution.std_north_m, solution.std_azimuth_rad),
-        planar_covariance(solution.std_velocity_mps, solution.std_velocity_mps,
-                          yaw_rate_std_radps),
-        frame_id, child_frame_id)
+    big = UNESTIMATED_VARIANCE
+    # x * x, not x ** 2: a huge std squares to inf (refused below) instead of raising.
+    var_east = solution.std_east_m * solution.std_east_m
+    var_north = solution.std_north_m * solution.std_north_m
+    var_velocity = solution.std_velocity_mps * solution.std_velocity_mps
+    pose_variances = (var_east, var_north, big, big, big,
+                      solution.std_azimuth_rad * solution.std_azimuth_rad)
+    twist_variances = (var_velocity, var_velocity, big, big, big,
+                       yaw_rate_std_radps * yaw_rate_std_radps)
+    if not all(map(math.isfinite, (east, north, up) + pose_variances + twist_variances)):
+        raise NonFiniteSolutionError(
+            f'solution at {solution.stamp_ns} ns gives a non-finite output value')
+    stamp = divmod(solution.stamp_ns, 1_000_000_000)
+    header = odometry.header
+    header.stamp.sec, header.stamp.nanosec = stamp
+    header.frame_id = frame_id
+    odometry.child_frame_id = child_frame_id
+    pose = odometry.pose.pose
+    pose.position.x, pose.position.y, pose.position.z = east, north, up
+    orientation = pose.orientation
+    orientation.x, orientation.y, orientation.z, orientation.w = yaw_to_quaternion(
+        azimuth_to_yaw(solution.azimuth_rad))
+    _set_diagonal(odometry.pose.covariance, pose_variances)
+    twist = odometry.twist.twist
+    twist.linear.x, twist.linear.y, twist.linear.z = forward, left, 0.0
+    twist.angular.x, twist.angular.y, twist.angular.z = 0.0, 0.0, solution.yaw_rate_radps
+    _set_diagonal(odometry.twist.covariance, twist_variances)
+    header = fix.header
+    header.stamp.sec, header.stamp.nanosec = stamp
+    header.frame_id = child_frame_id
+    fix.status.status, fix.status.service = STATUS_FIX, SERVICE_GPS
+    fix.latitude = math.degrees(solution.lat_rad)
+    fix.longitude = math.degrees(solution.lon_rad)
+    fix.altitude = solution.alt_m
+    _set_diagonal(fix.position_covariance, (var_east, var_north, big))
+    fix.position_covariance_type = COVARIANCE_TYPE_APPROXIMATED
+
+
+def _set_diagonal(covariance: np.ndarray, variances: tuple[float, ...]) -> None:
+    """Set a row-major n x n covariance array (in place) to the diagonal ``variances``."""
+    covariance.fill(0.0)
+    covariance[::len(variances) + 1] = variances
 
 
 # ---------------------------------------------------------------------------------------------

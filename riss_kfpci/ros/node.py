@@ -24,7 +24,6 @@ from typing import Any, Callable, Sequence, TYPE_CHECKING
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Odometry
-import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.clock import Clock, ClockType
@@ -330,31 +329,6 @@ class InputMonitor:
         return (len(self._stamps) - 1) * NS_PER_S / span_ns if span_ns > 0 else 0.0
 
 
-def spec_is_finite(spec: conv.MessageSpec) -> bool:
-    """Check that every float (and float array) of a message spec tree is finite."""
-    for value in spec.fields.values():
-        if isinstance(value, conv.MessageSpec):
-            if not spec_is_finite(value):
-                return False
-        elif isinstance(value, float):
-            if not math.isfinite(value):
-                return False
-        elif isinstance(value, np.ndarray) and value.dtype.kind == 'f':
-            if not np.isfinite(value).all():
-                return False
-    return True
-
-
-def fill_message(msg, spec: conv.MessageSpec):
-    """Set the fields of an existing ROS message from a spec tree (reused output messages)."""
-    for name, value in spec.fields.items():
-        if isinstance(value, conv.MessageSpec):
-            fill_message(getattr(msg, name), value)
-        else:
-            setattr(msg, name, value)
-    return msg
-
-
 def fix_message_problems(msg) -> list[str]:
     """
     Name what the engine cannot see in a NavSatFix (its conversion makes these "unknown").
@@ -423,7 +397,7 @@ class NavigationNode(Node):
         self._datum: LocalTangentPlane | None = None
         self._datum_setting = (values['datum_lat_deg'], values['datum_lon_deg'],
                                values['datum_alt_m'])
-        self._odometry_msg, self._fix_msg = Odometry(), NavSatFix()
+        self._odometry_msg, self._fix_msg = conv.solution_messages(conv.ros_python_factory)
         self._reorder_window_s = values['reorder_window_s']
         self._order = self._make_order_buffer()
         self._monitors = {role: InputMonitor() for role in INPUT_ROLES}
@@ -626,19 +600,14 @@ class NavigationNode(Node):
 
     def _publish(self, solution: NavSolution) -> None:
         try:
-            conv.check_solution_finite(solution)
-            odometry = conv.solution_odometry_spec(
-                solution, self._datum_for(solution), frame_id=self._frame_id,
-                child_frame_id=self._child_frame_id)
-            fix = conv.solution_fix_spec(solution, self._child_frame_id)
+            conv.fill_solution_messages(self._odometry_msg, self._fix_msg, solution,
+                                        self._datum_for(solution), self._frame_id,
+                                        self._child_frame_id)
         except conv.NonFiniteSolutionError as err:
             self._non_finite(solution.stamp_ns, str(err))
             return
-        if not (spec_is_finite(odometry) and spec_is_finite(fix)):
-            self._non_finite(solution.stamp_ns, 'non-finite value in an output message')
-            return
-        self._odometry_pub.publish(fill_message(self._odometry_msg, odometry))
-        self._fix_pub.publish(fill_message(self._fix_msg, fix))
+        self._odometry_pub.publish(self._odometry_msg)
+        self._fix_pub.publish(self._fix_msg)
         self._published += 1
 
     def _non_finite(self, stamp_ns: int, reason: str) -> None:

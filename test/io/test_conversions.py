@@ -1,5 +1,6 @@
 """Tests of message <-> sample conversions on rosbags (ROS 2, ROS 1) and rclpy message objects."""
 
+import copy
 import math
 
 import numpy as np
@@ -28,6 +29,30 @@ def build(request):
     """Build a message from a spec with one of the three message libraries."""
     factory = FACTORIES[request.param]
     return lambda spec: conv.build_message(spec, factory)
+
+
+@pytest.fixture(params=sorted(FACTORIES))
+def fill(request):
+    """Fill the solution messages of one of the three message libraries."""
+    odometry, fix = conv.solution_messages(FACTORIES[request.param])
+
+    def filled(sol: NavSolution, datum: LocalTangentPlane, **options):
+        conv.fill_solution_messages(odometry, fix, sol, datum, **options)
+        return odometry, fix
+    return filled
+
+
+def rclpy_messages(sol: NavSolution, datum: LocalTangentPlane):
+    odometry, fix = conv.solution_messages(conv.ros_python_factory)
+    conv.fill_solution_messages(odometry, fix, sol, datum)
+    return odometry, fix
+
+
+def as_rclpy(msg):
+    """An rclpy message equal to a message of any of the three libraries."""
+    if hasattr(msg, '__msgtype__'):  # rosbags
+        return conv.build_message(conv.spec_from_message(msg), conv.ros_python_factory)
+    return msg
 
 
 def solution(**changes) -> NavSolution:
@@ -129,9 +154,9 @@ def test_body_velocity_closed_form():
     assert forward == pytest.approx(-5.0) and left == pytest.approx(0.0)
 
 
-def test_solution_odometry_pose_twist_and_covariance(build):
+def test_solution_odometry_pose_twist_and_covariance(fill):
     datum = LocalTangentPlane(LAT0, LON0, 80.0)
-    msg = build(conv.solution_odometry_spec(solution(), datum))
+    msg, _ = fill(solution(), datum)
     assert (msg.header.frame_id, msg.child_frame_id) == ('map', 'base_link')
     p = msg.pose.pose.position
     assert (p.x, p.y, p.z) == pytest.approx((0.0, 100.0, 0.0), abs=1e-6)
@@ -156,7 +181,7 @@ def test_odometry_azimuth_round_trip(azimuth_deg):
     speed = 7.0
     sol = solution(azimuth_rad=azimuth, v_east_mps=speed * math.sin(azimuth),
                    v_north_mps=speed * math.cos(azimuth))
-    msg = conv.build_message(conv.solution_odometry_spec(sol, datum), FACTORIES['rclpy'])
+    msg, _ = rclpy_messages(sol, datum)
     back = conv.odometry_azimuth_rad(msg)
     assert math.remainder(back - azimuth, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
     q = msg.pose.pose.orientation
@@ -166,21 +191,42 @@ def test_odometry_azimuth_round_trip(azimuth_deg):
     assert msg.twist.twist.linear.x == pytest.approx(speed)
 
 
-def test_solution_fix_status_and_covariance(build):
-    msg = build(conv.solution_fix_spec(solution()))
+def test_solution_fix_status_and_covariance(fill):
+    _, msg = fill(solution(), LocalTangentPlane(LAT0, LON0))
+    assert msg.header.frame_id == 'base_link'
     assert msg.status.status == conv.STATUS_FIX
     assert msg.position_covariance_type == conv.COVARIANCE_TYPE_APPROXIMATED
-    assert list(msg.position_covariance[[0, 4]]) == [4.0, 9.0]
+    assert list(msg.position_covariance) == [4.0, 0, 0, 0, 9.0, 0, 0, 0,
+                                             conv.UNESTIMATED_VARIANCE]
     assert math.radians(msg.latitude) == pytest.approx(solution().lat_rad, abs=1e-15)
+    assert msg.altitude == 80.0
+
+
+def test_refilled_messages_equal_fresh_ones(fill):
+    datum = LocalTangentPlane(LAT0, LON0, 80.0)
+    second = solution(stamp_ns=STAMP_NS + 10_000_000, azimuth_rad=2.0, std_east_m=5.0,
+                      yaw_rate_radps=-0.2)
+    fill(solution(), datum, frame_id='odom', child_frame_id='car')
+    odometry, fix = fill(second, datum)
+    assert (as_rclpy(odometry), as_rclpy(fix)) == rclpy_messages(second, datum)
+    assert odometry.header.frame_id == 'map' and fix.header.frame_id == 'base_link'
 
 
 @pytest.mark.parametrize('field', ['lat_rad', 'azimuth_rad', 'std_east_m', 'yaw_rate_radps'])
-def test_non_finite_solution_raises(field):
-    bad = solution(**{field: math.nan})
+def test_non_finite_solution_raises_and_leaves_the_messages(field):
+    datum = LocalTangentPlane(LAT0, LON0)
+    odometry, fix = rclpy_messages(solution(), datum)
+    before = copy.deepcopy((odometry, fix))
     with pytest.raises(conv.NonFiniteSolutionError, match=field):
-        conv.solution_fix_spec(bad)
-    with pytest.raises(conv.NonFiniteSolutionError, match=field):
-        conv.solution_odometry_spec(bad, LocalTangentPlane(LAT0, LON0))
+        conv.fill_solution_messages(odometry, fix, solution(**{field: math.nan}), datum)
+    assert (odometry, fix) == before
+
+
+def test_huge_std_is_refused_as_non_finite_output():
+    odometry, fix = conv.solution_messages(conv.ros_python_factory)
+    with pytest.raises(conv.NonFiniteSolutionError, match='non-finite output'):
+        conv.fill_solution_messages(odometry, fix, solution(std_east_m=1e200),
+                                    LocalTangentPlane(LAT0, LON0))
 
 
 def test_reference_odometry_to_reference_pose(build):
@@ -217,12 +263,11 @@ def test_rosbags_factory_names_a_missing_nested_field():
 @pytest.mark.parametrize('store', [Stores.ROS2_JAZZY, Stores.ROS1_NOETIC])
 def test_rosbags_message_to_rclpy_message(store):
     datum = LocalTangentPlane(LAT0, LON0, 80.0)
-    spec = conv.solution_odometry_spec(solution(azimuth_rad=1.0), datum)
-    typestore = get_typestore(store)
-    bag_msg = conv.build_message(spec, conv.rosbags_factory(typestore))
+    bag_msg, bag_fix = conv.solution_messages(conv.rosbags_factory(get_typestore(store)))
+    conv.fill_solution_messages(bag_msg, bag_fix, solution(azimuth_rad=1.0), datum)
     ros_msg = conv.build_message(conv.spec_from_message(bag_msg), conv.ros_python_factory)
     assert type(ros_msg).__module__.startswith('nav_msgs.msg')
-    assert ros_msg == conv.build_message(spec, conv.ros_python_factory)
+    assert ros_msg == rclpy_messages(solution(azimuth_rad=1.0), datum)[0]
 
 
 def test_message_lists_convert_between_libraries():

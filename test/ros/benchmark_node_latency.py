@@ -1,0 +1,241 @@
+"""
+Benchmark (not a test): latency of riss_kfpci_node at 100 Hz IMU while PCI trains.
+
+This process publishes a synthetic drive in real time (IMU 100 Hz, speed 10 Hz, GPS fix and
+velocity 10 Hz), every message stamped with the wall clock just before it is published, and
+receives ``/riss_kfpci/odometry``: the latency of a solution is its arrival time minus the stamp
+of the IMU message it answers (the same clock, one machine). It covers two DDS hops, the node's
+callback (conversion, engine, two messages built and published) and this process's receiving
+callback. Cases, each in a fresh node process:
+
+- floor: a bare rclpy relay (subscribes to the IMU, publishes an Odometry with its stamp),
+  spun by the node's own loop: the two hops and the executors without any navigation work;
+- ``riss_kfpci_node`` with method kf;
+- ``riss_kfpci_node`` with method kfpci and its background trainer fitting a new model every
+  second of drive time (GPS at 10 Hz gives 10 training epochs a second, so the trainer works
+  on windows of hundreds to thousands of epochs as in a long drive).
+
+Latencies are counted after the first ``--warm-up`` seconds (initialization and the first
+training window). Prints p50 / p99 / p99.9 / max per case and how many PCI models were trained.
+
+``--gil`` measures the mechanism alone, in this process and without DDS: a thread fits PCI
+models back to back (600 samples, R = 20, D = 5, as benchmarks/bench_pci.py) while the main
+thread wakes every 10 ms; the lateness of each wake-up is how long a callback would wait for
+the interpreter, at Python's default switch interval (5 ms) and at shorter ones.
+
+    cd /work/main && .venv/bin/python test/ros/benchmark_node_latency.py [--duration 90]
+"""
+
+import argparse
+import os
+from pathlib import Path
+import signal
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from benchmark_node_cpu import start_script  # noqa: E402
+from ros_helpers import (Collector, Processes, simulate_drive, START_NS,  # noqa: E402
+                         unique_domain_id)
+from riss_kfpci.io import bags  # noqa: E402
+from riss_kfpci.io import conversions as conv  # noqa: E402
+
+NS_PER_S = 1_000_000_000
+ODOMETRY_TOPIC = '/riss_kfpci/odometry'
+
+# The floor: IMU in, an Odometry with the IMU stamp out, spun by riss_kfpci.ros.runtime.
+BARE_RELAY = """
+import sys
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Imu
+from riss_kfpci.ros.runtime import reliable_qos, ros_session, spin_until_stopped
+with ros_session(sys.argv) as stop:
+    node = Node('bare_relay')
+    publisher = node.create_publisher(Odometry, '/riss_kfpci/odometry', reliable_qos(1000))
+    out = Odometry()
+    def callback(msg):
+        out.header.stamp = msg.header.stamp
+        out.twist.twist.angular.z = msg.angular_velocity.z
+        publisher.publish(out)
+    node.create_subscription(Imu, '/imu/data', callback, qos_profile_sensor_data)
+    spin_until_stopped(node, stop)
+    node.destroy_node()
+"""
+
+KFPCI_TRAINING = ('-p', 'method:=kfpci', '-p', 'pci_min_train_s:=20.0',
+                  '-p', 'pci_train_interval_s:=1.0')
+
+
+class Source(Collector):
+    """Publishes the drive's messages in real time and times the odometry coming back."""
+
+    def __init__(self, domain_id: int, drive) -> None:
+        from nav_msgs.msg import Odometry
+
+        from riss_kfpci.ros.runtime import reliable_qos
+
+        self.received_ns: dict[int, int] = {}
+        super().__init__(domain_id, {ODOMETRY_TOPIC: Odometry})
+        topics = bags.TopicNames()
+        self._messages = []  # (offset_ns, publisher, message, is_imu)
+        publishers = {}
+        for arrival_ns, sample in drive.records:
+            (record,) = bags.sample_records([sample], topics)
+            msg = conv.build_message(record.spec, conv.ros_python_factory)
+            publisher = publishers.get(record.topic)
+            if publisher is None:
+                publisher = publishers[record.topic] = self.node.create_publisher(
+                    type(msg), record.topic, reliable_qos(1000))
+            self._messages.append((arrival_ns - START_NS, publisher, msg,
+                                   record.topic == topics.imu))
+        self._imu_publisher = publishers[topics.imu]
+        self.sent_ns: dict[int, int] = {}
+
+    def _store(self, topic: str):
+        def callback(msg) -> None:
+            self.received_ns[conv.header_stamp_ns(msg)] = time.time_ns()
+        return callback
+
+    def wait_for_node(self, process, timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while self._imu_publisher.get_subscription_count() == 0 or not self.matched():
+            if time.monotonic() > deadline or not process.running():
+                raise SystemExit(f'{process.name} did not connect:\n{process.output()}')
+            time.sleep(0.05)
+        time.sleep(1.0)
+
+    def play(self) -> None:
+        """Publish every message at its offset from now, stamped with the wall clock."""
+        start = time.monotonic_ns()
+        for offset_ns, publisher, msg, is_imu in self._messages:
+            delay_s = (start + offset_ns - time.monotonic_ns()) / NS_PER_S
+            if delay_s > 0.0:
+                time.sleep(delay_s)
+            stamp_ns = time.time_ns()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, NS_PER_S)
+            publisher.publish(msg)
+            if is_imu:
+                self.sent_ns[stamp_ns] = offset_ns
+        time.sleep(1.0)
+
+    def latencies_ms(self, warm_up_s: float) -> tuple[np.ndarray, int]:
+        """Latencies (ms) of the IMU messages after the warm-up, and how many got no answer."""
+        values, missing = [], 0
+        for stamp_ns, offset_ns in self.sent_ns.items():
+            if offset_ns < warm_up_s * NS_PER_S:
+                continue
+            received = self.received_ns.get(stamp_ns)
+            if received is None:
+                missing += 1
+            else:
+                values.append((received - stamp_ns) / 1e6)
+        return np.array(values), missing
+
+
+def gil_lateness_ms(switch_interval_s: float, duration_s: float = 10.0) -> np.ndarray:
+    """Lateness (ms) of 100 Hz wake-ups while another thread fits PCI models back to back."""
+    from riss_kfpci.core.pci import fit, PciConfig
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1.0, 1.0, 600)
+    y = np.convolve(x, np.exp(-np.arange(8) / 2.0))[:x.size]
+    y = y + 0.5 * y ** 2 + rng.normal(0.0, 0.1, x.size)
+    stop = threading.Event()
+
+    def train() -> None:
+        seed = 0
+        while not stop.is_set():
+            fit(x, y, PciConfig(), np.random.default_rng(seed))
+            seed += 1
+
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(switch_interval_s)
+    trainer = threading.Thread(target=train, daemon=True)
+    trainer.start()
+    lateness = []
+    try:
+        period_ns = NS_PER_S // 100
+        due = time.monotonic_ns() + period_ns
+        for _ in range(int(duration_s * 100)):
+            time.sleep(max(due - time.monotonic_ns(), 0) / NS_PER_S)
+            lateness.append((time.monotonic_ns() - due) / 1e6)
+            due += period_ns
+    finally:
+        stop.set()
+        trainer.join()
+        sys.setswitchinterval(previous)
+    return np.array(lateness)
+
+
+def measure(ros: Processes, drive, start, warm_up_s: float):
+    """Latencies (ms) of one case, the unanswered count and the process's output."""
+    process = start()
+    source = Source(ros.domain_id, drive)
+    try:
+        source.wait_for_node(process)
+        source.play()
+        latencies, missing = source.latencies_ms(warm_up_s)
+    finally:
+        source.close()
+        process.stop(signal.SIGINT)
+    return latencies, missing, process.output()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--duration', type=float, default=90.0, help='drive length (s)')
+    parser.add_argument('--warm-up', type=float, default=25.0,
+                        help='seconds left out at the start (initialization, first window)')
+    parser.add_argument('--cases', nargs='+', default=('floor', 'kf', 'kfpci'),
+                        choices=('floor', 'kf', 'kfpci'))
+    parser.add_argument('--gil', action='store_true',
+                        help='only the in-process wake-up lateness while PCI fits')
+    args = parser.parse_args()
+    if args.gil:
+        print('| switch interval | p50 ms | p99 ms | p99.9 ms | max ms |')
+        print('| --- | ---: | ---: | ---: | ---: |')
+        for interval_s in (0.005, 0.001, 0.0005):
+            p50, p99, p999, top = np.percentile(gil_lateness_ms(interval_s),
+                                                (50, 99, 99.9, 100))
+            print(f'| {1e3 * interval_s:g} ms | {p50:.2f} | {p99:.2f} | {p999:.2f} | '
+                  f'{top:.2f} |', flush=True)
+        return 0
+    drive = simulate_drive(args.duration, seed=1, imu_hz=100.0, gps_hz=10.0)
+    cases = {
+        'floor: bare rclpy relay': lambda ros: start_script(ros, BARE_RELAY, 'relay'),
+        'riss_kfpci_node, kf': lambda ros: ros.node(name='node_kf'),
+        'riss_kfpci_node, kfpci, training every 1 s':
+            lambda ros: ros.node(*KFPCI_TRAINING, name='node_kfpci'),
+    }
+    chosen = dict(zip(('floor', 'kf', 'kfpci'), cases.items()))
+    print(f'{args.duration:g} s drive, IMU 100 Hz, GPS 10 Hz, first {args.warm_up:g} s left '
+          f'out; {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}')
+    print()
+    print('| case | p50 ms | p99 ms | p99.9 ms | max ms | unanswered | PCI models trained |')
+    print('| --- | ---: | ---: | ---: | ---: | ---: | ---: |')
+    with tempfile.TemporaryDirectory() as tmp:
+        ros = Processes(unique_domain_id(), Path(tmp))
+        try:
+            for key in args.cases:
+                name, start = chosen[key]
+                latencies, missing, output = measure(ros, drive, lambda: start(ros),
+                                                     args.warm_up)
+                trained = output.count('PCI model ')
+                p50, p99, p999 = np.percentile(latencies, (50, 99, 99.9))
+                print(f'| {name} | {p50:.2f} | {p99:.2f} | {p999:.2f} | '
+                      f'{latencies.max():.2f} | {missing} | {trained} |', flush=True)
+        finally:
+            ros.stop_all()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
