@@ -18,7 +18,7 @@ VENV_FLAGS :=
 ROS_INSTALL := $(PY) -m pip install -q $(ROS_WHEELS)
 endif
 
-.PHONY: demo test venv clean kingston test-py312
+.PHONY: demo test venv clean kingston test-py312 bench
 
 $(VENV)/.installed: setup.py package.xml
 	$(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
@@ -58,6 +58,21 @@ kingston: out/kingston_none/metadata.yaml out/kingston_adi/metadata.yaml
 	    cat out/kingston_$${gyro}_$$model.txt; \
 	  done; \
 	done
+
+# The performance benchmarks (issue 5; printed figures, no asserts) on the 1 h Kingston bag
+# (imported into out/kingston_none if missing), about 15 minutes: engine step, PCI fit, offline
+# replay against the I/O floor, memory over two laps, node CPU against a bare subscriber, node
+# latency while PCI trains. Same-session figures: compare ratios, the machine is shared.
+BENCH_BAG := out/kingston_none
+
+bench: venv $(BENCH_BAG)/metadata.yaml
+	set -e; export KINGSTON_BAG=$(BENCH_BAG) PYTHONPATH=.; \
+	for script in bench_engine bench_pci bench_replay bench_memory; do \
+	  echo "== benchmarks/$$script.py"; $(PY) benchmarks/$$script.py; echo; \
+	done; \
+	echo "== test/ros/benchmark_node_cpu.py"; $(PY) test/ros/benchmark_node_cpu.py; echo; \
+	echo "== test/ros/benchmark_node_latency.py"; $(PY) test/ros/benchmark_node_latency.py; \
+	$(PY) test/ros/benchmark_node_latency.py --gil
 
 # The same core, io and CLI tests under Python 3.12 (ROS 2 Jazzy's Python on Ubuntu 24.04), in a
 # second venv; skipped with a note where no python3.12 is found.

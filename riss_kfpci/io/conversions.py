@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, fields
 import functools
 import importlib
 import math
+import operator
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -437,12 +438,14 @@ def reference_odometry_spec(reference: ReferencePose, datum: LocalTangentPlane,
 _SOLUTION_FLOATS = ('lat_rad', 'lon_rad', 'alt_m', 'v_east_mps', 'v_north_mps', 'azimuth_rad',
                     'yaw_rate_radps', 'std_east_m', 'std_north_m', 'std_velocity_mps',
                     'std_azimuth_rad')
+_solution_floats = operator.attrgetter(*_SOLUTION_FLOATS)
 
 
 def check_solution_finite(solution: NavSolution) -> None:
     """Raise NonFiniteSolutionError naming the fields of ``solution`` that are NaN or Inf."""
-    bad = [name for name in _SOLUTION_FLOATS if not math.isfinite(getattr(solution, name))]
-    if bad:
+    values = _solution_floats(solution)
+    if not all(map(math.isfinite, values)):
+        bad = [name for name, value in zip(_SOLUTION_FLOATS, values) if not math.isfinite(value)]
         raise NonFiniteSolutionError(
             f'solution at {solution.stamp_ns} ns has non-finite {", ".join(bad)}')
 
