@@ -96,7 +96,7 @@ riss_kfpci_node:
     pci_shadow_length_s: 60.0
     # a rate model is used only if it cut the shadow cross-track SSE by this fraction; range [0.0,
     # 1.0]
-    pci_min_score: 0.1
+    pci_min_score: 0.3
     # bound of the rate model's gyro error, as a fraction of the turn rate; range [0.0, 1.0]
     pci_max_rate_error_fraction: 0.1
     # bound of the accumulated PCI azimuth correction in one outage (rad); range [0.0,

@@ -157,7 +157,7 @@ class EngineConfig:
     pci_shadow_length_s: float = _param(
         60.0, 'length of the held-out shadow outages that score a model (s)', 5.0, 1000.0)
     pci_min_score: float = _param(
-        0.1, 'a rate model is used only if it cut the shadow cross-track SSE by this fraction',
+        0.3, 'a rate model is used only if it cut the shadow cross-track SSE by this fraction',
         0.0, 1.0)
     pci_max_rate_error_fraction: float = _param(
         0.1, 'bound of the rate model\'s gyro error, as a fraction of the turn rate', 0.0, 1.0)

@@ -109,7 +109,8 @@ class NavigationEngine:
         self._trainer = (training.BackgroundTrainer(self._pci_settings)
                          if method is Method.KFPCI and background_training else None)
         self._kind = self.config.error_model
-        self._fed_back = list(error_model.fed_back_states(self._kind))
+        self._fed_back = np.array(error_model.fed_back_states(self._kind), dtype=np.intp)
+        self._predictor = error_model.CovariancePredictor(self._kind, self.config)
         self._position_gate = chi_square_gate(2, self.config.gnss_gate_probability)
         self._velocity_gate = self._position_gate
         self._zaru_gate = chi_square_gate(1, self.config.gnss_gate_probability)
@@ -322,7 +323,7 @@ class NavigationEngine:
             (nav.lon_rad - fix.lon_rad) * east_scale - nav.v_east_mps * lag_s,
         ])
         H = error_model.position_measurement_matrix()
-        R = np.diag([std_north ** 2, std_east ** 2])
+        R = np.array([[std_north ** 2, 0.0], [0.0, std_east ** 2]])
         result = kalman.update(self._x, self._P, z - H @ self._x, H, R, self._position_gate)
         if not result.accepted:
             self._problem('gps_fix_rejected_by_gate', fix.stamp_ns)
@@ -374,7 +375,8 @@ class NavigationEngine:
         else:
             self._problem('gps_velocity_rejected_by_gate', velocity.stamp_ns)
         if self._training is not None and self._secondary is None:
-            self._close_training_epoch(velocity, gnss_speed, nav.azimuth_rad, azimuth_estimate)
+            self._close_training_epoch(velocity, gnss_speed, result.accepted, nav.azimuth_rad,
+                                       azimuth_estimate)
 
     # ---------------------------------------------------------------------------- the filter
 
@@ -399,6 +401,9 @@ class NavigationEngine:
         self._P = P
         self._x[:] = 0.0
         self._heading_initialized = True
+        if self._training is not None:
+            self._training.break_segment()
+            self._gps_heading_residual_rad = None
         _LOG.info('heading initialized from GPS velocity: azimuth %.1f deg',
                   math.degrees(azimuth))
 
@@ -410,12 +415,7 @@ class NavigationEngine:
     def _predict_covariance(self, dt_s: float, speed_mps: float = 0.0) -> None:
         if not self._heading_initialized:
             return
-        try:
-            predictor = self._predictor
-        except AttributeError:  # made on first use: one per engine, it holds work arrays
-            predictor = self._predictor = error_model.CovariancePredictor(self._kind,
-                                                                          self.config)
-        self._x = predictor.predict(self._x, self._P, self._point(speed_mps), dt_s)
+        self._x = self._predictor.predict(self._x, self._P, self._point(speed_mps), dt_s)
 
     def _propagate(self, stamp_ns: int, rate_radps: float, dt_s: float) -> None:
         cfg = self.config
@@ -487,16 +487,17 @@ class NavigationEngine:
     def _apply(self, result: kalman.UpdateResult) -> None:
         """Closed-loop feedback of the estimated errors into the mechanization, then reset."""
         x = result.x
-        self._nav = riss.corrected(self._nav, x[State.NORTH], x[State.EAST], x[State.AZIMUTH])
+        idx = error_model.IDX  # plain-int indices; item() gives plain floats
+        north, east, azimuth = x.item(idx.NORTH), x.item(idx.EAST), x.item(idx.AZIMUTH)
+        self._nav = riss.corrected(self._nav, north, east, azimuth)
         if self._secondary is not None and self.method is Method.KFPCI:
             # Updates inside an outage (the zero-rate update at stops) correct mechanization II
             # as well: it differs from the KF's only by the PCI correction.
-            self._secondary = riss.corrected(self._secondary, x[State.NORTH], x[State.EAST],
-                                             x[State.AZIMUTH])
-        self._gyro_bias_radps += x[State.GYRO]
-        self._epoch_correction_rad += x[State.AZIMUTH]
+            self._secondary = riss.corrected(self._secondary, north, east, azimuth)
+        self._gyro_bias_radps += x.item(idx.GYRO)
+        self._epoch_correction_rad += azimuth
         if self._kind is ErrorModelKind.CLOSED_LOOP:
-            self._odometer_scale -= x[State.ODO]
+            self._odometer_scale -= x.item(idx.ODO)
         x = x.copy()
         x[self._fed_back] = 0.0
         self._x, self._P = x, result.P
@@ -573,7 +574,7 @@ class NavigationEngine:
                                     hold_heading=self._stationary)
         if self._corrector is not None and self._epoch_time_s >= 1.0:
             mean_rate = self._epoch_rate_sum / self._epoch_time_s
-            total = self._corrector.epoch(mean_rate)
+            total = self._corrector.epoch(mean_rate, self._epoch_time_s)
             step = total - self._applied_correction_rad
             self._applied_correction_rad = total
             self._secondary = replace(self._secondary,
@@ -601,10 +602,13 @@ class NavigationEngine:
         self._epoch_time_s = 0.0
         self._epoch_correction_rad = 0.0
 
-    def _close_training_epoch(self, velocity: GnssVelocity, gnss_speed: float,
+    def _close_training_epoch(self, velocity: GnssVelocity, gnss_speed: float, accepted: bool,
                               mech_azimuth_rad: float, azimuth_estimate_rad: float) -> None:
-        """One training pair per GPS velocity epoch (section 4)."""
-        moving = gnss_speed >= self.config.heading_init_min_speed_mps
+        """
+        One training pair per GPS velocity epoch (section 4), while moving and the velocity
+        passed the gate (its course is the reference).
+        """
+        moving = accepted and gnss_speed >= self.config.heading_init_min_speed_mps
         gps_azimuth = (azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)
                        if moving else math.nan)  # eq. (11)
         if self._epoch_time_s > 0.0 and moving:
@@ -615,11 +619,11 @@ class NavigationEngine:
                                    gnss_speed, self._gyro_bias_radps)
             elif self._gps_heading_residual_rad is not None:
                 # The azimuth error the mechanization made in this epoch, against the GPS
-                # course: (A_mech- - A_GPS)_k - (A_KF+ - A_GPS)_(k-1).
+                # course: (A_mech- - A_GPS)_k - (A_KF+ - A_GPS)_(k-1), as a rate (rad/s).
                 mean_rate = self._epoch_rate_sum / self._epoch_time_s
                 made = wrap_pi(wrap_pi(mech_azimuth_rad - gps_azimuth)
                                - self._gps_heading_residual_rad) + self._gnss_correction_rad
-                self._training.add(mean_rate, made,
+                self._training.add(mean_rate, made / self._epoch_time_s,
                                    self._epoch_correction_rad + self._gnss_correction_rad,
                                    gnss_speed, self._gyro_bias_radps)
         if moving:
@@ -637,7 +641,8 @@ class NavigationEngine:
         if (self._gnss_corrector is None or self._secondary is not None
                 or self._epoch_time_s <= 0.0):
             return
-        error = self._gnss_corrector.epoch_error(self._epoch_rate_sum / self._epoch_time_s)
+        error = self._gnss_corrector.epoch_error(self._epoch_rate_sum / self._epoch_time_s,
+                                                 self._epoch_time_s)
         self._gnss_correction_rad = error
         self._nav = replace(self._nav, azimuth_rad=wrap_two_pi(self._nav.azimuth_rad - error))
 

@@ -80,8 +80,9 @@ class TrainingBuffer:
     """
     A bounded window of 1 Hz-ish training epochs.
 
-    Each epoch: input, target, the KF's azimuth correction in the epoch (rad), GPS speed (m/s),
-    the KF gyro bias estimate (rad/s), segment id.
+    Each epoch: input, target (``rate``: the azimuth error rate, rad/s; ``paper``: dA_R, rad),
+    the KF's azimuth correction in the epoch (rad), GPS speed (m/s), the KF gyro bias estimate
+    (rad/s), segment id. Shadow outages take epochs as 1 s long.
     """
 
     def __init__(self, max_epochs: int):
@@ -220,12 +221,12 @@ def _truncated(model: pci.PciModel, n_cascades: int) -> pci.PciModel:
 
 def rate_error(model: pci.PciModel, rates: np.ndarray, settings: TrainingSettings) -> np.ndarray:
     """
-    Per-epoch azimuth error predicted from the gyro rate, zero at zero rate, bounded.
+    Azimuth error rate (rad/s) of each epoch predicted from its mean gyro rate, zero at zero
+    rate, bounded.
 
     The model's output for a car that does not turn is removed: a constant rate error is the gyro
     bias, which the KF estimates; PCI corrects only what depends on the rate (scale factor,
-    nonlinearity, their dynamics). The error is at most ``max_rate_error_fraction`` of the
-    epoch's turn (1 s epochs).
+    nonlinearity, their dynamics). The error is at most ``max_rate_error_fraction`` of the rate.
     """
     at_rest = float(model.predict(np.zeros(model.memory_length + 1))[-1])
     limit = settings.max_rate_error_fraction * np.abs(rates)
@@ -289,14 +290,14 @@ class AzimuthCorrector:
         self._inputs = deque(history[-memory:].tolist(), maxlen=memory + 1)
         self.total_rad = 0.0
 
-    def epoch_error(self, input_value: float) -> float:
-        """The azimuth error predicted for an epoch with this mean rate (rad, ``rate`` only)."""
+    def epoch_error(self, input_value: float, duration_s: float) -> float:
+        """The azimuth error predicted for an epoch of this mean rate (rad, ``rate`` only)."""
         self._inputs.append(input_value)
         model = self._model.pci_model
-        error = float(rate_error(model, np.array(self._inputs), self._settings)[-1])
-        return self._model.gain * error
+        error_radps = float(rate_error(model, np.array(self._inputs), self._settings)[-1])
+        return self._model.gain * error_radps * duration_s
 
-    def epoch(self, input_value: float) -> float:
+    def epoch(self, input_value: float, duration_s: float) -> float:
         """Close an outage epoch with its input; return the total correction so far (rad)."""
         settings = self._settings
         model = self._model.pci_model
@@ -304,7 +305,7 @@ class AzimuthCorrector:
             zeros = np.zeros(model.memory_length + 1)
             self.total_rad = float(model.predict(zeros)[-1])
         else:
-            self.total_rad += self.epoch_error(input_value)
+            self.total_rad += self.epoch_error(input_value, duration_s)
         limit = settings.max_total_correction_rad
         self.total_rad = min(max(self.total_rad, -limit), limit)
         return self.total_rad

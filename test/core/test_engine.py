@@ -575,7 +575,7 @@ def test_kfpci_beats_the_kf_on_a_strongly_nonlinear_gyro():
     of the ``adi`` profile): the KF's bias state cannot model it, PCI on the gyro rate can.
 
     Measured (seed 7, 3600 s, 8 x 120 s outages): mean per-outage max error 24.3 m (KF) ->
-    16.4 m (KF-PCI); about 10 m with the exact nonlinearity as the model or without the
+    16.2 m (KF-PCI); about 10 m with the exact nonlinearity as the model or without the
     nonlinearity in the gyro at all.
     """
     drive = simulate_drive(seed=SEED, duration_s=3600.0, config=SimulationConfig(

@@ -94,9 +94,23 @@ def test_corrector_accumulates_bounded_corrections():
     assert model.usable
     settings = training.TrainingSettings(max_total_correction_rad=math.radians(0.5))
     corrector = training.AzimuthCorrector(model, rates[:20], settings)
-    totals = [corrector.epoch(math.radians(30.0)) for _ in range(200)]
+    totals = [corrector.epoch(math.radians(30.0), 1.0) for _ in range(200)]
     assert np.all(np.diff(np.abs(totals)) >= 0.0)
     assert abs(totals[-1]) == pytest.approx(math.radians(0.5))
+
+
+def test_corrections_scale_with_the_epoch_duration():
+    """Targets are error rates: a 2 s epoch at the same mean rate gets twice the correction."""
+    rng = np.random.default_rng(5)
+    rates = coloured_rates(rng, N_EPOCHS)
+    k = 0.2 / math.radians(30.0) ** 2 * math.radians(1.0)
+    model = training.train_model(epochs(k * rates ** 2, rates), SETTINGS, version=1)
+    one = training.AzimuthCorrector(model, rates[:20], SETTINGS)
+    two = training.AzimuthCorrector(model, rates[:20], SETTINGS)
+    rate = math.radians(20.0)
+    error = one.epoch_error(rate, 1.0)
+    assert error != 0.0
+    assert two.epoch_error(rate, 2.0) == pytest.approx(2.0 * error)
 
 
 def test_model_slot_hands_over_only_newer_models():
