@@ -11,6 +11,11 @@ GPS fix/velocity updates (one of each per ten IMU samples on these drives) all f
 Floors measured in the same run: the loop over the samples with the type dispatch and one
 NavSolution built per IMU sample (what any engine returns), and that plus one RISS
 mechanization step per IMU sample. Per-phase figures time each part over the same inputs.
+
+``--idle-ms`` adds the cost of one sample when the process sleeps between samples, as a node fed
+in real time does: over the first ``IDLE_SAMPLES`` samples, each ``process`` call timed alone
+after a sleep of that many milliseconds (cold caches, a woken CPU), against the same calls
+back to back. On this shared VM a call costs about three times as much after a sleep.
 """
 
 import argparse
@@ -28,6 +33,8 @@ from riss_kfpci.core.error_model import LinearizationPoint
 from riss_kfpci.core.gnss import drop_gnss_in_outages
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.core.samples import GyroSample, NavMode, NavSolution
+
+IDLE_SAMPLES = 5000
 
 
 def cpu_and_wall(function, repeats: int) -> tuple[float, float]:
@@ -60,6 +67,19 @@ def mechanization_floor(samples) -> None:
             out.append(NavSolution(sample.stamp_ns, state.lat_rad, state.lon_rad, 75.0,
                                    state.v_east_mps, state.v_north_mps, state.azimuth_rad,
                                    sample.rate_z_radps, 1.0, 1.0, 0.1, 0.01, NavMode.GNSS))
+
+
+def per_call_us(samples, config: EngineConfig, idle_s: float) -> float:
+    """Mean wall microseconds of one engine.process call, each after ``idle_s`` of sleep."""
+    engine = NavigationEngine(config, Method.KF)
+    total_s = 0.0
+    for sample in samples:
+        if idle_s > 0.0:
+            time.sleep(idle_s)
+        start = time.perf_counter()
+        engine.process(sample)
+        total_s += time.perf_counter() - start
+    return 1e6 * total_s / len(samples)
 
 
 def phase_costs(config: EngineConfig, n: int = 20000) -> dict[str, float]:
@@ -108,6 +128,8 @@ def main():
     parser.add_argument('--drive', choices=('kingston', 'sim'), default='kingston')
     parser.add_argument('--repeats', type=int, default=3)
     parser.add_argument('--no-parts', action='store_true', help='skip the per-part figures')
+    parser.add_argument('--idle-ms', type=float, default=2.0,
+                        help='sleep between samples for the idle figure (0: skip it)')
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR)
     if args.drive == 'kingston':
@@ -137,6 +159,13 @@ def main():
     for name, cpu_s, wall_s in rows:
         print(f'| {name} | {1e6 * cpu_s / n_imu:.1f} | {1e6 * wall_s / n_imu:.1f} | '
               f'{cpu_s / floor_cpu:.2f} |')
+    if args.idle_ms > 0.0:
+        first = samples[:IDLE_SAMPLES]
+        hot = per_call_us(first, config, 0.0)
+        cold = per_call_us(first, config, 1e-3 * args.idle_ms)
+        print()
+        print(f'engine kf, first {len(first)} samples, wall us per process() call: {hot:.1f} back '
+              f'to back, {cold:.1f} after {args.idle_ms:g} ms of sleep each ({cold / hot:.1f}x)')
     if args.no_parts:
         return
     print()

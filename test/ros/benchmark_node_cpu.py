@@ -7,6 +7,7 @@ Plays a synthetic drive (IMU, speed, GPS) with riss_kfpci_play into each process
 reads the process's user + system CPU time from /proc before and after the playback.
 
     cd /work/main && .venv/bin/python test/ros/benchmark_node_cpu.py [--rate 2] [--imu-hz 100]
+        [--executors events single] [--rounds 3]
 """
 
 import argparse
@@ -22,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from ros_helpers import (Processes, PYTHON, ros_environment, RosProcess,  # noqa: E402
                          simulate_drive, unique_domain_id, write_drive_bag)
+from riss_kfpci.ros.runtime import EXECUTORS  # noqa: E402
 
 INPUT_TOPICS = ('/imu/data', '/vehicle/speed', '/gps/fix', '/gps/vel')
 
@@ -86,27 +88,36 @@ def main() -> int:
     parser.add_argument('--rate', type=float, default=2.0)
     parser.add_argument('--imu-hz', type=float, default=100.0)
     parser.add_argument('--duration', type=float, default=60.0)
+    parser.add_argument('--executors', nargs='+', choices=EXECUTORS, default=['events'],
+                        help='executors to measure (events: the node default)')
+    parser.add_argument('--rounds', type=int, default=3,
+                        help='bare and node measured alternately this often; the least CPU counts')
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         bag = write_drive_bag(Path(tmp) / 'drive', simulate_drive(args.duration, seed=1,
                                                                   imu_hz=args.imu_hz))
         ros = Processes(unique_domain_id(), Path(tmp))
-        results = {}
+        results: dict[tuple[str, str], list[float]] = {}
         try:
-            for executor in ('single', 'events'):
-                results[f'bare rclpy subscriber, {executor} executor'] = measure(
-                    ros, bag, args.rate,
-                    lambda: start_script(ros, BARE_SUBSCRIBER, 'bare', executor))
-                results[f'riss_kfpci_node, {executor} executor'] = measure(
-                    ros, bag, args.rate,
-                    lambda: ros.start('riss_kfpci.ros.node', ['--executor', executor]))
+            for _ in range(args.rounds):
+                for executor in args.executors:
+                    for name, start in (
+                            ('bare rclpy subscriber',
+                             lambda: start_script(ros, BARE_SUBSCRIBER, 'bare', executor)),
+                            ('riss_kfpci_node',
+                             lambda: ros.start('riss_kfpci.ros.node',
+                                               ['--executor', executor]))):
+                        cpu, messages = measure(ros, bag, args.rate, start)
+                        results.setdefault((name, executor), []).append(1e6 * cpu / messages)
         finally:
             ros.stop_all()
-    messages = next(iter(results.values()))[1]
     print(f'{messages} messages ({args.imu_hz:g} Hz IMU, rate {args.rate:g}, load '
-          f'{os.getloadavg()[0]:.1f})')
-    for name, (cpu, count) in results.items():
-        print(f'{name:<40} {1e6 * cpu / count:7.0f} us CPU per message')
+          f'{os.getloadavg()[0]:.1f}), least of {args.rounds} alternating rounds')
+    for executor in args.executors:
+        bare = min(results[('bare rclpy subscriber', executor)])
+        node = min(results[('riss_kfpci_node', executor)])
+        print(f'{executor} executor: bare rclpy subscriber {bare:.0f} us, riss_kfpci_node '
+              f'{node:.0f} us CPU per message: {node / bare:.2f}x')
     return 0
 
 
