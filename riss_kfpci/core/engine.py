@@ -605,14 +605,15 @@ class NavigationEngine:
     def _close_training_epoch(self, velocity: GnssVelocity, gnss_speed: float, accepted: bool,
                               mech_azimuth_rad: float, azimuth_estimate_rad: float) -> None:
         """
-        One training pair per GPS velocity epoch (section 4), while moving and the velocity
-        passed the gate (its course is the reference).
+        One training pair per GPS velocity epoch while moving (section 4); for ``rate`` also
+        only when the velocity passed the gate (its course is the reference).
         """
-        moving = accepted and gnss_speed >= self.config.heading_init_min_speed_mps
+        paper = self._pci_settings.input_kind is PciInput.PAPER
+        usable = (accepted or paper) and gnss_speed >= self.config.heading_init_min_speed_mps
         gps_azimuth = (azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)
-                       if moving else math.nan)  # eq. (11)
-        if self._epoch_time_s > 0.0 and moving:
-            if self._pci_settings.input_kind is PciInput.PAPER:
+                       if usable else math.nan)  # eq. (11)
+        if self._epoch_time_s > 0.0 and usable:
+            if paper:
                 residual = wrap_pi(mech_azimuth_rad - azimuth_estimate_rad
                                    - gps_azimuth)  # eq. (12)
                 self._training.add(azimuth_estimate_rad, residual, self._epoch_correction_rad,
@@ -626,7 +627,7 @@ class NavigationEngine:
                 self._training.add(mean_rate, made / self._epoch_time_s,
                                    self._epoch_correction_rad + self._gnss_correction_rad,
                                    gnss_speed, self._gyro_bias_radps)
-        if moving:
+        if usable:
             self._gps_heading_residual_rad = wrap_pi(self._nav.azimuth_rad - gps_azimuth)
         else:
             self._gps_heading_residual_rad = None
