@@ -84,10 +84,7 @@ class GyroErrorComponents:
 
     def sum_of(self, terms) -> np.ndarray:
         """Sum of the named terms (``ERROR_TERMS``), rad/s per sample."""
-        unknown = set(terms) - set(ERROR_TERMS)
-        if unknown:
-            raise ValueError(f'unknown gyro error terms {sorted(unknown)}; '
-                             f'known: {", ".join(ERROR_TERMS)}')
+        _check_terms(terms)
         values = {'constant_bias': self.constant_bias_radps,
                   'scale_factor': self.scale_error_radps,
                   'nonlinearity': self.nonlinear_error_radps,
@@ -98,6 +95,20 @@ class GyroErrorComponents:
         for term in terms:
             total = total + values[term]
         return total
+
+
+def check_profile(profile: str, terms=ERROR_TERMS) -> None:
+    """Raise ValueError naming an unknown profile or error term."""
+    if profile not in PROFILES:
+        raise ValueError(f'unknown gyro error profile {profile!r}; known: {", ".join(PROFILES)}')
+    _check_terms(terms)
+
+
+def _check_terms(terms) -> None:
+    unknown = set(terms) - set(ERROR_TERMS)
+    if unknown:
+        raise ValueError(f'unknown gyro error terms {sorted(unknown)}; '
+                         f'known: {", ".join(ERROR_TERMS)}')
 
 
 def sample_intervals_s(stamp_s: np.ndarray) -> np.ndarray:
@@ -126,8 +137,7 @@ def gauss_markov(dt_s: np.ndarray, sigma: float, tau_s: float,
 def gyro_error_components(stamp_s: np.ndarray, rate_radps: np.ndarray, profile: str, seed: int,
                           spec: AdiGyroSpec = AdiGyroSpec()) -> GyroErrorComponents:
     """Draw one realization of the error terms of ``profile`` for the given stamps and rates."""
-    if profile not in PROFILES:
-        raise ValueError(f'unknown gyro error profile {profile!r}; known: {", ".join(PROFILES)}')
+    check_profile(profile)
     rate = np.asarray(rate_radps, dtype=np.float64)
     dt = sample_intervals_s(stamp_s)
     if rate.shape != dt.shape:

@@ -35,7 +35,7 @@ from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import GnssVelocity, ReferencePose, SpeedSample
 from riss_kfpci.io import bags
 from riss_kfpci.io import conversions as conv
-from riss_kfpci.io.gyro_errors import apply_gyro_errors, ERROR_TERMS, PROFILES
+from riss_kfpci.io.gyro_errors import apply_gyro_errors, check_profile, ERROR_TERMS
 
 _LOG = logging.getLogger(__name__)
 
@@ -218,13 +218,10 @@ def import_navinst(directory, out_path, gyro_errors: str = 'none', seed: int = 0
 
     ``gyro_error_terms``: the terms of the profile to add (all by default; a subset for ablations).
     """
-    if gyro_errors not in PROFILES:
-        raise NavinstError(f'unknown gyro error profile {gyro_errors!r}; '
-                           f'known: {", ".join(PROFILES)}')
-    unknown = set(gyro_error_terms) - set(ERROR_TERMS)
-    if unknown:
-        raise NavinstError(f'unknown gyro error terms {sorted(unknown)}; '
-                           f'known: {", ".join(ERROR_TERMS)}')
+    try:
+        check_profile(gyro_errors, gyro_error_terms)
+    except ValueError as error:
+        raise NavinstError(str(error)) from None
     out = Path(out_path)
     if out.exists():
         raise bags.BagError(f'{out} exists already; not overwriting')
