@@ -402,8 +402,7 @@ class NavigationEngine:
         self._x[:] = 0.0
         self._heading_initialized = True
         if self._training is not None:
-            self._training.break_segment()
-            self._gps_heading_residual_rad = None
+            self._break_training_segment()
         _LOG.info('heading initialized from GPS velocity: azimuth %.1f deg',
                   math.degrees(azimuth))
 
@@ -587,15 +586,23 @@ class NavigationEngine:
         self._reset_epoch()
         if self._training is None:
             return
-        self._training.break_segment()
-        self._gps_heading_residual_rad = None
+        self._break_training_segment()
         model = self._azimuth_model
         if model is not None and model.usable:
-            history = self._training.recent_inputs(model.pci_model.memory_length)
-            self._corrector = training.AzimuthCorrector(model, history, self._pci_settings)
+            self._corrector = self._new_corrector(model)
             _LOG.info('outage: PCI correction active (%s)', model.reason)
 
     # ------------------------------------------------------------------------------- KF-PCI
+
+    def _break_training_segment(self) -> None:
+        """The next training epoch does not follow the last one (no error increment across)."""
+        self._training.break_segment()
+        self._gps_heading_residual_rad = None
+
+    def _new_corrector(self, model: training.AzimuthModel) -> training.AzimuthCorrector:
+        """A corrector for ``model`` that starts from the current segment's rate history."""
+        history = self._training.recent_inputs(model.pci_model.memory_length)
+        return training.AzimuthCorrector(model, history, self._pci_settings)
 
     def _reset_epoch(self) -> None:
         self._epoch_rate_sum = 0.0
@@ -630,8 +637,7 @@ class NavigationEngine:
         if usable:
             self._gps_heading_residual_rad = wrap_pi(self._nav.azimuth_rad - gps_azimuth)
         else:
-            self._gps_heading_residual_rad = None
-            self._training.break_segment()
+            self._break_training_segment()
         self._reset_epoch()
         self._poll_trainer()
         self._schedule_training(velocity.stamp_ns)
@@ -674,8 +680,7 @@ class NavigationEngine:
     def _install(self, model: training.AzimuthModel) -> None:
         self._azimuth_model = model
         if model.usable and model.input_kind is PciInput.RATE:
-            history = self._training.recent_inputs(model.pci_model.memory_length)
-            self._gnss_corrector = training.AzimuthCorrector(model, history, self._pci_settings)
+            self._gnss_corrector = self._new_corrector(model)
         else:
             self._gnss_corrector = None
         _LOG.info('PCI model %d: %s', model.version, model.reason)
