@@ -34,6 +34,9 @@ riss_kfpci_node:
     # closed-loop model: correlation time of the unmodelled velocity error (s); range [0.01,
     # 1000.0]
     velocity_residual_corr_time_s: 2.0
+    # the KF covariance is propagated over this much gyro time at once (and before every update);
+    # 0: at every gyro sample (s); range [0.0, 2.0]
+    covariance_interval_s: 1.0
     # azimuth std before the heading is initialized from GPS velocity; range [0.0, 10.0]
     init_azimuth_std_rad: 3.141592653589793
     # GPS and odometer speed above which the azimuth is taken from GPS velocity; range [0.1, 50.0]

@@ -84,6 +84,11 @@ class EngineConfig:
         2.0, 'closed-loop model: correlation time of the unmodelled velocity error (s)',
         0.01, 1000.0)
 
+    # Covariance propagation.
+    covariance_interval_s: float = _param(
+        1.0, 'the KF covariance is propagated over this much gyro time at once (and before '
+        'every update); 0: at every gyro sample (s)', 0.0, 2.0)
+
     # Initial uncertainty.
     init_azimuth_std_rad: float = _param(
         math.pi, 'azimuth std before the heading is initialized from GPS velocity', 0.0, 10.0)

@@ -114,6 +114,8 @@ class NavigationEngine:
         self._position_gate = chi_square_gate(2, self.config.gnss_gate_probability)
         self._velocity_gate = self._position_gate
         self._zaru_gate = chi_square_gate(1, self.config.gnss_gate_probability)
+        self._position_H = error_model.position_measurement_matrix()
+        self._zero_rate_H = error_model.zero_rate_measurement_matrix()
         self.counts: Counter[str] = Counter()
         self.reset()
 
@@ -127,6 +129,14 @@ class NavigationEngine:
         self._heading_initialized = False
         self._x = np.zeros(error_model.N_STATES)
         self._P = np.zeros((error_model.N_STATES, error_model.N_STATES))
+        self._stds: tuple[float, float, float, float] | None = None  # _published_stds, of P
+        # Gyro time not yet propagated into P (_catch_up) and, over it, the time integrals of
+        # mechanization I's velocity, heading direction and odometer acceleration (E, N).
+        self._pending_dt_s = 0.0
+        self._pending_sums = [0.0] * 6
+        self._zaru_rate_sum = 0.0   # zero-rate measurements not yet applied: sum of z dt,
+        self._zaru_time_s = 0.0     # sum of dt
+        self._zaru_dt_squared = 0.0  # sum of dt^2
         self._gyro_bias_radps = 0.0
         self._odometer_scale = 0.0
         self._speed = OdometerSpeed(self.config.odo_lag_s)
@@ -158,6 +168,7 @@ class NavigationEngine:
         """Consume one sample; return the solution at gyro samples once initialized."""
         if isinstance(sample, GyroSample):
             return self._on_gyro(sample)
+        self._stds = None  # the updates and (re-)initializations change P
         if isinstance(sample, SpeedSample):
             self._on_speed(sample)
         elif isinstance(sample, GnssFix):
@@ -260,7 +271,9 @@ class NavigationEngine:
             # unseen by the gyro may have done to the heading.
             self._problem('gyro_gap', sample.stamp_ns)
             if self._heading_initialized:
+                self._catch_up()
                 self._P[State.AZIMUTH, State.AZIMUTH] += (GAP_TURN_RATE_RADPS * dt_s) ** 2
+                self._stds = None
         self._propagate(sample.stamp_ns, rate, dt_s)
         return self._solution()
 
@@ -322,8 +335,9 @@ class NavigationEngine:
             (nav.lat_rad - fix.lat_rad) * north_scale - nav.v_north_mps * lag_s,
             (nav.lon_rad - fix.lon_rad) * east_scale - nav.v_east_mps * lag_s,
         ])
-        H = error_model.position_measurement_matrix()
+        H = self._position_H
         R = np.array([[std_north ** 2, 0.0], [0.0, std_east ** 2]])
+        self._catch_up()
         result = kalman.update(self._x, self._P, z - H @ self._x, H, R, self._position_gate)
         if not result.accepted:
             self._problem('gps_fix_rejected_by_gate', fix.stamp_ns)
@@ -366,7 +380,8 @@ class NavigationEngine:
         z = np.array([speed * math.sin(nav.azimuth_rad) - velocity.v_east_mps,
                       speed * math.cos(nav.azimuth_rad) - velocity.v_north_mps])
         H = error_model.velocity_measurement_matrix(self._kind, self._point(speed))
-        R = np.eye(2) * std ** 2
+        R = np.array([[std ** 2, 0.0], [0.0, std ** 2]])
+        self._catch_up()
         result = kalman.update(self._x, self._P, z - H @ self._x, H, R, self._velocity_gate)
         azimuth_estimate = 0.0
         if result.accepted:
@@ -411,10 +426,53 @@ class NavigationEngine:
         return LinearizationPoint(nav.lat_rad, nav.alt_m, nav.azimuth_rad, speed_mps,
                                   self._speed.accel_mps2, self._stationary)
 
-    def _predict_covariance(self, dt_s: float, speed_mps: float = 0.0) -> None:
+    def _predict_covariance(self, dt_s: float) -> None:
+        """
+        Count ``dt_s`` of mechanization I into the next covariance propagation.
+
+        P is propagated every ``covariance_interval_s`` of gyro time and before it is updated
+        (``_catch_up``): a 7x7 propagation costs several times the mechanization step,
+        and the error states change slowly against the gyro rate.
+        """
         if not self._heading_initialized:
             return
-        self._x = self._predictor.predict(self._x, self._P, self._point(speed_mps), dt_s)
+        nav = self._nav
+        sin_dt, cos_dt = math.sin(nav.azimuth_rad) * dt_s, math.cos(nav.azimuth_rad) * dt_s
+        accel = self._speed.accel_mps2
+        sums = self._pending_sums
+        sums[0] += nav.v_east_mps * dt_s
+        sums[1] += nav.v_north_mps * dt_s
+        sums[2] += sin_dt
+        sums[3] += cos_dt
+        sums[4] += accel * sin_dt
+        sums[5] += accel * cos_dt
+        self._pending_dt_s += dt_s
+        if self._pending_dt_s >= self.config.covariance_interval_s:
+            self._catch_up()
+
+    def _catch_up(self) -> None:
+        """
+        Propagate x and P over the gyro time counted since the last propagation, then apply
+        the zero-rate measurements collected over it.
+
+        Linearized at the interval means of the quantities F is linear in (LinearizationPoint),
+        so the F used is the mean of the per-sample ones.
+        """
+        dt_s = self._pending_dt_s
+        if dt_s <= 0.0:
+            return
+        v_east, v_north, sin_a, cos_a, accel_east, accel_north = (
+            total / dt_s for total in self._pending_sums)
+        nav = self._nav
+        point = LinearizationPoint.over_interval(
+            nav.lat_rad, nav.alt_m, (v_east, v_north), (sin_a, cos_a),
+            (accel_east, accel_north), self._stationary)
+        self._x = self._predictor.predict(self._x, self._P, point, dt_s)
+        self._stds = None
+        self._pending_dt_s = 0.0
+        self._pending_sums = [0.0] * 6
+        if self._zaru_time_s > 0.0:
+            self._zero_rate_update()
 
     def _propagate(self, stamp_ns: int, rate_radps: float, dt_s: float) -> None:
         cfg = self.config
@@ -426,7 +484,10 @@ class NavigationEngine:
         speed = float(odometer_mps * (1.0 + self._odometer_scale))
         compensated = float(rate_radps - self._gyro_bias_radps)
         self._compensated_rate = compensated
-        self._stationary = self._detect_stationary(stamp_ns, compensated)
+        stationary = self._detect_stationary(stamp_ns, compensated)
+        if stationary != self._stationary:
+            self._catch_up()  # F and Q differ while stopped: one kind per interval
+        self._stationary = stationary
         self._epoch_rate_sum += compensated * dt_s
         self._epoch_time_s += dt_s
         if self._secondary is not None or self._should_start_secondary():
@@ -438,18 +499,25 @@ class NavigationEngine:
             growth = self._init_fix_std_m + self._distance_since_gnss_m
             north, east = error_model.IDX.NORTH, error_model.IDX.EAST
             self._P[north, north] = self._P[east, east] = growth ** 2
-            self._nav = replace(self._nav, azimuth_rad=riss.step(
+            self._stds = None
+            self._nav = self._nav._replace(azimuth_rad=riss.step(
                 self._nav, compensated, 0.0, dt_s, hold_heading=self._stationary).azimuth_rad)
             return
         self._nav = riss.step(self._nav, compensated, speed, dt_s,
                               hold_heading=self._stationary)
-        self._predict_covariance(dt_s, speed)
+        self._predict_covariance(dt_s)
         if speed_age_s > MAX_EXTRAPOLATION_S:
             # A silent odometer: the speed is held, the car may be speeding up or braking.
+            self._catch_up()
             for index in (error_model.IDX.VEL_EAST, error_model.IDX.VEL_NORTH):
                 self._P[index, index] += STALE_SPEED_ACCEL_MPS2 ** 2 * dt_s
+            self._stds = None
         if self._stationary:
-            self._zero_rate_update(compensated, dt_s)
+            # ZARU: while stopped the compensated rate is the Earth rate plus the bias error.
+            earth_rate = EARTH_RATE_RADPS * math.sin(self._nav.lat_rad)
+            self._zaru_rate_sum += (compensated - earth_rate) * dt_s
+            self._zaru_time_s += dt_s
+            self._zaru_dt_squared += dt_s * dt_s
 
     def _detect_stationary(self, stamp_ns: int, compensated_rate: float) -> bool:
         """
@@ -472,12 +540,22 @@ class NavigationEngine:
                 return False
         return True
 
-    def _zero_rate_update(self, compensated_rate: float, dt_s: float) -> None:
-        """ZARU: while stopped the compensated rate is the Earth rate plus the bias error."""
-        earth_rate = EARTH_RATE_RADPS * math.sin(self._nav.lat_rad)
-        H = error_model.zero_rate_measurement_matrix()
-        variance = self.config.gyro_noise_radps ** 2 / dt_s + self.config.zaru_std_radps ** 2
-        z = np.array([compensated_rate - earth_rate])
+    def _zero_rate_update(self) -> None:
+        """
+        One zero-angular-rate update from the stationary gyro samples since the last one.
+
+        Each sample i measures the bias error with variance n^2 / dt_i + s^2 (n the gyro noise
+        density, s ``zaru_std_radps``); their time-weighted mean z = sum(z_i dt_i) / T has the
+        variance (n^2 T + s^2 sum(dt_i^2)) / T^2, which is what the per-sample updates would
+        add up to for a bias that does not change within the interval.
+        """
+        cfg = self.config
+        time_s = self._zaru_time_s
+        z = np.array([self._zaru_rate_sum / time_s])
+        variance = (cfg.gyro_noise_radps ** 2 * time_s
+                    + cfg.zaru_std_radps ** 2 * self._zaru_dt_squared) / time_s ** 2
+        self._zaru_rate_sum = self._zaru_time_s = self._zaru_dt_squared = 0.0
+        H = self._zero_rate_H
         result = kalman.update(self._x, self._P, z - H @ self._x, H, np.array([[variance]]),
                                self._zaru_gate)
         if result.accepted:
@@ -576,8 +654,8 @@ class NavigationEngine:
             total = self._corrector.epoch(mean_rate, self._epoch_time_s)
             step = total - self._applied_correction_rad
             self._applied_correction_rad = total
-            self._secondary = replace(self._secondary,
-                                      azimuth_rad=wrap_two_pi(self._secondary.azimuth_rad - step))
+            self._secondary = self._secondary._replace(
+                azimuth_rad=wrap_two_pi(self._secondary.azimuth_rad - step))
             self._reset_epoch()
 
     def _start_outage(self) -> None:
@@ -651,7 +729,7 @@ class NavigationEngine:
         error = self._gnss_corrector.epoch_error(self._epoch_rate_sum / self._epoch_time_s,
                                                  self._epoch_time_s)
         self._gnss_correction_rad = error
-        self._nav = replace(self._nav, azimuth_rad=wrap_two_pi(self._nav.azimuth_rad - error))
+        self._nav = self._nav._replace(azimuth_rad=wrap_two_pi(self._nav.azimuth_rad - error))
 
     def _schedule_training(self, stamp_ns: int) -> None:
         interval_ns = self.config.pci_train_interval_s * NS_PER_S
@@ -706,10 +784,13 @@ class NavigationEngine:
         """
         return max(math.sqrt(max(variance, 0.0)), self.config.gnss_position_std_floor_m)
 
-    def _solution(self) -> NavSolution | None:
-        nav = self._secondary if self._secondary is not None else self._nav
-        if nav is None or self._stamp_ns is None:
-            return None
+    def _published_stds(self, nav: riss.RissState) -> tuple[float, float, float, float]:
+        """
+        (east, north, velocity, azimuth) std of the solution, from P.
+
+        Kept until P changes (``self._stds = None`` wherever it does): P changes at the updates
+        and once per ``covariance_interval_s``, the solution at every gyro sample.
+        """
         P = self._P
         idx = error_model.IDX  # plain-int state indices
         if self._heading_initialized:
@@ -720,23 +801,20 @@ class NavigationEngine:
         else:
             std_azimuth = self.config.init_azimuth_std_rad
             std_velocity = self.config.gnss_velocity_std_default_mps
-        return NavSolution(
-            stamp_ns=self._stamp_ns,
-            lat_rad=float(nav.lat_rad),
-            lon_rad=float(nav.lon_rad),
-            alt_m=float(nav.alt_m),
-            v_east_mps=float(nav.v_east_mps),
-            v_north_mps=float(nav.v_north_mps),
-            azimuth_rad=float(nav.azimuth_rad),
-            yaw_rate_radps=float(self._compensated_rate),
-            std_east_m=self._published_std(P.item(idx.EAST, idx.EAST)),
-            std_north_m=self._published_std(P.item(idx.NORTH, idx.NORTH)),
-            std_velocity_mps=std_velocity,
-            std_azimuth_rad=std_azimuth,
-            mode=self.mode,
-            stationary=self._stationary,
-            pci_correction_rad=self._applied_correction_rad,
-        )
+        self._stds = (self._published_std(P.item(idx.EAST, idx.EAST)),
+                      self._published_std(P.item(idx.NORTH, idx.NORTH)),
+                      std_velocity, std_azimuth)
+        return self._stds
+
+    def _solution(self) -> NavSolution | None:
+        nav = self._secondary if self._secondary is not None else self._nav
+        if nav is None or self._stamp_ns is None:
+            return None
+        std_east, std_north, std_velocity, std_azimuth = self._stds or self._published_stds(nav)
+        return NavSolution(self._stamp_ns, nav.lat_rad, nav.lon_rad, nav.alt_m, nav.v_east_mps,
+                           nav.v_north_mps, nav.azimuth_rad, self._compensated_rate, std_east,
+                           std_north, std_velocity, std_azimuth, self.mode, self._stationary,
+                           self._applied_correction_rad)
 
 
 def _std_or_default(std: float, default: float, floor: float) -> float:

@@ -71,27 +71,47 @@ def fed_back_states(kind: ErrorModelKind) -> tuple[State, ...]:
 
 
 class LinearizationPoint:
-    """The mechanization quantities F and H depend on (plain floats, no allocation)."""
+    """
+    The mechanization quantities F and H depend on (plain floats, no allocation).
 
-    __slots__ = ('lat_rad', 'alt_m', 'azimuth_rad', 'speed_mps', 'accel_mps2', 'stationary')
+    F is linear in the velocity V = v (sin A, cos A), the heading direction (sin A, cos A) and
+    the odometer acceleration along it a (sin A, cos A): a point made ``over_interval`` from
+    their time means gives the mean of the per-sample F over that interval.
+    """
+
+    __slots__ = ('lat_rad', 'alt_m', 'v_east_mps', 'v_north_mps', 'sin_a', 'cos_a',
+                 'accel_east_mps2', 'accel_north_mps2', 'stationary')
 
     def __init__(self, lat_rad: float, alt_m: float, azimuth_rad: float, speed_mps: float,
                  accel_mps2: float = 0.0, stationary: bool = False):
+        sin_a, cos_a = math.sin(azimuth_rad), math.cos(azimuth_rad)
         self.lat_rad = lat_rad
         self.alt_m = alt_m
-        self.azimuth_rad = azimuth_rad
-        self.speed_mps = speed_mps
-        self.accel_mps2 = accel_mps2
+        self.v_east_mps = speed_mps * sin_a
+        self.v_north_mps = speed_mps * cos_a
+        self.sin_a = sin_a
+        self.cos_a = cos_a
+        self.accel_east_mps2 = accel_mps2 * sin_a
+        self.accel_north_mps2 = accel_mps2 * cos_a
         self.stationary = stationary
+
+    @classmethod
+    def over_interval(cls, lat_rad: float, alt_m: float, mean_velocity: tuple[float, float],
+                      mean_direction: tuple[float, float], mean_accel: tuple[float, float],
+                      stationary: bool) -> 'LinearizationPoint':
+        """A point from interval means, each an (east, north) pair."""
+        point = cls(lat_rad, alt_m, 0.0, 0.0, 0.0, stationary)
+        point.v_east_mps, point.v_north_mps = mean_velocity
+        point.sin_a, point.cos_a = mean_direction
+        point.accel_east_mps2, point.accel_north_mps2 = mean_accel
+        return point
 
 
 def velocity_jacobian(point: LinearizationPoint) -> tuple[float, float, float, float]:
     """
     d(V_e, V_n) / d(A, k): (dVe/dA, dVe/dk, dVn/dA, dVn/dk) of V = v (1 + k)(sin A, cos A).
     """
-    sin_a, cos_a = math.sin(point.azimuth_rad), math.cos(point.azimuth_rad)
-    v = point.speed_mps
-    return v * cos_a, v * sin_a, -v * sin_a, v * cos_a
+    return point.v_north_mps, point.v_east_mps, -point.v_east_mps, point.v_north_mps
 
 
 def system_matrix(kind: ErrorModelKind, point: LinearizationPoint, config: EngineConfig,
@@ -107,7 +127,6 @@ def system_matrix(kind: ErrorModelKind, point: LinearizationPoint, config: Engin
         F = out
         F.fill(0.0)
     north, east, vel_east, vel_north, azimuth, odo, gyro = IDX  # plain-int indices
-    sin_a, cos_a = math.sin(point.azimuth_rad), math.cos(point.azimuth_rad)
     lat = point.lat_rad
     # Azimuth error from the gyro bias error (eq. 4); nothing while the heading is held.
     if not point.stationary:
@@ -117,10 +136,10 @@ def system_matrix(kind: ErrorModelKind, point: LinearizationPoint, config: Engin
     if kind is ErrorModelKind.PAPER:
         F[north, vel_north] = 1.0   # eq. (2)
         F[east, vel_east] = 1.0
-        F[vel_east, odo] = sin_a    # eq. (3)
-        F[vel_east, azimuth] = point.accel_mps2 * cos_a
-        F[vel_north, odo] = cos_a
-        F[vel_north, azimuth] = -point.accel_mps2 * sin_a
+        F[vel_east, odo] = point.sin_a    # eq. (3)
+        F[vel_east, azimuth] = point.accel_north_mps2   # a_od cos A
+        F[vel_north, odo] = point.cos_a
+        F[vel_north, azimuth] = -point.accel_east_mps2  # -a_od sin A
         F[odo, odo] = -1.0 / config.odo_accel_corr_time_s
         return F
     ve_a, ve_k, vn_a, vn_k = velocity_jacobian(point)
@@ -135,16 +154,15 @@ def system_matrix(kind: ErrorModelKind, point: LinearizationPoint, config: Engin
     radius_m = meridian_radius_m(lat) + point.alt_m
     tan_lat = math.tan(lat)
     tan_over_radius = tan_lat / radius_m
-    F[east, north] = point.speed_mps * sin_a * tan_over_radius
-    F[east, east] = -point.speed_mps * cos_a * tan_over_radius
+    F[east, north] = point.v_east_mps * tan_over_radius
+    F[east, east] = -point.v_north_mps * tan_over_radius
     # Earth-rate and transport-rate coupling into the azimuth (the HO terms of eq. 4, kept):
     # A_dot = -w + w_ie sin(phi) + V_e tan(phi) / (R_N + h).
     if not point.stationary:
         radius_n = normal_radius_m(lat) + point.alt_m
         transport = tan_lat / radius_n
-        v_east = point.speed_mps * sin_a
         F[azimuth, north] = (
-            EARTH_RATE_RADPS * math.cos(lat) + v_east / (radius_n * math.cos(lat) ** 2)
+            EARTH_RATE_RADPS * math.cos(lat) + point.v_east_mps / (radius_n * math.cos(lat) ** 2)
         ) / radius_m
         F[azimuth, azimuth] = transport * ve_a
         F[azimuth, odo] = transport * ve_k
@@ -173,29 +191,35 @@ def process_noise_density(kind: ErrorModelKind, point: LinearizationPoint,
     return q
 
 
-def discretize(F: np.ndarray, q_diag: np.ndarray, dt_s: float,
-               out_phi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """
-    Phi = I + F dt + (F dt)^2 / 2 and Qd = (Phi Q Phi^T + Q) dt / 2 (trapezoidal).
+TAYLOR_ORDER = 5  # terms of the series of e^B below; the remainder is O(|B|^6 / 6!)
 
-    Second order is exact to well below the noise for gyro rates of 10-100 Hz.
+
+def discretize(F: np.ndarray, q_diag: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     """
-    Fdt = F * dt_s
-    phi = np.eye(N_STATES) if out_phi is None else out_phi
-    if out_phi is not None:
-        phi[:] = 0.0
-        np.fill_diagonal(phi, 1.0)
-    phi += Fdt
-    phi += 0.5 * (Fdt @ Fdt)
-    q_dt = q_diag * dt_s
-    qd = 0.5 * ((phi * q_dt) @ phi.T)
-    qd[np.diag_indices(N_STATES)] += 0.5 * q_dt
-    return phi, qd
+    Phi = e^(F dt) and Qd = int_0^dt e^(F s) Q e^(F^T s) ds by Van Loan's method.
+
+    e^B of B = [[-F, Q], [0, F^T]] dt is [[e^(-F dt), Phi^-1 Qd], [0, Phi^T]] (Van Loan 1978),
+    e^B by its Taylor series to TAYLOR_ORDER in Horner form, T = I + B T / k for k = order .. 1.
+    Fifth order keeps an interval of a second within 1e-4 of the exact result for correlation
+    times down to 2 s (the velocity residual's), so the covariance can be propagated at a
+    fraction of the gyro rate.
+    """
+    n = N_STATES
+    B = np.zeros((2 * n, 2 * n))
+    B[:n, :n] = F * -dt_s
+    B[:n, n:] = np.diag(q_diag * dt_s)
+    B[n:, n:] = F.T * dt_s
+    identity = np.eye(2 * n)
+    T = identity
+    for k in range(TAYLOR_ORDER, 0, -1):
+        T = identity + (B @ T) / k
+    phi = np.ascontiguousarray(T[n:, n:].T)
+    return phi, phi @ T[:n, n:]
 
 
 class CovariancePredictor:
     """
-    The per-sample KF prediction of one error model, in preallocated arrays.
+    The KF prediction of one error model, in preallocated arrays.
 
     ``predict(x, P, point, dt_s)`` returns Phi x and overwrites P with Phi P Phi^T + Qd
     (symmetrized): ``kalman.predict(x, P, *discretize(F, q, dt_s))`` for F of ``system_matrix``
@@ -206,44 +230,39 @@ class CovariancePredictor:
     def __init__(self, kind: ErrorModelKind, config: EngineConfig):
         self.kind = kind
         self.config = config
-        shape = (N_STATES, N_STATES)
-        self._identity = np.eye(N_STATES)
-        self._F = np.zeros(shape)
-        self._F_dt = np.zeros(shape)
-        self._phi = np.zeros(shape)
-        self._qd = np.zeros(shape)
-        self._qd_diagonal = self._qd.reshape(-1)[::N_STATES + 1]  # a view
-        self._work = np.zeros(shape)
-        self._product = np.zeros(shape)
+        n = N_STATES
+        self._F = np.zeros((n, n))
+        self._B = np.zeros((2 * n, 2 * n))
+        self._B_q = self._B.reshape(-1)[n::2 * n + 1][:n]  # view: the diagonal of B[:n, n:]
+        self._identity = np.eye(2 * n)
+        self._series = np.zeros((2 * n, 2 * n))
+        self._term = np.zeros((2 * n, 2 * n))
+        self._phi = np.zeros((n, n))
+        self._qd = np.zeros((n, n))
+        self._work = np.zeros((n, n))
+        self._product = np.zeros((n, n))
         # q depends on the linearization point only through the stationary flag.
         self._q = {stationary: process_noise_density(
             kind, LinearizationPoint(0.0, 0.0, 0.0, 0.0, stationary=stationary), config)
             for stationary in (False, True)}
-        self._q_dt_key: tuple[bool, float] | None = None  # (stationary, dt_s) of q_dt
-        self._q_dt = np.zeros(N_STATES)
-        self._half_q_dt = np.zeros(N_STATES)
 
     def predict(self, x: np.ndarray, P: np.ndarray, point: LinearizationPoint,
                 dt_s: float) -> np.ndarray:
         """Return Phi x; P becomes Phi P Phi^T + Qd (in place)."""
+        n = N_STATES
         F = system_matrix(self.kind, point, self.config, out=self._F)
-        F_dt, phi, qd, work, product = self._F_dt, self._phi, self._qd, self._work, self._product
-        # Phi = I + F dt + (F dt)^2 / 2
-        np.multiply(F, dt_s, out=F_dt)
-        np.add(self._identity, F_dt, out=phi)
-        np.dot(F_dt, F_dt, out=work)
-        work *= 0.5
-        phi += work
-        # Qd = (Phi Q Phi^T + Q) dt / 2, Q diagonal; Q dt is kept while dt repeats
-        q_dt, half_q_dt = self._q_dt, self._half_q_dt
-        if self._q_dt_key != (point.stationary, dt_s):
-            self._q_dt_key = (point.stationary, dt_s)
-            np.multiply(self._q[point.stationary], dt_s, out=q_dt)
-            np.multiply(q_dt, 0.5, out=half_q_dt)
-        np.multiply(phi, q_dt, out=work)
-        np.dot(work, phi.T, out=qd)
-        qd *= 0.5
-        self._qd_diagonal += half_q_dt
+        B, T, term, phi, qd, work, product = (self._B, self._series, self._term, self._phi,
+                                              self._qd, self._work, self._product)
+        np.multiply(F, -dt_s, out=B[:n, :n])
+        np.multiply(self._q[point.stationary], dt_s, out=self._B_q)
+        np.multiply(F.T, dt_s, out=B[n:, n:])
+        T[:] = self._identity
+        for k in range(TAYLOR_ORDER, 0, -1):  # T = I + B T / k
+            np.dot(B, T, out=term)
+            np.divide(term, k, out=term)
+            np.add(self._identity, term, out=T)
+        np.copyto(phi, T[n:, n:].T)
+        np.dot(phi, T[:n, n:], out=qd)
         # P = Phi P Phi^T + Qd, symmetrized
         np.dot(phi, P, out=work)
         np.dot(work, phi.T, out=product)
@@ -286,12 +305,12 @@ def position_measurement_matrix() -> np.ndarray:
 def velocity_measurement_matrix(kind: ErrorModelKind, point: LinearizationPoint) -> np.ndarray:
     """H of a GPS velocity update (E, N): z = V_mech - V_gps."""
     H = np.zeros((2, N_STATES))
-    H[0, State.VEL_EAST] = 1.0
-    H[1, State.VEL_NORTH] = 1.0
+    H[0, IDX.VEL_EAST] = 1.0
+    H[1, IDX.VEL_NORTH] = 1.0
     if kind is ErrorModelKind.CLOSED_LOOP:
         ve_a, ve_k, vn_a, vn_k = velocity_jacobian(point)
-        H[0, State.AZIMUTH], H[0, State.ODO] = ve_a, ve_k
-        H[1, State.AZIMUTH], H[1, State.ODO] = vn_a, vn_k
+        H[0, IDX.AZIMUTH], H[0, IDX.ODO] = ve_a, ve_k
+        H[1, IDX.AZIMUTH], H[1, IDX.ODO] = vn_a, vn_k
     return H
 
 

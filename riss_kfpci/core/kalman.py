@@ -2,15 +2,14 @@
 Kalman filter predict and update: Joseph-form update, innovation and NIS, PSD guard.
 """
 
-from dataclasses import dataclass
 import math
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg.lapack import dpotrf
 
 
-@dataclass(frozen=True)
-class UpdateResult:
+class UpdateResult(NamedTuple):
     """Outcome of one measurement update."""
 
     x: np.ndarray
@@ -93,7 +92,7 @@ def symmetrize(P: np.ndarray) -> np.ndarray:
 def guard_psd(P: np.ndarray, floor: float = 0.0) -> np.ndarray:
     """Symmetrize; if a diagonal or eigenvalue went negative, clip eigenvalues to ``floor``."""
     P = symmetrize(P)
-    if P.diagonal().min() > floor and np.isfinite(P).all():
+    if P.diagonal().min() > floor and math.isfinite(P.sum()):  # a NaN or inf makes the sum one
         _, info = dpotrf(P, lower=1)  # LAPACK Cholesky, as numpy.linalg.cholesky: info 0 if PD
         if info == 0:
             return P

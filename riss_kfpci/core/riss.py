@@ -6,16 +6,15 @@ transport rate; E/N velocity from the speed and azimuth; latitude/longitude inte
 WGS-84 ellipsoid. The step is pure: ``step(state, rate, speed, dt) -> state``.
 """
 
-from dataclasses import dataclass
 import math
+from typing import NamedTuple
 
 from riss_kfpci.core.earth import EARTH_RATE_RADPS, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.frames import wrap_two_pi
 
 
-@dataclass(frozen=True, slots=True)
-class RissState:
-    """Navigation state of one RISS mechanization."""
+class RissState(NamedTuple):
+    """Navigation state of one RISS mechanization (immutable; a new one per step)."""
 
     lat_rad: float
     lon_rad: float
@@ -67,19 +66,15 @@ def step(state: RissState, rate_z_radps: float, speed_mps: float, dt_s: float,
 
 
 def corrected(state: RissState, north_m: float, east_m: float, azimuth_rad: float) -> RissState:
-    """Remove estimated errors (mechanization minus truth) from a state: the KF feedback."""
-    # The estimates come from the KF state vector: keep the state in plain floats, which the
-    # per-sample scalar maths handles several times faster than numpy scalars.
-    north_m, east_m, azimuth_rad = float(north_m), float(east_m), float(azimuth_rad)
+    """
+    Remove estimated errors (mechanization minus truth) from a state: the KF feedback.
+
+    Pass plain floats (``ndarray.item``): the per-sample scalar maths that follows is several
+    times slower on numpy scalars.
+    """
     north_scale = meridian_radius_m(state.lat_rad) + state.alt_m
     east_scale = (normal_radius_m(state.lat_rad) + state.alt_m) * math.cos(state.lat_rad)
     azimuth = wrap_two_pi(state.azimuth_rad - azimuth_rad)
     speed = math.hypot(state.v_east_mps, state.v_north_mps)
-    return RissState(
-        lat_rad=state.lat_rad - north_m / north_scale,
-        lon_rad=state.lon_rad - east_m / east_scale,
-        alt_m=state.alt_m,
-        azimuth_rad=azimuth,
-        v_east_mps=speed * math.sin(azimuth),
-        v_north_mps=speed * math.cos(azimuth),
-    )
+    return RissState(state.lat_rad - north_m / north_scale, state.lon_rad - east_m / east_scale,
+                     state.alt_m, azimuth, speed * math.sin(azimuth), speed * math.cos(azimuth))

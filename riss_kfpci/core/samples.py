@@ -8,6 +8,7 @@ Unknown standard deviations are ``math.nan``.
 from dataclasses import dataclass
 import enum
 import math
+from typing import NamedTuple
 
 
 @dataclass(frozen=True)
@@ -76,13 +77,13 @@ class NavMode(enum.Enum):
     OUTAGE = 'outage'
 
 
-@dataclass(frozen=True)
-class NavSolution:
+class NavSolution(NamedTuple):
     """
     The fused navigation solution at one gyro sample.
 
     Position is geodetic; velocity ENU; azimuth clockwise from north. The covariance entries are
-    1-sigma values in metres, metres per second and radians.
+    1-sigma values in metres, metres per second and radians. (A NamedTuple: one is built per gyro
+    sample, and a tuple is built in a fifth of the time of a frozen dataclass.)
     """
 
     stamp_ns: int

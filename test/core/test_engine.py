@@ -94,10 +94,9 @@ def with_gps(run: Run) -> np.ndarray:
 
 def assert_all_finite(solutions):
     for solution in solutions:
-        for f in dataclasses.fields(NavSolution):
-            value = getattr(solution, f.name)
+        for name, value in solution._asdict().items():
             if isinstance(value, float):
-                assert math.isfinite(value), (f.name, solution)
+                assert math.isfinite(value), (name, solution)
 
 
 @pytest.fixture(scope='module')

@@ -15,11 +15,12 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from riss_kfpci.core import riss
+from riss_kfpci.core import kalman, riss
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind
 from riss_kfpci.core.earth import (EARTH_RATE_RADPS, ECCENTRICITY_SQ, meridian_radius_m,
                                    normal_radius_m)
-from riss_kfpci.core.error_model import (discretize, fed_back_states, LinearizationPoint,
+from riss_kfpci.core.error_model import (CovariancePredictor, discretize, fed_back_states,
+                                         LinearizationPoint,
                                          N_STATES, NAV_STATES, position_measurement_matrix,
                                          process_noise_density, State, system_matrix,
                                          velocity_jacobian, velocity_measurement_matrix,
@@ -159,7 +160,8 @@ def test_closed_loop_F_is_the_jacobian_of_the_mechanization(lat_deg, azimuth_deg
     # dF/dt along the truth: the azimuth changes at -r
     step_rad = 1e-6
     ahead, behind = (held_sensor_errors(system_matrix(CLOSED, LinearizationPoint(
-        point.lat_rad, ALT_M, point.azimuth_rad + sign * step_rad, speed_mps), CONFIG))
+        point.lat_rad, ALT_M, math.atan2(point.sin_a, point.cos_a) + sign * step_rad,
+        speed_mps), CONFIG))
         for sign in (1.0, -1.0))
     F_rate = -heading_rate_radps * (ahead - behind) / (2.0 * step_rad)
     mismatches = compare_with_mechanization(F, F_rate, numerical, heading_rate_radps, dt_s)
@@ -401,39 +403,68 @@ def van_loan(F, q_diag, dt_s):
     return phi, phi @ exp_block[:n, n:]
 
 
-def trapezoid_error_bound(F, q_diag, dt_s):
-    """
-    Element-wise bound of Qd(trapezoid, second-order Phi) - Qd(exact).
-
-    The trapezoid rule on g(s) = e^(F s) Q e^(F^T s) errs by at most dt^3 / 12 max |g''|, and
-    |e^(F s)| <= e^(|F| s) element-wise; the truncated Phi adds dt / 2 (R Q M^T + M Q R^T) with
-    M = e^(|F| dt) and R = M - I - |F| dt - (|F| dt)^2 / 2.
-    """
-    A = np.abs(F)
-    Q = np.diag(q_diag)
-    M = expm(A * dt_s)
-    R = M - np.eye(N_STATES) - A * dt_s - 0.5 * (A * dt_s) @ (A * dt_s)
-    second = A @ A @ Q + 2.0 * A @ Q @ A.T + Q @ A.T @ A.T
-    return dt_s ** 3 / 12.0 * M @ second @ M.T + 0.5 * dt_s * (R @ Q @ M.T + M @ Q @ R.T)
-
-
-@pytest.mark.parametrize('kind', [CLOSED, PAPER])
-@pytest.mark.parametrize('dt_s', [0.01, 0.1])
-def test_discretize_against_the_matrix_exponential(kind, dt_s):
+def relative_errors(kind, dt_s):
+    """Largest |Phi - exact| and |Qd - exact| relative to the scale of each element."""
     point = LinearizationPoint(math.radians(44.0), ALT_M, math.radians(120.0), 14.0, 0.9)
     F = system_matrix(kind, point, CONFIG)
     q = process_noise_density(kind, point, CONFIG)
     phi, qd = discretize(F, q, dt_s)
     exact_phi, exact_qd = van_loan(F, q, dt_s)
-    # second order: the remainder is (F dt)^3 / 6 + ...
-    magnitude = np.abs(F) * dt_s
-    third = np.linalg.matrix_power(magnitude, 3) / 6.0
-    assert np.all(np.abs(phi - exact_phi) <= 1.01 * third + 1e-15)
-    np.testing.assert_allclose(phi, np.eye(N_STATES) + F * dt_s + 0.5 * (F * dt_s) @ (F * dt_s),
-                               rtol=1e-12, atol=1e-15)
-    assert np.all(np.abs(qd - exact_qd) <= 1.01 * trapezoid_error_bound(F, q, dt_s) + 1e-24)
-    np.testing.assert_allclose(qd, qd.T, rtol=1e-12, atol=0.0)
-    assert np.linalg.eigvalsh(qd).min() >= -1e-12 * np.abs(qd).max()
+    # (the truncated product is symmetric only to the truncation error: P is symmetrized)
+    assert np.linalg.eigvalsh(0.5 * (qd + qd.T)).min() >= -1e-12 * np.abs(qd).max()
+    phi_scale = np.maximum(np.abs(exact_phi), 1.0)
+    qd_scale = np.sqrt(np.outer(np.diag(exact_qd), np.diag(exact_qd)))
+    qd_error = np.abs(qd - exact_qd)
+    return ((np.abs(phi - exact_phi) / phi_scale).max(),
+            (qd_error[qd_scale > 0.0] / qd_scale[qd_scale > 0.0]).max())
+
+
+# (dt, Phi bound, Qd bound): about three times the closed-loop figures measured with fifth
+# order (the paper model's are smaller): 4e-17 / 2e-12, 4e-11 / 2e-8, 4e-5 / 3e-4, 2e-3 / 1e-2.
+DISCRETIZATION_BOUNDS = [(0.01, 1e-15, 1e-11), (0.1, 1.5e-10, 1e-7), (1.0, 1.5e-4, 1e-3),
+                         (2.0, 6e-3, 3e-2)]
+
+
+@pytest.mark.parametrize('kind', [CLOSED, PAPER])
+@pytest.mark.parametrize('dt_s, phi_bound, qd_bound', DISCRETIZATION_BOUNDS)
+def test_discretize_against_the_matrix_exponential(kind, dt_s, phi_bound, qd_bound):
+    """The series stays close to Van Loan's exact result up to the longest interval (2 s)."""
+    phi_error, qd_error = relative_errors(kind, dt_s)
+    assert phi_error <= phi_bound
+    assert qd_error <= qd_bound
+
+
+def test_predictor_is_the_discretization_to_the_last_bit():
+    """CovariancePredictor does kalman.predict(x, P, *discretize(F, q, dt)) in place."""
+    rng = np.random.default_rng(3)
+    for kind in (CLOSED, PAPER):
+        predictor = CovariancePredictor(kind, CONFIG)
+        for stationary in (False, True):
+            a = rng.normal(size=(N_STATES, N_STATES))
+            P, x = a @ a.T, rng.normal(size=N_STATES)
+            point = LinearizationPoint(0.77, ALT_M, 2.0, 14.0, 0.9, stationary)
+            F = system_matrix(kind, point, CONFIG)
+            expected_x, expected_P = kalman.predict(
+                x, P, *discretize(F, process_noise_density(kind, point, CONFIG), 0.7))
+            in_place = P.copy()
+            np.testing.assert_array_equal(predictor.predict(x, in_place, point, 0.7), expected_x)
+            np.testing.assert_array_equal(in_place, expected_P)
+
+
+def test_point_over_an_interval_gives_the_mean_of_f():
+    """F is linear in the point's quantities: the point of interval means gives the mean F."""
+    lat = math.radians(44.0)
+    samples = [(math.radians(a), v, acc) for a, v, acc in
+               ((10.0, 12.0, 0.5), (25.0, 13.0, 0.9), (45.0, 13.5, -0.4), (70.0, 14.0, 0.0))]
+    for kind in (CLOSED, PAPER):
+        mean_F = np.mean([system_matrix(kind, LinearizationPoint(lat, ALT_M, a, v, acc), CONFIG)
+                          for a, v, acc in samples], axis=0)
+        means = np.mean([(v * math.sin(a), v * math.cos(a), math.sin(a), math.cos(a),
+                          acc * math.sin(a), acc * math.cos(a)) for a, v, acc in samples], axis=0)
+        point = LinearizationPoint.over_interval(lat, ALT_M, tuple(means[:2]), tuple(means[2:4]),
+                                                 tuple(means[4:]), False)
+        np.testing.assert_allclose(system_matrix(kind, point, CONFIG), mean_F, rtol=1e-12,
+                                   atol=1e-18)
 
 
 @pytest.mark.parametrize('kind', [CLOSED, PAPER])
@@ -465,15 +496,3 @@ def test_discretize_small_dt_gives_q_dt():
     off_diagonal = qd - np.diag(np.diag(qd))
     assert np.abs(off_diagonal).max() <= 1e-2 * np.abs(qd).max()
     assert np.linalg.eigvalsh(qd).min() >= -1e-12 * np.abs(qd).max()
-
-
-def test_discretize_writes_into_the_given_phi():
-    point = LinearizationPoint(math.radians(44.0), ALT_M, 0.3, 10.0)
-    F = system_matrix(CLOSED, point, CONFIG)
-    q = process_noise_density(CLOSED, point, CONFIG)
-    out = np.full((N_STATES, N_STATES), 123.0)
-    phi, qd = discretize(F, q, 0.1, out_phi=out)
-    assert phi is out
-    reference, reference_qd = discretize(F, q, 0.1)
-    np.testing.assert_array_equal(phi, reference)
-    np.testing.assert_array_equal(qd, reference_qd)

@@ -260,7 +260,7 @@ def test_solutions_round_trip(tmp_path):
 
 def test_non_finite_solutions_are_not_written(tmp_path, caplog):
     sols = solutions(5)
-    bad = NavSolution(**{**sols[2].__dict__, 'std_azimuth_rad': math.inf})
+    bad = sols[2]._replace(std_azimuth_rad=math.inf)
     summary = bags.write_solutions(tmp_path / 'out', sols[:2] + [bad] + sols[3:],
                                    LocalTangentPlane(LAT0, LON0))
     assert summary == bags.SolutionWriteSummary(4, 1)
