@@ -75,7 +75,8 @@ class EngineConfig:
     odo_scale_init_std: float = _param(
         0.03, 'closed-loop model: initial odometer scale-factor uncertainty', 0.0, 1.0)
     odo_lag_s: float = _param(
-        0.0, 'odometer speed latency compensated by extrapolation (s); negative: it leads', -2.0, 2.0)
+        0.0, 'odometer speed latency compensated by extrapolation (s); negative: it leads',
+        -2.0, 2.0)
     speed_noise_mps: float = _param(
         0.15, 'odometer speed noise (m/s)', 0.0, 10.0)
     velocity_residual_std_mps: float = _param(

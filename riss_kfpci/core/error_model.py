@@ -186,7 +186,8 @@ def process_noise_density(kind: ErrorModelKind, point: LinearizationPoint,
         q[State.VEL_EAST] = q[State.VEL_NORTH] = config.speed_noise_mps ** 2
     else:
         q[State.ODO] = 2.0 * config.odo_scale_std ** 2 / config.odo_scale_corr_time_s
-        residual = 2.0 * config.velocity_residual_std_mps ** 2 / config.velocity_residual_corr_time_s
+        residual = (2.0 * config.velocity_residual_std_mps ** 2
+                    / config.velocity_residual_corr_time_s)
         q[State.VEL_EAST] = q[State.VEL_NORTH] = residual
     return q
 

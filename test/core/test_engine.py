@@ -18,6 +18,7 @@ import pytest
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
 from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m
 from riss_kfpci.core.engine import NavigationEngine
+from riss_kfpci.core.error_model import State
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
@@ -532,6 +533,45 @@ def test_speed_gap_while_accelerating_keeps_gps_usable(gap_drive):
     assert counts.get('speed_timeout', 0) > 0
     assert counts.get('gps_fix_rejected_by_gate', 0) == 0, counts
     assert np.max(run.horizontal_m[run.between(177.0, 195.0)]) < 5.0
+
+
+def test_published_std_is_that_of_the_current_covariance():
+    """
+    The solution's std is kept between covariance changes: it must follow every one.
+
+    Over the bad-input drive (gaps, stale speed, a jump that re-anchors, a reset, outages),
+    each solution's position and azimuth std equal those of the engine's P at that moment.
+    """
+    drive = simulate_drive(seed=5, duration_s=240.0, config=NO_JUMPS)
+    engine = NavigationEngine()
+    floor = engine.config.gnss_position_std_floor_m
+    checked = 0
+    for sample in bad_input_samples(drive):
+        solution = engine.process(sample)
+        if solution is None:
+            continue
+        P = engine._P
+        assert solution.std_north_m == max(math.sqrt(max(P[0, 0], 0.0)), floor)
+        assert solution.std_east_m == max(math.sqrt(max(P[1, 1], 0.0)), floor)
+        if engine.status().heading_initialized:
+            assert solution.std_azimuth_rad == math.sqrt(P[State.AZIMUTH, State.AZIMUTH])
+            checked += 1
+    assert checked > 2000  # of 2766 solutions (10 Hz gyro)
+
+
+def test_covariance_interval_changes_little(drive, kf):
+    """
+    Propagating P once a second (the default) instead of at every gyro sample (10 Hz):
+    the 60 s outage's error and std and the error with GPS within 2 % (measured 0.5, 0.7, 0.4 %).
+    """
+    every_sample = replay(drive, EngineConfig(covariance_interval_s=0.0),
+                          outages=[outage_window(drive)])
+    in_outage = kf.between(OUTAGE_START_S, OUTAGE_START_S + OUTAGE_S)
+    assert outage_max_m(kf) == pytest.approx(outage_max_m(every_sample), rel=0.02)
+    assert kf.std_north_m[in_outage].max() == pytest.approx(
+        every_sample.std_north_m[in_outage].max(), rel=0.02)
+    assert np.median(kf.horizontal_m[with_gps(kf)]) == pytest.approx(
+        np.median(every_sample.horizontal_m[with_gps(every_sample)]), rel=0.02)
 
 
 def test_position_before_the_heading_is_known_stays_within_its_std(kf):
