@@ -49,7 +49,7 @@ def fix_problem(fix: GnssFix) -> str | None:
     """Why a fix cannot be used, or None when it is usable."""
     if fix.status < STATUS_FIX:
         return 'no_fix_status'
-    if not all(math.isfinite(v) for v in (fix.lat_rad, fix.lon_rad)):
+    if not (math.isfinite(fix.lat_rad) and math.isfinite(fix.lon_rad)):
         return 'non_finite_fix'
     if abs(fix.lat_rad) > 0.5 * math.pi or abs(fix.lon_rad) > 2.0 * math.pi:
         return 'fix_out_of_range'

@@ -92,9 +92,9 @@ def symmetrize(P: np.ndarray) -> np.ndarray:
 def guard_psd(P: np.ndarray, floor: float = 0.0) -> np.ndarray:
     """Symmetrize; if a diagonal or eigenvalue went negative, clip eigenvalues to ``floor``."""
     P = symmetrize(P)
-    if P.diagonal().min() > floor and math.isfinite(P.sum()):  # a NaN or inf makes the sum one
+    if math.isfinite(P.sum()):  # a NaN or an inf makes the sum so
         _, info = dpotrf(P, lower=1)  # LAPACK Cholesky, as numpy.linalg.cholesky: info 0 if PD
-        if info == 0:
+        if info == 0 and (floor <= 0.0 or P.diagonal().min() > floor):
             return P
     eigenvalues, eigenvectors = np.linalg.eigh(P)
     eigenvalues = np.maximum(eigenvalues, floor)
