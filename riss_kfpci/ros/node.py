@@ -19,11 +19,13 @@ import math
 from pathlib import Path
 import sys
 import textwrap
+import time
 from typing import Any, Callable, Sequence, TYPE_CHECKING
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Odometry
+import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.clock import Clock, ClockType
@@ -57,6 +59,7 @@ JUMP_BACK_NS = NS_PER_S        # an input stamp this far behind the latest resta
 REORDER_HOLD_LIMIT_S = 10.0    # inputs stamped further ahead of the gyro are not held back
 IDLE_FLUSH_PERIOD_S = 0.5      # held inputs are released after this long without gyro data
 IMU_SILENCE_S = 1.0            # no IMU message for this long (node clock): imu_topic_silent
+CALLBACK_TIMES_KEPT = 10000    # IMU callback times kept per diagnostics period (the newest)
 UNSET = ''
 
 SPEED_MSG_TYPES = {
@@ -329,6 +332,25 @@ class InputMonitor:
         return (len(self._stamps) - 1) * NS_PER_S / span_ns if span_ns > 0 else 0.0
 
 
+class CallbackTimes:
+    """Wall times of the IMU callbacks (entry to solution published) since the last report."""
+
+    def __init__(self, max_kept: int = CALLBACK_TIMES_KEPT) -> None:
+        self._times_s: deque[float] = deque(maxlen=max_kept)
+
+    def add(self, duration_s: float) -> None:
+        self._times_s.append(duration_s)
+
+    def report(self) -> list[tuple[str, float | int]]:
+        """p50, p99 and max (ms) and the count of the period; the next period starts empty."""
+        count = len(self._times_s)
+        p50, p99, top = (np.percentile(self._times_s, (50.0, 99.0, 100.0)) * 1e3 if count
+                         else (math.nan,) * 3)
+        self._times_s.clear()
+        return [('callback_time_p50_ms', float(p50)), ('callback_time_p99_ms', float(p99)),
+                ('callback_time_max_ms', float(top)), ('callbacks_timed', count)]
+
+
 def fix_message_problems(msg) -> list[str]:
     """
     Name what the engine cannot see in a NavSatFix (its conversion makes these "unknown").
@@ -407,6 +429,7 @@ class NavigationNode(Node):
         self._imu_received_at_report = self._imu_received_at_flush = 0
         self._imu_seen_at_ns = self.get_clock().now().nanoseconds
         self._published = 0
+        self._callback_times = CallbackTimes()
         self._load_pci_model_at_start()
         self._create_interfaces(values)
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -441,6 +464,7 @@ class NavigationNode(Node):
         for role, msg_class, msgtype, topic in inputs:
             convert = conv.input_converter(role, msgtype)
             callback = (self._fix_callback(convert) if role == 'gps_fix'
+                        else self._imu_callback(convert) if role == 'imu'
                         else self._sample_callback(role, convert))
             self._inputs.append(self.create_subscription(msg_class, topic, callback, qos))
         self._odometry_pub = self.create_publisher(Odometry, values['odometry_topic'],
@@ -550,6 +574,17 @@ class NavigationNode(Node):
             if role == 'imu' and monitor.rate_hz() > self._max_imu_rate_hz:
                 self._node_problem('imu_rate_high', sample.stamp_ns)
             self._process(self._order.push(sample))
+        return callback
+
+    def _imu_callback(self, convert: Callable) -> Callable:
+        """The IMU's sample callback, timed from entry to the solution published."""
+        process = self._sample_callback('imu', convert)
+        times = self._callback_times
+
+        def callback(msg: Imu) -> None:
+            start_s = time.perf_counter()
+            process(msg)
+            times.add(time.perf_counter() - start_s)
         return callback
 
     def _process(self, samples: list) -> None:
@@ -679,6 +714,7 @@ class NavigationNode(Node):
         inputs += [(f'received_{role}', monitor.received)
                    for role, monitor in self._monitors.items()]
         inputs += [(f'count_{name}', count) for name, count in sorted(counts.items())]
+        inputs += self._callback_times.report()
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [
@@ -729,7 +765,7 @@ class NavigationNode(Node):
     # ------------------------------------------------------------------------ shutdown
 
     def destroy_node(self) -> None:
-        """Stop the engine (joins the PCI trainer thread) and release the ROS entities."""
+        """Stop the engine (and its PCI trainer process) and release the ROS entities."""
         if self._pending_engine is not None:
             self._pending_engine[0].close()
             self._pending_engine = None

@@ -213,6 +213,21 @@ def test_replay_diagnostics_show_both_outages(replay_run):
     assert float(inputs['rate_speed_hz']) == pytest.approx(1.0, rel=0.05)
 
 
+def test_replay_diagnostics_time_every_imu_callback_once(replay_run):
+    """Each report covers the IMU callbacks since the previous one: p50 <= p99 <= max."""
+    reports = [diagnostic_values(diagnostic_status(a, 'inputs'))
+               for a in replay_run['/diagnostics']]
+    for previous, report in zip(reports, reports[1:]):
+        timed = int(report['callbacks_timed'])
+        assert timed == int(report['received_imu']) - int(previous['received_imu'])
+        if timed:
+            p50, p99, top = (float(report[f'callback_time_{q}_ms']) for q in ('p50', 'p99', 'max'))
+            assert 0.0 < p50 <= p99 <= top
+        else:
+            assert report['callback_time_p99_ms'] == 'n/a'
+    assert sum(int(r['callbacks_timed']) for r in reports) > 0
+
+
 def test_replay_ends_with_a_clean_sigint(replay_run):
     assert replay_run['exit_code'] == 0
     assert 'SIGINT: shutting down' in replay_run['node_output']
