@@ -28,8 +28,12 @@ import json
 from dataclasses import dataclass, replace
 import logging
 import math
+import multiprocessing
+import os
 from pathlib import Path
+import signal
 import threading
+import traceback
 
 import numpy as np
 
@@ -334,7 +338,7 @@ def load_model(path, version: int) -> AzimuthModel:
 
 
 class ModelSlot:
-    """Hands a trained model from the trainer thread to the filter thread (lock + version)."""
+    """Hands a trained model from the trainer's thread to the filter thread (lock + version)."""
 
     def __init__(self):
         self._lock = threading.Lock()
@@ -354,25 +358,36 @@ class ModelSlot:
 
 class BackgroundTrainer:
     """
-    One worker thread that trains on snapshots; the filter never waits for it.
+    Trains on snapshots in one worker process; the filter waits neither for the training nor
+    for the interpreter lock while PCI fits (a trainer thread made callbacks wait for it).
 
-    ``submit`` drops a job while the previous one is still training. Stopped by ``close``
-    (an Event), which joins the thread.
+    The worker is spawned ('spawn': the node has DDS threads, so never fork; the main module
+    must be safe to import) at the first job, runs on idle CPU time only and calls
+    ``train_model``; a thread of this process sends it the job and puts the model it sends back
+    into ``slot``. ``submit`` drops a job while the previous one is still training. A
+    training that raises is logged and the worker goes on; if the worker dies, that is logged
+    once and no more jobs are taken (the engine keeps the model it has, or the KF). ``close``
+    stops the worker (terminated mid-job) and joins it and the thread.
     """
 
     def __init__(self, settings: TrainingSettings):
         self.settings = settings
         self.slot = ModelSlot()
-        self._stop = threading.Event()
+        self._context = multiprocessing.get_context('spawn')
+        self._connection = None  # this process's end of the pipe to the worker
+        self._process = None
+        self._process_lock = threading.Lock()  # the worker's start and stop
+        self._stopping = False
+        self._dead = False
         self._wake = threading.Event()
-        self._job: tuple | None = None
+        self._job: tuple[TrainingData, int] | None = None
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name='pci-trainer', daemon=True)
         self._thread.start()
 
     def submit(self, data: TrainingData, version: int) -> bool:
         with self._lock:
-            if self._job is not None:
+            if self._job is not None or self._dead:
                 return False
             self._job = (data, version)
         self._wake.set()
@@ -383,22 +398,90 @@ class BackgroundTrainer:
         with self._lock:
             return self._job is not None
 
+    def _start_worker(self) -> bool:
+        """Spawn the worker if it is not running yet; False when closing."""
+        with self._process_lock:
+            if self._stopping:
+                return False
+            if self._process is None:
+                self._connection, worker_end = self._context.Pipe()
+                self._process = self._context.Process(
+                    target=_train_in_worker, args=(worker_end, self.settings),
+                    name='pci-trainer', daemon=True)
+                self._process.start()
+                worker_end.close()
+            return True
+
     def _run(self) -> None:
-        while not self._stop.is_set():
-            self._wake.wait(0.5)
+        while True:
+            self._wake.wait()
             self._wake.clear()
             with self._lock:
                 job = self._job
+            if self._stopping:
+                return
             if job is None:
                 continue
             try:
-                self.slot.put(train_model(job[0], self.settings, job[1]))
-            except Exception:  # noqa: B902 - a failed training must not kill the thread
-                _LOG.exception('PCI training failed')
+                if not self._start_worker():
+                    continue
+                self._connection.send(job)
+                kind, result = self._connection.recv()
+            except (EOFError, OSError) as error:
+                with self._lock:
+                    self._dead, self._job = True, None
+                if not self._stopping:
+                    _LOG.error('PCI trainer process died (%s): no more PCI training',
+                               error or type(error).__name__)
+                return
+            if kind == 'model':
+                self.slot.put(result)
+            else:
+                _LOG.error('PCI training of model %d failed:\n%s', job[1], result)
             with self._lock:
                 self._job = None
 
     def close(self) -> None:
-        self._stop.set()
+        with self._process_lock:
+            self._stopping = True
+            process = self._process
+        if process is not None:
+            process.terminate()
+            process.join()
         self._wake.set()
         self._thread.join()
+        if self._connection is not None:
+            self._connection.close()
+        with self._lock:
+            self._job = None
+
+
+def _train_in_worker(connection, settings: TrainingSettings) -> None:
+    """The worker process: train each job received, send back the model or the traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C reaches the node, which closes us
+    _yield_cpu_to_the_filter()
+    while True:
+        try:
+            data, version = connection.recv()
+        except EOFError:
+            return
+        try:
+            reply = ('model', train_model(data, settings, version))
+        except Exception:  # noqa: B902 - a failed training must not stop the worker
+            reply = ('failed', traceback.format_exc())
+        try:
+            connection.send(reply)
+        except OSError:
+            return  # the trainer is gone
+
+
+def _yield_cpu_to_the_filter() -> None:
+    """
+    Run the worker only on otherwise idle CPU time (Linux SCHED_IDLE).
+
+    With normal priority (or nice 19) a woken filter callback still waited for a CPU behind the
+    fitting worker on 2 busy cores (wake-up lateness p99 4-8 ms against 2 ms idle, measured);
+    SCHED_IDLE gave the idle figure. On a machine with no idle time, training waits.
+    """
+    if hasattr(os, 'SCHED_IDLE'):  # Linux; elsewhere the worker keeps the normal priority
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))

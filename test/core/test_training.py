@@ -2,7 +2,10 @@
 Tests of the KF-PCI training, safety gate and outage corrector (core/training.py).
 """
 
+import logging
 import math
+import os
+import time
 
 import numpy as np
 import pytest
@@ -123,18 +126,85 @@ def test_model_slot_hands_over_only_newer_models():
     assert slot.take_newer(2) is None
 
 
-def test_background_trainer_trains_and_stops():
+def wait_until(predicate, what: str, timeout_s: float = 60.0) -> None:
+    """Poll until ``predicate()`` holds (the worker process takes a moment to start)."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f'timed out waiting for {what}'
+        time.sleep(0.02)
+
+
+def test_background_trainer_trains_in_its_process_what_train_model_gives():
     rng = np.random.default_rng(6)
     rates = coloured_rates(rng, N_EPOCHS)
+    k = 0.2 / math.radians(30.0) ** 2 * math.radians(1.0)
+    data = epochs(k * rates ** 2, rates)
     trainer = training.BackgroundTrainer(SETTINGS)
     try:
-        assert trainer.submit(epochs(0.001 * rates ** 2, rates), version=1)
-        for _ in range(200):
-            model = trainer.slot.take_newer(0)
-            if model is not None:
-                break
-            trainer._thread.join(0.05)
-        assert model is not None and model.version == 1
+        assert trainer.submit(data, version=1)
+        assert not trainer.submit(data, version=2)  # one job at a time
+        wait_until(lambda: trainer.slot.take_newer(0) is not None, 'the model')
+        assert not trainer.busy
+        model = trainer.slot.take_newer(0)
+        worker = trainer._process
+        assert worker.is_alive() and worker.pid != os.getpid()
+    finally:
+        trainer.close()
+    assert not trainer._thread.is_alive() and not worker.is_alive()
+    # The model came through pickling intact: the same fit as in this process.
+    inline = training.train_model(data, SETTINGS, version=1)
+    assert model.usable and (model.version, model.reason) == (1, inline.reason)
+    assert (model.score, model.gain) == (inline.score, inline.gain)
+    np.testing.assert_array_equal(model.pci_model.predict(rates), inline.pci_model.predict(rates))
+
+
+def test_background_trainer_closes_while_training():
+    rng = np.random.default_rng(8)
+    rates = coloured_rates(rng, N_EPOCHS)
+    trainer = training.BackgroundTrainer(SETTINGS)
+    assert trainer.submit(epochs(0.001 * rates ** 2, rates), version=1)
+    wait_until(lambda: trainer._process is not None, 'the worker to start')
+    assert trainer.busy
+    trainer.close()
+    assert not trainer._thread.is_alive()
+    assert trainer._process.exitcode is not None
+
+
+def test_a_failed_training_is_logged_and_the_worker_goes_on(caplog):
+    rng = np.random.default_rng(9)
+    rates = coloured_rates(rng, N_EPOCHS)
+    broken = training.TrainingData(None, None, None, None, None)  # train_model raises
+    trainer = training.BackgroundTrainer(SETTINGS)
+    try:
+        with caplog.at_level(logging.ERROR, logger=training.__name__):
+            assert trainer.submit(broken, version=1)
+            wait_until(lambda: not trainer.busy, 'the failed job')
+        assert 'PCI training of model 1 failed' in caplog.text
+        assert 'TypeError' in caplog.text  # the worker's traceback
+        assert trainer.submit(epochs(0.001 * rates ** 2, rates), version=2)
+        wait_until(lambda: trainer.slot.take_newer(0) is not None, 'the next model')
+        assert trainer.slot.take_newer(0).version == 2
+    finally:
+        trainer.close()
+
+
+def test_a_dead_worker_is_logged_once_and_takes_no_more_jobs(caplog):
+    rng = np.random.default_rng(10)
+    rates = coloured_rates(rng, N_EPOCHS)
+    data = epochs(0.001 * rates ** 2, rates)
+    trainer = training.BackgroundTrainer(SETTINGS)
+    try:
+        assert trainer.submit(data, version=1)
+        wait_until(lambda: trainer.slot.take_newer(0) is not None, 'the first model')
+        trainer._process.kill()
+        trainer._process.join()
+        with caplog.at_level(logging.ERROR, logger=training.__name__):
+            trainer.submit(data, version=2)  # taken or not: the death is found on sending it
+            wait_until(lambda: not trainer.busy, 'the job to be given up')
+            assert not trainer.submit(data, version=3)
+            assert not trainer.busy
+        assert caplog.text.count('PCI trainer process died') == 1
+        assert trainer.slot.take_newer(0).version == 1  # the model it had stays
     finally:
         trainer.close()
     assert not trainer._thread.is_alive()
