@@ -109,7 +109,9 @@ class NavigationEngine:
         self._trainer = (training.BackgroundTrainer(self._pci_settings)
                          if method is Method.KFPCI and background_training else None)
         self._kind = self.config.error_model
-        self._fed_back = np.array(error_model.fed_back_states(self._kind), dtype=np.intp)
+        # 0 for the states fed back (and reset), 1 for the others: x * mask is the reset x
+        self._kept_after_feedback = np.ones(error_model.N_STATES)
+        self._kept_after_feedback[list(error_model.fed_back_states(self._kind))] = 0.0
         self._predictor = error_model.CovariancePredictor(self._kind, self.config)
         self._position_gate = chi_square_gate(2, self.config.gnss_gate_probability)
         self._velocity_gate = self._position_gate
@@ -168,13 +170,14 @@ class NavigationEngine:
         """Consume one sample; return the solution at gyro samples once initialized."""
         if isinstance(sample, GyroSample):
             return self._on_gyro(sample)
-        self._stds = None  # the updates and (re-)initializations change P
         if isinstance(sample, SpeedSample):
             self._on_speed(sample)
         elif isinstance(sample, GnssFix):
             self._on_fix(sample)
+            self._stds = None  # the updates and (re-)initializations change P
         elif isinstance(sample, GnssVelocity):
             self._on_velocity(sample)
+            self._stds = None
         else:
             raise TypeError(f'not a sample: {sample!r}')
         return None
@@ -575,9 +578,7 @@ class NavigationEngine:
         self._epoch_correction_rad += azimuth
         if self._kind is ErrorModelKind.CLOSED_LOOP:
             self._odometer_scale -= x.item(idx.ODO)
-        x = x.copy()
-        x[self._fed_back] = 0.0
-        self._x, self._P = x, result.P
+        self._x, self._P = x * self._kept_after_feedback, result.P
 
     def _should_reanchor(self, innovation: np.ndarray, std_m: float) -> bool:
         """

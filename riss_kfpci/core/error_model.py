@@ -200,7 +200,8 @@ def discretize(F: np.ndarray, q_diag: np.ndarray, dt_s: float) -> tuple[np.ndarr
     Phi = e^(F dt) and Qd = int_0^dt e^(F s) Q e^(F^T s) ds by Van Loan's method.
 
     e^B of B = [[-F, Q], [0, F^T]] dt is [[e^(-F dt), Phi^-1 Qd], [0, Phi^T]] (Van Loan 1978),
-    e^B by its Taylor series to TAYLOR_ORDER in Horner form, T = I + B T / k for k = order .. 1.
+    e^B by its Taylor series to TAYLOR_ORDER in Horner form, T = I + B T / k for k = order .. 1
+    (T = I to start).
     Fifth order keeps an interval of a second within 1e-4 of the exact result for correlation
     times down to 2 s (the velocity residual's), so the covariance can be propagated at a
     fraction of the gyro rate.
@@ -211,9 +212,9 @@ def discretize(F: np.ndarray, q_diag: np.ndarray, dt_s: float) -> tuple[np.ndarr
     B[:n, n:] = np.diag(q_diag * dt_s)
     B[n:, n:] = F.T * dt_s
     identity = np.eye(2 * n)
-    T = identity
-    for k in range(TAYLOR_ORDER, 0, -1):
-        T = identity + (B @ T) / k
+    T = identity + B * (1.0 / TAYLOR_ORDER)
+    for k in range(TAYLOR_ORDER - 1, 0, -1):
+        T = identity + (B @ T) * (1.0 / k)
     phi = np.ascontiguousarray(T[n:, n:].T)
     return phi, phi @ T[:n, n:]
 
@@ -257,10 +258,11 @@ class CovariancePredictor:
         np.multiply(F, -dt_s, out=B[:n, :n])
         np.multiply(self._q[point.stationary], dt_s, out=self._B_q)
         np.multiply(F.T, dt_s, out=B[n:, n:])
-        T[:] = self._identity
-        for k in range(TAYLOR_ORDER, 0, -1):  # T = I + B T / k
+        np.multiply(B, 1.0 / TAYLOR_ORDER, out=T)  # T = I + B / order, then I + B T / k
+        np.add(self._identity, T, out=T)
+        for k in range(TAYLOR_ORDER - 1, 0, -1):
             np.dot(B, T, out=term)
-            np.divide(term, k, out=term)
+            np.multiply(term, 1.0 / k, out=term)
             np.add(self._identity, term, out=T)
         np.copyto(phi, T[n:, n:].T)
         np.dot(phi, T[:n, n:], out=qd)
