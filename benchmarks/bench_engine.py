@@ -6,8 +6,9 @@ Run from the repository root:
 
 The samples are read once; then ``run_offline`` runs over them (KF and KF-PCI, the drive's
 outages withheld), and its process CPU time (and wall time) is divided by the number of IMU
-samples: predict, mechanization, stop detection and zero-rate updates, the solution, and the
-GPS fix/velocity updates (one of each per ten IMU samples on these drives) all fall in it.
+samples: mechanization, stop detection, the solution, the covariance propagation (once per
+``covariance_interval_s`` and before each update) and the zero-rate and GPS fix/velocity
+updates (one of each per ten IMU samples on these drives) all fall in it.
 Floors measured in the same run: the loop over the samples with the type dispatch and one
 NavSolution built per IMU sample (what any engine returns), and that plus one RISS
 mechanization step per IMU sample. Per-phase figures time each part over the same inputs.
@@ -67,6 +68,33 @@ def mechanization_floor(samples) -> None:
             out.append(NavSolution(sample.stamp_ns, state.lat_rad, state.lon_rad, 75.0,
                                    state.v_east_mps, state.v_north_mps, state.azimuth_rad,
                                    sample.rate_z_radps, 1.0, 1.0, 0.1, 0.01, NavMode.GNSS))
+
+
+def cost_by_sample_type(samples, config: EngineConfig, repeats: int) -> dict[str, tuple]:
+    """
+    Per sample type: (calls, wall us per call, us per IMU sample) of engine.process, KF.
+
+    Each call timed alone (perf_counter, about 0.1 us of its own); the least total of
+    ``repeats`` passes.
+    """
+    best: dict[str, list] | None = None
+    for _ in range(repeats):
+        totals: dict[str, list] = {}
+        engine = NavigationEngine(config, Method.KF)
+        clock = time.perf_counter
+        for sample in samples:
+            start = clock()
+            engine.process(sample)
+            elapsed = clock() - start
+            entry = totals.setdefault(type(sample).__name__, [0, 0.0])
+            entry[0] += 1
+            entry[1] += elapsed
+        if best is None or (sum(t for _, t in totals.values())
+                            < sum(t for _, t in best.values())):
+            best = totals
+    n_imu = best['GyroSample'][0]
+    return {name: (calls, 1e6 * total / calls, 1e6 * total / n_imu)
+            for name, (calls, total) in best.items()}
 
 
 def per_call_us(samples, config: EngineConfig, idle_s: float) -> float:
@@ -163,6 +191,12 @@ def main():
     for name, cpu_s, wall_s in rows:
         print(f'| {name} | {1e6 * cpu_s / n_imu:.1f} | {1e6 * wall_s / n_imu:.1f} | '
               f'{cpu_s / floor_cpu:.2f} |')
+    print()
+    print('| engine kf, by sample type | calls | wall us / call | us / IMU sample |')
+    print('| --- | ---: | ---: | ---: |')
+    for name, (calls, per_call, per_imu) in cost_by_sample_type(samples, config,
+                                                                args.repeats).items():
+        print(f'| {name} | {calls} | {per_call:.1f} | {per_imu:.1f} |')
     if args.idle_ms > 0.0:
         first = samples[:IDLE_SAMPLES]
         hot = per_call_us(first, config, 0.0)
