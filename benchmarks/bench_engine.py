@@ -126,12 +126,12 @@ def phase_costs(config: EngineConfig, n: int = 20000) -> dict[str, float]:
     nu = np.array([0.3, -0.2])
     H1 = error_model.zero_rate_measurement_matrix()
     def propagate_one_interval() -> None:
-        engine._predict_covariance(config.covariance_interval_s)  # due: propagates at once
+        engine._defer_propagation(config.covariance_interval_s)  # due: propagates at once
 
     calls = {
         'covariance propagation, one interval (_catch_up)': propagate_one_interval,
-        '  count one gyro sample into it (_predict_covariance)':
-            lambda: engine._predict_covariance(0.0),
+        '  count one gyro sample into it (_defer_propagation)':
+            lambda: engine._defer_propagation(0.0),
         '  F (system_matrix)': lambda: error_model.system_matrix(config.error_model, point,
                                                                  config),
         'mechanization (riss.step)': lambda: riss.step(engine._nav, 0.01, 10.0, 0.1),

@@ -429,9 +429,9 @@ class NavigationEngine:
         return LinearizationPoint(nav.lat_rad, nav.alt_m, nav.azimuth_rad, speed_mps,
                                   self._speed.accel_mps2, self._stationary)
 
-    def _predict_covariance(self, dt_s: float) -> None:
+    def _defer_propagation(self, dt_s: float) -> None:
         """
-        Count ``dt_s`` of mechanization I into the next covariance propagation.
+        Count ``dt_s`` of mechanization I into the next covariance propagation (deferred).
 
         P is propagated every ``covariance_interval_s`` of gyro time and before it is updated
         (``_catch_up``): a 7x7 propagation costs several times the mechanization step,
@@ -508,7 +508,7 @@ class NavigationEngine:
             return
         self._nav = riss.step(self._nav, compensated, speed, dt_s,
                               hold_heading=self._stationary)
-        self._predict_covariance(dt_s)
+        self._defer_propagation(dt_s)
         if speed_age_s > MAX_EXTRAPOLATION_S:
             # A silent odometer: the speed is held, the car may be speeding up or braking.
             self._catch_up()
