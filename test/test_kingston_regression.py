@@ -30,8 +30,8 @@ pytestmark = [
 
 # gyro profile -> (params file, {duration: (mean bound, worst bound)})
 CASES = {
-    'none': ('kingston_hg1700.yaml', {60: (3.8, 7.0), 120: (6.0, 12.5)}),
-    'adi': ('kingston_adi.yaml', {60: (7.0, 18.0), 120: (13.0, 32.0)}),
+    'none': ('kingston_hg1700.yaml', {60: (3.8, 7.0), 120: (5.5, 12.5)}),
+    'adi': ('kingston_adi.yaml', {60: (7.0, 18.0), 120: (10.5, 30.0)}),
 }
 
 
