@@ -178,17 +178,17 @@ def iter_messages(path, topics: Sequence[str] | None = None
 
 
 def _sample_is_finite(sample) -> bool:
+    isfinite = math.isfinite
     if isinstance(sample, GyroSample):
-        values = (sample.rate_z_radps,)
-    elif isinstance(sample, SpeedSample):
-        values = (sample.speed_mps,)
-    elif isinstance(sample, GnssVelocity):
-        values = (sample.v_east_mps, sample.v_north_mps)
-    elif isinstance(sample, conv.ReferenceHeading):
-        values = (sample.azimuth_rad,)
-    else:  # GnssFix, ReferencePose: altitude may be NaN (unknown), stds may be NaN (unknown)
-        values = (sample.lat_rad, sample.lon_rad)
-    return all(math.isfinite(v) for v in values)
+        return isfinite(sample.rate_z_radps)
+    if isinstance(sample, SpeedSample):
+        return isfinite(sample.speed_mps)
+    if isinstance(sample, GnssVelocity):
+        return isfinite(sample.v_east_mps) and isfinite(sample.v_north_mps)
+    if isinstance(sample, conv.ReferenceHeading):
+        return isfinite(sample.azimuth_rad)
+    # GnssFix, ReferencePose: altitude may be NaN (unknown), stds may be NaN (unknown)
+    return isfinite(sample.lat_rad) and isfinite(sample.lon_rad)
 
 
 def _merge_headings(fixes: list[ReferencePose],
