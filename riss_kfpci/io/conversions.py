@@ -11,7 +11,8 @@ field values) without touching any message library; ``build_message(spec, factor
 tree into real objects, with ``rosbags_factory(typestore)`` for bag writing and
 ``ros_python_factory`` for rclpy publishers. Solutions, one per IMU sample, skip the tree:
 ``solution_messages(factory)`` builds an Odometry and a NavSatFix once, and
-``fill_solution_messages`` sets both in place for each solution.
+``fill_solution_messages`` sets both in place for each solution; the node publishes the same
+messages as CDR bytes made by ``SolutionSerializer`` (no message objects).
 Conventions: ENU positions around a datum, frame ``map`` and child ``base_link`` for odometry
 (REP-105), twist in the child frame, yaw via ``core.frames`` only, covariance from the
 solution's standard deviations, and a large variance (``UNESTIMATED_VARIANCE``) on the axes a
@@ -23,7 +24,8 @@ import functools
 import importlib
 import math
 import operator
-from typing import Any, Callable, Mapping
+import struct
+from typing import Any, Callable, Mapping, NamedTuple
 
 import numpy as np
 
@@ -113,6 +115,37 @@ def _std_from_variance(variance: float) -> float:
 def imu_to_gyro(msg) -> GyroSample:
     """sensor_msgs/Imu -> the vertical gyro rate (angular_velocity.z, rad/s, z up)."""
     return GyroSample(header_stamp_ns(msg), float(msg.angular_velocity.z))
+
+
+# CDR encapsulation kind (first two bytes) -> (stamp + string length, float64) of that byte order.
+_CDR_READERS = {b'\x00\x01': (struct.Struct('<iII'), struct.Struct('<d')),  # CDR_LE
+                b'\x00\x00': (struct.Struct('>iII'), struct.Struct('>d'))}  # CDR_BE
+_IMU_DOUBLES_BEFORE_RATE_Z = 4 + 9 + 2  # orientation, its covariance, angular_velocity x, y
+
+
+def imu_cdr_to_gyro(data: bytes) -> GyroSample:
+    """
+    Serialized sensor_msgs/Imu (CDR, as a raw subscription gives it) -> GyroSample.
+
+    Reads only the stamp and angular_velocity.z (rclpy's full deserialization of an Imu costs
+    about 45 us). Layout after the 4-byte encapsulation header: int32 sec, uint32 nanosec,
+    frame_id (uint32 length with the NUL, then the text), then float64 fields aligned to 8 from
+    the start of the body: orientation (4), orientation_covariance (9), angular_velocity (3)...
+
+    :raises ConversionError: not plain CDR (another encapsulation) or too short.
+    """
+    readers = _CDR_READERS.get(bytes(data[:2]))
+    if readers is None:
+        raise ConversionError(f'Imu: CDR encapsulation {bytes(data[:2]).hex()} not supported')
+    head, double = readers
+    try:
+        sec, nanosec, length = head.unpack_from(data, 4)
+        body_offset = 12 + length
+        body_offset += -body_offset % 8
+        (rate,) = double.unpack_from(data, 4 + body_offset + 8 * _IMU_DOUBLES_BEFORE_RATE_Z)
+    except struct.error as err:
+        raise ConversionError(f'Imu: {len(data)} bytes is too short ({err})') from None
+    return GyroSample(sec * 1_000_000_000 + nanosec, rate)
 
 
 def twist_stamped_to_speed(msg) -> SpeedSample:
@@ -463,6 +496,42 @@ def solution_messages(factory: MessageFactory) -> tuple[Any, Any]:
                                                            factory)
 
 
+class _OutputValues(NamedTuple):
+    """What both outputs carry of a solution, beyond its own fields."""
+
+    east_m: float
+    north_m: float
+    up_m: float
+    quaternion: tuple[float, float, float, float]
+    forward_mps: float
+    left_mps: float
+    pose_variances: tuple[float, ...]   # x, y, z, roll, pitch, yaw (the 6x6 diagonal)
+    twist_variances: tuple[float, ...]  # vx, vy, vz, wx, wy, wz
+
+
+def _output_values(solution: NavSolution, datum: LocalTangentPlane,
+                   yaw_rate_std_radps: float) -> _OutputValues:
+    """The ENU pose, body twist and variances of a solution; NonFiniteSolutionError."""
+    check_solution_finite(solution)
+    east, north, up = (float(v) for v in datum.to_enu(solution.lat_rad, solution.lon_rad,
+                                                       solution.alt_m))
+    forward, left = body_velocity(solution.v_east_mps, solution.v_north_mps,
+                                  solution.azimuth_rad)
+    big = UNESTIMATED_VARIANCE
+    # x * x, not x ** 2: a huge std squares to inf (refused below) instead of raising.
+    var_velocity = solution.std_velocity_mps * solution.std_velocity_mps
+    pose_variances = (solution.std_east_m * solution.std_east_m,
+                      solution.std_north_m * solution.std_north_m, big, big, big,
+                      solution.std_azimuth_rad * solution.std_azimuth_rad)
+    twist_variances = (var_velocity, var_velocity, big, big, big,
+                       yaw_rate_std_radps * yaw_rate_std_radps)
+    if not all(map(math.isfinite, (east, north, up) + pose_variances + twist_variances)):
+        raise NonFiniteSolutionError(
+            f'solution at {solution.stamp_ns} ns gives a non-finite output value')
+    return _OutputValues(east, north, up, yaw_to_quaternion(azimuth_to_yaw(solution.azimuth_rad)),
+                         forward, left, pose_variances, twist_variances)
+
+
 def fill_solution_messages(odometry, fix, solution: NavSolution, datum: LocalTangentPlane,
                            frame_id: str = MAP_FRAME, child_frame_id: str = BASE_FRAME,
                            yaw_rate_std_radps: float = DEFAULT_YAW_RATE_STD_RADPS) -> None:
@@ -480,38 +549,22 @@ def fill_solution_messages(odometry, fix, solution: NavSolution, datum: LocalTan
     :raises NonFiniteSolutionError: when the solution, or a value derived from it, is NaN or
         Inf; the messages are then left unchanged.
     """
-    check_solution_finite(solution)
-    east, north, up = (float(v) for v in datum.to_enu(solution.lat_rad, solution.lon_rad,
-                                                       solution.alt_m))
-    forward, left = body_velocity(solution.v_east_mps, solution.v_north_mps,
-                                  solution.azimuth_rad)
-    big = UNESTIMATED_VARIANCE
-    # x * x, not x ** 2: a huge std squares to inf (refused below) instead of raising.
-    var_east = solution.std_east_m * solution.std_east_m
-    var_north = solution.std_north_m * solution.std_north_m
-    var_velocity = solution.std_velocity_mps * solution.std_velocity_mps
-    pose_variances = (var_east, var_north, big, big, big,
-                      solution.std_azimuth_rad * solution.std_azimuth_rad)
-    twist_variances = (var_velocity, var_velocity, big, big, big,
-                       yaw_rate_std_radps * yaw_rate_std_radps)
-    if not all(map(math.isfinite, (east, north, up) + pose_variances + twist_variances)):
-        raise NonFiniteSolutionError(
-            f'solution at {solution.stamp_ns} ns gives a non-finite output value')
+    values = _output_values(solution, datum, yaw_rate_std_radps)
     stamp = divmod(solution.stamp_ns, 1_000_000_000)
     header = odometry.header
     header.stamp.sec, header.stamp.nanosec = stamp
     header.frame_id = frame_id
     odometry.child_frame_id = child_frame_id
     pose = odometry.pose.pose
-    pose.position.x, pose.position.y, pose.position.z = east, north, up
+    pose.position.x, pose.position.y, pose.position.z = (values.east_m, values.north_m,
+                                                         values.up_m)
     orientation = pose.orientation
-    orientation.x, orientation.y, orientation.z, orientation.w = yaw_to_quaternion(
-        azimuth_to_yaw(solution.azimuth_rad))
-    _set_diagonal(odometry.pose.covariance, pose_variances)
+    orientation.x, orientation.y, orientation.z, orientation.w = values.quaternion
+    _set_diagonal(odometry.pose.covariance, values.pose_variances)
     twist = odometry.twist.twist
-    twist.linear.x, twist.linear.y, twist.linear.z = forward, left, 0.0
+    twist.linear.x, twist.linear.y, twist.linear.z = values.forward_mps, values.left_mps, 0.0
     twist.angular.x, twist.angular.y, twist.angular.z = 0.0, 0.0, solution.yaw_rate_radps
-    _set_diagonal(odometry.twist.covariance, twist_variances)
+    _set_diagonal(odometry.twist.covariance, values.twist_variances)
     header = fix.header
     header.stamp.sec, header.stamp.nanosec = stamp
     header.frame_id = child_frame_id
@@ -519,8 +572,92 @@ def fill_solution_messages(odometry, fix, solution: NavSolution, datum: LocalTan
     fix.latitude = math.degrees(solution.lat_rad)
     fix.longitude = math.degrees(solution.lon_rad)
     fix.altitude = solution.alt_m
-    _set_diagonal(fix.position_covariance, (var_east, var_north, big))
+    _set_diagonal(fix.position_covariance, _fix_variances(values))
     fix.position_covariance_type = COVARIANCE_TYPE_APPROXIMATED
+
+
+def _fix_variances(values: _OutputValues) -> tuple[float, float, float]:
+    """East, north, up variances of the NavSatFix (the up axis is not estimated)."""
+    return values.pose_variances[0], values.pose_variances[1], UNESTIMATED_VARIANCE
+
+
+_CDR_ENCAPSULATION = b'\x00\x01\x00\x00'  # plain CDR, little endian
+_CDR_STAMP = struct.Struct('<iI')  # builtin_interfaces/Time (sec, nanosec), first in the body
+# Odometry after its two strings: pose (position 3, orientation 4, covariance 36) and twist
+# (linear 3, angular 3, covariance 36), all float64.
+_CDR_ODOMETRY_TAIL = struct.Struct('<85d')
+# NavSatFix after its string and status: latitude, longitude, altitude, position_covariance 9.
+_CDR_FIX_DOUBLES = struct.Struct('<12d')
+
+
+def _cdr_pad(body: bytearray, size: int) -> None:
+    """Align the end of ``body`` to ``size`` (CDR aligns each primitive to its size)."""
+    body += bytes(-len(body) % size)
+
+
+def _cdr_string(body: bytearray, text: str) -> None:
+    """Append a CDR string: uint32 length (with the NUL), the UTF-8 text, NUL."""
+    data = text.encode() + b'\x00'
+    _cdr_pad(body, 4)
+    body += struct.pack('<I', len(data)) + data
+
+
+def _diagonal_values(variances: tuple[float, ...]) -> list[float]:
+    """A row-major n x n diagonal matrix as a flat list."""
+    out = [0.0] * (len(variances) * len(variances))
+    out[::len(variances) + 1] = variances
+    return out
+
+
+class SolutionSerializer:
+    """
+    A solution's Odometry and NavSatFix as CDR bytes, for rclpy's ``Publisher.publish(bytes)``.
+
+    The node publishes both for every IMU sample; filling rclpy messages and letting rclpy
+    convert and serialize them cost about 65 us per solution, this about a fifth of it. The
+    bytes are those rclpy makes of the messages of ``fill_solution_messages`` (tested): CDR,
+    each primitive aligned to its size from the start of the body (after the 4-byte
+    encapsulation header), strings as in ``_cdr_string``. The frame ids are fixed per
+    serializer, so only the stamp and the fixed-size fields after the strings change; the
+    constant status fields are written once.
+    """
+
+    def __init__(self, frame_id: str = MAP_FRAME, child_frame_id: str = BASE_FRAME,
+                 yaw_rate_std_radps: float = DEFAULT_YAW_RATE_STD_RADPS):
+        self.yaw_rate_std_radps = yaw_rate_std_radps
+        body = bytearray(_CDR_STAMP.size)
+        _cdr_string(body, frame_id)
+        _cdr_string(body, child_frame_id)
+        _cdr_pad(body, 8)
+        self._odometry_tail_at = len(_CDR_ENCAPSULATION) + len(body)
+        self._odometry = bytearray(_CDR_ENCAPSULATION + body + bytes(_CDR_ODOMETRY_TAIL.size))
+        body = bytearray(_CDR_STAMP.size)
+        _cdr_string(body, child_frame_id)
+        body += struct.pack('<b', STATUS_FIX)
+        _cdr_pad(body, 2)
+        body += struct.pack('<H', SERVICE_GPS)
+        _cdr_pad(body, 8)
+        self._fix_doubles_at = len(_CDR_ENCAPSULATION) + len(body)
+        body += bytes(_CDR_FIX_DOUBLES.size) + struct.pack('<B', COVARIANCE_TYPE_APPROXIMATED)
+        self._fix = bytearray(_CDR_ENCAPSULATION + body)
+
+    def serialize(self, solution: NavSolution, datum: LocalTangentPlane) -> tuple[bytes, bytes]:
+        """(Odometry, NavSatFix) bytes as ``fill_solution_messages``; NonFiniteSolutionError."""
+        values = _output_values(solution, datum, self.yaw_rate_std_radps)
+        sec, nanosec = divmod(solution.stamp_ns, 1_000_000_000)
+        at = len(_CDR_ENCAPSULATION)
+        _CDR_STAMP.pack_into(self._odometry, at, sec, nanosec)
+        _CDR_ODOMETRY_TAIL.pack_into(
+            self._odometry, self._odometry_tail_at, values.east_m, values.north_m, values.up_m,
+            *values.quaternion,
+            *_diagonal_values(values.pose_variances), values.forward_mps, values.left_mps, 0.0,
+            0.0, 0.0, solution.yaw_rate_radps, *_diagonal_values(values.twist_variances))
+        _CDR_STAMP.pack_into(self._fix, at, sec, nanosec)
+        _CDR_FIX_DOUBLES.pack_into(
+            self._fix, self._fix_doubles_at, math.degrees(solution.lat_rad),
+            math.degrees(solution.lon_rad), solution.alt_m,
+            *_diagonal_values(_fix_variances(values)))
+        return bytes(self._odometry), bytes(self._fix)
 
 
 def _set_diagonal(covariance: np.ndarray, variances: tuple[float, ...]) -> None:

@@ -3,7 +3,8 @@ riss_kfpci_node: the real-time RISS/GPS navigation node.
 
 A thin shell around ``core.engine.NavigationEngine``: subscriptions convert messages to samples
 (``io.conversions``), the engine does the navigation on the executor thread, and every solution
-is published as ``nav_msgs/Odometry`` and ``sensor_msgs/NavSatFix``. Time comes from the message
+is published as ``nav_msgs/Odometry`` and ``sensor_msgs/NavSatFix`` (serialized by
+``conv.SolutionSerializer``, published as bytes). Time comes from the message
 stamps only; the node clock (wall or ``/clock`` with ``use_sim_time``) only paces
 ``/diagnostics``. Every EngineConfig field is a parameter, validated on set; a change re-creates
 the engine. Nothing non-finite is ever published.
@@ -33,13 +34,14 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
                               ParameterException)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu, NavSatFix
 from std_srvs.srv import Trigger
 import yaml
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.earth import LocalTangentPlane
-from riss_kfpci.core.samples import NavMode, NavSolution
+from riss_kfpci.core.samples import GyroSample, NavMode, NavSolution
 from riss_kfpci.io import conversions as conv
 from riss_kfpci.io.params import read_parameter_mapping
 from riss_kfpci.ros.reorder import StampOrderBuffer
@@ -412,14 +414,14 @@ class NavigationNode(Node):
         self._log_handler = _RosLogHandler(self)
         logging.getLogger(PACKAGE).addHandler(self._log_handler)
         logging.getLogger(PACKAGE).setLevel(logging.INFO)
-        self._frame_id = values['frame_id']
-        self._child_frame_id = values['child_frame_id']
+        self._frames = {'frame_id': values['frame_id'],
+                        'child_frame_id': values['child_frame_id']}
+        self._serializer = conv.SolutionSerializer(**self._frames)
         self._max_imu_rate_hz = values['max_imu_rate_hz']
         self._pci_model_path = values['pci_model_path']
         self._datum: LocalTangentPlane | None = None
         self._datum_setting = (values['datum_lat_deg'], values['datum_lon_deg'],
                                values['datum_alt_m'])
-        self._odometry_msg, self._fix_msg = conv.solution_messages(conv.ros_python_factory)
         self._reorder_window_s = values['reorder_window_s']
         self._order = self._make_order_buffer()
         self._monitors = {role: InputMonitor() for role in INPUT_ROLES}
@@ -466,7 +468,10 @@ class NavigationNode(Node):
             callback = (self._fix_callback(convert) if role == 'gps_fix'
                         else self._imu_callback(convert) if role == 'imu'
                         else self._sample_callback(role, convert))
-            self._inputs.append(self.create_subscription(msg_class, topic, callback, qos))
+            # The IMU arrives serialized: reading two fields costs a twentieth of rclpy's
+            # deserialization (see _imu_callback).
+            self._inputs.append(self.create_subscription(msg_class, topic, callback, qos,
+                                                         raw=role == 'imu'))
         self._odometry_pub = self.create_publisher(Odometry, values['odometry_topic'],
                                                    reliable_qos(OUTPUT_QUEUE_DEPTH))
         self._fix_pub = self.create_publisher(NavSatFix, values['fix_topic'],
@@ -541,10 +546,9 @@ class NavigationNode(Node):
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         for parameter in parameters:
-            if parameter.name == 'frame_id':
-                self._frame_id = parameter.value
-            elif parameter.name == 'child_frame_id':
-                self._child_frame_id = parameter.value
+            if parameter.name in self._frames:
+                self._frames[parameter.name] = parameter.value
+                self._serializer = conv.SolutionSerializer(**self._frames)
             elif parameter.name == 'max_imu_rate_hz':
                 self._max_imu_rate_hz = parameter.value
             elif parameter.name == 'pci_model_path':
@@ -577,13 +581,23 @@ class NavigationNode(Node):
         return callback
 
     def _imu_callback(self, convert: Callable) -> Callable:
-        """The IMU's sample callback, timed from entry to the solution published."""
-        process = self._sample_callback('imu', convert)
+        """
+        The IMU's sample callback on the serialized message, timed from entry to the solution
+        published. Plain CDR is read in place (``conv.imu_cdr_to_gyro``); another encoding is
+        deserialized by rclpy and converted by ``convert``.
+        """
+        def to_sample(data: bytes) -> GyroSample:
+            try:
+                return conv.imu_cdr_to_gyro(data)
+            except conv.ConversionError:
+                return convert(deserialize_message(data, Imu))
+
+        process = self._sample_callback('imu', to_sample)
         times = self._callback_times
 
-        def callback(msg: Imu) -> None:
+        def callback(data: bytes) -> None:
             start_s = time.perf_counter()
-            process(msg)
+            process(data)
             times.add(time.perf_counter() - start_s)
         return callback
 
@@ -635,14 +649,12 @@ class NavigationNode(Node):
 
     def _publish(self, solution: NavSolution) -> None:
         try:
-            conv.fill_solution_messages(self._odometry_msg, self._fix_msg, solution,
-                                        self._datum_for(solution), self._frame_id,
-                                        self._child_frame_id)
+            odometry, fix = self._serializer.serialize(solution, self._datum_for(solution))
         except conv.NonFiniteSolutionError as err:
             self._non_finite(solution.stamp_ns, str(err))
             return
-        self._odometry_pub.publish(self._odometry_msg)
-        self._fix_pub.publish(self._fix_msg)
+        self._odometry_pub.publish(odometry)
+        self._fix_pub.publish(fix)
         self._published += 1
 
     def _non_finite(self, stamp_ns: int, reason: str) -> None:

@@ -2,6 +2,7 @@
 
 import copy
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -220,6 +221,58 @@ def test_non_finite_solution_raises_and_leaves_the_messages(field):
     with pytest.raises(conv.NonFiniteSolutionError, match=field):
         conv.fill_solution_messages(odometry, fix, solution(**{field: math.nan}), datum)
     assert (odometry, fix) == before
+
+
+@pytest.mark.parametrize('frame_id', ['', 'a', 'imu_link', 'abcdefghijk'])
+def test_serialized_imu_gives_the_gyro_sample_of_the_message(frame_id):
+    """The rate's offset follows the frame id's length (CDR alignment)."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Imu
+
+    msg = conv.build_message(conv.gyro_spec(GyroSample(STAMP_NS, -0.123), frame_id),
+                             conv.ros_python_factory)
+    msg.angular_velocity.y = 7.0
+    msg.orientation_covariance[8] = 5.0
+    data = serialize_message(msg)
+    assert isinstance(msg, Imu)
+    assert conv.imu_cdr_to_gyro(data) == conv.imu_to_gyro(msg) == GyroSample(STAMP_NS, -0.123)
+    big_endian = b'\x00\x00\x00\x00' + struct.pack('>iII', 5, 6, 1) + bytes(4 + 8 * 15)
+    big_endian += struct.pack('>d', 0.5)
+    assert conv.imu_cdr_to_gyro(big_endian) == GyroSample(5_000_000_006, 0.5)
+    with pytest.raises(conv.ConversionError, match='0007'):
+        conv.imu_cdr_to_gyro(b'\x00\x07' + data[2:])  # XCDR2
+    with pytest.raises(conv.ConversionError, match='too short'):
+        conv.imu_cdr_to_gyro(data[:40])
+
+
+@pytest.mark.parametrize('frame_id, child_frame_id', [
+    ('map', 'base_link'), ('', 'x'), ('odom_frame', ''), ('\u00fc', 'abcdefg')])
+def test_serialized_solution_is_the_filled_messages(frame_id, child_frame_id):
+    """Every string length (CDR padding) and solution give rclpy's messages back."""
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import NavSatFix
+
+    datum = LocalTangentPlane(LAT0, LON0, 75.0)
+    serializer = conv.SolutionSerializer(frame_id, child_frame_id)
+    odometry, fix = conv.solution_messages(conv.ros_python_factory)
+    for sol in (solution(), solution(stamp_ns=STAMP_NS + 10**7, azimuth_rad=4.0, v_east_mps=-3.0,
+                                     yaw_rate_radps=-0.2, std_east_m=0.1, alt_m=-12.5)):
+        conv.fill_solution_messages(odometry, fix, sol, datum, frame_id, child_frame_id)
+        odometry_bytes, fix_bytes = serializer.serialize(sol, datum)
+        assert deserialize_message(odometry_bytes, Odometry) == odometry
+        assert deserialize_message(fix_bytes, NavSatFix) == fix
+        assert (len(odometry_bytes), len(fix_bytes)) == (len(serialize_message(odometry)),
+                                                         len(serialize_message(fix)))
+
+
+def test_serializer_refuses_non_finite_solutions():
+    serializer = conv.SolutionSerializer()
+    datum = LocalTangentPlane(LAT0, LON0)
+    with pytest.raises(conv.NonFiniteSolutionError, match='std_azimuth_rad'):
+        serializer.serialize(solution(std_azimuth_rad=math.inf), datum)
+    with pytest.raises(conv.NonFiniteSolutionError, match='non-finite output'):
+        serializer.serialize(solution(std_north_m=1e200), datum)
 
 
 def test_huge_std_is_refused_as_non_finite_output():
