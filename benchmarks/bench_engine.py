@@ -2,7 +2,8 @@
 Benchmark of the engine step: CPU time per IMU sample over a whole drive, against floors.
 
 Run from the repository root:
-``PYTHONPATH=. .venv/bin/python benchmarks/bench_engine.py [--drive kingston|sim] [--repeats N]``.
+``PYTHONPATH=. .venv/bin/python benchmarks/bench_engine.py [--drive kingston|sim|sim100]
+[--repeats N]``.
 
 The samples are read once; then ``run_offline`` runs over them (KF and KF-PCI, the drive's
 outages withheld), and its process CPU time (and wall time) is divided by the number of IMU
@@ -23,6 +24,7 @@ import argparse
 import logging
 import math
 import time
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -34,6 +36,7 @@ from riss_kfpci.core.error_model import LinearizationPoint
 from riss_kfpci.core.gnss import drop_gnss_in_outages
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.core.samples import GyroSample, NavMode, NavSolution
+from riss_kfpci.io.simulator import simulate_drive, SimulationConfig
 
 IDLE_SAMPLES = 5000
 
@@ -157,7 +160,9 @@ def phase_costs(config: EngineConfig, n: int = 20000) -> dict[str, float]:
 def main():
     """Print the engine figures."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip())
-    parser.add_argument('--drive', choices=('kingston', 'sim'), default='kingston')
+    parser.add_argument('--drive', choices=('kingston', 'sim', 'sim100'), default='kingston',
+                        help='the 1 h Kingston bag (10 Hz gyro, 1 Hz GPS), the embedded '
+                        'simulated bag, or a simulated 1 h drive with a 100 Hz gyro')
     parser.add_argument('--repeats', type=int, default=3)
     parser.add_argument('--no-parts', action='store_true', help='skip the per-part figures')
     parser.add_argument('--idle-ms', type=float, default=2.0,
@@ -167,9 +172,15 @@ def main():
     if args.drive == 'kingston':
         data, config = load(kingston_bag()), kingston_config()
         windows = outages(data, config, 10)
-    else:
+    elif args.drive == 'sim':
         data, config = load(SIM_BAG), EngineConfig()
         windows = outages(data, config, 4)
+    else:  # the rate of a typical ROS IMU: GPS epochs are spread over ten times the samples
+        drive = simulate_drive(seed=0, duration_s=3600.0,
+                               config=SimulationConfig(gyro_dt_s=0.01))
+        data = SimpleNamespace(samples=drive.samples(), path='simulated, 100 Hz gyro')
+        config = EngineConfig()
+        windows = []
     samples = list(drop_gnss_in_outages(data.samples, windows))
     n_imu = sum(isinstance(s, GyroSample) for s in samples)
     print(machine_line())
