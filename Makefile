@@ -70,6 +70,8 @@ bench: venv $(BENCH_BAG)/metadata.yaml
 	for script in bench_engine bench_pci bench_replay bench_memory; do \
 	  echo "== benchmarks/$$script.py"; $(PY) benchmarks/$$script.py; echo; \
 	done; \
+	echo "== benchmarks/bench_engine.py --drive sim100"; \
+	$(PY) benchmarks/bench_engine.py --drive sim100 --no-parts --idle-ms 0; echo; \
 	echo "== test/ros/benchmark_node_cpu.py"; $(PY) test/ros/benchmark_node_cpu.py; echo; \
 	echo "== test/ros/benchmark_node_latency.py"; $(PY) test/ros/benchmark_node_latency.py; \
 	$(PY) test/ros/benchmark_node_latency.py --gil
