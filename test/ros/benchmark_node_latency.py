@@ -128,8 +128,10 @@ class Source(Collector):
         return odometry if topic == ODOMETRY_TOPIC else diagnostics
 
     def wait_for_node(self, process, timeout_s: float = 60.0) -> None:
-        """Wait for the process's IMU subscription and odometry publisher (the relay has no
-        /diagnostics), then a second more."""
+        """
+        Wait for the process's IMU subscription and odometry publisher (the relay publishes no
+        /diagnostics), then a second more.
+        """
         deadline = time.monotonic() + timeout_s
         while (self._imu_publisher.get_subscription_count() == 0
                or self._subscriptions[ODOMETRY_TOPIC].get_publisher_count() == 0):
