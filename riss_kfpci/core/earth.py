@@ -3,6 +3,7 @@ WGS-84 earth model: radii of curvature, Earth rate, geodetic <-> local ENU.
 """
 
 from dataclasses import dataclass
+from functools import cached_property
 import math
 
 import numpy as np
@@ -39,11 +40,18 @@ class LocalTangentPlane:
     lon0_rad: float
     alt0_m: float = 0.0
 
-    @property
+    @cached_property
     def _scales(self) -> tuple[float, float]:
         north_m_per_rad = meridian_radius_m(self.lat0_rad) + self.alt0_m
         east_m_per_rad = (normal_radius_m(self.lat0_rad) + self.alt0_m) * math.cos(self.lat0_rad)
         return east_m_per_rad, north_m_per_rad
+
+    def point_to_enu(self, lat_rad: float, lon_rad: float,
+                     alt_m: float) -> tuple[float, float, float]:
+        """``to_enu`` of one point in plain floats (a solution per IMU sample: no numpy)."""
+        east_scale, north_scale = self._scales
+        return ((lon_rad - self.lon0_rad) * east_scale, (lat_rad - self.lat0_rad) * north_scale,
+                alt_m - self.alt0_m)
 
     def to_enu(self, lat_rad, lon_rad, alt_m=None):
         """Geodetic (rad, rad, m) -> (east_m, north_m, up_m); scalars or arrays."""

@@ -97,7 +97,7 @@ class NavigationEngine:
 
     :param config: all tunable parameters (defaults documented in ``EngineConfig``).
     :param method: what drives the solution during outages (``Method``).
-    :param background_training: train PCI in a worker thread (live use); otherwise train inline
+    :param background_training: train PCI in a worker process (live use); otherwise train inline
         on a fixed schedule of GPS time, so offline replays are reproducible.
     """
 

@@ -513,8 +513,7 @@ def _output_values(solution: NavSolution, datum: LocalTangentPlane,
                    yaw_rate_std_radps: float) -> _OutputValues:
     """The ENU pose, body twist and variances of a solution; NonFiniteSolutionError."""
     check_solution_finite(solution)
-    east, north, up = (float(v) for v in datum.to_enu(solution.lat_rad, solution.lon_rad,
-                                                       solution.alt_m))
+    east, north, up = datum.point_to_enu(solution.lat_rad, solution.lon_rad, solution.alt_m)
     forward, left = body_velocity(solution.v_east_mps, solution.v_north_mps,
                                   solution.azimuth_rad)
     big = UNESTIMATED_VARIANCE

@@ -60,6 +60,14 @@ def test_local_tangent_plane_round_trip_scalars():
     assert (float(east), float(north), float(up)) == (0.0, 0.0, 0.0)
 
 
+def test_point_to_enu_is_to_enu_in_plain_floats():
+    datum = LocalTangentPlane(KINGSTON_LAT_RAD, KINGSTON_LON_RAD, 75.0)
+    lat, lon = KINGSTON_LAT_RAD + 1e-4, KINGSTON_LON_RAD - 3e-4
+    point = datum.point_to_enu(lat, lon, 80.0)
+    assert all(type(v) is float for v in point)
+    assert point == tuple(float(v) for v in datum.to_enu(lat, lon, 80.0))
+
+
 def test_local_tangent_plane_round_trip_arrays():
     rng = np.random.default_rng(11)
     datum = LocalTangentPlane(KINGSTON_LAT_RAD, KINGSTON_LON_RAD, 75.0)
