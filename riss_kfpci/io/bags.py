@@ -325,19 +325,21 @@ class _BagWriter:
         self.writer.close()
 
     def write(self, record: BagRecord) -> None:
-        self.write_message(record.topic, record.spec.msgtype,
-                           conv.build_message(record.spec, self.factory), record.log_time_ns)
+        """Build, serialize and write the message of a record."""
+        msgtype = record.spec.msgtype
+        msg = conv.build_message(record.spec, self.factory)
+        data = (self.typestore.serialize_ros1(msg, msgtype) if self.is_ros1
+                else self.typestore.serialize_cdr(msg, msgtype))
+        self.write_serialized(record.topic, msgtype, data, record.log_time_ns)
 
-    def write_message(self, topic: str, msgtype: str, msg, log_time_ns: int) -> None:
-        """Serialize and write a message built with ``self.factory``."""
+    def write_serialized(self, topic: str, msgtype: str, data: bytes, log_time_ns: int) -> None:
+        """Write a message already serialized for the bag's format."""
         connection = self.connections.get(topic)
         if connection is None:
             connection = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
             self.connections[topic] = connection
         elif connection.msgtype != msgtype:
             raise BagError(f'{topic}: {msgtype} after {connection.msgtype}; one type per topic')
-        data = (self.typestore.serialize_ros1(msg, msgtype) if self.is_ros1
-                else self.typestore.serialize_cdr(msg, msgtype))
         self.writer.write(connection, int(log_time_ns), data)
         self.counts[topic] += 1
 
@@ -420,16 +422,16 @@ def write_solutions(out_path, solutions: Iterable[NavSolution], datum: LocalTang
     A solution holding NaN or Inf is not written: it is counted and logged.
     """
     written = skipped = 0
+    serializer = conv.SolutionSerializer()  # rosbag2 stores messages as CDR: no message objects
     with _BagWriter(out_path, BagFormat.MCAP) as writer:
-        odometry, fix = conv.solution_messages(writer.factory)
         for solution in solutions:
             try:
-                conv.fill_solution_messages(odometry, fix, solution, datum)
+                odometry, fix = serializer.serialize(solution, datum)
             except conv.NonFiniteSolutionError as err:
                 skipped += 1
                 _LOG.warning('not written: %s', err)
                 continue
-            writer.write_message(fix_topic, conv.NAV_SAT_FIX, fix, solution.stamp_ns)
-            writer.write_message(odometry_topic, conv.ODOMETRY, odometry, solution.stamp_ns)
+            writer.write_serialized(fix_topic, conv.NAV_SAT_FIX, fix, solution.stamp_ns)
+            writer.write_serialized(odometry_topic, conv.ODOMETRY, odometry, solution.stamp_ns)
             written += 1
     return SolutionWriteSummary(written, skipped)

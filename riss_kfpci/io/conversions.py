@@ -9,10 +9,9 @@ type name to its converter; ``input_converter(role, msgtype)`` picks one.
 Outputs: the ``*_spec`` functions describe a message as a ``MessageSpec`` tree (type name plus
 field values) without touching any message library; ``build_message(spec, factory)`` turns the
 tree into real objects, with ``rosbags_factory(typestore)`` for bag writing and
-``ros_python_factory`` for rclpy publishers. Solutions, one per IMU sample, skip the tree:
-``solution_messages(factory)`` builds an Odometry and a NavSatFix once, and
-``fill_solution_messages`` sets both in place for each solution; the node publishes the same
-messages as CDR bytes made by ``SolutionSerializer`` (no message objects).
+``ros_python_factory`` for rclpy publishers. Solutions, one per IMU sample, skip the tree and
+the message objects: ``SolutionSerializer`` writes their Odometry and NavSatFix as CDR bytes,
+which the node publishes and the bag writer stores as they are.
 Conventions: ENU positions around a datum, frame ``map`` and child ``base_link`` for odometry
 (REP-105), twist in the child frame, yaw via ``core.frames`` only, covariance from the
 solution's standard deviations, and a large variance (``UNESTIMATED_VARIANCE``) on the axes a
@@ -483,19 +482,6 @@ def check_solution_finite(solution: NavSolution) -> None:
             f'solution at {solution.stamp_ns} ns has non-finite {", ".join(bad)}')
 
 
-def solution_messages(factory: MessageFactory) -> tuple[Any, Any]:
-    """
-    Build an Odometry and a NavSatFix with ``factory`` (rclpy or rosbags classes).
-
-    ``fill_solution_messages`` sets them for solution after solution: the node publishes them,
-    the bag writer serializes them.
-    """
-    odometry = odometry_spec(0, (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), np.zeros(36),
-                             np.zeros(36))
-    return build_message(odometry, factory), build_message(navsatfix_spec(0, 0.0, 0.0, 0.0),
-                                                           factory)
-
-
 class _OutputValues(NamedTuple):
     """What both outputs carry of a solution, beyond its own fields."""
 
@@ -529,50 +515,6 @@ def _output_values(solution: NavSolution, datum: LocalTangentPlane,
             f'solution at {solution.stamp_ns} ns gives a non-finite output value')
     return _OutputValues(east, north, up, yaw_to_quaternion(azimuth_to_yaw(solution.azimuth_rad)),
                          forward, left, pose_variances, twist_variances)
-
-
-def fill_solution_messages(odometry, fix, solution: NavSolution, datum: LocalTangentPlane,
-                           frame_id: str = MAP_FRAME, child_frame_id: str = BASE_FRAME,
-                           yaw_rate_std_radps: float = DEFAULT_YAW_RATE_STD_RADPS) -> None:
-    """
-    Set the messages of ``solution_messages`` to the fused solution, in place.
-
-    Odometry (REP-105): ENU pose around ``datum`` in ``frame_id``, yaw =
-    azimuth_to_yaw(azimuth), twist (forward and left speed, yaw rate counter-clockwise) in
-    ``child_frame_id``; pose covariance from the east, north and azimuth stds, twist covariance
-    from the velocity std and ``yaw_rate_std_radps``, ``UNESTIMATED_VARIANCE`` on the axes a 2D
-    solution does not estimate. NavSatFix in ``child_frame_id``: status STATUS_FIX in every
-    mode (the covariance, not the status, says how good it is), covariance APPROXIMATED (the
-    east/north stds, vertical unestimated).
-
-    :raises NonFiniteSolutionError: when the solution, or a value derived from it, is NaN or
-        Inf; the messages are then left unchanged.
-    """
-    values = _output_values(solution, datum, yaw_rate_std_radps)
-    stamp = divmod(solution.stamp_ns, 1_000_000_000)
-    header = odometry.header
-    header.stamp.sec, header.stamp.nanosec = stamp
-    header.frame_id = frame_id
-    odometry.child_frame_id = child_frame_id
-    pose = odometry.pose.pose
-    pose.position.x, pose.position.y, pose.position.z = (values.east_m, values.north_m,
-                                                         values.up_m)
-    orientation = pose.orientation
-    orientation.x, orientation.y, orientation.z, orientation.w = values.quaternion
-    _set_diagonal(odometry.pose.covariance, values.pose_variances)
-    twist = odometry.twist.twist
-    twist.linear.x, twist.linear.y, twist.linear.z = values.forward_mps, values.left_mps, 0.0
-    twist.angular.x, twist.angular.y, twist.angular.z = 0.0, 0.0, solution.yaw_rate_radps
-    _set_diagonal(odometry.twist.covariance, values.twist_variances)
-    header = fix.header
-    header.stamp.sec, header.stamp.nanosec = stamp
-    header.frame_id = child_frame_id
-    fix.status.status, fix.status.service = STATUS_FIX, SERVICE_GPS
-    fix.latitude = math.degrees(solution.lat_rad)
-    fix.longitude = math.degrees(solution.lon_rad)
-    fix.altitude = solution.alt_m
-    _set_diagonal(fix.position_covariance, _fix_variances(values))
-    fix.position_covariance_type = COVARIANCE_TYPE_APPROXIMATED
 
 
 def _fix_variances(values: _OutputValues) -> tuple[float, float, float]:
@@ -614,7 +556,7 @@ class SolutionSerializer:
 
     The node publishes both for every IMU sample; filling rclpy messages and letting rclpy
     convert and serialize them cost about 65 us per solution, this about a fifth of it. The
-    bytes are those rclpy makes of the messages of ``fill_solution_messages`` (tested): CDR,
+    bytes are those rclpy makes of the same messages (tested by a round trip): CDR,
     each primitive aligned to its size from the start of the body (after the 4-byte
     encapsulation header), strings as in ``_cdr_string``. The frame ids are fixed per
     serializer, so only the stamp and the fixed-size fields after the strings change; the
@@ -657,12 +599,6 @@ class SolutionSerializer:
             math.degrees(solution.lon_rad), solution.alt_m,
             *_diagonal_values(_fix_variances(values)))
         return bytes(self._odometry), bytes(self._fix)
-
-
-def _set_diagonal(covariance: np.ndarray, variances: tuple[float, ...]) -> None:
-    """Set a row-major n x n covariance array (in place) to the diagonal ``variances``."""
-    covariance.fill(0.0)
-    covariance[::len(variances) + 1] = variances
 
 
 # ---------------------------------------------------------------------------------------------

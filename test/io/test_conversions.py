@@ -32,21 +32,29 @@ def build(request):
     return lambda spec: conv.build_message(spec, factory)
 
 
-@pytest.fixture(params=sorted(FACTORIES))
-def fill(request):
-    """Fill the solution messages of one of the three message libraries."""
-    odometry, fix = conv.solution_messages(FACTORIES[request.param])
+def deserialize_rclpy(odometry_bytes: bytes, fix_bytes: bytes):
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import NavSatFix
+    return deserialize_message(odometry_bytes, Odometry), deserialize_message(fix_bytes, NavSatFix)
 
-    def filled(sol: NavSolution, datum: LocalTangentPlane, **options):
-        conv.fill_solution_messages(odometry, fix, sol, datum, **options)
-        return odometry, fix
+
+def deserialize_rosbags(odometry_bytes: bytes, fix_bytes: bytes):
+    store = get_typestore(Stores.ROS2_JAZZY)
+    return (store.deserialize_cdr(odometry_bytes, conv.ODOMETRY),
+            store.deserialize_cdr(fix_bytes, conv.NAV_SAT_FIX))
+
+
+@pytest.fixture(params=[deserialize_rclpy, deserialize_rosbags], ids=['rclpy', 'rosbags'])
+def fill(request):
+    """The solution's output messages, as rclpy or rosbags reads the serializer's bytes."""
+    def filled(sol: NavSolution, datum: LocalTangentPlane, **frames):
+        return request.param(*conv.SolutionSerializer(**frames).serialize(sol, datum))
     return filled
 
 
 def rclpy_messages(sol: NavSolution, datum: LocalTangentPlane):
-    odometry, fix = conv.solution_messages(conv.ros_python_factory)
-    conv.fill_solution_messages(odometry, fix, sol, datum)
-    return odometry, fix
+    return deserialize_rclpy(*conv.SolutionSerializer().serialize(sol, datum))
 
 
 def as_rclpy(msg):
@@ -203,24 +211,23 @@ def test_solution_fix_status_and_covariance(fill):
     assert msg.altitude == 80.0
 
 
-def test_refilled_messages_equal_fresh_ones(fill):
+def test_a_reused_serializer_gives_the_bytes_of_a_fresh_one():
     datum = LocalTangentPlane(LAT0, LON0, 80.0)
     second = solution(stamp_ns=STAMP_NS + 10_000_000, azimuth_rad=2.0, std_east_m=5.0,
                       yaw_rate_radps=-0.2)
-    fill(solution(), datum, frame_id='odom', child_frame_id='car')
-    odometry, fix = fill(second, datum)
-    assert (as_rclpy(odometry), as_rclpy(fix)) == rclpy_messages(second, datum)
-    assert odometry.header.frame_id == 'map' and fix.header.frame_id == 'base_link'
+    serializer = conv.SolutionSerializer('odom', 'car')
+    serializer.serialize(solution(), datum)
+    with pytest.raises(conv.NonFiniteSolutionError):
+        serializer.serialize(solution(lat_rad=math.nan), datum)
+    assert serializer.serialize(second, datum) == conv.SolutionSerializer(
+        'odom', 'car').serialize(second, datum)
 
 
 @pytest.mark.parametrize('field', ['lat_rad', 'azimuth_rad', 'std_east_m', 'yaw_rate_radps'])
-def test_non_finite_solution_raises_and_leaves_the_messages(field):
-    datum = LocalTangentPlane(LAT0, LON0)
-    odometry, fix = rclpy_messages(solution(), datum)
-    before = copy.deepcopy((odometry, fix))
+def test_non_finite_solution_is_refused_naming_the_field(field):
     with pytest.raises(conv.NonFiniteSolutionError, match=field):
-        conv.fill_solution_messages(odometry, fix, solution(**{field: math.nan}), datum)
-    assert (odometry, fix) == before
+        conv.SolutionSerializer().serialize(solution(**{field: math.nan}),
+                                            LocalTangentPlane(LAT0, LON0))
 
 
 @pytest.mark.parametrize('frame_id', ['', 'a', 'imu_link', 'abcdefghijk'])
@@ -247,23 +254,26 @@ def test_serialized_imu_gives_the_gyro_sample_of_the_message(frame_id):
 
 @pytest.mark.parametrize('frame_id, child_frame_id', [
     ('map', 'base_link'), ('', 'x'), ('odom_frame', ''), ('\u00fc', 'abcdefg')])
-def test_serialized_solution_is_the_filled_messages(frame_id, child_frame_id):
-    """Every string length (CDR padding) and solution give rclpy's messages back."""
-    from nav_msgs.msg import Odometry
-    from rclpy.serialization import deserialize_message, serialize_message
-    from sensor_msgs.msg import NavSatFix
+def test_serialized_solution_is_what_rclpy_and_rosbags_serialize(frame_id, child_frame_id):
+    """Every string length (CDR padding): rosbags reads the bytes and writes them back."""
+    from rclpy.serialization import serialize_message
 
     datum = LocalTangentPlane(LAT0, LON0, 75.0)
     serializer = conv.SolutionSerializer(frame_id, child_frame_id)
-    odometry, fix = conv.solution_messages(conv.ros_python_factory)
+    store = get_typestore(Stores.ROS2_JAZZY)
     for sol in (solution(), solution(stamp_ns=STAMP_NS + 10**7, azimuth_rad=4.0, v_east_mps=-3.0,
                                      yaw_rate_radps=-0.2, std_east_m=0.1, alt_m=-12.5)):
-        conv.fill_solution_messages(odometry, fix, sol, datum, frame_id, child_frame_id)
         odometry_bytes, fix_bytes = serializer.serialize(sol, datum)
-        assert deserialize_message(odometry_bytes, Odometry) == odometry
-        assert deserialize_message(fix_bytes, NavSatFix) == fix
-        assert (len(odometry_bytes), len(fix_bytes)) == (len(serialize_message(odometry)),
-                                                         len(serialize_message(fix)))
+        odometry, fix = deserialize_rclpy(odometry_bytes, fix_bytes)
+        # (rclpy leaves its padding bytes uninitialized: the same sizes, not the same bytes)
+        assert (len(serialize_message(odometry)), len(serialize_message(fix))) == (
+            len(odometry_bytes), len(fix_bytes))
+        bag_odometry, bag_fix = deserialize_rosbags(odometry_bytes, fix_bytes)
+        assert (bytes(store.serialize_cdr(bag_odometry, conv.ODOMETRY)),
+                bytes(store.serialize_cdr(bag_fix, conv.NAV_SAT_FIX))) == (odometry_bytes,
+                                                                          fix_bytes)
+        assert (as_rclpy(bag_odometry), as_rclpy(bag_fix)) == (odometry, fix)
+        assert (odometry.header.frame_id, odometry.child_frame_id) == (frame_id, child_frame_id)
 
 
 def test_serializer_refuses_non_finite_solutions():
@@ -273,13 +283,6 @@ def test_serializer_refuses_non_finite_solutions():
         serializer.serialize(solution(std_azimuth_rad=math.inf), datum)
     with pytest.raises(conv.NonFiniteSolutionError, match='non-finite output'):
         serializer.serialize(solution(std_north_m=1e200), datum)
-
-
-def test_huge_std_is_refused_as_non_finite_output():
-    odometry, fix = conv.solution_messages(conv.ros_python_factory)
-    with pytest.raises(conv.NonFiniteSolutionError, match='non-finite output'):
-        conv.fill_solution_messages(odometry, fix, solution(std_east_m=1e200),
-                                    LocalTangentPlane(LAT0, LON0))
 
 
 def test_reference_odometry_to_reference_pose(build):
@@ -316,11 +319,12 @@ def test_rosbags_factory_names_a_missing_nested_field():
 @pytest.mark.parametrize('store', [Stores.ROS2_JAZZY, Stores.ROS1_NOETIC])
 def test_rosbags_message_to_rclpy_message(store):
     datum = LocalTangentPlane(LAT0, LON0, 80.0)
-    bag_msg, bag_fix = conv.solution_messages(conv.rosbags_factory(get_typestore(store)))
-    conv.fill_solution_messages(bag_msg, bag_fix, solution(azimuth_rad=1.0), datum)
+    spec = conv.reference_odometry_spec(
+        ReferencePose(STAMP_NS, LAT0 + 1e-4, LON0, 81.0, 1.0), datum, 3.0, 4.0)
+    bag_msg = conv.build_message(spec, conv.rosbags_factory(get_typestore(store)))
     ros_msg = conv.build_message(conv.spec_from_message(bag_msg), conv.ros_python_factory)
     assert type(ros_msg).__module__.startswith('nav_msgs.msg')
-    assert ros_msg == rclpy_messages(solution(azimuth_rad=1.0), datum)[0]
+    assert ros_msg == conv.build_message(spec, conv.ros_python_factory)
 
 
 def test_message_lists_convert_between_libraries():
