@@ -118,6 +118,7 @@ class NavigationEngine:
         self._zaru_gate = chi_square_gate(1, self.config.gnss_gate_probability)
         self._position_H = error_model.position_measurement_matrix()
         self._zero_rate_H = error_model.zero_rate_measurement_matrix()
+        self._velocity_H = np.zeros((2, error_model.N_STATES))  # refilled at each update
         self.counts: Counter[str] = Counter()
         self.reset()
 
@@ -382,7 +383,8 @@ class NavigationEngine:
         nav = self._nav
         z = np.array([speed * math.sin(nav.azimuth_rad) - velocity.v_east_mps,
                       speed * math.cos(nav.azimuth_rad) - velocity.v_north_mps])
-        H = error_model.velocity_measurement_matrix(self._kind, self._point(speed))
+        H = error_model.velocity_measurement_matrix(self._kind, self._point(speed),
+                                                    out=self._velocity_H)
         R = np.array([[std ** 2, 0.0], [0.0, std ** 2]])
         self._catch_up()
         result = kalman.update(self._x, self._P, z - H @ self._x, H, R, self._velocity_gate)
@@ -499,10 +501,11 @@ class NavigationEngine:
         if not self._heading_initialized:
             # No heading yet: hold the position at the last fix; its std grows with the
             # distance driven since.
-            growth = self._init_fix_std_m + self._distance_since_gnss_m
-            north, east = error_model.IDX.NORTH, error_model.IDX.EAST
-            self._P[north, north] = self._P[east, east] = growth ** 2
-            self._stds = None
+            if speed > 0.0:
+                growth = self._init_fix_std_m + self._distance_since_gnss_m
+                north, east = error_model.IDX.NORTH, error_model.IDX.EAST
+                self._P[north, north] = self._P[east, east] = growth ** 2
+                self._stds = None
             self._nav = self._nav._replace(azimuth_rad=riss.step(
                 self._nav, compensated, 0.0, dt_s, hold_heading=self._stationary).azimuth_rad)
             return

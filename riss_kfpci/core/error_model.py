@@ -305,9 +305,14 @@ def position_measurement_matrix() -> np.ndarray:
     return H
 
 
-def velocity_measurement_matrix(kind: ErrorModelKind, point: LinearizationPoint) -> np.ndarray:
-    """H of a GPS velocity update (E, N): z = V_mech - V_gps."""
-    H = np.zeros((2, N_STATES))
+def velocity_measurement_matrix(kind: ErrorModelKind, point: LinearizationPoint,
+                                out: np.ndarray | None = None) -> np.ndarray:
+    """
+    H of a GPS velocity update (E, N): z = V_mech - V_gps.
+
+    :param out: a (2, N_STATES) array to fill and return instead of a new one.
+    """
+    H = np.zeros((2, N_STATES)) if out is None else out
     H[0, IDX.VEL_EAST] = 1.0
     H[1, IDX.VEL_NORTH] = 1.0
     if kind is ErrorModelKind.CLOSED_LOOP:

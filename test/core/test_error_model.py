@@ -242,11 +242,14 @@ def test_closed_loop_velocity_measurement_is_the_jacobian_of_the_velocity():
     def velocity(azimuth, k, speed):
         return np.array([speed * (1 + k) * math.sin(azimuth), speed * (1 + k) * math.cos(azimuth)])
 
+    reused = np.zeros((2, N_STATES))
     for azimuth_deg, speed in ((0.0, 10.0), (30.0, 12.0), (135.0, 4.0), (250.0, 25.0),
                                (359.0, 0.5)):
         azimuth = math.radians(azimuth_deg)
         point = LinearizationPoint(math.radians(44.0), ALT_M, azimuth, speed)
         H = velocity_measurement_matrix(CLOSED, point)
+        assert velocity_measurement_matrix(CLOSED, point, out=reused) is reused
+        np.testing.assert_array_equal(reused, H)
         eps = 1e-6
         d_azimuth = (velocity(azimuth + eps, 0.0, speed)
                      - velocity(azimuth - eps, 0.0, speed)) / (2 * eps)
