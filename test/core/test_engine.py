@@ -21,8 +21,7 @@ from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.error_model import State
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
-from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
-                                     SpeedSample)
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, NavMode, SpeedSample
 from riss_kfpci.io.metrics import place_outages, PlacementRule
 from riss_kfpci.io.simulator import simulate_drive, SimulationConfig
 

@@ -1,6 +1,5 @@
 """Tests of message <-> sample conversions on rosbags (ROS 2, ROS 1) and rclpy message objects."""
 
-import copy
 import math
 import struct
 
