@@ -24,7 +24,7 @@ import importlib
 import math
 import operator
 import struct
-from typing import Any, Callable, Mapping, NamedTuple
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -482,46 +482,6 @@ def check_solution_finite(solution: NavSolution) -> None:
             f'solution at {solution.stamp_ns} ns has non-finite {", ".join(bad)}')
 
 
-class _OutputValues(NamedTuple):
-    """What both outputs carry of a solution, beyond its own fields."""
-
-    east_m: float
-    north_m: float
-    up_m: float
-    quaternion: tuple[float, float, float, float]
-    forward_mps: float
-    left_mps: float
-    pose_variances: tuple[float, ...]   # x, y, z, roll, pitch, yaw (the 6x6 diagonal)
-    twist_variances: tuple[float, ...]  # vx, vy, vz, wx, wy, wz
-
-
-def _output_values(solution: NavSolution, datum: LocalTangentPlane,
-                   yaw_rate_std_radps: float) -> _OutputValues:
-    """The ENU pose, body twist and variances of a solution; NonFiniteSolutionError."""
-    check_solution_finite(solution)
-    east, north, up = datum.point_to_enu(solution.lat_rad, solution.lon_rad, solution.alt_m)
-    forward, left = body_velocity(solution.v_east_mps, solution.v_north_mps,
-                                  solution.azimuth_rad)
-    big = UNESTIMATED_VARIANCE
-    # x * x, not x ** 2: a huge std squares to inf (refused below) instead of raising.
-    var_velocity = solution.std_velocity_mps * solution.std_velocity_mps
-    pose_variances = (solution.std_east_m * solution.std_east_m,
-                      solution.std_north_m * solution.std_north_m, big, big, big,
-                      solution.std_azimuth_rad * solution.std_azimuth_rad)
-    twist_variances = (var_velocity, var_velocity, big, big, big,
-                       yaw_rate_std_radps * yaw_rate_std_radps)
-    if not all(map(math.isfinite, (east, north, up) + pose_variances + twist_variances)):
-        raise NonFiniteSolutionError(
-            f'solution at {solution.stamp_ns} ns gives a non-finite output value')
-    return _OutputValues(east, north, up, yaw_to_quaternion(azimuth_to_yaw(solution.azimuth_rad)),
-                         forward, left, pose_variances, twist_variances)
-
-
-def _fix_variances(values: _OutputValues) -> tuple[float, float, float]:
-    """East, north, up variances of the NavSatFix (the up axis is not estimated)."""
-    return values.pose_variances[0], values.pose_variances[1], UNESTIMATED_VARIANCE
-
-
 _CDR_ENCAPSULATION = b'\x00\x01\x00\x00'  # plain CDR, little endian
 _CDR_STAMP = struct.Struct('<iI')  # builtin_interfaces/Time (sec, nanosec), first in the body
 # Odometry after its two strings: pose (position 3, orientation 4, covariance 36) and twist
@@ -552,7 +512,16 @@ def _diagonal_values(variances: tuple[float, ...]) -> list[float]:
 
 class SolutionSerializer:
     """
-    A solution's Odometry and NavSatFix as CDR bytes, for rclpy's ``Publisher.publish(bytes)``.
+    A solution's Odometry and NavSatFix as CDR bytes, for rclpy's ``Publisher.publish(bytes)``
+    and rosbag2 storage.
+
+    Odometry (REP-105): ENU pose around the datum in ``frame_id``, yaw =
+    azimuth_to_yaw(azimuth), twist (forward and left speed, yaw rate counter-clockwise) in
+    ``child_frame_id``; pose covariance from the east, north and azimuth stds, twist covariance
+    from the velocity std and ``yaw_rate_std_radps``, ``UNESTIMATED_VARIANCE`` on the axes a 2D
+    solution does not estimate. NavSatFix in ``child_frame_id``: status STATUS_FIX in every
+    mode (the covariance, not the status, says how good it is), covariance APPROXIMATED (the
+    east/north stds, vertical unestimated).
 
     The node publishes both for every IMU sample; filling rclpy messages and letting rclpy
     convert and serialize them cost about 65 us per solution, this about a fifth of it. The
@@ -583,21 +552,41 @@ class SolutionSerializer:
         self._fix = bytearray(_CDR_ENCAPSULATION + body)
 
     def serialize(self, solution: NavSolution, datum: LocalTangentPlane) -> tuple[bytes, bytes]:
-        """(Odometry, NavSatFix) bytes as ``fill_solution_messages``; NonFiniteSolutionError."""
-        values = _output_values(solution, datum, self.yaw_rate_std_radps)
+        """
+        (Odometry, NavSatFix) bytes of a solution.
+
+        :raises NonFiniteSolutionError: when the solution, or a value derived from it, is NaN
+            or Inf.
+        """
+        check_solution_finite(solution)
+        east, north, up = datum.point_to_enu(solution.lat_rad, solution.lon_rad, solution.alt_m)
+        forward, left = body_velocity(solution.v_east_mps, solution.v_north_mps,
+                                      solution.azimuth_rad)
+        big = UNESTIMATED_VARIANCE
+        # x * x, not x ** 2: a huge std squares to inf (refused below) instead of raising.
+        var_east = solution.std_east_m * solution.std_east_m
+        var_north = solution.std_north_m * solution.std_north_m
+        var_velocity = solution.std_velocity_mps * solution.std_velocity_mps
+        pose_variances = (var_east, var_north, big, big, big,
+                          solution.std_azimuth_rad * solution.std_azimuth_rad)
+        twist_variances = (var_velocity, var_velocity, big, big, big,
+                           self.yaw_rate_std_radps * self.yaw_rate_std_radps)
+        if not all(map(math.isfinite, (east, north, up) + pose_variances + twist_variances)):
+            raise NonFiniteSolutionError(
+                f'solution at {solution.stamp_ns} ns gives a non-finite output value')
         sec, nanosec = divmod(solution.stamp_ns, 1_000_000_000)
         at = len(_CDR_ENCAPSULATION)
         _CDR_STAMP.pack_into(self._odometry, at, sec, nanosec)
         _CDR_ODOMETRY_TAIL.pack_into(
-            self._odometry, self._odometry_tail_at, values.east_m, values.north_m, values.up_m,
-            *values.quaternion,
-            *_diagonal_values(values.pose_variances), values.forward_mps, values.left_mps, 0.0,
-            0.0, 0.0, solution.yaw_rate_radps, *_diagonal_values(values.twist_variances))
+            self._odometry, self._odometry_tail_at, east, north, up,
+            *yaw_to_quaternion(azimuth_to_yaw(solution.azimuth_rad)),
+            *_diagonal_values(pose_variances), forward, left, 0.0,
+            0.0, 0.0, solution.yaw_rate_radps, *_diagonal_values(twist_variances))
         _CDR_STAMP.pack_into(self._fix, at, sec, nanosec)
         _CDR_FIX_DOUBLES.pack_into(
             self._fix, self._fix_doubles_at, math.degrees(solution.lat_rad),
             math.degrees(solution.lon_rad), solution.alt_m,
-            *_diagonal_values(_fix_variances(values)))
+            *_diagonal_values((var_east, var_north, big)))
         return bytes(self._odometry), bytes(self._fix)
 
 
