@@ -206,20 +206,25 @@ def test_embedded_bag_matches_its_recipe():
                                    '/gps/vel': 901, '/reference/fix': 901,
                                    '/reference/odometry': 901}
     recipe = simulate_drive(seed=7, duration_s=900.0)
-    assert data.samples == recipe.samples() or _same_within_degree_rounding(
-        data.samples, recipe.samples())
+    _assert_same_samples(data.samples, recipe.samples())
     assert sum(f.stat().st_size for f in EMBEDDED_BAG.iterdir()) < 3_000_000
 
 
-def _same_within_degree_rounding(read, made) -> bool:
-    """Equal apart from the deg <-> rad round trip of NavSatFix latitude and longitude."""
-    if [type(s) for s in read] != [type(s) for s in made]:
-        return False
+def _assert_same_samples(read, made) -> None:
+    """
+    Equal stamps, types and integers; floats within a few ulps of their magnitude.
+
+    The recipe's floats come from numpy and libm (sin, cos, exp, ...), whose last bit differs
+    between numpy releases and CPUs (numpy 2.4 on this machine: 64 of 11,703 samples); the deg
+    <-> rad round trip of NavSatFix latitude and longitude adds one more rounding.
+    """
+    assert [type(s) for s in read] == [type(s) for s in made]
     for a, b in zip(read, made):
-        if isinstance(a, GnssFix):
-            if (abs(a.lat_rad - b.lat_rad) > 1e-15 or abs(a.lon_rad - b.lon_rad) > 1e-15
-                    or (a.stamp_ns, a.alt_m, a.std_east_m) != (b.stamp_ns, b.alt_m, b.std_east_m)):
-                return False
-        elif a != b:
-            return False
-    return True
+        assert a.stamp_ns == b.stamp_ns
+        for name, value in vars(a).items():
+            expected = getattr(b, name)
+            if isinstance(value, float):
+                np.testing.assert_allclose(value, expected, rtol=1e-13, atol=1e-15,
+                                           err_msg=f'{type(a).__name__}.{name} at {a.stamp_ns}')
+            else:
+                assert value == expected, f'{type(a).__name__}.{name} at {a.stamp_ns}'
