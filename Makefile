@@ -10,22 +10,32 @@ PY := $(VENV)/bin/python
 REPORT ?= out/report
 ROS_WHEELS := ros-jazzy-rclpy[fastrtps] ros-jazzy-common-interfaces
 
+# constraints.txt pins every package of the venv to the versions the suite was last run with,
+# so a fresh machine installs what was tested (setup.py and package.xml hold the minimums).
+# With ROS sourced, the system's numpy, scipy, ... are the tested ones: no pins.
 ifdef ROS_DISTRO
 VENV_FLAGS := --system-site-packages
 ROS_INSTALL := true
+PIN :=
 else
 VENV_FLAGS :=
-ROS_INSTALL := $(PY) -m pip install -q $(ROS_WHEELS)
+PIN := -c constraints.txt
+ROS_INSTALL := $(PY) -m pip install -q $(PIN) $(ROS_WHEELS)
 endif
 
-.PHONY: demo test venv clean kingston test-py312 bench
+.PHONY: demo test venv clean kingston test-py312 bench constraints
 
-$(VENV)/.installed: setup.py package.xml
+$(VENV)/.installed: setup.py package.xml constraints.txt
+	rm -rf $(VENV)
 	$(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
-	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q $(PIN) --upgrade pip
 	$(ROS_INSTALL)
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q $(PIN) -e '.[test]'
 	touch $@
+
+# Re-pin after a deliberate upgrade (then run make test): the venv's packages, as installed.
+constraints: venv
+	$(PY) -m pip freeze --all --exclude-editable > constraints.txt
 
 venv: $(VENV)/.installed
 
@@ -81,11 +91,12 @@ bench: venv $(BENCH_BAG)/metadata.yaml
 PYTHON312 ?= $(shell for p in $$(ls -d $$(pyenv root 2>/dev/null)/versions/3.12*/bin/python3.12 2>/dev/null) $$(command -v python3.12); do "$$p" --version >/dev/null 2>&1 && echo "$$p" && break; done)
 VENV312 ?= .venv312
 
-$(VENV312)/.installed: setup.py package.xml
+$(VENV312)/.installed: setup.py package.xml constraints.txt
+	rm -rf $(VENV312)
 	$(PYTHON312) -m venv $(VENV312)
-	$(VENV312)/bin/python -m pip install -q --upgrade pip
-	$(VENV312)/bin/python -m pip install -q $(ROS_WHEELS)
-	$(VENV312)/bin/python -m pip install -q -e '.[test]'
+	$(VENV312)/bin/python -m pip install -q -c constraints.txt --upgrade pip
+	$(VENV312)/bin/python -m pip install -q -c constraints.txt $(ROS_WHEELS)
+	$(VENV312)/bin/python -m pip install -q -c constraints.txt -e '.[test]'
 	touch $@
 
 test-py312:

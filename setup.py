@@ -17,8 +17,11 @@ setup(
         (f'share/{PACKAGE}/bags', glob('bags/*.md')),
         (f'share/{PACKAGE}/bags/sim_urban', glob('bags/sim_urban/*')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'rosbags>=0.10', 'matplotlib', 'pyyaml'],
-    extras_require={'test': ['pytest', 'colcon-common-extensions']},
+    # Minimums: what Ubuntu 24.04 (ROS 2 Jazzy) ships; constraints.txt pins the tested set.
+    install_requires=['setuptools', 'numpy>=1.26', 'scipy>=1.11', 'rosbags>=0.10',
+                      'matplotlib>=3.6', 'pyyaml>=6.0'],
+    extras_require={'test': ['pytest>=7.4', 'colcon-common-extensions', 'ruff', 'mypy',
+                             'types-PyYAML']},
     zip_safe=True,
     maintainer='riss_kfpci developers',
     maintainer_email='dev@riss-kfpci.invalid',
