@@ -34,7 +34,14 @@ _domain_counter = itertools.count()
 
 
 def unique_domain_id() -> int:
-    """Pick a ROS domain for one test: distinct within a run, spread across parallel runs."""
+    """
+    The ROS domain of one test: ``ROS_DOMAIN_ID`` when it is set (the machine's choice, e.g. to
+    keep CI runs apart), else one picked per test, distinct within a run and spread across
+    parallel runs.
+    """
+    chosen = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    if chosen:
+        return int(chosen)
     return 1 + (os.getpid() * 7 + next(_domain_counter)) % 100
 
 
