@@ -55,7 +55,7 @@ riss_kfpci_node:
     gnss_timeout_s: 1.5
     # consecutive gated fixes that agree with each other re-anchor the position (longer than a
     # multipath jump); range [2, 1000]
-    gnss_reanchor_count: 10.0
+    gnss_reanchor_count: 10
     # GPS measurements older than the filter time by more than this are dropped (s); range [0.0,
     # 5.0]
     gnss_max_latency_s: 0.5
@@ -82,11 +82,11 @@ riss_kfpci_node:
     # PCI formulation: rate (project, gated) or paper (eqs. 11-13); one of: paper, rate
     pci_input: 'rate'
     # PCI linear element memory R (GPS epochs); range [0, 100]
-    pci_memory_length: 8.0
+    pci_memory_length: 8
     # PCI static polynomial degree D; range [1, 12]
-    pci_polynomial_degree: 3.0
+    pci_polynomial_degree: 3
     # most PCI cascades per model (fewer are chosen on held-out data); range [1, 200]
-    pci_max_cascades: 10.0
+    pci_max_cascades: 10
     # train a new model every this much GPS time (s); range [1.0, 100000.0]
     pci_train_interval_s: 120.0
     # training window: the most recent GPS epochs kept (s); range [60.0, 100000.0]
@@ -106,7 +106,7 @@ riss_kfpci_node:
     # 3.141592653589793]
     pci_max_total_correction_rad: 0.08726646259971647
     # seed of the PCI random candidates; range [0, 2147483648]
-    pci_seed: 0.0
+    pci_seed: 0
     # --- node
     # what drives the solution in GPS outages: kf (KF prediction), kfpci (PCI azimuth correction,
     # paper Fig. 4) or dr (raw dead reckoning); one of: dr, kf, kfpci

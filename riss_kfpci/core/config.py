@@ -1,15 +1,22 @@
 """
-Engine configuration: one frozen dataclass with documented, range-checked defaults.
+Engine configuration: one frozen dataclass with documented, range-checked defaults, and the one
+validator of typed, ranged dataclass fields (``param``, ``validate_fields``), used here and by
+``core.pci.PciConfig``.
 
-The same field names are the ROS parameters of the node and the keys of ``params.yaml``.
+The same field names are the ROS parameters of the node and the keys of ``params.yaml``. A
+field's annotation is its type: ``int`` fields take integers only (a count, a seed), ``float``
+fields take any finite number, enums their values.
 """
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, Field
 import enum
 import math
+import numbers
 from typing import Any, Mapping
 
+import numpy as np
 
+_NUMPY_BOOL = np.bool_
 class ConfigError(ValueError):
     """A configuration value is unknown, of the wrong type or out of range."""
 
@@ -36,10 +43,52 @@ class Method(enum.Enum):
     KFPCI = 'kfpci'  # second RISS mechanization driven by the PCI-corrected azimuth (eq. 13)
 
 
-def _param(default: Any, description: str, low: float | None = None,
-           high: float | None = None):
+def param(default: Any, description: str, low: float | None = None,
+          high: float | None = None) -> Any:
+    """A dataclass field with its description and [low, high] range (None: unbounded)."""
     return field(default=default,
                  metadata={'description': description, 'range': (low, high)})
+
+
+def coerce_value(f: Field, value: Any, error: type[Exception] = ValueError) -> Any:
+    """
+    One value checked against its field's type (the annotation) and range.
+
+    :param error: the exception raised, with the reason (``ConfigError``, ``PciError``, ...).
+    """
+    kind = f.type
+    if isinstance(kind, type) and issubclass(kind, enum.Enum):
+        if isinstance(value, kind):
+            return value
+        try:
+            return kind(value)
+        except ValueError:
+            choices = ', '.join(str(m.value) for m in kind)
+            raise error(f'{f.name}: {value!r} is not one of {choices}') from None
+    if kind is bool:
+        if not isinstance(value, (bool, _NUMPY_BOOL)):
+            raise error(f'{f.name}: expected a bool (true or false), got {value!r}')
+        return bool(value)
+    if isinstance(value, (bool, _NUMPY_BOOL)) or not isinstance(value, numbers.Real):
+        raise error(f'{f.name}: expected a number, got {value!r}')
+    if kind is int:
+        if not isinstance(value, numbers.Integral):
+            raise error(f'{f.name}: expected an integer, got {value!r}')
+        number: int | float = int(value)
+    else:
+        number = float(value)
+        if not math.isfinite(number):
+            raise error(f'{f.name}: must be finite, got {value!r}')
+    low, high = f.metadata['range']
+    if (low is not None and number < low) or (high is not None and number > high):
+        raise error(f'{f.name}: {number} outside [{low}, {high}]')
+    return number
+
+
+def validate_fields(instance: Any, error: type[Exception] = ValueError) -> None:
+    """Check and normalize every field of a frozen dataclass in place (``__post_init__``)."""
+    for f in fields(instance):
+        object.__setattr__(instance, f.name, coerce_value(f, getattr(instance, f.name), error))
 
 
 DEG = math.pi / 180.0
@@ -49,139 +98,141 @@ DEG = math.pi / 180.0
 class EngineConfig:
     """All tunable parameters of the navigation engine (SI units, radians)."""
 
-    error_model: ErrorModelKind = _param(
+    error_model: ErrorModelKind = param(
         ErrorModelKind.CLOSED_LOOP, 'KF error model: closed_loop (default) or paper')
 
     # Gyro (vertical axis) stochastic model, eq. (5).
-    gyro_noise_radps: float = _param(
+    gyro_noise_radps: float = param(
         0.05 * DEG, 'white gyro noise per sample-rate-independent 1 s (rad/s/sqrt(Hz))', 0.0, 1.0)
-    gyro_bias_std_radps: float = _param(
+    gyro_bias_std_radps: float = param(
         0.03 * DEG, 'Gauss-Markov gyro bias steady-state std sigma_z (rad/s); MEMS default',
         0.0, 1.0)
-    gyro_bias_corr_time_s: float = _param(
+    gyro_bias_corr_time_s: float = param(
         300.0, 'Gauss-Markov gyro bias correlation time 1/beta_z (s)', 1.0, 1.0e6)
-    gyro_bias_init_std_radps: float = _param(
+    gyro_bias_init_std_radps: float = param(
         0.5 * DEG, 'initial gyro bias uncertainty (rad/s)', 0.0, 1.0)
 
     # Odometer stochastic model.
-    odo_accel_std_mps2: float = _param(
+    odo_accel_std_mps2: float = param(
         0.1, 'paper model: Gauss-Markov std of odometer acceleration error sigma_od', 0.0, 10.0)
-    odo_accel_corr_time_s: float = _param(
+    odo_accel_corr_time_s: float = param(
         10.0, 'paper model: correlation time 1/gamma_od (s)', 0.01, 1.0e6)
-    odo_scale_std: float = _param(
+    odo_scale_std: float = param(
         0.002, 'closed-loop model: Gauss-Markov std of the odometer scale-factor error', 0.0, 1.0)
-    odo_scale_corr_time_s: float = _param(
+    odo_scale_corr_time_s: float = param(
         3600.0, 'closed-loop model: scale-factor correlation time (s)', 1.0, 1.0e7)
-    odo_scale_init_std: float = _param(
+    odo_scale_init_std: float = param(
         0.03, 'closed-loop model: initial odometer scale-factor uncertainty', 0.0, 1.0)
-    odo_lag_s: float = _param(
+    odo_lag_s: float = param(
         0.0, 'odometer speed latency compensated by extrapolation (s); negative: it leads',
         -2.0, 2.0)
-    speed_noise_mps: float = _param(
+    speed_noise_mps: float = param(
         0.15, 'odometer speed noise (m/s)', 0.0, 10.0)
-    velocity_residual_std_mps: float = _param(
+    velocity_residual_std_mps: float = param(
         0.2, 'closed-loop model: std of unmodelled velocity error (lag, slip) (m/s)', 0.0, 10.0)
-    velocity_residual_corr_time_s: float = _param(
+    velocity_residual_corr_time_s: float = param(
         2.0, 'closed-loop model: correlation time of the unmodelled velocity error (s)',
         0.01, 1000.0)
 
     # Covariance propagation.
-    covariance_interval_s: float = _param(
+    covariance_interval_s: float = param(
         1.0, 'the KF covariance is propagated over this much gyro time at once (and before '
         'every update); 0: at every gyro sample (s)', 0.0, 2.0)
 
     # Initial uncertainty.
-    init_azimuth_std_rad: float = _param(
+    init_azimuth_std_rad: float = param(
         math.pi, 'azimuth std before the heading is initialized from GPS velocity', 0.0, 10.0)
-    heading_init_min_speed_mps: float = _param(
+    heading_init_min_speed_mps: float = param(
         3.0, 'GPS and odometer speed above which the azimuth is taken from GPS velocity',
         0.1, 50.0)
 
     # GPS measurements.
-    gnss_position_std_floor_m: float = _param(
+    gnss_position_std_floor_m: float = param(
         1.0, 'lower bound of the GPS position std (m)', 0.01, 1000.0)
-    gnss_position_std_default_m: float = _param(
+    gnss_position_std_default_m: float = param(
         3.0, 'GPS position std when the receiver gives no covariance (m)', 0.01, 1000.0)
-    gnss_velocity_std_floor_mps: float = _param(
+    gnss_velocity_std_floor_mps: float = param(
         0.1, 'lower bound of the GPS velocity std (m/s)', 0.001, 100.0)
-    gnss_velocity_std_default_mps: float = _param(
+    gnss_velocity_std_default_mps: float = param(
         0.1, 'GPS velocity std when none is reported (m/s)', 0.001, 100.0)
-    gnss_gate_probability: float = _param(
+    gnss_gate_probability: float = param(
         0.9999, 'chi-square gate: probability that a consistent measurement passes', 0.5,
         0.999999999)
-    gnss_timeout_s: float = _param(
+    gnss_timeout_s: float = param(
         1.5, 'no valid GPS for this long -> outage mode (s)', 0.1, 60.0)
-    gnss_reanchor_count: float = _param(
+    gnss_reanchor_count: int = param(
         10, 'consecutive gated fixes that agree with each other re-anchor the position '
         '(longer than a multipath jump)', 2, 1000)
-    gnss_max_latency_s: float = _param(
+    gnss_max_latency_s: float = param(
         0.5, 'GPS measurements older than the filter time by more than this are dropped (s)',
         0.0, 5.0)
 
     # Stop detection (zero angular rate update, heading hold).
-    stop_min_duration_s: float = _param(
+    stop_min_duration_s: float = param(
         2.0, 'odometer must read zero this long before the car counts as stopped (s)', 0.0, 60.0)
-    stop_gyro_rate_max_radps: float = _param(
+    stop_gyro_rate_max_radps: float = param(
         2.0 * DEG, 'compensated gyro rate above which the car is not stopped (rad/s)', 0.0, 1.0)
-    stop_gnss_speed_max_mps: float = _param(
+    stop_gnss_speed_max_mps: float = param(
         0.3, 'GPS speed above which the car is not stopped (m/s)', 0.0, 10.0)
-    zaru_std_radps: float = _param(
+    zaru_std_radps: float = param(
         0.02 * DEG, 'noise of one zero-angular-rate update, per gyro sample (rad/s)',
         1e-9, 1.0)
 
     # Input handling.
-    speed_timeout_s: float = _param(
+    speed_timeout_s: float = param(
         3.0, 'no odometer speed for this long: speed held at zero-order, diagnostic raised (s)',
         0.1, 60.0)
-    time_jump_back_s: float = _param(
+    time_jump_back_s: float = param(
         1.0, 'a gyro stamp this far behind the filter time resets the engine (bag loop) (s)',
         0.01, 1e6)
-    max_gyro_rate_radps: float = _param(
+    max_gyro_rate_radps: float = param(
         10.0, 'gyro readings beyond this magnitude are rejected (rad/s)', 0.1, 100.0)
-    max_speed_mps: float = _param(
+    max_speed_mps: float = param(
         90.0, 'odometer readings beyond this are rejected (m/s)', 1.0, 300.0)
-    max_gyro_gap_s: float = _param(
+    max_gyro_gap_s: float = param(
         1.0, 'a longer gap between gyro samples is not integrated across (s)', 0.01, 60.0)
 
     # KF-PCI (method kfpci): training and the safety gate.
-    pci_input: PciInput = _param(
+    pci_input: PciInput = param(
         PciInput.RATE, 'PCI formulation: rate (project, gated) or paper (eqs. 11-13)')
-    pci_memory_length: float = _param(
+    pci_memory_length: int = param(
         8, 'PCI linear element memory R (GPS epochs)', 0, 100)
-    pci_polynomial_degree: float = _param(
+    pci_polynomial_degree: int = param(
         3, 'PCI static polynomial degree D', 1, 12)
-    pci_max_cascades: float = _param(
+    pci_max_cascades: int = param(
         10, 'most PCI cascades per model (fewer are chosen on held-out data)', 1, 200)
-    pci_train_interval_s: float = _param(
+    pci_train_interval_s: float = param(
         120.0, 'train a new model every this much GPS time (s)', 1.0, 1.0e5)
-    pci_window_s: float = _param(
+    pci_window_s: float = param(
         1800.0, 'training window: the most recent GPS epochs kept (s)', 60.0, 1.0e5)
-    pci_min_train_s: float = _param(
+    pci_min_train_s: float = param(
         900.0, 'GPS epochs needed before the first training (s)', 20.0, 1.0e5)
-    pci_holdout_fraction: float = _param(
+    pci_holdout_fraction: float = param(
         0.3, 'newest fraction of the window held out to score the model', 0.05, 0.9)
-    pci_shadow_length_s: float = _param(
+    pci_shadow_length_s: float = param(
         60.0, 'length of the held-out shadow outages that score a model (s)', 5.0, 1000.0)
-    pci_min_score: float = _param(
+    pci_min_score: float = param(
         0.3, 'a rate model is used only if it cut the shadow cross-track SSE by this fraction',
         0.0, 1.0)
-    pci_max_rate_error_fraction: float = _param(
+    pci_max_rate_error_fraction: float = param(
         0.1, 'bound of the rate model\'s gyro error, as a fraction of the turn rate', 0.0, 1.0)
-    pci_max_total_correction_rad: float = _param(
+    pci_max_total_correction_rad: float = param(
         5.0 * DEG, 'bound of the accumulated PCI azimuth correction in one outage (rad)',
         0.0, math.pi)
-    pci_seed: float = _param(0, 'seed of the PCI random candidates', 0, 2 ** 31)
+    pci_seed: int = param(0, 'seed of the PCI random candidates', 0, 2 ** 31)
+
+    def __post_init__(self) -> None:
+        validate_fields(self, ConfigError)
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> 'EngineConfig':
         """Build a config from a flat mapping (yaml, ROS parameters); unknown keys raise."""
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(values) - set(known))
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
         if unknown:
             raise ConfigError(f'unknown parameter(s): {", ".join(unknown)}; '
                               f'known: {", ".join(sorted(known))}')
-        kwargs = {name: coerce_value(known[name], value) for name, value in values.items()}
-        return cls(**kwargs)
+        return cls(**values)
 
     def to_mapping(self) -> dict[str, Any]:
         """Flat mapping of plain values (enums as their string value)."""
@@ -198,32 +249,3 @@ class EngineConfig:
         return EngineConfig.from_mapping(merged)
 
 
-def coerce_value(f, value: Any) -> Any:
-    """Validate one value against its field's type and range; raise ConfigError with a reason."""
-    if isinstance(f.default, enum.Enum):
-        enum_type = type(f.default)
-        if isinstance(value, enum_type):
-            return value
-        try:
-            return enum_type(value)
-        except ValueError:
-            choices = ', '.join(m.value for m in enum_type)
-            raise ConfigError(f'{f.name}: {value!r} is not one of {choices}') from None
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f'{f.name}: expected a number, got {value!r}')
-    number = float(value)
-    low, high = f.metadata['range']
-    if not math.isfinite(number):
-        raise ConfigError(f'{f.name}: must be finite, got {value!r}')
-    if (low is not None and number < low) or (high is not None and number > high):
-        raise ConfigError(f'{f.name}: {number} outside [{low}, {high}]')
-    return number
-
-
-def describe_parameters() -> list[tuple[str, Any, str, tuple]]:
-    """(name, default, description, range) for every parameter, in declaration order."""
-    out = []
-    for f in fields(EngineConfig):
-        default = f.default.value if isinstance(f.default, enum.Enum) else f.default
-        out.append((f.name, default, f.metadata['description'], f.metadata['range']))
-    return out

@@ -47,17 +47,18 @@ default): a degree-D polynomial outside the data it was fitted on is not to be t
 the training data the clip changes nothing.
 """
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 import enum
 import json
 import logging
-import numbers
 import os
 from pathlib import Path
 import zipfile
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+
+from riss_kfpci.core.config import param, validate_fields
 
 _LOG = logging.getLogger(__name__)
 
@@ -78,67 +79,43 @@ class StopReason(enum.Enum):
     NO_REDUCTION = 'no_reduction'      # (4) no candidate reduces the MSE enough
 
 
-def _param(default, description: str, low: float | None = None, high: float | None = None):
-    return field(default=default, metadata={'description': description, 'range': (low, high)})
-
-
 @dataclass(frozen=True)
 class PciConfig:
     """PCI parameters; every value is validated on construction (PciError)."""
 
-    memory_length: int = _param(
+    memory_length: int = param(
         20, 'R: the linear elements see x(n - j) for j = 0..R (memory R + 1)', 0, 1000)
-    polynomial_degree: int = _param(
+    polynomial_degree: int = param(
         5, 'D: degree of the static polynomial of each cascade', 1, 12)
-    max_order: int = _param(
+    max_order: int = param(
         2, 'highest cross-correlation slice order used for candidate L (1..3)', 1, 3)
-    max_cascades: int = _param(
+    max_cascades: int = param(
         30, 'stopping condition (1): cascades added', 1, 10000)
-    max_candidates: int = _param(
+    max_candidates: int = param(
         400, 'stopping condition (2): candidates tested, accepted or not', 1, 1000000)
-    min_relative_mse: float = _param(
+    min_relative_mse: float = param(
         1.0e-6, 'stopping condition (3): residual mean square / mean(y^2)', 0.0, 1.0)
-    max_consecutive_rejections: int = _param(
+    max_consecutive_rejections: int = param(
         48, 'stopping condition (4): candidates in a row without an accepted cascade',
         1, 1000000)
-    min_relative_reduction: float = _param(
+    min_relative_reduction: float = param(
         1.0e-4, 'a kept cascade reduces the MSE by at least this fraction of mean(y^2)',
         0.0, 1.0)
-    chance_multiple: float = _param(
+    chance_multiple: float = param(
         1.0, 'a kept cascade reduces the MSE by at least this multiple of the chance level '
         '(R + D + 1) / (T - R + 1) * mean(y_{k-1}^2); 0: eq. (10) alone', 0.0, 100.0)
-    candidates_per_cascade: int = _param(
+    candidates_per_cascade: int = param(
         8, 'candidates evaluated together on one residual; the best may be kept', 1, 1000)
-    threshold_factor: float = _param(
+    threshold_factor: float = param(
         4.0, 'eq. (10): keep when mean(z^2) > factor / (T - R + 1) * mean(y_{k-1}^2)',
         0.0, 1.0e6)
-    normalize_input: bool = _param(
+    normalize_input: bool = param(
         True, 'scale the input to zero mean and unit std (stored in the model)')
-    clip_to_training_range: bool = _param(
+    clip_to_training_range: bool = param(
         True, 'clip each u_k to its training range before the polynomial when predicting')
 
-    def __post_init__(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(f.default, bool):
-                if not isinstance(value, (bool, np.bool_)):
-                    raise PciError(f'{f.name}: expected a bool, got {value!r}')
-                object.__setattr__(self, f.name, bool(value))
-                continue
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-                raise PciError(f'{f.name}: expected a number, got {value!r}')
-            if isinstance(f.default, int):
-                if not isinstance(value, numbers.Integral):
-                    raise PciError(f'{f.name}: expected an integer, got {value!r}')
-                value = int(value)
-            else:
-                value = float(value)
-                if not np.isfinite(value):
-                    raise PciError(f'{f.name}: must be finite, got {value!r}')
-            low, high = f.metadata['range']
-            if value < low or value > high:
-                raise PciError(f'{f.name}: {value} outside [{low}, {high}]')
-            object.__setattr__(self, f.name, value)
+    def __post_init__(self) -> None:
+        validate_fields(self, PciError)
 
     def to_mapping(self) -> dict:
         """Plain values by field name."""

@@ -45,21 +45,24 @@ _LOG = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TrainingSettings:
-    """The training and safety knobs (built from EngineConfig's ``pci_*`` fields)."""
+    """The training and safety knobs, from EngineConfig's ``pci_*`` fields (1 s GPS epochs)."""
 
-    input_kind: PciInput = PciInput.RATE
-    memory_length: int = 8
-    polynomial_degree: int = 3
-    max_cascades: int = 10
-    buffer_epochs: int = 1800
-    min_epochs: int = 300
-    holdout_fraction: float = 0.3
-    shadow_length_epochs: int = 60
-    shadow_spacing_epochs: int = 10
-    min_score: float = 0.3
-    max_rate_error_fraction: float = 0.1
-    max_total_correction_rad: float = math.radians(5.0)
-    seed: int = 0
+    input_kind: PciInput
+    memory_length: int
+    polynomial_degree: int
+    max_cascades: int
+    buffer_epochs: int
+    min_epochs: int
+    holdout_fraction: float
+    shadow_length_epochs: int
+    shadow_spacing_epochs: int
+    min_score: float
+    max_rate_error_fraction: float
+    max_total_correction_rad: float
+    seed: int
+
+
+SHADOW_SPACING_EPOCHS = 10  # held-out shadow outages start this many epochs apart
 
 
 @dataclass(frozen=True)
@@ -143,17 +146,18 @@ def settings_from_config(config: EngineConfig) -> TrainingSettings:
     """TrainingSettings from the engine's ``pci_*`` parameters (1 s GPS epochs)."""
     return TrainingSettings(
         input_kind=config.pci_input,
-        memory_length=int(config.pci_memory_length),
-        polynomial_degree=int(config.pci_polynomial_degree),
-        max_cascades=int(config.pci_max_cascades),
+        memory_length=config.pci_memory_length,
+        polynomial_degree=config.pci_polynomial_degree,
+        max_cascades=config.pci_max_cascades,
         buffer_epochs=int(config.pci_window_s),
         min_epochs=int(config.pci_min_train_s),
         holdout_fraction=config.pci_holdout_fraction,
         shadow_length_epochs=int(config.pci_shadow_length_s),
+        shadow_spacing_epochs=SHADOW_SPACING_EPOCHS,
         min_score=config.pci_min_score,
         max_rate_error_fraction=config.pci_max_rate_error_fraction,
         max_total_correction_rad=config.pci_max_total_correction_rad,
-        seed=int(config.pci_seed),
+        seed=config.pci_seed,
     )
 
 

@@ -6,8 +6,7 @@ import math
 
 import pytest
 
-from riss_kfpci.core.config import (ConfigError, describe_parameters, EngineConfig,
-                                    ErrorModelKind, Method)
+from riss_kfpci.core.config import ConfigError, EngineConfig, ErrorModelKind, Method
 
 
 def test_defaults_are_within_their_ranges():
@@ -66,10 +65,6 @@ def test_from_mapping_rejects_non_numbers(value):
         EngineConfig.from_mapping({'speed_timeout_s': value})
 
 
-def test_config_error_is_a_value_error():
-    assert issubclass(ConfigError, ValueError)
-
-
 def test_range_bounds_are_inclusive():
     config = EngineConfig.from_mapping({'gnss_timeout_s': 0.1, 'odo_lag_s': 2.0})
     assert config.gnss_timeout_s == 0.1 and config.odo_lag_s == 2.0
@@ -78,7 +73,28 @@ def test_range_bounds_are_inclusive():
 def test_integers_are_accepted_as_numbers():
     config = EngineConfig.from_mapping({'gnss_timeout_s': 2, 'gnss_reanchor_count': 5})
     assert config.gnss_timeout_s == 2.0 and isinstance(config.gnss_timeout_s, float)
-    assert config.gnss_reanchor_count == 5
+    assert config.gnss_reanchor_count == 5 and isinstance(config.gnss_reanchor_count, int)
+
+
+COUNTS = ('gnss_reanchor_count', 'pci_memory_length', 'pci_polynomial_degree',
+          'pci_max_cascades', 'pci_seed')
+
+
+@pytest.mark.parametrize('key', COUNTS)
+def test_counts_are_integers(key):
+    assert isinstance(getattr(EngineConfig(), key), int)
+    with pytest.raises(ConfigError, match=f'{key}: expected an integer, got 8.7'):
+        EngineConfig.from_mapping({key: 8.7})
+    with pytest.raises(ConfigError, match=f'{key}: expected an integer'):
+        EngineConfig.from_mapping({key: 8.0})
+
+
+def test_direct_construction_is_validated():
+    with pytest.raises(ConfigError, match='gnss_timeout_s: -1.0 outside'):
+        EngineConfig(gnss_timeout_s=-1.0)
+    with pytest.raises(ConfigError, match="error_model: 'kalman' is not one of"):
+        EngineConfig(error_model='kalman')
+    assert EngineConfig(error_model='paper').error_model is ErrorModelKind.PAPER
 
 
 def test_enums_from_strings():
@@ -112,22 +128,3 @@ def test_config_is_frozen_and_hashable():
     with pytest.raises(dataclasses.FrozenInstanceError):
         config.gnss_timeout_s = 2.0
     assert hash(config) == hash(EngineConfig())
-
-
-def test_describe_parameters_covers_every_field():
-    described = describe_parameters()
-    names = [name for name, _, _, _ in described]
-    assert names == [f.name for f in dataclasses.fields(EngineConfig)]
-    defaults = EngineConfig().to_mapping()
-    enums = {f.name for f in dataclasses.fields(EngineConfig) if isinstance(f.default, enum.Enum)}
-    assert 'error_model' in enums
-    for name, default, description, value_range in described:
-        assert default == defaults[name], name
-        assert isinstance(description, str) and len(description) > 10, name
-        assert len(value_range) == 2, name
-        if name in enums:
-            assert isinstance(default, str), name  # the enum's value, as in params.yaml
-        else:
-            low, high = value_range
-            assert low is not None and high is not None and low < high, name
-    assert dict((n, d) for n, d, _, _ in described)['error_model'] == 'closed_loop'

@@ -2,6 +2,7 @@
 Tests of the KF-PCI training, safety gate and outage corrector (core/training.py).
 """
 
+import dataclasses
 import logging
 import math
 import os
@@ -16,7 +17,7 @@ from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.io.simulator import simulate_drive
 
-SETTINGS = training.TrainingSettings(min_epochs=200)
+SETTINGS = training.settings_from_config(EngineConfig(pci_min_train_s=200.0))
 N_EPOCHS = 1200
 
 
@@ -80,7 +81,7 @@ def test_shadow_score_of_the_exact_error_is_one_and_of_nothing_zero():
 def test_shadow_error_includes_the_bias_learned_after_the_shadow_start():
     """A shadow keeps the bias of its first epoch: later KF bias changes are its error."""
     n = 60
-    settings = training.TrainingSettings(shadow_length_epochs=n, shadow_spacing_epochs=n)
+    settings = dataclasses.replace(SETTINGS, shadow_length_epochs=n, shadow_spacing_epochs=n)
     bias = np.linspace(0.0, 1e-3, n)
     data = training.TrainingData(np.zeros(n), np.zeros(n), np.zeros(n), np.ones(n), bias)
     without, removed = training.shadow_cross_track(data, np.zeros(n), settings)
@@ -95,7 +96,7 @@ def test_corrector_accumulates_bounded_corrections():
     k = 0.2 / math.radians(30.0) ** 2 * math.radians(1.0)
     model = training.train_model(epochs(k * rates ** 2, rates), SETTINGS, version=1)
     assert model.usable
-    settings = training.TrainingSettings(max_total_correction_rad=math.radians(0.5))
+    settings = dataclasses.replace(SETTINGS, max_total_correction_rad=math.radians(0.5))
     corrector = training.AzimuthCorrector(model, rates[:20], settings)
     totals = [corrector.epoch(math.radians(30.0), 1.0) for _ in range(200)]
     assert np.all(np.diff(np.abs(totals)) >= 0.0)

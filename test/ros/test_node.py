@@ -1,5 +1,6 @@
 """riss_kfpci_node over DDS: outputs through a GPS outage, services, parameters, shutdown."""
 
+import dataclasses
 import math
 from pathlib import Path
 import signal
@@ -11,7 +12,7 @@ import pytest
 from sensor_msgs.msg import NavSatFix
 import yaml
 
-from riss_kfpci.core.config import describe_parameters, EngineConfig
+from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.earth import horizontal_distance_m
 from riss_kfpci.core.frames import quaternion_to_yaw, wrap_pi
 from riss_kfpci.core.gnss import OutageWindow
@@ -332,8 +333,8 @@ def test_help_lists_topics_services_and_parameters(capsys):
                  '/riss_kfpci/fix', '/diagnostics', '~/reset', '~/save_pci_model',
                  '~/load_pci_model', '--params-file', 'speed_msg_type', 'datum_lat_deg'):
         assert text in out
-    for name, *_ in describe_parameters():
-        assert name in out
+    for f in dataclasses.fields(EngineConfig):
+        assert f.name in out
 
 
 def test_params_yaml_holds_every_default():
