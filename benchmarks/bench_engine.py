@@ -124,10 +124,11 @@ def phase_costs(config: EngineConfig, n: int = 20000) -> dict[str, float]:
     engine._P = 1e-4 * (a @ a.T + 7.0 * np.eye(7))
     P0 = engine._P.copy()
     point = LinearizationPoint(0.77, 75.0, 0.5, 10.0, 0.2)
-    H = error_model.position_measurement_matrix()
+    H = np.eye(2, 7)
     R = np.eye(2) * 4.0
     nu = np.array([0.3, -0.2])
-    H1 = error_model.zero_rate_measurement_matrix()
+    H1 = np.eye(1, 7, 6)
+    model = error_model.make_error_model(config)
     def propagate_one_interval() -> None:
         engine._defer_propagation(config.covariance_interval_s)  # due: propagates at once
 
@@ -135,8 +136,7 @@ def phase_costs(config: EngineConfig, n: int = 20000) -> dict[str, float]:
         'covariance propagation, one interval (_catch_up)': propagate_one_interval,
         '  count one gyro sample into it (_defer_propagation)':
             lambda: engine._defer_propagation(0.0),
-        '  F (system_matrix)': lambda: error_model.system_matrix(config.error_model, point,
-                                                                 config),
+        '  F (system_matrix)': lambda: model.system_matrix(point),
         'mechanization (riss.step)': lambda: riss.step(engine._nav, 0.01, 10.0, 0.1),
         'solution (_solution)': engine._solution,
         'position update (kalman.update, 2 rows)':

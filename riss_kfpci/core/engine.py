@@ -18,7 +18,7 @@ from typing import Mapping
 import numpy as np
 
 from riss_kfpci.core import error_model, kalman, riss, training
-from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method, PciInput
+from riss_kfpci.core.config import EngineConfig, Method, PciInput
 from riss_kfpci.core.earth import EARTH_RATE_RADPS, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.error_model import LinearizationPoint, State
 from riss_kfpci.core.frames import azimuth_from_velocity, wrap_pi, wrap_two_pi
@@ -108,16 +108,15 @@ class NavigationEngine:
         self._pci_settings = training.settings_from_config(self.config)
         self._trainer = (training.BackgroundTrainer(self._pci_settings)
                          if method is Method.KFPCI and background_training else None)
-        self._kind = self.config.error_model
-        # 0 for the states fed back (and reset), 1 for the others: x * mask is the reset x
-        self._kept_after_feedback = np.ones(error_model.N_STATES)
-        self._kept_after_feedback[list(error_model.fed_back_states(self._kind))] = 0.0
-        self._predictor = error_model.CovariancePredictor(self._kind, self.config)
+        self._model = error_model.make_error_model(self.config)
+        self._predictor = error_model.CovariancePredictor(self._model)
         self._position_gate = chi_square_gate(2, self.config.gnss_gate_probability)
         self._velocity_gate = self._position_gate
         self._zaru_gate = chi_square_gate(1, self.config.gnss_gate_probability)
-        self._position_H = error_model.position_measurement_matrix()
-        self._zero_rate_H = error_model.zero_rate_measurement_matrix()
+        self._position_H = np.zeros((2, error_model.N_STATES))
+        self._position_H[0, State.NORTH] = self._position_H[1, State.EAST] = 1.0
+        self._zero_rate_H = np.zeros((1, error_model.N_STATES))
+        self._zero_rate_H[0, State.GYRO] = 1.0
         self._velocity_H = np.zeros((2, error_model.N_STATES))  # refilled at each update
         self.counts: Counter[str] = Counter()
         self.reset()
@@ -383,8 +382,7 @@ class NavigationEngine:
         nav = self._nav
         z = np.array([speed * math.sin(nav.azimuth_rad) - velocity.v_east_mps,
                       speed * math.cos(nav.azimuth_rad) - velocity.v_north_mps])
-        H = error_model.velocity_measurement_matrix(self._kind, self._point(speed),
-                                                    out=self._velocity_H)
+        H = self._model.velocity_measurement_matrix(self._point(speed), out=self._velocity_H)
         R = np.array([[std ** 2, 0.0], [0.0, std ** 2]])
         self._catch_up()
         result = kalman.update(self._x, self._P, z - H @ self._x, H, R, self._velocity_gate)
@@ -406,19 +404,9 @@ class NavigationEngine:
         nav = self._nav
         self._nav = riss.RissState(nav.lat_rad, nav.lon_rad, nav.alt_m, azimuth,
                                    velocity.v_east_mps, velocity.v_north_mps)
-        P = np.zeros((error_model.N_STATES, error_model.N_STATES))
-        P[State.NORTH, State.NORTH] = self._P[State.NORTH, State.NORTH]
-        P[State.EAST, State.EAST] = self._P[State.EAST, State.EAST]
-        P[State.AZIMUTH, State.AZIMUTH] = (std / gnss_speed) ** 2 + HEADING_INIT_EXTRA_STD_RAD ** 2
-        P[State.GYRO, State.GYRO] = cfg.gyro_bias_init_std_radps ** 2
-        if self._kind is ErrorModelKind.PAPER:
-            P[State.VEL_EAST, State.VEL_EAST] = P[State.VEL_NORTH, State.VEL_NORTH] = std ** 2
-            P[State.ODO, State.ODO] = cfg.odo_accel_std_mps2 ** 2
-        else:
-            residual = cfg.velocity_residual_std_mps ** 2
-            P[State.VEL_EAST, State.VEL_EAST] = P[State.VEL_NORTH, State.VEL_NORTH] = residual
-            P[State.ODO, State.ODO] = cfg.odo_scale_init_std ** 2
-        self._P = P
+        self._P = self._model.initial_covariance(
+            self._P[State.NORTH, State.NORTH], self._P[State.EAST, State.EAST],
+            (std / gnss_speed) ** 2 + HEADING_INIT_EXTRA_STD_RAD ** 2, std)
         self._x[:] = 0.0
         self._heading_initialized = True
         if self._training is not None:
@@ -579,9 +567,8 @@ class NavigationEngine:
             self._secondary = riss.corrected(self._secondary, north, east, azimuth)
         self._gyro_bias_radps += x.item(idx.GYRO)
         self._epoch_correction_rad += azimuth
-        if self._kind is ErrorModelKind.CLOSED_LOOP:
-            self._odometer_scale -= x.item(idx.ODO)
-        self._x, self._P = x * self._kept_after_feedback, result.P
+        self._odometer_scale -= self._model.odometer_scale_error(x)
+        self._x, self._P = x * self._model.kept_after_feedback, result.P
 
     def _should_reanchor(self, innovation: np.ndarray, std_m: float) -> bool:
         """
@@ -800,7 +787,7 @@ class NavigationEngine:
         if self._heading_initialized:
             std_azimuth = math.sqrt(max(P.item(idx.AZIMUTH, idx.AZIMUTH), 0.0))
             point = self._point(math.hypot(nav.v_east_mps, nav.v_north_mps))
-            variance = error_model.velocity_variance(self._kind, point, P)  # trace(H P H^T) / 2
+            variance = self._model.velocity_variance(point, P)  # trace(H P H^T) / 2
             std_velocity = math.sqrt(max(variance, 0.0))
         else:
             std_azimuth = self.config.init_azimuth_std_rad

@@ -15,16 +15,13 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from riss_kfpci.core import kalman, riss
+from riss_kfpci.core import riss
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind
 from riss_kfpci.core.earth import (EARTH_RATE_RADPS, ECCENTRICITY_SQ, meridian_radius_m,
                                    normal_radius_m)
-from riss_kfpci.core.error_model import (CovariancePredictor, discretize, fed_back_states,
-                                         LinearizationPoint,
-                                         N_STATES, NAV_STATES, position_measurement_matrix,
-                                         process_noise_density, State, system_matrix,
-                                         velocity_jacobian, velocity_measurement_matrix,
-                                         zero_rate_measurement_matrix)
+from riss_kfpci.core.error_model import (ClosedLoopErrorModel, CovariancePredictor,
+                                         LinearizationPoint, make_error_model, N_STATES,
+                                         PaperErrorModel, State, velocity_jacobian)
 
 CONFIG = EngineConfig()
 ALT_M = 75.0
@@ -32,6 +29,23 @@ LON_RAD = math.radians(-76.4665)
 DT_S = 0.01
 CLOSED = ErrorModelKind.CLOSED_LOOP
 PAPER = ErrorModelKind.PAPER
+MODELS = {kind: make_error_model(CONFIG.replace(error_model=kind)) for kind in ErrorModelKind}
+
+
+def system_matrix(kind, point):
+    """F of one error model at a point."""
+    return MODELS[kind].system_matrix(point)
+
+
+def process_noise_density(kind, point):
+    """q of one error model at a point."""
+    return MODELS[kind].process_noise_density(point.stationary)
+
+
+def discretize(kind, point, dt_s):
+    """(Phi, Qd) of one error model at a point (copies of the predictor's work arrays)."""
+    phi, qd = CovariancePredictor(MODELS[kind]).transition(point, dt_s)
+    return phi.copy(), qd.copy()
 
 NAV_ROWS = (State.NORTH, State.EAST, State.AZIMUTH)
 ERROR_COLUMNS = (State.NORTH, State.EAST, State.AZIMUTH, State.ODO, State.GYRO)
@@ -156,12 +170,12 @@ def test_closed_loop_F_is_the_jacobian_of_the_mechanization(lat_deg, azimuth_deg
     lat, azimuth = math.radians(lat_deg), math.radians(azimuth_deg)
     numerical = numerical_transition(lat, azimuth, speed_mps, heading_rate_radps, dt_s)
     point = mid_step_point(lat, azimuth, speed_mps, heading_rate_radps, dt_s)
-    F = held_sensor_errors(system_matrix(CLOSED, point, CONFIG))
+    F = held_sensor_errors(system_matrix(CLOSED, point))
     # dF/dt along the truth: the azimuth changes at -r
     step_rad = 1e-6
     ahead, behind = (held_sensor_errors(system_matrix(CLOSED, LinearizationPoint(
         point.lat_rad, ALT_M, math.atan2(point.sin_a, point.cos_a) + sign * step_rad,
-        speed_mps), CONFIG))
+        speed_mps)))
         for sign in (1.0, -1.0))
     F_rate = -heading_rate_radps * (ahead - behind) / (2.0 * step_rad)
     mismatches = compare_with_mechanization(F, F_rate, numerical, heading_rate_radps, dt_s)
@@ -174,7 +188,7 @@ def test_closed_loop_F_when_stationary(lat_deg, azimuth_deg):
     lat, azimuth = math.radians(lat_deg), math.radians(azimuth_deg)
     numerical = numerical_transition(lat, azimuth, 0.0, 0.0, DT_S, stationary=True)
     point = mid_step_point(lat, azimuth, 0.0, 0.0, DT_S, stationary=True)
-    F = system_matrix(CLOSED, point, CONFIG)
+    F = system_matrix(CLOSED, point)
     assert not np.any(F[State.AZIMUTH])
     mismatches = compare_with_mechanization(held_sensor_errors(F), np.zeros_like(F), numerical,
                                             0.0, DT_S)
@@ -186,7 +200,7 @@ def test_closed_loop_F_when_stationary(lat_deg, azimuth_deg):
 def test_closed_loop_F_signs_in_closed_form():
     """Errors are mechanization minus truth: V = v (1 + dk)(sin A, cos A), A_dot = -(w + dw)."""
     lat, azimuth, speed = math.radians(44.0), math.radians(30.0), 12.0
-    F = system_matrix(CLOSED, LinearizationPoint(lat, ALT_M, azimuth, speed), CONFIG)
+    F = system_matrix(CLOSED, LinearizationPoint(lat, ALT_M, azimuth, speed))
     s, c = math.sin(azimuth), math.cos(azimuth)
     assert F[State.NORTH, State.AZIMUTH] == pytest.approx(-speed * s)
     assert F[State.EAST, State.AZIMUTH] == pytest.approx(speed * c)
@@ -232,7 +246,7 @@ def test_closed_loop_east_error_follows_the_meridian_convergence():
     east_east = -speed * math.cos(azimuth) * convergence
     assert rate[1, 0] == pytest.approx(east_north, rel=1e-3)
     assert rate[1, 1] == pytest.approx(east_east, rel=1e-3)
-    F = system_matrix(CLOSED, LinearizationPoint(lat, ALT_M, azimuth, speed), CONFIG)
+    F = system_matrix(CLOSED, LinearizationPoint(lat, ALT_M, azimuth, speed))
     assert F[State.EAST, State.NORTH] == pytest.approx(east_north, rel=5e-3)
     assert F[State.EAST, State.EAST] == pytest.approx(east_east, rel=5e-3)
 
@@ -247,8 +261,8 @@ def test_closed_loop_velocity_measurement_is_the_jacobian_of_the_velocity():
                                (359.0, 0.5)):
         azimuth = math.radians(azimuth_deg)
         point = LinearizationPoint(math.radians(44.0), ALT_M, azimuth, speed)
-        H = velocity_measurement_matrix(CLOSED, point)
-        assert velocity_measurement_matrix(CLOSED, point, out=reused) is reused
+        H = MODELS[CLOSED].velocity_measurement_matrix(point)
+        assert MODELS[CLOSED].velocity_measurement_matrix(point, out=reused) is reused
         np.testing.assert_array_equal(reused, H)
         eps = 1e-6
         d_azimuth = (velocity(azimuth + eps, 0.0, speed)
@@ -267,7 +281,7 @@ def test_closed_loop_velocity_measurement_matches_the_mechanized_velocity():
     """The velocity riss.step publishes responds to azimuth and scale errors as H says."""
     lat, azimuth, speed = math.radians(44.0), math.radians(70.0), 11.0
     rate = EARTH_RATE_RADPS * math.sin(lat)
-    H = velocity_measurement_matrix(CLOSED, LinearizationPoint(lat, ALT_M, azimuth, speed))
+    H = MODELS[CLOSED].velocity_measurement_matrix(LinearizationPoint(lat, ALT_M, azimuth, speed))
     eps = 1e-5
 
     def velocity(azimuth_error, scale_error):
@@ -286,7 +300,7 @@ def test_closed_loop_velocity_measurement_matches_the_mechanized_velocity():
 
 def test_paper_F_is_eqs_2_to_5_as_printed():
     lat, azimuth, speed, accel = math.radians(44.0), math.radians(30.0), 12.0, 0.8
-    F = system_matrix(PAPER, LinearizationPoint(lat, ALT_M, azimuth, speed, accel), CONFIG)
+    F = system_matrix(PAPER, LinearizationPoint(lat, ALT_M, azimuth, speed, accel))
     s, c = math.sin(azimuth), math.cos(azimuth)
     expected = np.zeros((N_STATES, N_STATES))
     # eq. (2) in metres: d(dN)/dt = dV_n, d(dE)/dt = dV_e
@@ -304,7 +318,7 @@ def test_paper_F_is_eqs_2_to_5_as_printed():
     expected[State.GYRO, State.GYRO] = -1.0 / CONFIG.gyro_bias_corr_time_s
     np.testing.assert_allclose(F, expected, rtol=1e-12, atol=0.0)
     # when stopped with the heading held, eq. (4) is switched off
-    held = system_matrix(PAPER, LinearizationPoint(lat, ALT_M, azimuth, 0.0, 0.0, True), CONFIG)
+    held = system_matrix(PAPER, LinearizationPoint(lat, ALT_M, azimuth, 0.0, 0.0, True))
     assert held[State.AZIMUTH, State.GYRO] == 0.0
 
 
@@ -320,8 +334,8 @@ def test_paper_F_is_not_the_mechanization_jacobian():
     """
     lat, azimuth, speed = math.radians(44.0), math.radians(30.0), 12.0
     point = LinearizationPoint(lat, ALT_M, azimuth, speed, accel_mps2=0.0)
-    paper = system_matrix(PAPER, point, CONFIG)
-    closed = system_matrix(CLOSED, point, CONFIG)
+    paper = system_matrix(PAPER, point)
+    closed = system_matrix(CLOSED, point)
     c = math.cos(azimuth)
     # no azimuth -> velocity coupling at constant speed
     assert paper[State.VEL_EAST, State.AZIMUTH] == 0.0
@@ -337,53 +351,71 @@ def test_paper_F_is_not_the_mechanization_jacobian():
     assert closed[State.AZIMUTH, State.NORTH] > 0.0
 
 
-def test_paper_measurements_and_fed_back_states():
+def test_paper_velocity_measurement_is_the_velocity_error_states():
     point = LinearizationPoint(math.radians(44.0), ALT_M, math.radians(30.0), 12.0)
-    H = velocity_measurement_matrix(PAPER, point)
+    H = MODELS[PAPER].velocity_measurement_matrix(point)
     expected = np.zeros((2, N_STATES))
     expected[0, State.VEL_EAST] = expected[1, State.VEL_NORTH] = 1.0
     np.testing.assert_array_equal(H, expected)
-    assert set(fed_back_states(PAPER)) == set(State) - {State.ODO}
-    assert set(fed_back_states(CLOSED)) == set(State) - {State.VEL_EAST, State.VEL_NORTH}
 
 
-def test_position_and_zero_rate_measurements():
-    H = position_measurement_matrix()
-    assert H.shape == (2, N_STATES)
-    assert H[0, State.NORTH] == 1.0 and H[1, State.EAST] == 1.0 and H.sum() == 2.0
-    Z = zero_rate_measurement_matrix()
-    assert Z.shape == (1, N_STATES) and Z[0, State.GYRO] == 1.0 and Z.sum() == 1.0
-    assert NAV_STATES == (State.NORTH, State.EAST, State.AZIMUTH)
+@pytest.mark.parametrize('kind', [CLOSED, PAPER])
+def test_velocity_variance_is_that_of_the_velocity_measurement(kind):
+    """velocity_variance in closed form is trace(H P H^T) / 2 of the measurement's H."""
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(N_STATES, N_STATES))
+    P = a @ a.T
+    point = LinearizationPoint(math.radians(44.0), ALT_M, math.radians(130.0), 12.0)
+    H = MODELS[kind].velocity_measurement_matrix(point)
+    assert MODELS[kind].velocity_variance(point, P) == pytest.approx(
+        0.5 * np.trace(H @ P @ H.T), rel=1e-12)
+
+
+def test_make_error_model_follows_the_config():
+    assert isinstance(make_error_model(CONFIG), ClosedLoopErrorModel)
+    assert isinstance(make_error_model(CONFIG.replace(error_model='paper')), PaperErrorModel)
+
+
+@pytest.mark.parametrize('kind', [CLOSED, PAPER])
+def test_initial_covariance_holds_the_priors(kind):
+    model = MODELS[kind]
+    P = model.initial_covariance(4.0, 9.0, 1e-3, 0.2)
+    assert np.count_nonzero(P - np.diag(np.diag(P))) == 0
+    assert (P[State.NORTH, State.NORTH], P[State.EAST, State.EAST]) == (4.0, 9.0)
+    assert P[State.AZIMUTH, State.AZIMUTH] == 1e-3
+    assert P[State.GYRO, State.GYRO] == CONFIG.gyro_bias_init_std_radps ** 2
+    velocity = 0.2 ** 2 if kind is PAPER else CONFIG.velocity_residual_std_mps ** 2
+    odometer = (CONFIG.odo_accel_std_mps2 if kind is PAPER else CONFIG.odo_scale_init_std) ** 2
+    assert P[State.VEL_EAST, State.VEL_EAST] == P[State.VEL_NORTH, State.VEL_NORTH] == velocity
+    assert P[State.ODO, State.ODO] == odometer
 
 
 def test_process_noise_density_is_eq_5():
     point = LinearizationPoint(math.radians(44.0), ALT_M, 0.3, 10.0)
     cfg = CONFIG
     for kind in (PAPER, CLOSED):
-        q = process_noise_density(kind, point, cfg)
+        q = process_noise_density(kind, point)
         assert q.shape == (N_STATES,)
         assert q[State.GYRO] == pytest.approx(
             2.0 * cfg.gyro_bias_std_radps ** 2 / cfg.gyro_bias_corr_time_s)
         assert q[State.AZIMUTH] == pytest.approx(cfg.gyro_noise_radps ** 2)
         assert q[State.NORTH] == 0.0 and q[State.EAST] == 0.0
-    paper = process_noise_density(PAPER, point, cfg)
+    paper = process_noise_density(PAPER, point)
     assert paper[State.ODO] == pytest.approx(
         2.0 * cfg.odo_accel_std_mps2 ** 2 / cfg.odo_accel_corr_time_s)
-    closed = process_noise_density(CLOSED, point, cfg)
+    closed = process_noise_density(CLOSED, point)
     assert closed[State.ODO] == pytest.approx(
         2.0 * cfg.odo_scale_std ** 2 / cfg.odo_scale_corr_time_s)
     assert closed[State.VEL_EAST] == pytest.approx(
         2.0 * cfg.velocity_residual_std_mps ** 2 / cfg.velocity_residual_corr_time_s)
     stationary = LinearizationPoint(math.radians(44.0), ALT_M, 0.3, 0.0, stationary=True)
-    assert process_noise_density(CLOSED, stationary, cfg)[State.AZIMUTH] == 0.0
+    assert process_noise_density(CLOSED, stationary)[State.AZIMUTH] == 0.0
 
 
 def test_gauss_markov_states_keep_their_steady_state_variance():
     """Phi P Phi^T + Qd leaves the eq. (5) steady state sigma^2 of the bias unchanged."""
     point = LinearizationPoint(math.radians(44.0), ALT_M, 0.3, 10.0)
-    F = system_matrix(CLOSED, point, CONFIG)
-    q = process_noise_density(CLOSED, point, CONFIG)
-    phi, qd = discretize(F, q, 0.01)
+    phi, qd = discretize(CLOSED, point, 0.01)
     for index, sigma in ((State.GYRO, CONFIG.gyro_bias_std_radps),
                          (State.ODO, CONFIG.odo_scale_std),
                          (State.VEL_EAST, CONFIG.velocity_residual_std_mps)):
@@ -409,9 +441,9 @@ def van_loan(F, q_diag, dt_s):
 def relative_errors(kind, dt_s):
     """Largest |Phi - exact| and |Qd - exact| relative to the scale of each element."""
     point = LinearizationPoint(math.radians(44.0), ALT_M, math.radians(120.0), 14.0, 0.9)
-    F = system_matrix(kind, point, CONFIG)
-    q = process_noise_density(kind, point, CONFIG)
-    phi, qd = discretize(F, q, dt_s)
+    F = system_matrix(kind, point)
+    q = process_noise_density(kind, point)
+    phi, qd = discretize(kind, point, dt_s)
     exact_phi, exact_qd = van_loan(F, q, dt_s)
     # (the truncated product is symmetric only to the truncation error: P is symmetrized)
     assert np.linalg.eigvalsh(0.5 * (qd + qd.T)).min() >= -1e-12 * np.abs(qd).max()
@@ -437,21 +469,22 @@ def test_discretize_against_the_matrix_exponential(kind, dt_s, phi_bound, qd_bou
     assert qd_error <= qd_bound
 
 
-def test_predictor_is_the_discretization_to_the_last_bit():
-    """CovariancePredictor does kalman.predict(x, P, *discretize(F, q, dt)) in place."""
+def test_predictor_propagates_with_its_transition():
+    """predict gives Phi x and Phi P Phi^T + Qd (symmetrized) of ``transition``, in place."""
     rng = np.random.default_rng(3)
     for kind in (CLOSED, PAPER):
-        predictor = CovariancePredictor(kind, CONFIG)
+        predictor = CovariancePredictor(MODELS[kind])
         for stationary in (False, True):
             a = rng.normal(size=(N_STATES, N_STATES))
             P, x = a @ a.T, rng.normal(size=N_STATES)
             point = LinearizationPoint(0.77, ALT_M, 2.0, 14.0, 0.9, stationary)
-            F = system_matrix(kind, point, CONFIG)
-            expected_x, expected_P = kalman.predict(
-                x, P, *discretize(F, process_noise_density(kind, point, CONFIG), 0.7))
+            phi, qd = discretize(kind, point, 0.7)
+            expected_P = phi @ P @ phi.T + qd
             in_place = P.copy()
-            np.testing.assert_array_equal(predictor.predict(x, in_place, point, 0.7), expected_x)
-            np.testing.assert_array_equal(in_place, expected_P)
+            np.testing.assert_array_equal(predictor.predict(x, in_place, point, 0.7), phi @ x)
+            np.testing.assert_allclose(in_place, 0.5 * (expected_P + expected_P.T),
+                                       rtol=1e-14, atol=1e-14 * np.abs(expected_P).max())
+            np.testing.assert_array_equal(in_place, in_place.T)
 
 
 def test_point_over_an_interval_gives_the_mean_of_f():
@@ -460,13 +493,13 @@ def test_point_over_an_interval_gives_the_mean_of_f():
     samples = [(math.radians(a), v, acc) for a, v, acc in
                ((10.0, 12.0, 0.5), (25.0, 13.0, 0.9), (45.0, 13.5, -0.4), (70.0, 14.0, 0.0))]
     for kind in (CLOSED, PAPER):
-        mean_F = np.mean([system_matrix(kind, LinearizationPoint(lat, ALT_M, a, v, acc), CONFIG)
+        mean_F = np.mean([system_matrix(kind, LinearizationPoint(lat, ALT_M, a, v, acc))
                           for a, v, acc in samples], axis=0)
         means = np.mean([(v * math.sin(a), v * math.cos(a), math.sin(a), math.cos(a),
                           acc * math.sin(a), acc * math.cos(a)) for a, v, acc in samples], axis=0)
         point = LinearizationPoint.over_interval(lat, ALT_M, tuple(means[:2]), tuple(means[2:4]),
                                                  tuple(means[4:]), False)
-        np.testing.assert_allclose(system_matrix(kind, point, CONFIG), mean_F, rtol=1e-12,
+        np.testing.assert_allclose(system_matrix(kind, point), mean_F, rtol=1e-12,
                                    atol=1e-18)
 
 
@@ -474,9 +507,9 @@ def test_point_over_an_interval_gives_the_mean_of_f():
 def test_discretized_covariance_accumulates_to_the_exact_one(kind):
     """100 steps of 0.01 s give the covariance of one exact 1 s step (constant F)."""
     point = LinearizationPoint(math.radians(44.0), ALT_M, math.radians(120.0), 14.0, 0.9)
-    F = system_matrix(kind, point, CONFIG)
-    q = process_noise_density(kind, point, CONFIG)
-    phi, qd = discretize(F, q, 0.01)
+    F = system_matrix(kind, point)
+    q = process_noise_density(kind, point)
+    phi, qd = discretize(kind, point, 0.01)
     P = np.diag([1.0, 1.0, 0.04, 0.04, 1e-4, 1e-4, 1e-6])
     exact_phi, exact_qd = van_loan(F, q, 1.0)
     exact = exact_phi @ P @ exact_phi.T + exact_qd
@@ -488,10 +521,9 @@ def test_discretized_covariance_accumulates_to_the_exact_one(kind):
 
 def test_discretize_small_dt_gives_q_dt():
     point = LinearizationPoint(math.radians(44.0), ALT_M, 0.3, 10.0)
-    F = system_matrix(CLOSED, point, CONFIG)
-    q = process_noise_density(CLOSED, point, CONFIG)
+    q = process_noise_density(CLOSED, point)
     dt_s = 1e-4
-    phi, qd = discretize(F, q, dt_s)
+    phi, qd = discretize(CLOSED, point, dt_s)
     driven = q > 0.0
     np.testing.assert_allclose(np.diag(qd)[driven], q[driven] * dt_s, rtol=1e-4)
     # what is not driven directly (position) is O(dt^3), the couplings O(dt^2)
