@@ -9,7 +9,6 @@ hold, and, during GPS outages, an optional second mechanization (dead reckoning 
 or the PCI-corrected azimuth of eq. 13).
 """
 
-from collections import Counter
 from dataclasses import dataclass, field, replace
 import logging
 import math
@@ -19,18 +18,18 @@ import numpy as np
 
 from riss_kfpci.core import error_model, kalman, riss, training
 from riss_kfpci.core.config import EngineConfig, Method, PciInput
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import EARTH_RATE_RADPS, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.error_model import LinearizationPoint, State
 from riss_kfpci.core.frames import azimuth_from_velocity, wrap_pi, wrap_two_pi
 from riss_kfpci.core.gnss import chi_square_gate, fix_problem, velocity_problem
+from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
                                      Sample, SpeedSample)
 
 _LOG = logging.getLogger(__name__)
 
-NS_PER_S = 1_000_000_000
 STANDSTILL_SPEED_MPS = 0.01    # an odometer reading at or below this is a zero reading
-PROBLEM_MEMORY_S = 10.0        # a problem stays in status().problems this long after it was seen
 MAX_EXTRAPOLATION_S = 1.5      # the odometer speed is extrapolated at most this far
 REANCHOR_AGREEMENT_M = 3.0     # how closely those fixes' innovations agree (plus 2 sigma)
 HEADING_INIT_EXTRA_STD_RAD = math.radians(2.0)
@@ -99,10 +98,11 @@ class NavigationEngine:
     :param method: what drives the solution during outages (``Method``).
     :param background_training: train PCI in a worker process (live use); otherwise train inline
         on a fixed schedule of GPS time, so offline replays are reproducible.
+    :param problems: the problem log to report into (default: one of its own).
     """
 
     def __init__(self, config: EngineConfig | None = None, method: Method = Method.KF,
-                 background_training: bool = False):
+                 background_training: bool = False, problems: ProblemLog | None = None):
         self.config = config or EngineConfig()
         self.method = method
         self._pci_settings = training.settings_from_config(self.config)
@@ -118,7 +118,7 @@ class NavigationEngine:
         self._zero_rate_H = np.zeros((1, error_model.N_STATES))
         self._zero_rate_H[0, State.GYRO] = 1.0
         self._velocity_H = np.zeros((2, error_model.N_STATES))  # refilled at each update
-        self.counts: Counter[str] = Counter()
+        self.problems = problems if problems is not None else ProblemLog()
         self.reset()
 
     # ----------------------------------------------------------------------------------- API
@@ -150,7 +150,7 @@ class NavigationEngine:
         self._init_fix_std_m = 0.0
         self._stationary = False
         self._compensated_rate = 0.0
-        self._problems: dict[str, int] = {}
+        self.problems.forget_recent()
         # KF-PCI: training epochs (one per GPS velocity), the model, the outage corrector.
         self._training = (training.TrainingBuffer(self._pci_settings.buffer_epochs)
                           if self.method is Method.KFPCI else None)
@@ -193,9 +193,6 @@ class NavigationEngine:
     def status(self) -> EngineStatus:
         """Diagnostics snapshot."""
         now = self._stamp_ns
-        recent = tuple(sorted(
-            name for name, stamp in self._problems.items()
-            if now is None or (now - stamp) / NS_PER_S <= PROBLEM_MEMORY_S))
         return EngineStatus(
             mode=self.mode,
             initialized=self._nav is not None,
@@ -206,8 +203,8 @@ class NavigationEngine:
             gyro_bias_radps=self._gyro_bias_radps,
             odometer_scale=1.0 + self._odometer_scale,
             stationary=self._stationary,
-            counts=dict(self.counts),
-            problems=recent,
+            counts=self.problems.named_counts(),
+            problems=tuple(problem.value for problem in self.problems.recent(now)),
             pci_state=self._pci_state(),
             pci_score=self._azimuth_model.score if self._azimuth_model else math.nan,
         )
@@ -239,18 +236,14 @@ class NavigationEngine:
 
     # ------------------------------------------------------------------------------- inputs
 
-    def _problem(self, name: str, stamp_ns: int | None) -> None:
-        self.counts[name] += 1
-        self._problems[name] = stamp_ns if stamp_ns is not None else (self._stamp_ns or 0)
-
     def _on_gyro(self, sample: GyroSample) -> NavSolution | None:
         cfg = self.config
         rate = sample.rate_z_radps
         if not math.isfinite(rate):
-            self._problem('non_finite_gyro', sample.stamp_ns)
+            self.problems.report(Problem.NON_FINITE_GYRO, sample.stamp_ns)
             return None
         if abs(rate) > cfg.max_gyro_rate_radps:
-            self._problem('gyro_out_of_range', sample.stamp_ns)
+            self.problems.report(Problem.GYRO_OUT_OF_RANGE, sample.stamp_ns)
             return None
         if self._stamp_ns is None:
             self._stamp_ns = sample.stamp_ns
@@ -260,11 +253,11 @@ class NavigationEngine:
             if -dt_s > cfg.time_jump_back_s:
                 _LOG.warning('time jumped back by %.3f s: resetting the engine', -dt_s)
                 self.reset()
-                self._problem('time_jump_back', sample.stamp_ns)
+                self.problems.report(Problem.TIME_JUMP_BACK, sample.stamp_ns)
                 self._stamp_ns = sample.stamp_ns
                 return None
-            self._problem('duplicate_gyro' if dt_s == 0.0 else 'out_of_order_gyro',
-                          sample.stamp_ns)
+            self.problems.report(Problem.DUPLICATE_GYRO if dt_s == 0.0
+                                 else Problem.OUT_OF_ORDER_GYRO, sample.stamp_ns)
             return None
         self._stamp_ns = sample.stamp_ns
         if self._nav is None:
@@ -272,7 +265,7 @@ class NavigationEngine:
         if dt_s > cfg.max_gyro_gap_s:
             # Carry on through the gap with this rate and the odometer, and say what a turn
             # unseen by the gyro may have done to the heading.
-            self._problem('gyro_gap', sample.stamp_ns)
+            self.problems.report(Problem.GYRO_GAP, sample.stamp_ns)
             if self._heading_initialized:
                 self._catch_up()
                 self._P[State.AZIMUTH, State.AZIMUTH] += (GAP_TURN_RATE_RADPS * dt_s) ** 2
@@ -283,10 +276,10 @@ class NavigationEngine:
     def _on_speed(self, sample: SpeedSample) -> None:
         speed = sample.speed_mps
         if not math.isfinite(speed):
-            self._problem('non_finite_speed', sample.stamp_ns)
+            self.problems.report(Problem.NON_FINITE_SPEED, sample.stamp_ns)
             return
         if speed < -STANDSTILL_SPEED_MPS or speed > self.config.max_speed_mps:
-            self._problem('speed_out_of_range', sample.stamp_ns)
+            self.problems.report(Problem.SPEED_OUT_OF_RANGE, sample.stamp_ns)
             return
         last = self._speed.last_stamp_ns
         if last is not None and sample.stamp_ns <= last:
@@ -294,8 +287,8 @@ class NavigationEngine:
                 # A loop in the input: the gyro stream resets the engine; follow it.
                 self._speed = OdometerSpeed(self.config.odo_lag_s)
             else:
-                self._problem('duplicate_speed' if sample.stamp_ns == last
-                              else 'out_of_order_speed', sample.stamp_ns)
+                self.problems.report(Problem.DUPLICATE_SPEED if sample.stamp_ns == last
+                                     else Problem.OUT_OF_ORDER_SPEED, sample.stamp_ns)
                 return
         speed = max(speed, 0.0)
         self._speed.add(sample.stamp_ns, speed)
@@ -309,7 +302,7 @@ class NavigationEngine:
         cfg = self.config
         problem = fix_problem(fix)
         if problem is not None:
-            self._problem(problem, fix.stamp_ns)
+            self.problems.report(problem, fix.stamp_ns)
             return
         std_north = _std_or_default(fix.std_north_m, cfg.gnss_position_std_default_m,
                                     cfg.gnss_position_std_floor_m)
@@ -317,7 +310,7 @@ class NavigationEngine:
                                    cfg.gnss_position_std_floor_m)
         if not math.isfinite(fix.alt_m):
             # 2D navigation: keep the previous altitude (it only scales the Earth radii).
-            self._problem('non_finite_altitude', fix.stamp_ns)
+            self.problems.report(Problem.NON_FINITE_ALTITUDE, fix.stamp_ns)
             fix = replace(fix, alt_m=self._nav.alt_m if self._nav is not None else 0.0)
         if self._nav is None or not self._heading_initialized:
             azimuth = self._nav.azimuth_rad if self._nav is not None else 0.0
@@ -343,12 +336,12 @@ class NavigationEngine:
         self._catch_up()
         result = kalman.update(self._x, self._P, z - H @ self._x, H, R, self._position_gate)
         if not result.accepted:
-            self._problem('gps_fix_rejected_by_gate', fix.stamp_ns)
+            self.problems.report(Problem.GPS_FIX_REJECTED_BY_GATE, fix.stamp_ns)
             if not self._should_reanchor(result.innovation, max(std_north, std_east)):
                 return
             _LOG.warning('%d consecutive GPS fixes agree with each other but not with the '
                          'filter: re-anchoring the position', len(self._gated_innovations))
-            self._problem('gps_reanchor', fix.stamp_ns)
+            self.problems.report(Problem.GPS_REANCHOR, fix.stamp_ns)
             self._reanchor(fix, std_north, std_east)
         else:
             self._apply(result)
@@ -362,7 +355,7 @@ class NavigationEngine:
         cfg = self.config
         problem = velocity_problem(velocity)
         if problem is not None:
-            self._problem(problem, velocity.stamp_ns)
+            self.problems.report(problem, velocity.stamp_ns)
             return
         gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
         self._gnss_speed = (velocity.stamp_ns, gnss_speed)
@@ -391,7 +384,7 @@ class NavigationEngine:
             azimuth_estimate = float(result.x[State.AZIMUTH])
             self._apply(result)
         else:
-            self._problem('gps_velocity_rejected_by_gate', velocity.stamp_ns)
+            self.problems.report(Problem.GPS_VELOCITY_REJECTED_BY_GATE, velocity.stamp_ns)
         if self._training is not None and self._secondary is None:
             self._close_training_epoch(velocity, gnss_speed, result.accepted, nav.azimuth_rad,
                                        azimuth_estimate)
@@ -472,7 +465,7 @@ class NavigationEngine:
         odometer_mps = self._speed.at(stamp_ns)
         speed_age_s = self._speed.age_s(stamp_ns)
         if speed_age_s > cfg.speed_timeout_s:
-            self._problem('speed_timeout', stamp_ns)
+            self.problems.report(Problem.SPEED_TIMEOUT, stamp_ns)
         # Plain floats: the estimates fed back from x are numpy scalars, slow in scalar maths.
         speed = float(odometer_mps * (1.0 + self._odometer_scale))
         compensated = float(rate_radps - self._gyro_bias_radps)
@@ -610,11 +603,11 @@ class NavigationEngine:
         """Seconds the filter is ahead of a measurement, or None if it is too old to use."""
         lag_s = (self._stamp_ns - stamp_ns) / NS_PER_S if self._stamp_ns is not None else 0.0
         if lag_s > self.config.gnss_max_latency_s:
-            self._problem('stale_gnss', stamp_ns)
+            self.problems.report(Problem.STALE_GNSS, stamp_ns)
             return None
         if -lag_s > self.config.gnss_max_latency_s + self.config.max_gyro_gap_s:
             # Far ahead of the gyro stream: extrapolating the mechanization that far is a guess.
-            self._problem('future_gnss', stamp_ns)
+            self.problems.report(Problem.FUTURE_GNSS, stamp_ns)
             return None
         return lag_s
 

@@ -7,6 +7,7 @@ import math
 
 from scipy.special import chdtri
 
+from riss_kfpci.core.problems import Problem
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, Sample
 
 STATUS_FIX = 0  # sensor_msgs/NavSatStatus.STATUS_FIX: a fix is valid when status >= STATUS_FIX
@@ -45,31 +46,32 @@ def chi_square_gate(dof: int, probability: float) -> float:
     return float(chdtri(dof, 1.0 - probability))  # the chi-square quantile
 
 
-def fix_problem(fix: GnssFix) -> str | None:
+def fix_problem(fix: GnssFix) -> Problem | None:
     """Why a fix cannot be used, or None when it is usable."""
     if fix.status < STATUS_FIX:
-        return 'no_fix_status'
+        return Problem.NO_FIX_STATUS
     if not (math.isfinite(fix.lat_rad) and math.isfinite(fix.lon_rad)):
-        return 'non_finite_fix'
+        return Problem.NON_FINITE_FIX
     if abs(fix.lat_rad) > 0.5 * math.pi or abs(fix.lon_rad) > 2.0 * math.pi:
-        return 'fix_out_of_range'
+        return Problem.FIX_OUT_OF_RANGE
     for std in (fix.std_east_m, fix.std_north_m):
         if not math.isnan(std) and not (0.0 < std < 1.0e4):
-            return 'bad_fix_covariance'
+            return Problem.FIX_COVARIANCE_OUT_OF_RANGE
     return None
 
 
-def velocity_problem(velocity: GnssVelocity) -> str | None:
+def velocity_problem(velocity: GnssVelocity) -> Problem | None:
     """Why a GPS velocity cannot be used, or None when it is usable."""
     if not (math.isfinite(velocity.v_east_mps) and math.isfinite(velocity.v_north_mps)):
-        return 'non_finite_velocity'
+        return Problem.NON_FINITE_VELOCITY
     if math.hypot(velocity.v_east_mps, velocity.v_north_mps) > 100.0:
-        return 'velocity_out_of_range'
+        return Problem.VELOCITY_OUT_OF_RANGE
     if not math.isnan(velocity.std_mps) and not (0.0 < velocity.std_mps < 1.0e3):
-        return 'bad_velocity_covariance'
+        return Problem.BAD_VELOCITY_COVARIANCE
     return None
 
 
 def is_gnss(sample: Sample) -> bool:
     """True for GPS position or velocity samples."""
     return isinstance(sample, (GnssFix, GnssVelocity))
+

@@ -437,7 +437,7 @@ def test_bad_input_counts_name_each_problem(bad_input):
     counts = bad_input.status.counts
     expected = {'no_fix_status': 20, 'non_finite_gyro': 3, 'gyro_out_of_range': 1,
                 'non_finite_speed': 1, 'speed_out_of_range': 1, 'non_finite_fix': 1,
-                'bad_fix_covariance': 1, 'non_finite_velocity': 1, 'duplicate_gyro': 1,
+                'fix_covariance_out_of_range': 1, 'non_finite_velocity': 1, 'duplicate_gyro': 1,
                 'out_of_order_gyro': 1, 'duplicate_speed': 1, 'out_of_order_speed': 1,
                 'gyro_gap': 1, 'gps_fix_rejected_by_gate': 5, 'time_jump_back': 1}
     assert {name: counts.get(name, 0) for name in expected} == expected

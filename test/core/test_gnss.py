@@ -8,6 +8,7 @@ from scipy.stats import chi2
 from riss_kfpci.core.gnss import (chi_square_gate, drop_gnss_in_outages, fix_problem,
                                   in_any_outage, is_gnss, OutageWindow, STATUS_FIX,
                                   velocity_problem)
+from riss_kfpci.core.problems import Problem
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
 
 LAT = math.radians(44.2325)
@@ -42,17 +43,17 @@ def test_a_good_fix_has_no_problem():
     ({'lon_rad': math.inf}, 'non_finite_fix'),
     ({'lat_rad': 1.6}, 'fix_out_of_range'),
     ({'lon_rad': -7.0}, 'fix_out_of_range'),
-    ({'std_east_m': 0.0}, 'bad_fix_covariance'),
-    ({'std_north_m': -1.0}, 'bad_fix_covariance'),
-    ({'std_north_m': 1e5}, 'bad_fix_covariance'),
-    ({'std_east_m': math.inf}, 'bad_fix_covariance'),
+    ({'std_east_m': 0.0}, 'fix_covariance_out_of_range'),
+    ({'std_north_m': -1.0}, 'fix_covariance_out_of_range'),
+    ({'std_north_m': 1e5}, 'fix_covariance_out_of_range'),
+    ({'std_east_m': math.inf}, 'fix_covariance_out_of_range'),
 ])
 def test_fix_problems(changes, problem):
-    assert fix_problem(fix(**changes)) == problem
+    assert fix_problem(fix(**changes)) is Problem(problem)
 
 
 def test_status_is_checked_first():
-    assert fix_problem(fix(status=-1, lat_rad=math.nan)) == 'no_fix_status'
+    assert fix_problem(fix(status=-1, lat_rad=math.nan)) is Problem.NO_FIX_STATUS
 
 
 def test_a_good_velocity_has_no_problem():
@@ -69,7 +70,7 @@ def test_a_good_velocity_has_no_problem():
     ({'std_mps': 5e3}, 'bad_velocity_covariance'),
 ])
 def test_velocity_problems(changes, problem):
-    assert velocity_problem(velocity(**changes)) == problem
+    assert velocity_problem(velocity(**changes)) is Problem(problem)
 
 
 def test_chi_square_gate():

@@ -1,0 +1,12 @@
+"""
+Constants shared by the layers: time units, the package's names, the input roles and their order.
+"""
+
+NS_PER_S = 1_000_000_000
+
+PACKAGE = 'riss_kfpci'
+NODE_NAME = 'riss_kfpci_node'
+
+# The input roles (the node's subscriptions, the topics read from a bag), in the tie order of
+# samples with equal stamps: gyro, odometer speed, GPS fix, GPS velocity.
+INPUT_ROLES = ('imu', 'speed', 'gps_fix', 'gps_vel')

@@ -1,0 +1,108 @@
+"""
+Named input and filter problems with their severity, and the one log that counts them.
+
+The engine and the node report into the same ``ProblemLog``: a count per problem (never reset)
+and the stamp at which each was last seen, so diagnostics can list what happened recently in
+stamp time (``PROBLEM_MEMORY_S``).
+"""
+
+from collections import Counter
+import enum
+
+from riss_kfpci.core.constants import NS_PER_S
+
+PROBLEM_MEMORY_S = 10.0  # a problem stays in recent() this long (stamp time) after it was seen
+
+
+class Severity(enum.IntEnum):
+    """How a problem shows in diagnostics (ordered like diagnostic_msgs levels)."""
+
+    NOTE = 0   # worth knowing, normal for some set-ups (listed, level stays OK)
+    WARN = 1
+    ERROR = 2
+
+
+class Problem(enum.Enum):
+    """Every problem the engine or the node names; the value is the name shown to users."""
+
+    # gyro
+    NON_FINITE_GYRO = 'non_finite_gyro'
+    GYRO_OUT_OF_RANGE = 'gyro_out_of_range'
+    DUPLICATE_GYRO = 'duplicate_gyro'
+    OUT_OF_ORDER_GYRO = 'out_of_order_gyro'
+    TIME_JUMP_BACK = 'time_jump_back'
+    GYRO_GAP = 'gyro_gap'
+    # odometer
+    NON_FINITE_SPEED = 'non_finite_speed'
+    SPEED_OUT_OF_RANGE = 'speed_out_of_range'
+    DUPLICATE_SPEED = 'duplicate_speed'
+    OUT_OF_ORDER_SPEED = 'out_of_order_speed'
+    SPEED_TIMEOUT = 'speed_timeout'
+    # GPS fix
+    NO_FIX_STATUS = 'no_fix_status'
+    NON_FINITE_FIX = 'non_finite_fix'
+    FIX_OUT_OF_RANGE = 'fix_out_of_range'
+    FIX_COVARIANCE_OUT_OF_RANGE = 'fix_covariance_out_of_range'  # the fix is rejected
+    NON_FINITE_ALTITUDE = 'non_finite_altitude'                  # the previous one is kept
+    GPS_FIX_REJECTED_BY_GATE = 'gps_fix_rejected_by_gate'
+    GPS_REANCHOR = 'gps_reanchor'
+    # GPS velocity
+    NON_FINITE_VELOCITY = 'non_finite_velocity'
+    VELOCITY_OUT_OF_RANGE = 'velocity_out_of_range'
+    BAD_VELOCITY_COVARIANCE = 'bad_velocity_covariance'
+    GPS_VELOCITY_REJECTED_BY_GATE = 'gps_velocity_rejected_by_gate'
+    # GPS timing
+    STALE_GNSS = 'stale_gnss'
+    FUTURE_GNSS = 'future_gnss'
+    # the node
+    FIX_COVARIANCE_DEFAULTED = 'fix_covariance_defaulted'  # zero/negative: the default std used
+    UNKNOWN_FIX_COVARIANCE = 'unknown_fix_covariance'
+    IMU_RATE_HIGH = 'imu_rate_high'
+    IMU_TOPIC_SILENT = 'imu_topic_silent'
+    SPEED_TOPIC_SILENT = 'speed_topic_silent'
+    NO_IMU_DATA_YET = 'no_imu_data_yet'
+    NON_FINITE_SOLUTION = 'non_finite_solution'
+
+    @property
+    def severity(self) -> Severity:
+        """NOTE, WARN or ERROR (WARN unless listed otherwise)."""
+        return _SEVERITY.get(self, Severity.WARN)
+
+
+_SEVERITY = {
+    Problem.UNKNOWN_FIX_COVARIANCE: Severity.NOTE,
+    Problem.IMU_TOPIC_SILENT: Severity.ERROR,
+    Problem.NON_FINITE_SOLUTION: Severity.ERROR,
+}
+
+
+class ProblemLog:
+    """Counts of every problem reported and the stamp each was last seen at."""
+
+    def __init__(self) -> None:
+        self.counts: Counter[Problem] = Counter()
+        self._last_seen_ns: dict[Problem, int] = {}
+
+    def report(self, problem: Problem, stamp_ns: int) -> None:
+        """Count one occurrence at ``stamp_ns``."""
+        self.counts[problem] += 1
+        self._last_seen_ns[problem] = stamp_ns
+
+    def recent(self, now_ns: int | None) -> tuple[Problem, ...]:
+        """
+        The problems seen at most PROBLEM_MEMORY_S before ``now_ns`` or after it (a sample
+        stamped ahead of the filter), all of them when ``now_ns`` is None; sorted by name.
+        """
+        memory_ns = PROBLEM_MEMORY_S * NS_PER_S
+        return tuple(sorted(
+            (problem for problem, stamp_ns in self._last_seen_ns.items()
+             if now_ns is None or now_ns - stamp_ns <= memory_ns),
+            key=lambda problem: problem.value))
+
+    def forget_recent(self) -> None:
+        """Clear the recent list (a reset); the counts stay."""
+        self._last_seen_ns.clear()
+
+    def named_counts(self) -> dict[str, int]:
+        """The counts by problem name."""
+        return {problem.value: count for problem, count in self.counts.items()}
