@@ -22,15 +22,15 @@ from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import EARTH_RATE_RADPS, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.error_model import LinearizationPoint, State
 from riss_kfpci.core.frames import azimuth_from_velocity, wrap_pi, wrap_two_pi
-from riss_kfpci.core.gnss import chi_square_gate, fix_problem, velocity_problem
+from riss_kfpci.core.gnss import chi_square_gate
+from riss_kfpci.core.inputs import (GyroAdmission, InputGate, MAX_EXTRAPOLATION_S,
+                                    STANDSTILL_SPEED_MPS)
 from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
                                      Sample, SpeedSample)
 
 _LOG = logging.getLogger(__name__)
 
-STANDSTILL_SPEED_MPS = 0.01    # an odometer reading at or below this is a zero reading
-MAX_EXTRAPOLATION_S = 1.5      # the odometer speed is extrapolated at most this far
 REANCHOR_AGREEMENT_M = 3.0     # how closely those fixes' innovations agree (plus 2 sigma)
 HEADING_INIT_EXTRA_STD_RAD = math.radians(2.0)
 GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
@@ -54,40 +54,6 @@ class EngineStatus:
     problems: tuple[str, ...] = ()
     pci_state: str = 'disabled'
     pci_score: float = math.nan
-
-
-class OdometerSpeed:
-    """
-    Forward speed at the gyro epochs from a slower odometer.
-
-    Extrapolates the last reading with the odometer-derived acceleration a_od over the elapsed
-    time plus the odometer's latency (``lag_s``; negative when the odometer leads).
-    """
-
-    def __init__(self, lag_s: float):
-        self.lag_s = lag_s
-        self.last_stamp_ns: int | None = None
-        self.last_mps = 0.0
-        self.accel_mps2 = 0.0
-
-    def add(self, stamp_ns: int, speed_mps: float) -> None:
-        if self.last_stamp_ns is not None:
-            dt_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S
-            self.accel_mps2 = (speed_mps - self.last_mps) / dt_s if 0.0 < dt_s <= 2.0 else 0.0
-        self.last_stamp_ns = stamp_ns
-        self.last_mps = speed_mps
-
-    def at(self, stamp_ns: int) -> float:
-        if self.last_stamp_ns is None or self.last_mps <= STANDSTILL_SPEED_MPS:
-            return 0.0
-        ahead_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S + self.lag_s
-        ahead_s = min(max(ahead_s, 0.0), MAX_EXTRAPOLATION_S)
-        return max(self.last_mps + self.accel_mps2 * ahead_s, 0.0)
-
-    def age_s(self, stamp_ns: int) -> float:
-        if self.last_stamp_ns is None:
-            return math.inf
-        return (stamp_ns - self.last_stamp_ns) / NS_PER_S
 
 
 class NavigationEngine:
@@ -125,7 +91,7 @@ class NavigationEngine:
 
     def reset(self) -> None:
         """Forget the navigation state; start over from the next samples (counts are kept)."""
-        self._stamp_ns: int | None = None
+        self._gate = InputGate(self.config, self.problems)
         self._nav: riss.RissState | None = None
         self._secondary: riss.RissState | None = None
         self._heading_initialized = False
@@ -141,7 +107,6 @@ class NavigationEngine:
         self._zaru_dt_squared = 0.0  # sum of dt^2
         self._gyro_bias_radps = 0.0
         self._odometer_scale = 0.0
-        self._speed = OdometerSpeed(self.config.odo_lag_s)
         self._zero_speed_since_ns: int | None = None
         self._gnss_speed: tuple[int, float] | None = None
         self._last_gnss_ns: int | None = None
@@ -184,7 +149,7 @@ class NavigationEngine:
 
     @property
     def mode(self) -> NavMode:
-        if self._nav is None or self._stamp_ns is None:
+        if self._nav is None or self._gate.stamp_ns is None:
             return NavMode.INITIALIZING
         if self._time_since_gnss_s() <= self.config.gnss_timeout_s:
             return NavMode.GNSS if self._heading_initialized else NavMode.INITIALIZING
@@ -192,7 +157,7 @@ class NavigationEngine:
 
     def status(self) -> EngineStatus:
         """Diagnostics snapshot."""
-        now = self._stamp_ns
+        now = self._gate.stamp_ns
         return EngineStatus(
             mode=self.mode,
             initialized=self._nav is not None,
@@ -238,29 +203,18 @@ class NavigationEngine:
 
     def _on_gyro(self, sample: GyroSample) -> NavSolution | None:
         cfg = self.config
-        rate = sample.rate_z_radps
-        if not math.isfinite(rate):
-            self.problems.report(Problem.NON_FINITE_GYRO, sample.stamp_ns)
+        filter_ns = self._gate.stamp_ns
+        dt_s = self._gate.admit_gyro(sample)
+        if dt_s is GyroAdmission.JUMPED_BACK:
+            _LOG.warning('time jumped back by %.3f s: resetting the engine',
+                         (filter_ns - sample.stamp_ns) / NS_PER_S)
+            self.reset()
+            self.problems.report(Problem.TIME_JUMP_BACK, sample.stamp_ns)
+            self._gate.admit_gyro(sample)  # the clock starts again here
             return None
-        if abs(rate) > cfg.max_gyro_rate_radps:
-            self.problems.report(Problem.GYRO_OUT_OF_RANGE, sample.stamp_ns)
-            return None
-        if self._stamp_ns is None:
-            self._stamp_ns = sample.stamp_ns
-            return self._solution()
-        dt_s = (sample.stamp_ns - self._stamp_ns) / NS_PER_S
-        if dt_s <= 0.0:
-            if -dt_s > cfg.time_jump_back_s:
-                _LOG.warning('time jumped back by %.3f s: resetting the engine', -dt_s)
-                self.reset()
-                self.problems.report(Problem.TIME_JUMP_BACK, sample.stamp_ns)
-                self._stamp_ns = sample.stamp_ns
-                return None
-            self.problems.report(Problem.DUPLICATE_GYRO if dt_s == 0.0
-                                 else Problem.OUT_OF_ORDER_GYRO, sample.stamp_ns)
-            return None
-        self._stamp_ns = sample.stamp_ns
-        if self._nav is None:
+        if dt_s is GyroAdmission.FIRST:
+            return self._solution()  # a fix may have come first
+        if dt_s is GyroAdmission.REJECTED or self._nav is None:
             return None
         if dt_s > cfg.max_gyro_gap_s:
             # Carry on through the gap with this rate and the odometer, and say what a turn
@@ -270,29 +224,13 @@ class NavigationEngine:
                 self._catch_up()
                 self._P[State.AZIMUTH, State.AZIMUTH] += (GAP_TURN_RATE_RADPS * dt_s) ** 2
                 self._stds = None
-        self._propagate(sample.stamp_ns, rate, dt_s)
+        self._propagate(sample.stamp_ns, sample.rate_z_radps, dt_s)
         return self._solution()
 
     def _on_speed(self, sample: SpeedSample) -> None:
-        speed = sample.speed_mps
-        if not math.isfinite(speed):
-            self.problems.report(Problem.NON_FINITE_SPEED, sample.stamp_ns)
+        if not self._gate.admit_speed(sample):
             return
-        if speed < -STANDSTILL_SPEED_MPS or speed > self.config.max_speed_mps:
-            self.problems.report(Problem.SPEED_OUT_OF_RANGE, sample.stamp_ns)
-            return
-        last = self._speed.last_stamp_ns
-        if last is not None and sample.stamp_ns <= last:
-            if last - sample.stamp_ns > self.config.time_jump_back_s * NS_PER_S:
-                # A loop in the input: the gyro stream resets the engine; follow it.
-                self._speed = OdometerSpeed(self.config.odo_lag_s)
-            else:
-                self.problems.report(Problem.DUPLICATE_SPEED if sample.stamp_ns == last
-                                     else Problem.OUT_OF_ORDER_SPEED, sample.stamp_ns)
-                return
-        speed = max(speed, 0.0)
-        self._speed.add(sample.stamp_ns, speed)
-        if speed <= STANDSTILL_SPEED_MPS:
+        if self._gate.odometer.last_mps <= STANDSTILL_SPEED_MPS:
             if self._zero_speed_since_ns is None:
                 self._zero_speed_since_ns = sample.stamp_ns
         else:
@@ -300,9 +238,7 @@ class NavigationEngine:
 
     def _on_fix(self, fix: GnssFix) -> None:
         cfg = self.config
-        problem = fix_problem(fix)
-        if problem is not None:
-            self.problems.report(problem, fix.stamp_ns)
+        if not self._gate.admit_fix(fix):
             return
         std_north = _std_or_default(fix.std_north_m, cfg.gnss_position_std_default_m,
                                     cfg.gnss_position_std_floor_m)
@@ -320,7 +256,7 @@ class NavigationEngine:
             self._init_fix_std_m = max(std_north, std_east)
             self._mark_gnss(fix.stamp_ns)
             return
-        lag_s = self._latency_s(fix.stamp_ns)
+        lag_s = self._gate.latency_s(fix.stamp_ns)
         if lag_s is None:
             return
         nav = self._nav
@@ -353,9 +289,7 @@ class NavigationEngine:
 
     def _on_velocity(self, velocity: GnssVelocity) -> None:
         cfg = self.config
-        problem = velocity_problem(velocity)
-        if problem is not None:
-            self.problems.report(problem, velocity.stamp_ns)
+        if not self._gate.admit_velocity(velocity):
             return
         gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
         self._gnss_speed = (velocity.stamp_ns, gnss_speed)
@@ -365,13 +299,13 @@ class NavigationEngine:
                               cfg.gnss_velocity_std_floor_mps)
         if not self._heading_initialized:
             if (gnss_speed >= cfg.heading_init_min_speed_mps
-                    and self._speed.at(velocity.stamp_ns) >= cfg.heading_init_min_speed_mps):
+                    and self._gate.odometer.at(velocity.stamp_ns) >= cfg.heading_init_min_speed_mps):
                 self._initialize_heading(velocity, gnss_speed, std)
             return
-        if self._latency_s(velocity.stamp_ns) is None:
+        if self._gate.latency_s(velocity.stamp_ns) is None:
             return
         self._apply_rate_model()
-        speed = self._speed.at(velocity.stamp_ns) * (1.0 + self._odometer_scale)
+        speed = self._gate.odometer.at(velocity.stamp_ns) * (1.0 + self._odometer_scale)
         nav = self._nav
         z = np.array([speed * math.sin(nav.azimuth_rad) - velocity.v_east_mps,
                       speed * math.cos(nav.azimuth_rad) - velocity.v_north_mps])
@@ -410,7 +344,7 @@ class NavigationEngine:
     def _point(self, speed_mps: float) -> LinearizationPoint:
         nav = self._nav
         return LinearizationPoint(nav.lat_rad, nav.alt_m, nav.azimuth_rad, speed_mps,
-                                  self._speed.accel_mps2, self._stationary)
+                                  self._gate.odometer.accel_mps2, self._stationary)
 
     def _defer_propagation(self, dt_s: float) -> None:
         """
@@ -424,7 +358,7 @@ class NavigationEngine:
             return
         nav = self._nav
         sin_dt, cos_dt = math.sin(nav.azimuth_rad) * dt_s, math.cos(nav.azimuth_rad) * dt_s
-        accel = self._speed.accel_mps2
+        accel = self._gate.odometer.accel_mps2
         sums = self._pending_sums
         sums[0] += nav.v_east_mps * dt_s
         sums[1] += nav.v_north_mps * dt_s
@@ -462,8 +396,8 @@ class NavigationEngine:
 
     def _propagate(self, stamp_ns: int, rate_radps: float, dt_s: float) -> None:
         cfg = self.config
-        odometer_mps = self._speed.at(stamp_ns)
-        speed_age_s = self._speed.age_s(stamp_ns)
+        odometer_mps = self._gate.odometer.at(stamp_ns)
+        speed_age_s = self._gate.odometer.age_s(stamp_ns)
         if speed_age_s > cfg.speed_timeout_s:
             self.problems.report(Problem.SPEED_TIMEOUT, stamp_ns)
         # Plain floats: the estimates fed back from x are numpy scalars, slow in scalar maths.
@@ -599,22 +533,10 @@ class NavigationEngine:
         self._last_gnss_ns = stamp_ns
         self._distance_since_gnss_m = 0.0
 
-    def _latency_s(self, stamp_ns: int) -> float | None:
-        """Seconds the filter is ahead of a measurement, or None if it is too old to use."""
-        lag_s = (self._stamp_ns - stamp_ns) / NS_PER_S if self._stamp_ns is not None else 0.0
-        if lag_s > self.config.gnss_max_latency_s:
-            self.problems.report(Problem.STALE_GNSS, stamp_ns)
-            return None
-        if -lag_s > self.config.gnss_max_latency_s + self.config.max_gyro_gap_s:
-            # Far ahead of the gyro stream: extrapolating the mechanization that far is a guess.
-            self.problems.report(Problem.FUTURE_GNSS, stamp_ns)
-            return None
-        return lag_s
-
     def _time_since_gnss_s(self) -> float:
-        if self._last_gnss_ns is None or self._stamp_ns is None:
+        if self._last_gnss_ns is None or self._gate.stamp_ns is None:
             return math.inf
-        return (self._stamp_ns - self._last_gnss_ns) / NS_PER_S
+        return (self._gate.stamp_ns - self._last_gnss_ns) / NS_PER_S
 
     # ------------------------------------------------------------------ outage mechanization
 
@@ -792,10 +714,10 @@ class NavigationEngine:
 
     def _solution(self) -> NavSolution | None:
         nav = self._secondary if self._secondary is not None else self._nav
-        if nav is None or self._stamp_ns is None:
+        if nav is None or self._gate.stamp_ns is None:
             return None
         std_east, std_north, std_velocity, std_azimuth = self._stds or self._published_stds(nav)
-        return NavSolution(self._stamp_ns, nav.lat_rad, nav.lon_rad, nav.alt_m, nav.v_east_mps,
+        return NavSolution(self._gate.stamp_ns, nav.lat_rad, nav.lon_rad, nav.alt_m, nav.v_east_mps,
                            nav.v_north_mps, nav.azimuth_rad, self._compensated_rate, std_east,
                            std_north, std_velocity, std_azimuth, self.mode, self._stationary,
                            self._applied_correction_rad)

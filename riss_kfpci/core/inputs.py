@@ -1,0 +1,150 @@
+"""
+The engine's input gate: sample validation, time order, and the odometer speed between readings.
+
+Every sample passes here before it reaches the filter; what is rejected is reported to the
+problem log by name, and nothing non-finite or out of order goes further. The gate keeps the
+filter time (the newest accepted gyro stamp) and the odometer's last reading.
+"""
+
+import enum
+import math
+
+from riss_kfpci.core.config import EngineConfig
+from riss_kfpci.core.constants import NS_PER_S
+from riss_kfpci.core.gnss import fix_problem, velocity_problem
+from riss_kfpci.core.problems import Problem, ProblemLog
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
+
+STANDSTILL_SPEED_MPS = 0.01    # an odometer reading at or below this is a zero reading
+MAX_EXTRAPOLATION_S = 1.5      # the odometer speed is extrapolated at most this far
+
+
+class OdometerSpeed:
+    """
+    Forward speed at the gyro epochs from a slower odometer.
+
+    Extrapolates the last reading with the odometer-derived acceleration a_od over the elapsed
+    time plus the odometer's latency (``lag_s``; negative when the odometer leads).
+    """
+
+    def __init__(self, lag_s: float):
+        self.lag_s = lag_s
+        self.last_stamp_ns: int | None = None
+        self.last_mps = 0.0
+        self.accel_mps2 = 0.0
+
+    def add(self, stamp_ns: int, speed_mps: float) -> None:
+        """Take a new reading (stamps increasing)."""
+        if self.last_stamp_ns is not None:
+            dt_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S
+            self.accel_mps2 = (speed_mps - self.last_mps) / dt_s if 0.0 < dt_s <= 2.0 else 0.0
+        self.last_stamp_ns = stamp_ns
+        self.last_mps = speed_mps
+
+    def at(self, stamp_ns: int) -> float:
+        """The speed at ``stamp_ns`` (m/s, >= 0), extrapolated at most MAX_EXTRAPOLATION_S."""
+        if self.last_stamp_ns is None or self.last_mps <= STANDSTILL_SPEED_MPS:
+            return 0.0
+        ahead_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S + self.lag_s
+        ahead_s = min(max(ahead_s, 0.0), MAX_EXTRAPOLATION_S)
+        return max(self.last_mps + self.accel_mps2 * ahead_s, 0.0)
+
+    def age_s(self, stamp_ns: int) -> float:
+        """Seconds since the last reading (inf before the first)."""
+        if self.last_stamp_ns is None:
+            return math.inf
+        return (stamp_ns - self.last_stamp_ns) / NS_PER_S
+
+
+class GyroAdmission(enum.Enum):
+    """What the gate made of a gyro sample that brings no time step."""
+
+    FIRST = 'first'            # the first sample: the filter clock starts
+    REJECTED = 'rejected'      # invalid, duplicate or out of order (reported)
+    JUMPED_BACK = 'jumped_back'  # far behind the filter time: the caller resets
+
+
+class InputGate:
+    """
+    Validation and time order of the inputs; the filter clock and the odometer.
+
+    :param problems: where rejected samples are reported.
+    """
+
+    def __init__(self, config: EngineConfig, problems: ProblemLog):
+        self.config = config
+        self.problems = problems
+        self.stamp_ns: int | None = None  # filter time: the newest accepted gyro stamp
+        self.odometer = OdometerSpeed(config.odo_lag_s)
+
+    def admit_gyro(self, sample: GyroSample) -> float | GyroAdmission:
+        """The time step (s) since the previous gyro sample, or why there is none."""
+        rate = sample.rate_z_radps
+        if not math.isfinite(rate):
+            self.problems.report(Problem.NON_FINITE_GYRO, sample.stamp_ns)
+            return GyroAdmission.REJECTED
+        if abs(rate) > self.config.max_gyro_rate_radps:
+            self.problems.report(Problem.GYRO_OUT_OF_RANGE, sample.stamp_ns)
+            return GyroAdmission.REJECTED
+        if self.stamp_ns is None:
+            self.stamp_ns = sample.stamp_ns
+            return GyroAdmission.FIRST
+        dt_s = (sample.stamp_ns - self.stamp_ns) / NS_PER_S
+        if dt_s <= 0.0:
+            if -dt_s > self.config.time_jump_back_s:
+                return GyroAdmission.JUMPED_BACK
+            self.problems.report(Problem.DUPLICATE_GYRO if dt_s == 0.0
+                                 else Problem.OUT_OF_ORDER_GYRO, sample.stamp_ns)
+            return GyroAdmission.REJECTED
+        self.stamp_ns = sample.stamp_ns
+        return dt_s
+
+    def admit_speed(self, sample: SpeedSample) -> bool:
+        """Take an odometer reading into ``odometer``; False (reported) when it is not usable."""
+        speed = sample.speed_mps
+        if not math.isfinite(speed):
+            self.problems.report(Problem.NON_FINITE_SPEED, sample.stamp_ns)
+            return False
+        if speed < -STANDSTILL_SPEED_MPS or speed > self.config.max_speed_mps:
+            self.problems.report(Problem.SPEED_OUT_OF_RANGE, sample.stamp_ns)
+            return False
+        last = self.odometer.last_stamp_ns
+        if last is not None and sample.stamp_ns <= last:
+            if last - sample.stamp_ns > self.config.time_jump_back_s * NS_PER_S:
+                # A loop in the input: the gyro stream resets the engine; follow it.
+                self.odometer = OdometerSpeed(self.config.odo_lag_s)
+            else:
+                self.problems.report(Problem.DUPLICATE_SPEED if sample.stamp_ns == last
+                                     else Problem.OUT_OF_ORDER_SPEED, sample.stamp_ns)
+                return False
+        self.odometer.add(sample.stamp_ns, max(speed, 0.0))
+        return True
+
+    def admit_fix(self, fix: GnssFix) -> bool:
+        """False (reported) when the fix cannot be used at all."""
+        problem = fix_problem(fix)
+        if problem is not None:
+            self.problems.report(problem, fix.stamp_ns)
+            return False
+        return True
+
+    def admit_velocity(self, velocity: GnssVelocity) -> bool:
+        """False (reported) when the GPS velocity cannot be used at all."""
+        problem = velocity_problem(velocity)
+        if problem is not None:
+            self.problems.report(problem, velocity.stamp_ns)
+            return False
+        return True
+
+    def latency_s(self, stamp_ns: int) -> float | None:
+        """Seconds the filter is ahead of a GPS measurement, or None (reported) if unusable."""
+        config = self.config
+        lag_s = (self.stamp_ns - stamp_ns) / NS_PER_S if self.stamp_ns is not None else 0.0
+        if lag_s > config.gnss_max_latency_s:
+            self.problems.report(Problem.STALE_GNSS, stamp_ns)
+            return None
+        if -lag_s > config.gnss_max_latency_s + config.max_gyro_gap_s:
+            # Far ahead of the gyro stream: extrapolating the mechanization that far is a guess.
+            self.problems.report(Problem.FUTURE_GNSS, stamp_ns)
+            return None
+        return lag_s
