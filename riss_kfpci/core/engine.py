@@ -19,19 +19,19 @@ import numpy as np
 from riss_kfpci.core import error_model, kalman, riss, training
 from riss_kfpci.core.config import EngineConfig, Method, PciInput
 from riss_kfpci.core.constants import NS_PER_S
-from riss_kfpci.core.earth import EARTH_RATE_RADPS, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.error_model import LinearizationPoint, State
 from riss_kfpci.core.frames import azimuth_from_velocity, wrap_pi, wrap_two_pi
-from riss_kfpci.core.gnss import chi_square_gate
-from riss_kfpci.core.inputs import (GyroAdmission, InputGate, MAX_EXTRAPOLATION_S,
-                                    STANDSTILL_SPEED_MPS)
+from riss_kfpci.core.gnss import GatedFixes
+from riss_kfpci.core.inputs import GyroAdmission, InputGate, MAX_EXTRAPOLATION_S
+from riss_kfpci.core.measurements import (Measurement, PositionMeasurements,
+                                          VelocityMeasurements, ZeroRateMeasurements)
 from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
                                      Sample, SpeedSample)
+from riss_kfpci.core.stops import StopDetector
 
 _LOG = logging.getLogger(__name__)
 
-REANCHOR_AGREEMENT_M = 3.0     # how closely those fixes' innovations agree (plus 2 sigma)
 HEADING_INIT_EXTRA_STD_RAD = math.radians(2.0)
 GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
 STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odometer is silent
@@ -76,14 +76,9 @@ class NavigationEngine:
                          if method is Method.KFPCI and background_training else None)
         self._model = error_model.make_error_model(self.config)
         self._predictor = error_model.CovariancePredictor(self._model)
-        self._position_gate = chi_square_gate(2, self.config.gnss_gate_probability)
-        self._velocity_gate = self._position_gate
-        self._zaru_gate = chi_square_gate(1, self.config.gnss_gate_probability)
-        self._position_H = np.zeros((2, error_model.N_STATES))
-        self._position_H[0, State.NORTH] = self._position_H[1, State.EAST] = 1.0
-        self._zero_rate_H = np.zeros((1, error_model.N_STATES))
-        self._zero_rate_H[0, State.GYRO] = 1.0
-        self._velocity_H = np.zeros((2, error_model.N_STATES))  # refilled at each update
+        self._positions = PositionMeasurements(self.config)
+        self._velocities = VelocityMeasurements(self.config, self._model)
+        self._zero_rates = ZeroRateMeasurements(self.config)
         self.problems = problems if problems is not None else ProblemLog()
         self.reset()
 
@@ -102,18 +97,13 @@ class NavigationEngine:
         # mechanization I's velocity, heading direction and odometer acceleration (E, N).
         self._pending_dt_s = 0.0
         self._pending_sums = [0.0] * 6
-        self._zaru_rate_sum = 0.0   # zero-rate measurements not yet applied: sum of z dt,
-        self._zaru_time_s = 0.0     # sum of dt
-        self._zaru_dt_squared = 0.0  # sum of dt^2
         self._gyro_bias_radps = 0.0
         self._odometer_scale = 0.0
-        self._zero_speed_since_ns: int | None = None
-        self._gnss_speed: tuple[int, float] | None = None
+        self._stops = StopDetector(self.config)
         self._last_gnss_ns: int | None = None
         self._distance_since_gnss_m = 0.0
-        self._gated_innovations: list[np.ndarray] = []
+        self._gated_fixes = GatedFixes(self.config.gnss_reanchor_count)
         self._init_fix_std_m = 0.0
-        self._stationary = False
         self._compensated_rate = 0.0
         self.problems.forget_recent()
         # KF-PCI: training epochs (one per GPS velocity), the model, the outage corrector.
@@ -167,7 +157,7 @@ class NavigationEngine:
             distance_since_gnss_m=self._distance_since_gnss_m,
             gyro_bias_radps=self._gyro_bias_radps,
             odometer_scale=1.0 + self._odometer_scale,
-            stationary=self._stationary,
+            stationary=self._stops.stationary,
             counts=self.problems.named_counts(),
             problems=tuple(problem.value for problem in self.problems.recent(now)),
             pci_state=self._pci_state(),
@@ -228,13 +218,8 @@ class NavigationEngine:
         return self._solution()
 
     def _on_speed(self, sample: SpeedSample) -> None:
-        if not self._gate.admit_speed(sample):
-            return
-        if self._gate.odometer.last_mps <= STANDSTILL_SPEED_MPS:
-            if self._zero_speed_since_ns is None:
-                self._zero_speed_since_ns = sample.stamp_ns
-        else:
-            self._zero_speed_since_ns = None
+        if self._gate.admit_speed(sample):
+            self._stops.observe_odometer(sample.stamp_ns, self._gate.odometer.last_mps)
 
     def _on_fix(self, fix: GnssFix) -> None:
         cfg = self.config
@@ -259,29 +244,18 @@ class NavigationEngine:
         lag_s = self._gate.latency_s(fix.stamp_ns)
         if lag_s is None:
             return
-        nav = self._nav
-        north_scale = meridian_radius_m(nav.lat_rad) + nav.alt_m
-        east_scale = (normal_radius_m(nav.lat_rad) + nav.alt_m) * math.cos(nav.lat_rad)
-        # Mechanization minus GPS, the mechanization taken back to the fix's stamp.
-        z = np.array([
-            (nav.lat_rad - fix.lat_rad) * north_scale - nav.v_north_mps * lag_s,
-            (nav.lon_rad - fix.lon_rad) * east_scale - nav.v_east_mps * lag_s,
-        ])
-        H = self._position_H
-        R = np.array([[std_north ** 2, 0.0], [0.0, std_east ** 2]])
-        self._catch_up()
-        result = kalman.update(self._x, self._P, z - H @ self._x, H, R, self._position_gate)
+        result = self._update(self._positions.of_fix(self._nav, fix, std_north, std_east,
+                                                     lag_s))
         if not result.accepted:
             self.problems.report(Problem.GPS_FIX_REJECTED_BY_GATE, fix.stamp_ns)
-            if not self._should_reanchor(result.innovation, max(std_north, std_east)):
+            if not self._gated_fixes.agree(result.innovation, max(std_north, std_east),
+                                           self._stops.stationary):
                 return
             _LOG.warning('%d consecutive GPS fixes agree with each other but not with the '
-                         'filter: re-anchoring the position', len(self._gated_innovations))
+                         'filter: re-anchoring the position', len(self._gated_fixes))
             self.problems.report(Problem.GPS_REANCHOR, fix.stamp_ns)
             self._reanchor(fix, std_north, std_east)
-        else:
-            self._apply(result)
-        self._gated_innovations.clear()
+        self._gated_fixes.clear()
         nav = self._nav
         self._nav = riss.RissState(nav.lat_rad, nav.lon_rad, fix.alt_m, nav.azimuth_rad,
                                    nav.v_east_mps, nav.v_north_mps)
@@ -292,7 +266,7 @@ class NavigationEngine:
         if not self._gate.admit_velocity(velocity):
             return
         gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
-        self._gnss_speed = (velocity.stamp_ns, gnss_speed)
+        self._stops.observe_gnss_speed(velocity.stamp_ns, gnss_speed)
         if self._nav is None:
             return
         std = _std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
@@ -307,16 +281,11 @@ class NavigationEngine:
         self._apply_rate_model()
         speed = self._gate.odometer.at(velocity.stamp_ns) * (1.0 + self._odometer_scale)
         nav = self._nav
-        z = np.array([speed * math.sin(nav.azimuth_rad) - velocity.v_east_mps,
-                      speed * math.cos(nav.azimuth_rad) - velocity.v_north_mps])
-        H = self._model.velocity_measurement_matrix(self._point(speed), out=self._velocity_H)
-        R = np.array([[std ** 2, 0.0], [0.0, std ** 2]])
-        self._catch_up()
-        result = kalman.update(self._x, self._P, z - H @ self._x, H, R, self._velocity_gate)
+        result = self._update(self._velocities.of_velocity(nav, velocity, speed,
+                                                           self._point(speed), std))
         azimuth_estimate = 0.0
         if result.accepted:
             azimuth_estimate = float(result.x[State.AZIMUTH])
-            self._apply(result)
         else:
             self.problems.report(Problem.GPS_VELOCITY_REJECTED_BY_GATE, velocity.stamp_ns)
         if self._training is not None and self._secondary is None:
@@ -326,7 +295,6 @@ class NavigationEngine:
     # ---------------------------------------------------------------------------- the filter
 
     def _initialize_heading(self, velocity: GnssVelocity, gnss_speed: float, std: float) -> None:
-        cfg = self.config
         azimuth = azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)  # eq. (11)
         nav = self._nav
         self._nav = riss.RissState(nav.lat_rad, nav.lon_rad, nav.alt_m, azimuth,
@@ -344,7 +312,7 @@ class NavigationEngine:
     def _point(self, speed_mps: float) -> LinearizationPoint:
         nav = self._nav
         return LinearizationPoint(nav.lat_rad, nav.alt_m, nav.azimuth_rad, speed_mps,
-                                  self._gate.odometer.accel_mps2, self._stationary)
+                                  self._gate.odometer.accel_mps2, self._stops.stationary)
 
     def _defer_propagation(self, dt_s: float) -> None:
         """
@@ -386,13 +354,14 @@ class NavigationEngine:
         nav = self._nav
         point = LinearizationPoint.over_interval(
             nav.lat_rad, nav.alt_m, (v_east, v_north), (sin_a, cos_a),
-            (accel_east, accel_north), self._stationary)
+            (accel_east, accel_north), self._stops.stationary)
         self._x = self._predictor.predict(self._x, self._P, point, dt_s)
         self._stds = None
         self._pending_dt_s = 0.0
         self._pending_sums = [0.0] * 6
-        if self._zaru_time_s > 0.0:
-            self._zero_rate_update()
+        collected = self._stops.take_collected()
+        if collected is not None:
+            self._apply_update(self._zero_rates.of_interval(*collected))
 
     def _propagate(self, stamp_ns: int, rate_radps: float, dt_s: float) -> None:
         cfg = self.config
@@ -404,10 +373,10 @@ class NavigationEngine:
         speed = float(odometer_mps * (1.0 + self._odometer_scale))
         compensated = float(rate_radps - self._gyro_bias_radps)
         self._compensated_rate = compensated
-        stationary = self._detect_stationary(stamp_ns, compensated)
-        if stationary != self._stationary:
+        stationary = self._stops.test(stamp_ns, compensated, self._nav.lat_rad)
+        if stationary != self._stops.stationary:
             self._catch_up()  # F and Q differ while stopped: one kind per interval
-        self._stationary = stationary
+        self._stops.stationary = stationary
         self._epoch_rate_sum += compensated * dt_s
         self._epoch_time_s += dt_s
         if self._secondary is not None or self._should_start_secondary():
@@ -422,10 +391,10 @@ class NavigationEngine:
                 self._P[north, north] = self._P[east, east] = growth ** 2
                 self._stds = None
             self._nav = self._nav._replace(azimuth_rad=riss.step(
-                self._nav, compensated, 0.0, dt_s, hold_heading=self._stationary).azimuth_rad)
+                self._nav, compensated, 0.0, dt_s, hold_heading=self._stops.stationary).azimuth_rad)
             return
         self._nav = riss.step(self._nav, compensated, speed, dt_s,
-                              hold_heading=self._stationary)
+                              hold_heading=self._stops.stationary)
         self._defer_propagation(dt_s)
         if speed_age_s > MAX_EXTRAPOLATION_S:
             # A silent odometer: the speed is held, the car may be speeding up or braking.
@@ -433,54 +402,21 @@ class NavigationEngine:
             for index in (error_model.IDX.VEL_EAST, error_model.IDX.VEL_NORTH):
                 self._P[index, index] += STALE_SPEED_ACCEL_MPS2 ** 2 * dt_s
             self._stds = None
-        if self._stationary:
-            # ZARU: while stopped the compensated rate is the Earth rate plus the bias error.
-            earth_rate = EARTH_RATE_RADPS * math.sin(self._nav.lat_rad)
-            self._zaru_rate_sum += (compensated - earth_rate) * dt_s
-            self._zaru_time_s += dt_s
-            self._zaru_dt_squared += dt_s * dt_s
+        if self._stops.stationary:
+            self._stops.collect(compensated, self._nav.lat_rad, dt_s)
 
-    def _detect_stationary(self, stamp_ns: int, compensated_rate: float) -> bool:
-        """
-        A strict stop test: the OBD speed reads zero while the car still creeps or turns.
+    def _update(self, measurement: Measurement) -> kalman.UpdateResult:
+        """Catch the covariance up to now, then update (and feed back) with ``measurement``."""
+        self._catch_up()
+        return self._apply_update(measurement)
 
-        Stopped only when the odometer has read zero for ``stop_min_duration_s``, the gyro is
-        quiet and a recent GPS speed (if any) is low.
-        """
-        cfg = self.config
-        if self._zero_speed_since_ns is None:
-            return False
-        if (stamp_ns - self._zero_speed_since_ns) / NS_PER_S < cfg.stop_min_duration_s:
-            return False
-        earth_rate = EARTH_RATE_RADPS * math.sin(self._nav.lat_rad)
-        if abs(compensated_rate - earth_rate) > cfg.stop_gyro_rate_max_radps:
-            return False
-        if self._gnss_speed is not None:
-            stamp, gnss_speed = self._gnss_speed
-            if (stamp_ns - stamp) / NS_PER_S <= 2.0 and gnss_speed > cfg.stop_gnss_speed_max_mps:
-                return False
-        return True
-
-    def _zero_rate_update(self) -> None:
-        """
-        One zero-angular-rate update from the stationary gyro samples since the last one.
-
-        Each sample i measures the bias error with variance n^2 / dt_i + s^2 (n the gyro noise
-        density, s ``zaru_std_radps``); their time-weighted mean z = sum(z_i dt_i) / T has the
-        variance (n^2 T + s^2 sum(dt_i^2)) / T^2, which is what the per-sample updates would
-        add up to for a bias that does not change within the interval.
-        """
-        cfg = self.config
-        time_s = self._zaru_time_s
-        z = np.array([self._zaru_rate_sum / time_s])
-        variance = (cfg.gyro_noise_radps ** 2 * time_s
-                    + cfg.zaru_std_radps ** 2 * self._zaru_dt_squared) / time_s ** 2
-        self._zaru_rate_sum = self._zaru_time_s = self._zaru_dt_squared = 0.0
-        H = self._zero_rate_H
-        result = kalman.update(self._x, self._P, z - H @ self._x, H, np.array([[variance]]),
-                               self._zaru_gate)
+    def _apply_update(self, measurement: Measurement) -> kalman.UpdateResult:
+        """The one update path: the Joseph-form update, gated; accepted errors fed back."""
+        z, H, R, gate = measurement
+        result = kalman.update(self._x, self._P, z - H @ self._x, H, R, gate)
         if result.accepted:
             self._apply(result)
+        return result
 
     def _apply(self, result: kalman.UpdateResult) -> None:
         """Closed-loop feedback of the estimated errors into the mechanization, then reset."""
@@ -496,23 +432,6 @@ class NavigationEngine:
         self._epoch_correction_rad += azimuth
         self._odometer_scale -= self._model.odometer_scale_error(x)
         self._x, self._P = x * self._model.kept_after_feedback, result.P
-
-    def _should_reanchor(self, innovation: np.ndarray, std_m: float) -> bool:
-        """
-        Whether gated fixes say the filter, not the GPS, is wrong.
-
-        True after ``gnss_reanchor_count`` consecutive gated fixes that form a smooth track
-        against the filter (their innovations change little from fix to fix: the filter drifted
-        away, or the fixes share one offset), while moving: a stationary receiver repeats a
-        frozen, possibly wrong, fix, and a jumping receiver gives scattered innovations.
-        """
-        self._gated_innovations.append(innovation)
-        count = int(self.config.gnss_reanchor_count)
-        recent = np.array(self._gated_innovations[-count:])
-        if len(recent) < count or self._stationary:
-            return False
-        step_m = float(np.max(np.linalg.norm(np.diff(recent, axis=0), axis=1)))
-        return step_m <= REANCHOR_AGREEMENT_M + 2.0 * std_m
 
     def _reanchor(self, fix: GnssFix, std_north: float, std_east: float) -> None:
         """Re-initialize from the fix; the heading comes again from the next GPS velocity."""
@@ -554,7 +473,7 @@ class NavigationEngine:
             return
         # RISS mechanization II (paper Fig. 4), driven by the corrected azimuth of eq. (13).
         self._secondary = riss.step(self._secondary, compensated, speed_mps, dt_s,
-                                    hold_heading=self._stationary)
+                                    hold_heading=self._stops.stationary)
         if self._corrector is not None and self._epoch_time_s >= 1.0:
             mean_rate = self._epoch_rate_sum / self._epoch_time_s
             total = self._corrector.epoch(mean_rate, self._epoch_time_s)
@@ -719,7 +638,7 @@ class NavigationEngine:
         std_east, std_north, std_velocity, std_azimuth = self._stds or self._published_stds(nav)
         return NavSolution(self._gate.stamp_ns, nav.lat_rad, nav.lon_rad, nav.alt_m, nav.v_east_mps,
                            nav.v_north_mps, nav.azimuth_rad, self._compensated_rate, std_east,
-                           std_north, std_velocity, std_azimuth, self.mode, self._stationary,
+                           std_north, std_velocity, std_azimuth, self.mode, self._stops.stationary,
                            self._applied_correction_rad)
 
 

@@ -2,15 +2,18 @@
 GPS validity: fix status, finite values, covariance floors, chi-square gating, simulated outages.
 """
 
+from collections import deque
 from dataclasses import dataclass
 import math
 
+import numpy as np
 from scipy.special import chdtri
 
 from riss_kfpci.core.problems import Problem
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, Sample
 
 STATUS_FIX = 0  # sensor_msgs/NavSatStatus.STATUS_FIX: a fix is valid when status >= STATUS_FIX
+REANCHOR_AGREEMENT_M = 3.0  # how closely gated fixes' innovations agree (plus 2 sigma)
 
 
 @dataclass(frozen=True)
@@ -75,3 +78,36 @@ def is_gnss(sample: Sample) -> bool:
     """True for GPS position or velocity samples."""
     return isinstance(sample, (GnssFix, GnssVelocity))
 
+
+class GatedFixes:
+    """
+    Consecutive fixes rejected by the gate: whether they say the filter, not the GPS, is wrong.
+
+    They do after ``count`` consecutive gated fixes that form a smooth track against the
+    filter (their innovations change little from fix to fix: the filter drifted away, or the
+    fixes share one offset), while moving: a stationary receiver repeats a frozen, possibly
+    wrong, fix, and a jumping receiver gives scattered innovations.
+    """
+
+    def __init__(self, count: int):
+        self._recent: deque[np.ndarray] = deque(maxlen=count)
+        self._consecutive = 0
+
+    def __len__(self) -> int:
+        """The number of consecutive gated fixes."""
+        return self._consecutive
+
+    def agree(self, innovation: np.ndarray, std_m: float, stationary: bool) -> bool:
+        """Add a gated fix's innovation (N, E); True when the last ``count`` agree."""
+        self._recent.append(innovation)
+        self._consecutive += 1
+        if len(self._recent) < (self._recent.maxlen or 0) or stationary:
+            return False
+        recent = np.array(self._recent)
+        step_m = float(np.max(np.linalg.norm(np.diff(recent, axis=0), axis=1)))
+        return step_m <= REANCHOR_AGREEMENT_M + 2.0 * std_m
+
+    def clear(self) -> None:
+        """A fix passed the gate (or the filter was re-anchored)."""
+        self._recent.clear()
+        self._consecutive = 0

@@ -2,11 +2,12 @@
 
 import math
 
+import numpy as np
 import pytest
 from scipy.stats import chi2
 
 from riss_kfpci.core.gnss import (chi_square_gate, drop_gnss_in_outages, fix_problem,
-                                  in_any_outage, is_gnss, OutageWindow, STATUS_FIX,
+                                  GatedFixes, in_any_outage, is_gnss, OutageWindow, STATUS_FIX,
                                   velocity_problem)
 from riss_kfpci.core.problems import Problem
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
@@ -121,3 +122,22 @@ def test_drop_gnss_in_outages_keeps_everything_else():
 def test_is_gnss():
     assert is_gnss(fix()) and is_gnss(velocity())
     assert not is_gnss(GyroSample(0, 0.0)) and not is_gnss(SpeedSample(0, 0.0))
+
+
+def test_gated_fixes_agree_after_a_smooth_run_of_innovations():
+    fixes = GatedFixes(count=3)
+    assert not fixes.agree(np.array([20.0, 0.0]), 1.0, stationary=False)
+    assert not fixes.agree(np.array([20.5, 0.0]), 1.0, stationary=False)
+    assert fixes.agree(np.array([21.0, 0.5]), 1.0, stationary=False)
+    assert len(fixes) == 3
+    fixes.clear()
+    assert len(fixes) == 0
+
+
+def test_gated_fixes_that_scatter_or_repeat_at_a_stop_do_not_agree():
+    scattered = GatedFixes(count=3)
+    for innovation in ([20.0, 0.0], [-15.0, 4.0], [30.0, -10.0]):
+        assert not scattered.agree(np.array(innovation), 1.0, stationary=False)
+    stopped = GatedFixes(count=2)
+    for _ in range(4):
+        assert not stopped.agree(np.array([20.0, 0.0]), 1.0, stationary=True)
