@@ -29,13 +29,15 @@ from types import SimpleNamespace
 import numpy as np
 
 from common import kingston_bag, kingston_config, load, machine_line, outages, SIM_BAG
-from riss_kfpci.core import error_model, kalman, riss
+from riss_kfpci.core import kalman, riss
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.engine import NavigationEngine
-from riss_kfpci.core.error_model import LinearizationPoint
+from riss_kfpci.core.error_model import LinearizationPoint, make_error_model
 from riss_kfpci.core.gnss import drop_gnss_in_outages
+from riss_kfpci.core.measurements import PositionMeasurements, ZeroRateMeasurements
 from riss_kfpci.core.replay import run_offline
-from riss_kfpci.core.samples import GyroSample, NavMode, NavSolution
+from riss_kfpci.core.riss_filter import RissKalmanFilter
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution
 from riss_kfpci.io.simulator import simulate_drive, SimulationConfig
 
 IDLE_SAMPLES = 5000
@@ -114,39 +116,39 @@ def per_call_us(samples, config: EngineConfig, idle_s: float) -> float:
 
 
 def phase_costs(config: EngineConfig, n: int = 20000) -> dict[str, float]:
-    """Microseconds per call of the filter's parts, on a moving closed-loop state."""
+    """Microseconds per call of the filter's parts, on a moving closed-loop filter."""
     rng = np.random.default_rng(0)
-    engine = NavigationEngine(config, Method.KF)
-    engine._nav = riss.RissState(0.77, -1.33, 75.0, 0.5, 5.0, 8.0)
-    engine._heading_initialized = True
-    engine._stamp_ns = 1
+    model = make_error_model(config)
+    kf = RissKalmanFilter(config, model)
+    kf.initialize_position(GnssFix(0, 0.77, -1.33, 75.0), 2.0, 2.0)
+    kf.initialize_heading(GnssVelocity(0, 5.0, 8.0), math.hypot(5.0, 8.0), 0.1)
     a = rng.normal(size=(7, 7))
-    engine._P = 1e-4 * (a @ a.T + 7.0 * np.eye(7))
-    P0 = engine._P.copy()
+    P0 = 1e-4 * (a @ a.T + 7.0 * np.eye(7))
     point = LinearizationPoint(0.77, 75.0, 0.5, 10.0, 0.2)
-    H = np.eye(2, 7)
-    R = np.eye(2) * 4.0
-    nu = np.array([0.3, -0.2])
-    H1 = np.eye(1, 7, 6)
-    model = error_model.make_error_model(config)
+    position = PositionMeasurements(config).of_fix(kf.nav, GnssFix(0, 0.77, -1.33, 75.0),
+                                                   2.0, 2.0, 0.0)
+    zero_rate = ZeroRateMeasurements(config).of_interval(1e-4, 1.0, 0.1)
+
     def propagate_one_interval() -> None:
-        engine._defer_propagation(config.covariance_interval_s)  # due: propagates at once
+        kf.mechanize(0.01, 10.0, config.covariance_interval_s, False, 0.2, 0.0)
+        kf.propagate(False)
 
     calls = {
-        'covariance propagation, one interval (_catch_up)': propagate_one_interval,
-        '  count one gyro sample into it (_defer_propagation)':
-            lambda: engine._defer_propagation(0.0),
+        'covariance propagation, one interval (mechanize + propagate)': propagate_one_interval,
+        '  mechanize one gyro sample, counted into it':
+            lambda: kf.mechanize(0.01, 10.0, 0.0, False, 0.2, 0.0),
         '  F (system_matrix)': lambda: model.system_matrix(point),
-        'mechanization (riss.step)': lambda: riss.step(engine._nav, 0.01, 10.0, 0.1),
-        'solution (_solution)': engine._solution,
+        'mechanization (riss.step)': lambda: riss.step(kf.nav, 0.01, 10.0, 0.1),
+        'published stds (kept between changes of P)':
+            lambda: kf.published_stds(kf.nav, 0.2, False),
         'position update (kalman.update, 2 rows)':
-            lambda: kalman.update(engine._x, P0, nu, H, R),
+            lambda: kalman.update(kf.x, P0, position.z, position.H, position.R),
         'zero-rate update (kalman.update, 1 row)':
-            lambda: kalman.update(engine._x, P0, np.array([1e-4]), H1, np.array([[1e-6]])),
+            lambda: kalman.update(kf.x, P0, zero_rate.z, zero_rate.H, zero_rate.R),
     }
     costs = {}
     for name, call in calls.items():
-        engine._P = P0.copy()
+        kf.P = P0.copy()
         best = math.inf
         for _ in range(3):
             start = time.process_time()

@@ -14,25 +14,24 @@ import logging
 import math
 from typing import Mapping
 
-import numpy as np
 
-from riss_kfpci.core import error_model, kalman, riss, training
+from riss_kfpci.core import kalman, riss, training
 from riss_kfpci.core.config import EngineConfig, Method, PciInput
 from riss_kfpci.core.constants import NS_PER_S
-from riss_kfpci.core.error_model import LinearizationPoint, State
+from riss_kfpci.core.error_model import IDX, make_error_model
 from riss_kfpci.core.frames import azimuth_from_velocity, wrap_pi, wrap_two_pi
 from riss_kfpci.core.gnss import GatedFixes
 from riss_kfpci.core.inputs import GyroAdmission, InputGate, MAX_EXTRAPOLATION_S
 from riss_kfpci.core.measurements import (Measurement, PositionMeasurements,
                                           VelocityMeasurements, ZeroRateMeasurements)
 from riss_kfpci.core.problems import Problem, ProblemLog
+from riss_kfpci.core.riss_filter import RissKalmanFilter
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
                                      Sample, SpeedSample)
 from riss_kfpci.core.stops import StopDetector
 
 _LOG = logging.getLogger(__name__)
 
-HEADING_INIT_EXTRA_STD_RAD = math.radians(2.0)
 GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
 STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odometer is silent
 
@@ -74,8 +73,7 @@ class NavigationEngine:
         self._pci_settings = training.settings_from_config(self.config)
         self._trainer = (training.BackgroundTrainer(self._pci_settings)
                          if method is Method.KFPCI and background_training else None)
-        self._model = error_model.make_error_model(self.config)
-        self._predictor = error_model.CovariancePredictor(self._model)
+        self._model = make_error_model(self.config)
         self._positions = PositionMeasurements(self.config)
         self._velocities = VelocityMeasurements(self.config, self._model)
         self._zero_rates = ZeroRateMeasurements(self.config)
@@ -87,23 +85,12 @@ class NavigationEngine:
     def reset(self) -> None:
         """Forget the navigation state; start over from the next samples (counts are kept)."""
         self._gate = InputGate(self.config, self.problems)
-        self._nav: riss.RissState | None = None
+        self._filter = RissKalmanFilter(self.config, self._model)
         self._secondary: riss.RissState | None = None
-        self._heading_initialized = False
-        self._x = np.zeros(error_model.N_STATES)
-        self._P = np.zeros((error_model.N_STATES, error_model.N_STATES))
-        self._stds: tuple[float, float, float, float] | None = None  # _published_stds, of P
-        # Gyro time not yet propagated into P (_catch_up) and, over it, the time integrals of
-        # mechanization I's velocity, heading direction and odometer acceleration (E, N).
-        self._pending_dt_s = 0.0
-        self._pending_sums = [0.0] * 6
-        self._gyro_bias_radps = 0.0
-        self._odometer_scale = 0.0
         self._stops = StopDetector(self.config)
         self._last_gnss_ns: int | None = None
         self._distance_since_gnss_m = 0.0
         self._gated_fixes = GatedFixes(self.config.gnss_reanchor_count)
-        self._init_fix_std_m = 0.0
         self._compensated_rate = 0.0
         self.problems.forget_recent()
         # KF-PCI: training epochs (one per GPS velocity), the model, the outage corrector.
@@ -129,20 +116,20 @@ class NavigationEngine:
             self._on_speed(sample)
         elif isinstance(sample, GnssFix):
             self._on_fix(sample)
-            self._stds = None  # the updates and (re-)initializations change P
+            self._filter.refresh_stds()
         elif isinstance(sample, GnssVelocity):
             self._on_velocity(sample)
-            self._stds = None
+            self._filter.refresh_stds()
         else:
             raise TypeError(f'not a sample: {sample!r}')
         return None
 
     @property
     def mode(self) -> NavMode:
-        if self._nav is None or self._gate.stamp_ns is None:
+        if self._filter.nav is None or self._gate.stamp_ns is None:
             return NavMode.INITIALIZING
         if self._time_since_gnss_s() <= self.config.gnss_timeout_s:
-            return NavMode.GNSS if self._heading_initialized else NavMode.INITIALIZING
+            return NavMode.GNSS if self._filter.heading_initialized else NavMode.INITIALIZING
         return NavMode.OUTAGE
 
     def status(self) -> EngineStatus:
@@ -150,13 +137,13 @@ class NavigationEngine:
         now = self._gate.stamp_ns
         return EngineStatus(
             mode=self.mode,
-            initialized=self._nav is not None,
-            heading_initialized=self._heading_initialized,
+            initialized=self._filter.nav is not None,
+            heading_initialized=self._filter.heading_initialized,
             stamp_ns=now,
             time_since_gnss_s=self._time_since_gnss_s(),
             distance_since_gnss_m=self._distance_since_gnss_m,
-            gyro_bias_radps=self._gyro_bias_radps,
-            odometer_scale=1.0 + self._odometer_scale,
+            gyro_bias_radps=self._filter.gyro_bias_radps,
+            odometer_scale=1.0 + self._filter.odometer_scale_error,
             stationary=self._stops.stationary,
             counts=self.problems.named_counts(),
             problems=tuple(problem.value for problem in self.problems.recent(now)),
@@ -204,16 +191,15 @@ class NavigationEngine:
             return None
         if dt_s is GyroAdmission.FIRST:
             return self._solution()  # a fix may have come first
-        if dt_s is GyroAdmission.REJECTED or self._nav is None:
+        if dt_s is GyroAdmission.REJECTED or self._filter.nav is None:
             return None
         if dt_s > cfg.max_gyro_gap_s:
             # Carry on through the gap with this rate and the odometer, and say what a turn
             # unseen by the gyro may have done to the heading.
             self.problems.report(Problem.GYRO_GAP, sample.stamp_ns)
-            if self._heading_initialized:
+            if self._filter.heading_initialized:
                 self._catch_up()
-                self._P[State.AZIMUTH, State.AZIMUTH] += (GAP_TURN_RATE_RADPS * dt_s) ** 2
-                self._stds = None
+                self._filter.add_variance((IDX.AZIMUTH,), (GAP_TURN_RATE_RADPS * dt_s) ** 2)
         self._propagate(sample.stamp_ns, sample.rate_z_radps, dt_s)
         return self._solution()
 
@@ -229,23 +215,19 @@ class NavigationEngine:
                                     cfg.gnss_position_std_floor_m)
         std_east = _std_or_default(fix.std_east_m, cfg.gnss_position_std_default_m,
                                    cfg.gnss_position_std_floor_m)
+        kf = self._filter
         if not math.isfinite(fix.alt_m):
             # 2D navigation: keep the previous altitude (it only scales the Earth radii).
             self.problems.report(Problem.NON_FINITE_ALTITUDE, fix.stamp_ns)
-            fix = replace(fix, alt_m=self._nav.alt_m if self._nav is not None else 0.0)
-        if self._nav is None or not self._heading_initialized:
-            azimuth = self._nav.azimuth_rad if self._nav is not None else 0.0
-            self._nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m, azimuth)
-            self._P[State.NORTH, State.NORTH] = std_north ** 2
-            self._P[State.EAST, State.EAST] = std_east ** 2
-            self._init_fix_std_m = max(std_north, std_east)
+            fix = replace(fix, alt_m=kf.nav.alt_m if kf.nav is not None else 0.0)
+        if kf.nav is None or not kf.heading_initialized:
+            kf.initialize_position(fix, std_north, std_east)
             self._mark_gnss(fix.stamp_ns)
             return
         lag_s = self._gate.latency_s(fix.stamp_ns)
         if lag_s is None:
             return
-        result = self._update(self._positions.of_fix(self._nav, fix, std_north, std_east,
-                                                     lag_s))
+        result = self._update(self._positions.of_fix(kf.nav, fix, std_north, std_east, lag_s))
         if not result.accepted:
             self.problems.report(Problem.GPS_FIX_REJECTED_BY_GATE, fix.stamp_ns)
             if not self._gated_fixes.agree(result.innovation, max(std_north, std_east),
@@ -254,11 +236,9 @@ class NavigationEngine:
             _LOG.warning('%d consecutive GPS fixes agree with each other but not with the '
                          'filter: re-anchoring the position', len(self._gated_fixes))
             self.problems.report(Problem.GPS_REANCHOR, fix.stamp_ns)
-            self._reanchor(fix, std_north, std_east)
+            kf.reanchor(fix, std_north, std_east)
         self._gated_fixes.clear()
-        nav = self._nav
-        self._nav = riss.RissState(nav.lat_rad, nav.lon_rad, fix.alt_m, nav.azimuth_rad,
-                                   nav.v_east_mps, nav.v_north_mps)
+        kf.set_altitude(fix.alt_m)
         self._mark_gnss(fix.stamp_ns)
 
     def _on_velocity(self, velocity: GnssVelocity) -> None:
@@ -267,25 +247,28 @@ class NavigationEngine:
             return
         gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
         self._stops.observe_gnss_speed(velocity.stamp_ns, gnss_speed)
-        if self._nav is None:
+        kf, odometer = self._filter, self._gate.odometer
+        if kf.nav is None:
             return
         std = _std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
                               cfg.gnss_velocity_std_floor_mps)
-        if not self._heading_initialized:
+        if not kf.heading_initialized:
             if (gnss_speed >= cfg.heading_init_min_speed_mps
-                    and self._gate.odometer.at(velocity.stamp_ns) >= cfg.heading_init_min_speed_mps):
-                self._initialize_heading(velocity, gnss_speed, std)
+                    and odometer.at(velocity.stamp_ns) >= cfg.heading_init_min_speed_mps):
+                kf.initialize_heading(velocity, gnss_speed, std)
+                if self._training is not None:
+                    self._break_training_segment()
             return
         if self._gate.latency_s(velocity.stamp_ns) is None:
             return
         self._apply_rate_model()
-        speed = self._gate.odometer.at(velocity.stamp_ns) * (1.0 + self._odometer_scale)
-        nav = self._nav
-        result = self._update(self._velocities.of_velocity(nav, velocity, speed,
-                                                           self._point(speed), std))
+        speed = odometer.at(velocity.stamp_ns) * (1.0 + kf.odometer_scale_error)
+        nav = kf.nav
+        point = kf.point(speed, odometer.accel_mps2, self._stops.stationary)
+        result = self._update(self._velocities.of_velocity(nav, velocity, speed, point, std))
         azimuth_estimate = 0.0
         if result.accepted:
-            azimuth_estimate = float(result.x[State.AZIMUTH])
+            azimuth_estimate = float(result.x[IDX.AZIMUTH])
         else:
             self.problems.report(Problem.GPS_VELOCITY_REJECTED_BY_GATE, velocity.stamp_ns)
         if self._training is not None and self._secondary is None:
@@ -294,116 +277,44 @@ class NavigationEngine:
 
     # ---------------------------------------------------------------------------- the filter
 
-    def _initialize_heading(self, velocity: GnssVelocity, gnss_speed: float, std: float) -> None:
-        azimuth = azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)  # eq. (11)
-        nav = self._nav
-        self._nav = riss.RissState(nav.lat_rad, nav.lon_rad, nav.alt_m, azimuth,
-                                   velocity.v_east_mps, velocity.v_north_mps)
-        self._P = self._model.initial_covariance(
-            self._P[State.NORTH, State.NORTH], self._P[State.EAST, State.EAST],
-            (std / gnss_speed) ** 2 + HEADING_INIT_EXTRA_STD_RAD ** 2, std)
-        self._x[:] = 0.0
-        self._heading_initialized = True
-        if self._training is not None:
-            self._break_training_segment()
-        _LOG.info('heading initialized from GPS velocity: azimuth %.1f deg',
-                  math.degrees(azimuth))
-
-    def _point(self, speed_mps: float) -> LinearizationPoint:
-        nav = self._nav
-        return LinearizationPoint(nav.lat_rad, nav.alt_m, nav.azimuth_rad, speed_mps,
-                                  self._gate.odometer.accel_mps2, self._stops.stationary)
-
-    def _defer_propagation(self, dt_s: float) -> None:
-        """
-        Count ``dt_s`` of mechanization I into the next covariance propagation (deferred).
-
-        P is propagated every ``covariance_interval_s`` of gyro time and before it is updated
-        (``_catch_up``): a 7x7 propagation costs several times the mechanization step,
-        and the error states change slowly against the gyro rate.
-        """
-        if not self._heading_initialized:
-            return
-        nav = self._nav
-        sin_dt, cos_dt = math.sin(nav.azimuth_rad) * dt_s, math.cos(nav.azimuth_rad) * dt_s
-        accel = self._gate.odometer.accel_mps2
-        sums = self._pending_sums
-        sums[0] += nav.v_east_mps * dt_s
-        sums[1] += nav.v_north_mps * dt_s
-        sums[2] += sin_dt
-        sums[3] += cos_dt
-        sums[4] += accel * sin_dt
-        sums[5] += accel * cos_dt
-        self._pending_dt_s += dt_s
-        if self._pending_dt_s >= self.config.covariance_interval_s:
-            self._catch_up()
-
     def _catch_up(self) -> None:
-        """
-        Propagate x and P over the gyro time counted since the last propagation, then apply
-        the zero-rate measurements collected over it.
-
-        Linearized at the interval means of the quantities F is linear in (LinearizationPoint),
-        so the F used is the mean of the per-sample ones.
-        """
-        dt_s = self._pending_dt_s
-        if dt_s <= 0.0:
+        """Propagate P over the gyro time not yet propagated; then the zero-rate update."""
+        if not self._filter.propagate(self._stops.stationary):
             return
-        v_east, v_north, sin_a, cos_a, accel_east, accel_north = (
-            total / dt_s for total in self._pending_sums)
-        nav = self._nav
-        point = LinearizationPoint.over_interval(
-            nav.lat_rad, nav.alt_m, (v_east, v_north), (sin_a, cos_a),
-            (accel_east, accel_north), self._stops.stationary)
-        self._x = self._predictor.predict(self._x, self._P, point, dt_s)
-        self._stds = None
-        self._pending_dt_s = 0.0
-        self._pending_sums = [0.0] * 6
         collected = self._stops.take_collected()
         if collected is not None:
             self._apply_update(self._zero_rates.of_interval(*collected))
 
     def _propagate(self, stamp_ns: int, rate_radps: float, dt_s: float) -> None:
-        cfg = self.config
-        odometer_mps = self._gate.odometer.at(stamp_ns)
-        speed_age_s = self._gate.odometer.age_s(stamp_ns)
-        if speed_age_s > cfg.speed_timeout_s:
+        kf, odometer, stops = self._filter, self._gate.odometer, self._stops
+        odometer_mps = odometer.at(stamp_ns)
+        speed_age_s = odometer.age_s(stamp_ns)
+        if speed_age_s > self.config.speed_timeout_s:
             self.problems.report(Problem.SPEED_TIMEOUT, stamp_ns)
         # Plain floats: the estimates fed back from x are numpy scalars, slow in scalar maths.
-        speed = float(odometer_mps * (1.0 + self._odometer_scale))
-        compensated = float(rate_radps - self._gyro_bias_radps)
+        speed = float(odometer_mps * (1.0 + kf.odometer_scale_error))
+        compensated = float(rate_radps - kf.gyro_bias_radps)
         self._compensated_rate = compensated
-        stationary = self._stops.test(stamp_ns, compensated, self._nav.lat_rad)
-        if stationary != self._stops.stationary:
+        stationary = stops.test(stamp_ns, compensated, kf.nav.lat_rad)
+        if stationary != stops.stationary:
             self._catch_up()  # F and Q differ while stopped: one kind per interval
-        self._stops.stationary = stationary
+        stops.stationary = stationary
         self._epoch_rate_sum += compensated * dt_s
         self._epoch_time_s += dt_s
         if self._secondary is not None or self._should_start_secondary():
             self._step_secondary(rate_radps, odometer_mps, compensated, speed, dt_s)
         self._distance_since_gnss_m += speed * dt_s
-        if not self._heading_initialized:
-            # No heading yet: hold the position at the last fix; its std grows with the
-            # distance driven since.
-            if speed > 0.0:
-                growth = self._init_fix_std_m + self._distance_since_gnss_m
-                north, east = error_model.IDX.NORTH, error_model.IDX.EAST
-                self._P[north, north] = self._P[east, east] = growth ** 2
-                self._stds = None
-            self._nav = self._nav._replace(azimuth_rad=riss.step(
-                self._nav, compensated, 0.0, dt_s, hold_heading=self._stops.stationary).azimuth_rad)
+        if kf.mechanize(compensated, speed, dt_s, stationary, odometer.accel_mps2,
+                        self._distance_since_gnss_m):
+            self._catch_up()
+        if not kf.heading_initialized:
             return
-        self._nav = riss.step(self._nav, compensated, speed, dt_s,
-                              hold_heading=self._stops.stationary)
-        self._defer_propagation(dt_s)
         if speed_age_s > MAX_EXTRAPOLATION_S:
             # A silent odometer: the speed is held, the car may be speeding up or braking.
             self._catch_up()
-            for index in (error_model.IDX.VEL_EAST, error_model.IDX.VEL_NORTH):
-                self._P[index, index] += STALE_SPEED_ACCEL_MPS2 ** 2 * dt_s
-            self._stds = None
-        if self._stops.stationary:
-            self._stops.collect(compensated, self._nav.lat_rad, dt_s)
+            kf.add_variance((IDX.VEL_EAST, IDX.VEL_NORTH), STALE_SPEED_ACCEL_MPS2 ** 2 * dt_s)
+        if stationary:
+            stops.collect(compensated, kf.nav.lat_rad, dt_s)
 
     def _update(self, measurement: Measurement) -> kalman.UpdateResult:
         """Catch the covariance up to now, then update (and feed back) with ``measurement``."""
@@ -411,37 +322,16 @@ class NavigationEngine:
         return self._apply_update(measurement)
 
     def _apply_update(self, measurement: Measurement) -> kalman.UpdateResult:
-        """The one update path: the Joseph-form update, gated; accepted errors fed back."""
-        z, H, R, gate = measurement
-        result = kalman.update(self._x, self._P, z - H @ self._x, H, R, gate)
+        result = self._filter.update(measurement)
         if result.accepted:
-            self._apply(result)
+            x = result.x
+            north, east, azimuth = x.item(IDX.NORTH), x.item(IDX.EAST), x.item(IDX.AZIMUTH)
+            if self._secondary is not None and self.method is Method.KFPCI:
+                # Updates inside an outage (the zero-rate update at stops) correct
+                # mechanization II as well: it differs from the KF's only by the PCI correction.
+                self._secondary = riss.corrected(self._secondary, north, east, azimuth)
+            self._epoch_correction_rad += azimuth
         return result
-
-    def _apply(self, result: kalman.UpdateResult) -> None:
-        """Closed-loop feedback of the estimated errors into the mechanization, then reset."""
-        x = result.x
-        idx = error_model.IDX  # plain-int indices; item() gives plain floats
-        north, east, azimuth = x.item(idx.NORTH), x.item(idx.EAST), x.item(idx.AZIMUTH)
-        self._nav = riss.corrected(self._nav, north, east, azimuth)
-        if self._secondary is not None and self.method is Method.KFPCI:
-            # Updates inside an outage (the zero-rate update at stops) correct mechanization II
-            # as well: it differs from the KF's only by the PCI correction.
-            self._secondary = riss.corrected(self._secondary, north, east, azimuth)
-        self._gyro_bias_radps += x.item(idx.GYRO)
-        self._epoch_correction_rad += azimuth
-        self._odometer_scale -= self._model.odometer_scale_error(x)
-        self._x, self._P = x * self._model.kept_after_feedback, result.P
-
-    def _reanchor(self, fix: GnssFix, std_north: float, std_east: float) -> None:
-        """Re-initialize from the fix; the heading comes again from the next GPS velocity."""
-        self._nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m, self._nav.azimuth_rad)
-        self._P[:] = 0.0
-        self._P[State.NORTH, State.NORTH] = std_north ** 2
-        self._P[State.EAST, State.EAST] = std_east ** 2
-        self._x[:] = 0.0
-        self._init_fix_std_m = max(std_north, std_east)
-        self._heading_initialized = False
 
     def _mark_gnss(self, stamp_ns: int) -> None:
         # Back from an outage the KF's own mechanization continues: its covariance describes
@@ -460,7 +350,7 @@ class NavigationEngine:
     # ------------------------------------------------------------------ outage mechanization
 
     def _should_start_secondary(self) -> bool:
-        return (self.method is not Method.KF and self._heading_initialized
+        return (self.method is not Method.KF and self._filter.heading_initialized
                 and self.mode is NavMode.OUTAGE)
 
     def _step_secondary(self, rate_radps: float, odometer_mps: float, compensated: float,
@@ -484,7 +374,7 @@ class NavigationEngine:
             self._reset_epoch()
 
     def _start_outage(self) -> None:
-        self._secondary = self._nav
+        self._secondary = self._filter.nav
         self._applied_correction_rad = 0.0
         self._reset_epoch()
         if self._training is None:
@@ -527,7 +417,7 @@ class NavigationEngine:
                 residual = wrap_pi(mech_azimuth_rad - azimuth_estimate_rad
                                    - gps_azimuth)  # eq. (12)
                 self._training.add(azimuth_estimate_rad, residual, self._epoch_correction_rad,
-                                   gnss_speed, self._gyro_bias_radps)
+                                   gnss_speed, self._filter.gyro_bias_radps)
             elif self._gps_heading_residual_rad is not None:
                 # The azimuth error the mechanization made in this epoch, against the GPS
                 # course: (A_mech- - A_GPS)_k - (A_KF+ - A_GPS)_(k-1), as a rate (rad/s).
@@ -536,9 +426,9 @@ class NavigationEngine:
                                - self._gps_heading_residual_rad) + self._gnss_correction_rad
                 self._training.add(mean_rate, made / self._epoch_time_s,
                                    self._epoch_correction_rad + self._gnss_correction_rad,
-                                   gnss_speed, self._gyro_bias_radps)
+                                   gnss_speed, self._filter.gyro_bias_radps)
         if usable:
-            self._gps_heading_residual_rad = wrap_pi(self._nav.azimuth_rad - gps_azimuth)
+            self._gps_heading_residual_rad = wrap_pi(self._filter.nav.azimuth_rad - gps_azimuth)
         else:
             self._break_training_segment()
         self._reset_epoch()
@@ -554,7 +444,7 @@ class NavigationEngine:
         error = self._gnss_corrector.epoch_error(self._epoch_rate_sum / self._epoch_time_s,
                                                  self._epoch_time_s)
         self._gnss_correction_rad = error
-        self._nav = self._nav._replace(azimuth_rad=wrap_two_pi(self._nav.azimuth_rad - error))
+        self._filter.nav = self._filter.nav._replace(azimuth_rad=wrap_two_pi(self._filter.nav.azimuth_rad - error))
 
     def _schedule_training(self, stamp_ns: int) -> None:
         interval_ns = self.config.pci_train_interval_s * NS_PER_S
@@ -600,46 +490,17 @@ class NavigationEngine:
 
     # ------------------------------------------------------------------------------- output
 
-    def _published_std(self, variance: float) -> float:
-        """
-        Position std for users: the KF's, floored by the GPS std floor.
-
-        The filter treats fixes as independent, but real GPS errors are correlated over tens of
-        seconds, so the KF's own std under GPS is too small by that much.
-        """
-        return max(math.sqrt(max(variance, 0.0)), self.config.gnss_position_std_floor_m)
-
-    def _published_stds(self, nav: riss.RissState) -> tuple[float, float, float, float]:
-        """
-        (east, north, velocity, azimuth) std of the solution, from P.
-
-        Kept until P changes (``self._stds = None`` wherever it does): P changes at the updates
-        and once per ``covariance_interval_s``, the solution at every gyro sample.
-        """
-        P = self._P
-        idx = error_model.IDX  # plain-int state indices
-        if self._heading_initialized:
-            std_azimuth = math.sqrt(max(P.item(idx.AZIMUTH, idx.AZIMUTH), 0.0))
-            point = self._point(math.hypot(nav.v_east_mps, nav.v_north_mps))
-            variance = self._model.velocity_variance(point, P)  # trace(H P H^T) / 2
-            std_velocity = math.sqrt(max(variance, 0.0))
-        else:
-            std_azimuth = self.config.init_azimuth_std_rad
-            std_velocity = self.config.gnss_velocity_std_default_mps
-        self._stds = (self._published_std(P.item(idx.EAST, idx.EAST)),
-                      self._published_std(P.item(idx.NORTH, idx.NORTH)),
-                      std_velocity, std_azimuth)
-        return self._stds
-
     def _solution(self) -> NavSolution | None:
-        nav = self._secondary if self._secondary is not None else self._nav
-        if nav is None or self._gate.stamp_ns is None:
+        nav = self._secondary if self._secondary is not None else self._filter.nav
+        stamp_ns = self._gate.stamp_ns
+        if nav is None or stamp_ns is None:
             return None
-        std_east, std_north, std_velocity, std_azimuth = self._stds or self._published_stds(nav)
-        return NavSolution(self._gate.stamp_ns, nav.lat_rad, nav.lon_rad, nav.alt_m, nav.v_east_mps,
+        std_east, std_north, std_velocity, std_azimuth = self._filter.published_stds(
+            nav, self._gate.odometer.accel_mps2, self._stops.stationary)
+        return NavSolution(stamp_ns, nav.lat_rad, nav.lon_rad, nav.alt_m, nav.v_east_mps,
                            nav.v_north_mps, nav.azimuth_rad, self._compensated_rate, std_east,
-                           std_north, std_velocity, std_azimuth, self.mode, self._stops.stationary,
-                           self._applied_correction_rad)
+                           std_north, std_velocity, std_azimuth, self.mode,
+                           self._stops.stationary, self._applied_correction_rad)
 
 
 def _std_or_default(std: float, default: float, floor: float) -> float:

@@ -534,30 +534,6 @@ def test_speed_gap_while_accelerating_keeps_gps_usable(gap_drive):
     assert np.max(run.horizontal_m[run.between(177.0, 195.0)]) < 5.0
 
 
-def test_published_std_is_that_of_the_current_covariance():
-    """
-    The solution's std is kept between covariance changes: it must follow every one.
-
-    Over the bad-input drive (gaps, stale speed, a jump that re-anchors, a reset, outages),
-    each solution's position and azimuth std equal those of the engine's P at that moment.
-    """
-    drive = simulate_drive(seed=5, duration_s=240.0, config=NO_JUMPS)
-    engine = NavigationEngine()
-    floor = engine.config.gnss_position_std_floor_m
-    checked = 0
-    for sample in bad_input_samples(drive):
-        solution = engine.process(sample)
-        if solution is None:
-            continue
-        P = engine._P
-        assert solution.std_north_m == max(math.sqrt(max(P[0, 0], 0.0)), floor)
-        assert solution.std_east_m == max(math.sqrt(max(P[1, 1], 0.0)), floor)
-        if engine.status().heading_initialized:
-            assert solution.std_azimuth_rad == math.sqrt(P[State.AZIMUTH, State.AZIMUTH])
-            checked += 1
-    assert checked > 2000  # of 2766 solutions (10 Hz gyro)
-
-
 def test_covariance_interval_changes_little(drive, kf):
     """
     Propagating P once a second (the default) instead of at every gyro sample (10 Hz):

@@ -1,0 +1,221 @@
+"""
+The RISS Kalman filter: mechanization I with the KF's sensor-error estimates, the 7-state error
+KF with deferred covariance propagation, and closed-loop feedback (paper sections 2 and 4).
+
+The mechanization steps at every gyro sample; the covariance is propagated over the gyro time
+counted since the last propagation, once per ``covariance_interval_s`` and before every update
+(``propagate``), linearized at the interval means of what F is linear in. An accepted update
+feeds the estimated errors back into the mechanization and resets them. The filter does not
+decide when to propagate or update: the engine does, and passes what it needs.
+"""
+
+import logging
+import math
+
+import numpy as np
+
+from riss_kfpci.core import kalman, riss
+from riss_kfpci.core.config import EngineConfig
+from riss_kfpci.core.error_model import (CovariancePredictor, ErrorModel, IDX,
+                                         LinearizationPoint, N_STATES, State)
+from riss_kfpci.core.frames import azimuth_from_velocity
+from riss_kfpci.core.measurements import Measurement
+from riss_kfpci.core.samples import GnssFix, GnssVelocity
+
+_LOG = logging.getLogger(__name__)
+
+HEADING_INIT_EXTRA_STD_RAD = math.radians(2.0)
+
+
+class RissKalmanFilter:
+    """
+    Mechanization I, x and P, and the sensor-error estimates fed back so far.
+
+    Before the first fix there is no navigation state (``nav`` None); between the first fix and
+    the heading (``heading_initialized``) the position is held at the fix and its std grows
+    with the distance driven.
+    """
+
+    def __init__(self, config: EngineConfig, model: ErrorModel):
+        self.config = config
+        self.model = model
+        self._predictor = CovariancePredictor(model)
+        self.nav: riss.RissState | None = None
+        self.heading_initialized = False
+        self.x = np.zeros(N_STATES)
+        self.P = np.zeros((N_STATES, N_STATES))
+        self.gyro_bias_radps = 0.0
+        self.odometer_scale_error = 0.0  # the speed used is odometer * (1 + this)
+        self._init_fix_std_m = 0.0
+        self._stds: tuple[float, float, float, float] | None = None  # published_stds, of P
+        # Gyro time not yet propagated into P and, over it, the time integrals of
+        # mechanization I's velocity, heading direction and odometer acceleration (E, N).
+        self._pending_dt_s = 0.0
+        self._pending_sums = [0.0] * 6
+
+    # ----------------------------------------------------------------------- initialization
+
+    def initialize_position(self, fix: GnssFix, std_north_m: float, std_east_m: float) -> None:
+        """Put the position at the fix (before the heading is known)."""
+        azimuth = self.nav.azimuth_rad if self.nav is not None else 0.0
+        self.nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m, azimuth)
+        self.P[State.NORTH, State.NORTH] = std_north_m ** 2
+        self.P[State.EAST, State.EAST] = std_east_m ** 2
+        self._init_fix_std_m = max(std_north_m, std_east_m)
+        self._stds = None
+
+    def initialize_heading(self, velocity: GnssVelocity, gnss_speed_mps: float,
+                           std_mps: float) -> None:
+        """The azimuth from a GPS velocity (eq. 11); P re-seeded with the sensor priors."""
+        azimuth = azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)
+        nav = self.nav
+        self.nav = riss.RissState(nav.lat_rad, nav.lon_rad, nav.alt_m, azimuth,
+                                  velocity.v_east_mps, velocity.v_north_mps)
+        self.P = self.model.initial_covariance(
+            self.P[State.NORTH, State.NORTH], self.P[State.EAST, State.EAST],
+            (std_mps / gnss_speed_mps) ** 2 + HEADING_INIT_EXTRA_STD_RAD ** 2, std_mps)
+        self.x[:] = 0.0
+        self.heading_initialized = True
+        self._stds = None
+        _LOG.info('heading initialized from GPS velocity: azimuth %.1f deg',
+                  math.degrees(azimuth))
+
+    def reanchor(self, fix: GnssFix, std_north_m: float, std_east_m: float) -> None:
+        """Re-initialize from the fix; the heading comes again from the next GPS velocity."""
+        self.nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m, self.nav.azimuth_rad)
+        self.P[:] = 0.0
+        self.P[State.NORTH, State.NORTH] = std_north_m ** 2
+        self.P[State.EAST, State.EAST] = std_east_m ** 2
+        self.x[:] = 0.0
+        self._init_fix_std_m = max(std_north_m, std_east_m)
+        self.heading_initialized = False
+        self._stds = None
+
+    def set_altitude(self, alt_m: float) -> None:
+        """Take the altitude of a fix (2D navigation: it only scales the Earth radii)."""
+        nav = self.nav
+        self.nav = riss.RissState(nav.lat_rad, nav.lon_rad, alt_m, nav.azimuth_rad,
+                                  nav.v_east_mps, nav.v_north_mps)
+
+    # -------------------------------------------------------------------------- time steps
+
+    def mechanize(self, compensated_radps: float, speed_mps: float, dt_s: float,
+                  stationary: bool, accel_mps2: float, distance_since_fix_m: float) -> bool:
+        """
+        One gyro sample of mechanization I; True when the covariance propagation is due.
+
+        Before the heading is known the position is held at the last fix, and its std grows
+        with the distance driven since (``distance_since_fix_m``).
+        """
+        if not self.heading_initialized:
+            if speed_mps > 0.0:
+                growth = self._init_fix_std_m + distance_since_fix_m
+                north, east = IDX.NORTH, IDX.EAST
+                self.P[north, north] = self.P[east, east] = growth ** 2
+                self._stds = None
+            self.nav = self.nav._replace(azimuth_rad=riss.step(
+                self.nav, compensated_radps, 0.0, dt_s, hold_heading=stationary).azimuth_rad)
+            return False
+        self.nav = nav = riss.step(self.nav, compensated_radps, speed_mps, dt_s,
+                                   hold_heading=stationary)
+        sin_dt, cos_dt = math.sin(nav.azimuth_rad) * dt_s, math.cos(nav.azimuth_rad) * dt_s
+        sums = self._pending_sums
+        sums[0] += nav.v_east_mps * dt_s
+        sums[1] += nav.v_north_mps * dt_s
+        sums[2] += sin_dt
+        sums[3] += cos_dt
+        sums[4] += accel_mps2 * sin_dt
+        sums[5] += accel_mps2 * cos_dt
+        self._pending_dt_s += dt_s
+        return self._pending_dt_s >= self.config.covariance_interval_s
+
+    def propagate(self, stationary: bool) -> bool:
+        """
+        Propagate x and P over the gyro time counted since the last propagation.
+
+        Linearized at the interval means of the quantities F is linear in
+        (LinearizationPoint), so the F used is the mean of the per-sample ones.
+        :return: False when there was nothing to propagate.
+        """
+        dt_s = self._pending_dt_s
+        if dt_s <= 0.0:
+            return False
+        v_east, v_north, sin_a, cos_a, accel_east, accel_north = (
+            total / dt_s for total in self._pending_sums)
+        nav = self.nav
+        point = LinearizationPoint.over_interval(
+            nav.lat_rad, nav.alt_m, (v_east, v_north), (sin_a, cos_a),
+            (accel_east, accel_north), stationary)
+        self.x = self._predictor.predict(self.x, self.P, point, dt_s)
+        self._stds = None
+        self._pending_dt_s = 0.0
+        self._pending_sums = [0.0] * 6
+        return True
+
+    def add_variance(self, states: tuple[int, ...], variance: float) -> None:
+        """Grow P's diagonal for what the model does not see (propagate first)."""
+        for index in states:
+            self.P[index, index] += variance
+        self._stds = None
+
+    # ----------------------------------------------------------------------------- updates
+
+    def update(self, measurement: Measurement) -> kalman.UpdateResult:
+        """The one update path: Joseph-form update, gated; accepted errors are fed back."""
+        z, H, R, gate = measurement
+        result = kalman.update(self.x, self.P, z - H @ self.x, H, R, gate)
+        if result.accepted:
+            x = result.x
+            idx = IDX  # plain-int indices; item() gives plain floats
+            self.nav = riss.corrected(self.nav, x.item(idx.NORTH), x.item(idx.EAST),
+                                      x.item(idx.AZIMUTH))
+            self.gyro_bias_radps += x.item(idx.GYRO)
+            self.odometer_scale_error -= self.model.odometer_scale_error(x)
+            self.x, self.P = x * self.model.kept_after_feedback, result.P
+            self._stds = None
+        return result
+
+    # ------------------------------------------------------------------------------ output
+
+    def point(self, speed_mps: float, accel_mps2: float,
+              stationary: bool) -> LinearizationPoint:
+        """The linearization point of mechanization I at a speed."""
+        nav = self.nav
+        return LinearizationPoint(nav.lat_rad, nav.alt_m, nav.azimuth_rad, speed_mps,
+                                  accel_mps2, stationary)
+
+    def refresh_stds(self) -> None:
+        """
+        Recompute the published stds at the next solution even if P did not change: the
+        engine does after every GPS sample, so the velocity std follows the speed then.
+        """
+        self._stds = None
+
+    def published_stds(self, solution: riss.RissState, accel_mps2: float,
+                       stationary: bool) -> tuple[float, float, float, float]:
+        """
+        (east, north, velocity, azimuth) std of the solution's state, from P.
+
+        Kept until P changes: P changes at the updates and once per ``covariance_interval_s``,
+        the solution at every gyro sample. The position std is floored by the GPS std floor:
+        the filter treats fixes as independent, but real GPS errors are correlated over tens
+        of seconds, so the KF's own std under GPS is too small by that much.
+        """
+        if self._stds is not None:
+            return self._stds
+        P = self.P
+        config = self.config
+        if self.heading_initialized:
+            std_azimuth = math.sqrt(max(P.item(IDX.AZIMUTH, IDX.AZIMUTH), 0.0))
+            point = self.point(math.hypot(solution.v_east_mps, solution.v_north_mps),
+                               accel_mps2, stationary)
+            variance = self.model.velocity_variance(point, P)  # trace(H P H^T) / 2
+            std_velocity = math.sqrt(max(variance, 0.0))
+        else:
+            std_azimuth = config.init_azimuth_std_rad
+            std_velocity = config.gnss_velocity_std_default_mps
+        floor = config.gnss_position_std_floor_m
+        self._stds = (max(math.sqrt(max(P.item(IDX.EAST, IDX.EAST), 0.0)), floor),
+                      max(math.sqrt(max(P.item(IDX.NORTH, IDX.NORTH), 0.0)), floor),
+                      std_velocity, std_azimuth)
+        return self._stds
