@@ -34,6 +34,7 @@ from pathlib import Path
 import signal
 import threading
 import traceback
+from typing import Protocol
 
 import numpy as np
 
@@ -341,6 +342,49 @@ def load_model(path, version: int) -> AzimuthModel:
         raise ValueError(f'{path}: not a saved PCI model ({error})') from None
 
 
+class Trainer(Protocol):
+    """Trains models from snapshots of the training window; the engine polls for them."""
+
+    @property
+    def busy(self) -> bool:
+        """True while a job is training (a new one would be dropped)."""
+        ...
+
+    def submit(self, data: 'TrainingData', version: int) -> bool:
+        """Train a model of this version on ``data``; False when the job was dropped."""
+        ...
+
+    def take_newer(self, version: int) -> AzimuthModel | None:
+        """The latest trained model if it is newer than ``version``."""
+        ...
+
+    def close(self) -> None:
+        """Stop training."""
+        ...
+
+
+class InlineTrainer:
+    """Trains each job at once in the caller's thread: deterministic, for replay and tests."""
+
+    busy = False
+
+    def __init__(self, settings: TrainingSettings):
+        self.settings = settings
+        self._model: AzimuthModel | None = None
+
+    def submit(self, data: 'TrainingData', version: int) -> bool:
+        self._model = train_model(data, self.settings, version)
+        return True
+
+    def take_newer(self, version: int) -> AzimuthModel | None:
+        if self._model is not None and self._model.version > version:
+            return self._model
+        return None
+
+    def close(self) -> None:
+        """Nothing runs in the background."""
+
+
 class ModelSlot:
     """Hands a trained model from the trainer's thread to the filter thread (lock + version)."""
 
@@ -401,6 +445,10 @@ class BackgroundTrainer:
     def busy(self) -> bool:
         with self._lock:
             return self._job is not None
+
+    def take_newer(self, version: int) -> AzimuthModel | None:
+        """The latest model the worker sent back, if newer than ``version``."""
+        return self.slot.take_newer(version)
 
     def _start_worker(self) -> bool:
         """Spawn the worker if it is not running yet; False when closing."""

@@ -502,10 +502,12 @@ class NavigationNode(Node):
     @staticmethod
     def _make_engine(config: EngineConfig, method: Method) -> 'NavigationEngine':
         # Imported here: scipy takes seconds to load, and --help should not wait for it.
+        from riss_kfpci.core import training
         from riss_kfpci.core.engine import NavigationEngine
         try:
             if method is Method.KFPCI:
-                return NavigationEngine(config, method, background_training=True)
+                trainer = training.BackgroundTrainer(training.settings_from_config(config))
+                return NavigationEngine(config, method, trainer)
             return NavigationEngine(config, method)
         except (NotImplementedError, ValueError) as err:
             raise ConfigError(f'method {method.value}: {err}') from None

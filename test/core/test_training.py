@@ -144,9 +144,9 @@ def test_background_trainer_trains_in_its_process_what_train_model_gives():
     try:
         assert trainer.submit(data, version=1)
         assert not trainer.submit(data, version=2)  # one job at a time
-        wait_until(lambda: trainer.slot.take_newer(0) is not None, 'the model')
+        wait_until(lambda: trainer.take_newer(0) is not None, 'the model')
         assert not trainer.busy
-        model = trainer.slot.take_newer(0)
+        model = trainer.take_newer(0)
         worker = trainer._process
         assert worker.is_alive() and worker.pid != os.getpid()
     finally:
@@ -183,8 +183,8 @@ def test_a_failed_training_is_logged_and_the_worker_goes_on(caplog):
         assert 'PCI training of model 1 failed' in caplog.text
         assert 'TypeError' in caplog.text  # the worker's traceback
         assert trainer.submit(epochs(0.001 * rates ** 2, rates), version=2)
-        wait_until(lambda: trainer.slot.take_newer(0) is not None, 'the next model')
-        assert trainer.slot.take_newer(0).version == 2
+        wait_until(lambda: trainer.take_newer(0) is not None, 'the next model')
+        assert trainer.take_newer(0).version == 2
     finally:
         trainer.close()
 
@@ -196,7 +196,7 @@ def test_a_dead_worker_is_logged_once_and_takes_no_more_jobs(caplog):
     trainer = training.BackgroundTrainer(SETTINGS)
     try:
         assert trainer.submit(data, version=1)
-        wait_until(lambda: trainer.slot.take_newer(0) is not None, 'the first model')
+        wait_until(lambda: trainer.take_newer(0) is not None, 'the first model')
         trainer._process.kill()
         trainer._process.join()
         with caplog.at_level(logging.ERROR, logger=training.__name__):
@@ -205,7 +205,7 @@ def test_a_dead_worker_is_logged_once_and_takes_no_more_jobs(caplog):
             assert not trainer.submit(data, version=3)
             assert not trainer.busy
         assert caplog.text.count('PCI trainer process died') == 1
-        assert trainer.slot.take_newer(0).version == 1  # the model it had stays
+        assert trainer.take_newer(0).version == 1  # the model it had stays
     finally:
         trainer.close()
     assert not trainer._thread.is_alive()

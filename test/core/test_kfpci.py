@@ -1,0 +1,131 @@
+"""
+Tests of the engine's PCI component: the training pairs (targets), the trainer hand-over, the
+outage correction, and the do-nothing component of methods kf and dr.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from riss_kfpci.core import training
+from riss_kfpci.core.config import EngineConfig, PciInput
+from riss_kfpci.core.frames import wrap_two_pi
+from riss_kfpci.core.kfpci import KfPci, NoPci
+from riss_kfpci.core.riss import RissState
+from riss_kfpci.core.samples import GnssVelocity
+
+NS = 1_000_000_000
+SPEED = 10.0
+
+
+class RecordingTrainer(training.InlineTrainer):
+    """The inline trainer, keeping what it was given."""
+
+    def __init__(self, settings):
+        super().__init__(settings)
+        self.jobs = []
+
+    def submit(self, data, version):
+        self.jobs.append((data, version))
+        return super().submit(data, version)
+
+
+def velocity_at(second: int, azimuth_rad: float) -> GnssVelocity:
+    return GnssVelocity(second * NS, SPEED * math.sin(azimuth_rad),
+                        SPEED * math.cos(azimuth_rad))
+
+
+def feed_epochs(pci: KfPci, count: int, rate_radps: float, made_error_rad: float) -> None:
+    """Epochs of 1 s where the mechanization drifts ``made_error_rad`` from the GPS course."""
+    course = 1.0
+    for second in range(1, count + 1):
+        pci.gyro_step(rate_radps, 0.5)
+        pci.gyro_step(rate_radps, 0.5)
+        mech = wrap_two_pi(course + made_error_rad)
+        pci.close_gnss_epoch(velocity_at(second, course), SPEED, True, mech, 0.0, course, 0.0)
+
+
+def test_rate_targets_are_the_error_made_in_each_epoch_as_a_rate():
+    config = EngineConfig(pci_min_train_s=20.0)
+    trainer = RecordingTrainer(training.settings_from_config(config))
+    pci = KfPci(config, trainer)
+    feed_epochs(pci, 25, rate_radps=0.2, made_error_rad=0.003)
+    data, version = trainer.jobs[0]
+    assert version == 1 and len(data) == 20  # at min_epochs (the first has no previous one)
+    np.testing.assert_allclose(data.inputs, 0.2)
+    np.testing.assert_allclose(data.targets, 0.003)  # rad in a 1 s epoch
+    np.testing.assert_allclose(data.speed_mps, SPEED)
+    assert pci.state().startswith(('ready: ', 'not used: '))
+
+
+def test_paper_targets_are_eq_12():
+    config = EngineConfig(pci_min_train_s=20.0, pci_input=PciInput.PAPER)
+    trainer = RecordingTrainer(training.settings_from_config(config))
+    pci = KfPci(config, trainer)
+    course, estimate, mech = 1.0, 0.002, 1.0 + 0.005
+    for second in range(1, 21):
+        pci.gyro_step(0.0, 1.0)
+        pci.close_gnss_epoch(velocity_at(second, course), SPEED, False, mech, estimate,
+                             course, 0.0)
+    data, _ = trainer.jobs[0]
+    np.testing.assert_allclose(data.inputs, estimate)
+    np.testing.assert_allclose(data.targets, mech - estimate - course)  # eq. (12)
+
+
+def test_slow_or_gated_epochs_break_the_training_segment():
+    config = EngineConfig(pci_min_train_s=20.0)
+    trainer = RecordingTrainer(training.settings_from_config(config))
+    pci = KfPci(config, trainer)
+    for second in range(1, 31):
+        pci.gyro_step(0.1, 1.0)
+        gated = second % 2 == 0
+        pci.close_gnss_epoch(velocity_at(second, 1.0), SPEED, not gated, 1.0, 0.0, 1.0, 0.0)
+    assert trainer.jobs == [] and pci.state() == 'collecting (0 epochs)'
+
+
+def test_a_usable_model_corrects_mechanization_ii_in_one_second_epochs():
+    config = EngineConfig(pci_min_train_s=200.0)
+    settings = training.settings_from_config(config)
+    rng = np.random.default_rng(6)
+    n = 1200
+    rates = np.convolve(rng.normal(0.0, 0.25, n + 9), np.ones(10) / 10.0, 'valid')[:n]
+    k = 0.2 / math.radians(30.0) ** 2 * math.radians(1.0)
+    data = training.TrainingData(rates, k * rates ** 2, k * rates ** 2, np.full(n, SPEED),
+                                 np.zeros(n))
+    trainer = training.InlineTrainer(settings)
+    trainer.submit(data, 1)
+    assert trainer.take_newer(0).usable
+    pci = KfPci(config, trainer)
+    feed_epochs(pci, 1, 0.0, 0.0)  # takes the model from the trainer
+    pci.start_outage()
+    assert pci.state() == 'correcting'
+    pci.gyro_step(0.3, 0.5)
+    assert pci.outage_step() is None  # half an epoch
+    pci.gyro_step(0.3, 0.5)
+    step = pci.outage_step()
+    assert step is not None and step != 0.0
+    assert pci.applied_correction_rad == step
+    pci.end_outage()
+    assert pci.applied_correction_rad == 0.0 and pci.state() != 'correcting'
+
+
+def test_without_a_model_there_is_nothing_to_save_and_no_correction(tmp_path):
+    pci = KfPci(EngineConfig(), training.InlineTrainer(
+        training.settings_from_config(EngineConfig())))
+    with pytest.raises(ValueError, match='no PCI model'):
+        pci.save_model(tmp_path / 'model.npz')
+    pci.start_outage()
+    pci.gyro_step(0.1, 1.0)
+    assert pci.outage_step() is None and math.isnan(pci.score())
+
+
+def test_no_pci_does_nothing():
+    pci = NoPci()
+    nav = RissState(0.77, -1.33, 75.0, 1.0)
+    assert pci.correct_with_gnss(nav, False) is nav
+    pci.start_outage()
+    assert pci.outage_step() is None and pci.applied_correction_rad == 0.0
+    assert pci.state() == 'disabled' and math.isnan(pci.score())
+    with pytest.raises(ValueError, match='kfpci only'):
+        pci.load_model('model.npz')
