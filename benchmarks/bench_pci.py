@@ -61,7 +61,9 @@ def run_case(name, system, n_train, config, repeats):
         cpu_ms.append(1e3 * (time.process_time() - start_cpu))
         cascades.append(model.n_cascades)
         tested.append(model.report.n_tested)
-        explained.append(model.variance_explained(x[n_train:], y[n_train:]))
+        y_test, y_model = y[n_train + config.memory_length:], model.predict(x[n_train:])
+        explained.append(1.0 - np.mean((y_test - y_model[config.memory_length:]) ** 2)
+                         / np.var(y_test))
     print(f'{name:16s} N={n_train:5d}  fit median {np.median(times_ms):7.1f} ms '
           f'(min {np.min(times_ms):6.1f}, cpu median {np.median(cpu_ms):6.1f})  '
           f'cascades median {np.median(cascades):4.0f} [{min(cascades)}-{max(cascades)}]  '

@@ -41,7 +41,6 @@ class State(enum.IntEnum):
 
 
 N_STATES = len(State)
-NAV_STATES = (State.NORTH, State.EAST, State.AZIMUTH)
 
 
 class StateIndex(NamedTuple):

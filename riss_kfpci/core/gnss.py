@@ -10,7 +10,7 @@ import numpy as np
 from scipy.special import chdtri
 
 from riss_kfpci.core.problems import Problem
-from riss_kfpci.core.samples import GnssFix, GnssVelocity, Sample
+from riss_kfpci.core.samples import GnssFix, GnssVelocity
 
 STATUS_FIX = 0  # sensor_msgs/NavSatStatus.STATUS_FIX: a fix is valid when status >= STATUS_FIX
 REANCHOR_AGREEMENT_M = 3.0  # how closely gated fixes' innovations agree (plus 2 sigma)
@@ -72,11 +72,6 @@ def velocity_problem(velocity: GnssVelocity) -> Problem | None:
     if not math.isnan(velocity.std_mps) and not (0.0 < velocity.std_mps < 1.0e3):
         return Problem.BAD_VELOCITY_COVARIANCE
     return None
-
-
-def is_gnss(sample: Sample) -> bool:
-    """True for GPS position or velocity samples."""
-    return isinstance(sample, (GnssFix, GnssVelocity))
 
 
 class GatedFixes:

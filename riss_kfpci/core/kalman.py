@@ -1,5 +1,6 @@
 """
-Kalman filter predict and update: Joseph-form update, innovation and NIS, PSD guard.
+The Kalman filter update: Joseph form, innovation and NIS gate, PSD guard (the prediction is
+``error_model.CovariancePredictor``).
 """
 
 import math
@@ -18,14 +19,6 @@ class UpdateResult(NamedTuple):
     S: np.ndarray
     nis: float
     accepted: bool
-
-
-def predict(x: np.ndarray, P: np.ndarray, Phi: np.ndarray,
-            Qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """x = Phi x, P = Phi P Phi^T + Qd (symmetrized)."""
-    x = Phi @ x
-    P = Phi @ P @ Phi.T + Qd
-    return x, symmetrize(P)
 
 
 def update(x: np.ndarray, P: np.ndarray, innovation: np.ndarray, H: np.ndarray,
@@ -100,7 +93,3 @@ def guard_psd(P: np.ndarray, floor: float = 0.0) -> np.ndarray:
     eigenvalues = np.maximum(eigenvalues, floor)
     return symmetrize((eigenvectors * eigenvalues) @ eigenvectors.T)
 
-
-def nees(error: np.ndarray, P: np.ndarray) -> float:
-    """Normalized estimation error squared e^T P^-1 e."""
-    return float(error @ np.linalg.solve(P, error))

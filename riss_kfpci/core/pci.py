@@ -226,23 +226,6 @@ class PciModel:
             u = np.clip(u, self.u_low, self.u_high)
         return _polyval_columns(self.coefficients, u).sum(axis=1)
 
-    def variance_explained(self, x, y) -> float:
-        """
-        Fraction of the variance of y that the model explains.
-
-        ``1 - sum((y - y_hat)^2) / sum((y - mean(y))^2)`` over the samples with full memory,
-        n >= R (the first R outputs lack history).
-        """
-        y = _as_signal(y, 'y', self.memory_length + 2)
-        y_hat = self.predict(x)
-        if y_hat.shape != y.shape:
-            raise PciError(f'x and y differ in length: {y_hat.size} != {y.size}')
-        y, y_hat = y[self.memory_length:], y_hat[self.memory_length:]
-        total = float(np.sum((y - y.mean()) ** 2))
-        if total == 0.0:
-            raise PciError('y is constant over the scored samples: no variance to explain')
-        return 1.0 - float(np.sum((y - y_hat) ** 2)) / total
-
     def save(self, path) -> None:
         """Write the model to an .npz file (atomically: a temporary file, then a rename)."""
         path = Path(path)

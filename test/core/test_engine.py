@@ -18,7 +18,6 @@ import pytest
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
 from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m
 from riss_kfpci.core.engine import NavigationEngine
-from riss_kfpci.core.error_model import State
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, NavMode, SpeedSample

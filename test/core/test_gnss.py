@@ -7,7 +7,7 @@ import pytest
 from scipy.stats import chi2
 
 from riss_kfpci.core.gnss import (chi_square_gate, drop_gnss_in_outages, fix_problem,
-                                  GatedFixes, in_any_outage, is_gnss, OutageWindow, STATUS_FIX,
+                                  GatedFixes, in_any_outage, OutageWindow, STATUS_FIX,
                                   velocity_problem)
 from riss_kfpci.core.problems import Problem
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
@@ -110,18 +110,13 @@ def test_drop_gnss_in_outages_keeps_everything_else():
     windows = [OutageWindow(5 * S, 3 * S), OutageWindow(15 * S, 2 * S)]
     kept = list(drop_gnss_in_outages(iter(samples), windows))
     dropped = [s for s in samples if s not in kept]
-    assert all(is_gnss(s) for s in dropped)
+    assert all(isinstance(s, (GnssFix, GnssVelocity)) for s in dropped)
     assert sorted({s.stamp_ns // S for s in dropped}) == [5, 6, 7, 15, 16]
     assert len(dropped) == 2 * 5
     assert sum(isinstance(s, GyroSample) for s in kept) == 20
     assert sum(isinstance(s, SpeedSample) for s in kept) == 20
     assert [s for s in samples if s in kept] == kept  # order kept
     assert list(drop_gnss_in_outages(samples, [])) == samples
-
-
-def test_is_gnss():
-    assert is_gnss(fix()) and is_gnss(velocity())
-    assert not is_gnss(GyroSample(0, 0.0)) and not is_gnss(SpeedSample(0, 0.0))
 
 
 def test_gated_fixes_agree_after_a_smooth_run_of_innovations():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from riss_kfpci.core.kalman import guard_psd, nees, predict, symmetrize, update
+from riss_kfpci.core.kalman import guard_psd, symmetrize, update
 
 
 def test_scalar_update_closed_form():
@@ -129,10 +129,14 @@ def test_guard_psd_floor():
     np.testing.assert_allclose(fixed, np.diag([1.0, 1e-6]))
 
 
-def test_nees():
-    P = np.diag([4.0, 9.0])
-    assert nees(np.array([2.0, 3.0]), P) == pytest.approx(2.0)
-    assert nees(np.zeros(2), P) == 0.0
+def nees(error: np.ndarray, P: np.ndarray) -> float:
+    """Normalized estimation error squared e^T P^-1 e."""
+    return float(error @ np.linalg.solve(P, error))
+
+
+def predict(x: np.ndarray, P: np.ndarray, Phi: np.ndarray, Qd: np.ndarray):
+    """The textbook prediction (the filter's own is error_model.CovariancePredictor)."""
+    return Phi @ x, symmetrize(Phi @ P @ Phi.T + Qd)
 
 
 def constant_velocity_model(dt_s, q):

@@ -28,6 +28,18 @@ K2 = np.array([[0.8, 0.3, -0.2, 0.0, 0.1],
                [0.1, 0.0, 0.2, -0.1, -0.4]])
 
 
+def variance_explained(model: PciModel, x: np.ndarray, y: np.ndarray) -> float:
+    """
+    Fraction of the variance of y the model explains over the samples with full memory.
+
+    ``1 - sum((y - y_hat)^2) / sum((y - mean(y))^2)`` for n >= R (the first R outputs lack
+    history).
+    """
+    y_hat = model.predict(x)[model.memory_length:]
+    y = np.asarray(y, dtype=float)[model.memory_length:]
+    return 1.0 - float(np.sum((y - y_hat) ** 2)) / float(np.sum((y - y.mean()) ** 2))
+
+
 def coloured_input(rng: np.random.Generator, n: int) -> np.ndarray:
     return lfilter([1.0], [1.0, -0.5], rng.uniform(-1.0, 1.0, n))
 
@@ -94,7 +106,7 @@ def test_identifies_noise_free_system(name):
     x_train, x_test = split(x)
     y_train, y_test = split(y)
     model = fit(x_train, y_train, CONFIG, np.random.default_rng(7))
-    assert model.variance_explained(x_test, y_test) >= 0.95
+    assert variance_explained(model, x_test, y_test) >= 0.95
     assert 1 <= model.n_cascades <= CONFIG.max_cascades
 
 
@@ -105,12 +117,12 @@ def test_reaches_noise_ceiling(name):
     y_train, y_test = split(y)
     model = fit(x_train, y_train, CONFIG, np.random.default_rng(7))
     ceiling = 1.0 - noise_var / float(np.var(y_test[MEMORY:]))
-    explained = model.variance_explained(x_test, y_test)
+    explained = variance_explained(model, x_test, y_test)
     # Measured over 4 data seeds: 0.005 to 0.035 below the ceiling, mostly the 2-3 % of the
     # noise-free output that the noisy fit leaves unexplained.
     assert ceiling - 0.05 <= explained <= ceiling + 0.02
     # Against the noise-free output the model is far better than the noisy target suggests.
-    assert model.variance_explained(x_test, split(clean)[1]) >= 0.95
+    assert variance_explained(model, x_test, split(clean)[1]) >= 0.95
 
 
 def noise_records(seed: int):
@@ -129,7 +141,7 @@ def test_pure_noise_keeps_no_cascade():
     # The same thresholds still identify a real system from the same amount of data.
     x, y, _, _ = dataset(wiener)
     model = fit(x[:N_TRAIN], y[:N_TRAIN], CONFIG, np.random.default_rng(7))
-    assert model.variance_explained(x[N_TRAIN:], y[N_TRAIN:]) >= 0.95
+    assert variance_explained(model, x[N_TRAIN:], y[N_TRAIN:]) >= 0.95
 
 
 def test_eq10_alone_admits_small_chance_cascades():
@@ -141,7 +153,7 @@ def test_eq10_alone_admits_small_chance_cascades():
         model = fit(x[:N_TRAIN], y[:N_TRAIN], config, np.random.default_rng(seed))
         assert 1 <= model.n_cascades <= 20
         assert model.report.relative_mse >= 0.9
-        assert -0.06 <= model.variance_explained(x[N_TRAIN:], y[N_TRAIN:]) <= 0.01
+        assert -0.06 <= variance_explained(model, x[N_TRAIN:], y[N_TRAIN:]) <= 0.01
 
 
 def test_every_kept_cascade_passes_eq10(wiener_model):
@@ -217,7 +229,7 @@ def test_sequential_candidates_also_identify():
     config = dataclasses.replace(CONFIG, candidates_per_cascade=1, max_cascades=100)
     x, y, _, _ = dataset(hammerstein)
     model = fit(x[:N_TRAIN], y[:N_TRAIN], config, np.random.default_rng(7))
-    assert model.variance_explained(x[N_TRAIN:], y[N_TRAIN:]) >= 0.95
+    assert variance_explained(model, x[N_TRAIN:], y[N_TRAIN:]) >= 0.95
 
 
 def test_third_order_slices_identify_volterra():
@@ -225,7 +237,7 @@ def test_third_order_slices_identify_volterra():
     x, y, _, _ = dataset(volterra)
     model = fit(x[:N_TRAIN], y[:N_TRAIN], config, np.random.default_rng(7))
     assert 3 in model.report.cascade_orders
-    assert model.variance_explained(x[N_TRAIN:], y[N_TRAIN:]) >= 0.95
+    assert variance_explained(model, x[N_TRAIN:], y[N_TRAIN:]) >= 0.95
 
 
 def test_fit_uses_only_samples_with_full_memory(wiener_model):
@@ -284,7 +296,7 @@ def test_deterministic_for_a_seed(wiener_model):
     assert again.report == model.report
     other = fit(x[:N_TRAIN], y[:N_TRAIN], CONFIG, np.random.default_rng(8))
     assert other.report.mse_history != model.report.mse_history
-    assert other.variance_explained(x[N_TRAIN:], y[N_TRAIN:]) >= 0.95
+    assert variance_explained(other, x[N_TRAIN:], y[N_TRAIN:]) >= 0.95
 
 
 def test_save_load_round_trip(wiener_model, tmp_path):
@@ -363,10 +375,8 @@ def test_predict_and_score_reject_bad_input(wiener_model):
     model, x, y = wiener_model
     with pytest.raises(PciError, match='non-finite'):
         model.predict(np.r_[x[:10], np.nan])
-    with pytest.raises(PciError, match='differ in length'):
-        model.variance_explained(x[:100], y[:99])
-    with pytest.raises(PciError, match='constant'):
-        model.variance_explained(x[:100], np.ones(100))
+    with pytest.raises(PciError, match='1-D'):
+        model.predict(np.ones((3, 3)))
 
 
 @pytest.mark.parametrize('changes, match', [
