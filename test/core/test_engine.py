@@ -10,13 +10,14 @@ and 462.8-468.0 s; the outage window [300, 360) s is 99 % moving at 8-15 m/s.
 """
 
 import dataclasses
+import logging
 import math
 
 import numpy as np
 import pytest
 
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
-from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m
+from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
@@ -467,6 +468,43 @@ def test_gps_jump_is_rejected_and_does_not_pull_the_position(bad_input):
     before = first_pass.between(JUMP_S[0] - 15.0, JUMP_S[0])
     assert np.max(first_pass.horizontal_m[jump]) < np.max(first_pass.horizontal_m[before]) + 2.0
     assert np.max(first_pass.horizontal_m[jump]) < 4.0
+
+
+def test_a_short_gps_jump_does_not_re_anchor(bad_input):
+    """The 5 jumped fixes are gated; 5 < gnss_reanchor_count (10): no re-anchor."""
+    assert bad_input.status.counts.get('gps_reanchor', 0) == 0
+
+
+def test_fixes_that_agree_with_each_other_but_not_the_filter_re_anchor_it(caplog):
+    """
+    From 150 s on every fix is 30 m east (a receiver that jumped to a new solution and stays
+    there): the first gnss_reanchor_count are gated (the solution is in outage mode then), then
+    the filter re-anchors on them once, takes its heading again from the next GPS velocity, and
+    follows the fixes.
+    """
+    drive = simulate_drive(seed=5, duration_s=240.0, config=NO_JUMPS)
+    offset_m = 30.0
+    samples = []
+    for sample in drive.samples():
+        if isinstance(sample, GnssFix) and sample.stamp_ns >= drive.stamp_ns(150.0):
+            scale = (normal_radius_m(sample.lat_rad) + 75.0) * math.cos(sample.lat_rad)
+            sample = dataclasses.replace(sample, lon_rad=sample.lon_rad + offset_m / scale)
+        samples.append(sample)
+    config = EngineConfig()
+    engine = NavigationEngine(config)
+    with caplog.at_level(logging.INFO, logger='riss_kfpci'):
+        solutions = [s for s in map(engine.process, samples) if s is not None]
+    counts = engine.status().counts
+    assert counts.get('gps_reanchor') == 1, counts
+    assert caplog.text.count('re-anchoring the position') == 1
+    assert caplog.text.count('heading initialized from GPS velocity') == 2
+    assert counts.get('gps_fix_rejected_by_gate') == config.gnss_reanchor_count
+    run = truth_errors(drive, solutions)
+    anchored_s = 150.0 + config.gnss_reanchor_count - 1
+    assert set(run.modes[run.between(152.0, anchored_s)]) == {NavMode.OUTAGE}
+    later = run.between(anchored_s + 20.0, 240.0)
+    assert np.all(np.abs(run.error_east_m[later] - offset_m) < 3.0)
+    assert np.all(run.modes[later] == NavMode.GNSS)
 
 
 def test_time_jump_back_resets_and_reinitializes(bad_input):

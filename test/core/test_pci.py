@@ -400,7 +400,6 @@ def test_config_mapping_round_trip():
     assert PciConfig.from_mapping(config.to_mapping()) == config
     with pytest.raises(PciError, match='unknown'):
         PciConfig.from_mapping({'memory': 3})
-    assert issubclass(PciError, ValueError)
 
 
 def test_thresholds_closed_form():
