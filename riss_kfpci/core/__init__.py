@@ -1,3 +1,1 @@
-"""
-Navigation core: numpy/scipy only, no ROS, no I/O, no clocks.
-"""
+"""Navigation core: numpy/scipy only, no ROS, no I/O, no clocks."""

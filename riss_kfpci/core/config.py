@@ -1,14 +1,15 @@
 """
-Engine configuration: one frozen dataclass with documented, range-checked defaults, and the one
-validator of typed, ranged dataclass fields (``param``, ``validate_fields``), used here and by
-``core.pci.PciConfig``.
+Engine configuration: one frozen dataclass with documented, range-checked defaults.
+
+Here too is the one validator of typed, ranged dataclass fields (``param``, ``validate_fields``),
+used by ``EngineConfig`` and ``core.pci.PciConfig``.
 
 The same field names are the ROS parameters of the node and the keys of ``params.yaml``. A
 field's annotation is its type: ``int`` fields take integers only (a count, a seed), ``float``
 fields take any finite number, enums their values.
 """
 
-from dataclasses import dataclass, field, fields, Field
+from dataclasses import dataclass, Field, field, fields
 import enum
 import math
 import numbers
@@ -215,7 +216,7 @@ class EngineConfig:
         0.3, 'a rate model is used only if it cut the shadow cross-track SSE by this fraction',
         0.0, 1.0)
     pci_max_rate_error_fraction: float = param(
-        0.1, 'bound of the rate model\'s gyro error, as a fraction of the turn rate', 0.0, 1.0)
+        0.1, "bound of the rate model's gyro error, as a fraction of the turn rate", 0.0, 1.0)
     pci_max_total_correction_rad: float = param(
         5.0 * DEG, 'bound of the accumulated PCI azimuth correction in one outage (rad)',
         0.0, math.pi)

@@ -1,6 +1,4 @@
-"""
-Constants shared by the layers: time units, the package's names, the input roles and their order.
-"""
+"""Constants shared by the layers: time units, the package's names, the input roles."""
 
 NS_PER_S = 1_000_000_000
 

@@ -1,12 +1,11 @@
-"""
-WGS-84 earth model: radii of curvature, Earth rate, geodetic <-> local ENU.
-"""
+"""WGS-84 earth model: radii of curvature, Earth rate, geodetic <-> local ENU."""
 
 from dataclasses import dataclass
 from functools import cached_property
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 SEMI_MAJOR_AXIS_M = 6378137.0
 FLATTENING = 1.0 / 298.257223563
@@ -53,7 +52,8 @@ class LocalTangentPlane:
         return ((lon_rad - self.lon0_rad) * east_scale, (lat_rad - self.lat0_rad) * north_scale,
                 alt_m - self.alt0_m)
 
-    def to_enu(self, lat_rad, lon_rad, alt_m=None):
+    def to_enu(self, lat_rad: ArrayLike, lon_rad: ArrayLike,
+               alt_m: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Geodetic (rad, rad, m) -> (east_m, north_m, up_m); scalars or arrays."""
         east_scale, north_scale = self._scales
         east = (np.asarray(lon_rad) - self.lon0_rad) * east_scale
@@ -61,16 +61,18 @@ class LocalTangentPlane:
         up = (np.asarray(alt_m) - self.alt0_m) if alt_m is not None else np.zeros_like(east)
         return east, north, up
 
-    def to_geodetic(self, east_m, north_m, up_m=None):
+    def to_geodetic(self, east_m: ArrayLike, north_m: ArrayLike, up_m: ArrayLike | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(east_m, north_m, up_m) -> geodetic (lat_rad, lon_rad, alt_m); scalars or arrays."""
         east_scale, north_scale = self._scales
         lat = self.lat0_rad + np.asarray(north_m) / north_scale
         lon = self.lon0_rad + np.asarray(east_m) / east_scale
-        alt = self.alt0_m + (np.asarray(up_m) if up_m is not None else 0.0)
+        alt = self.alt0_m + (np.asarray(up_m) if up_m is not None else np.zeros_like(lat))
         return lat, lon, alt
 
 
-def horizontal_distance_m(lat_a_rad, lon_a_rad, lat_b_rad, lon_b_rad):
+def horizontal_distance_m(lat_a_rad: ArrayLike, lon_a_rad: ArrayLike, lat_b_rad: ArrayLike,
+                          lon_b_rad: ArrayLike) -> np.ndarray:
     """Horizontal distance between geodetic points (local curvilinear metric); arrays ok."""
     lat_a = np.asarray(lat_a_rad)
     north = (np.asarray(lat_b_rad) - lat_a) * (SEMI_MAJOR_AXIS_M * (1 - ECCENTRICITY_SQ)

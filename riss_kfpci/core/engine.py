@@ -17,6 +17,7 @@ Problems go to one ``ProblemLog``, shared with the node when it passes its own.
 from dataclasses import dataclass, field, replace
 import logging
 import math
+from pathlib import Path
 from typing import Mapping
 
 from riss_kfpci.core import kalman, training
@@ -26,13 +27,24 @@ from riss_kfpci.core.error_model import IDX, make_error_model
 from riss_kfpci.core.gnss import GatedFixes
 from riss_kfpci.core.inputs import GyroAdmission, InputGate, MAX_EXTRAPOLATION_S
 from riss_kfpci.core.kfpci import KfPci, NoPci, PciComponent
-from riss_kfpci.core.measurements import (Measurement, PositionMeasurements,
-                                          VelocityMeasurements, ZeroRateMeasurements)
+from riss_kfpci.core.measurements import (
+    Measurement,
+    PositionMeasurements,
+    VelocityMeasurements,
+    ZeroRateMeasurements,
+)
 from riss_kfpci.core.outage import OutageSolver
 from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.riss_filter import RissKalmanFilter
-from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
-                                     Sample, SpeedSample)
+from riss_kfpci.core.samples import (
+    GnssFix,
+    GnssVelocity,
+    GyroSample,
+    NavMode,
+    NavSolution,
+    Sample,
+    SpeedSample,
+)
 from riss_kfpci.core.stops import StopDetector
 
 _LOG = logging.getLogger(__name__)
@@ -148,11 +160,11 @@ class NavigationEngine:
             pci_score=self._pci.score(),
         )
 
-    def save_pci_model(self, path) -> None:
+    def save_pci_model(self, path: str | Path) -> None:
         """Save the current PCI model (ValueError if none was trained; OSError on I/O)."""
         self._pci.save_model(path)
 
-    def load_pci_model(self, path) -> None:
+    def load_pci_model(self, path: str | Path) -> None:
         """Load a saved PCI model and use it from the next outage on (ValueError, OSError)."""
         self._pci.load_model(path)
 
@@ -164,18 +176,18 @@ class NavigationEngine:
 
     def _on_gyro(self, sample: GyroSample) -> NavSolution | None:
         cfg = self.config
-        filter_ns = self._gate.stamp_ns
         dt_s = self._gate.admit_gyro(sample)
-        if dt_s is GyroAdmission.JUMPED_BACK:
-            _LOG.warning('time jumped back by %.3f s: resetting the engine',
-                         (filter_ns - sample.stamp_ns) / NS_PER_S)
-            self.reset()
-            self.problems.report(Problem.TIME_JUMP_BACK, sample.stamp_ns)
-            self._gate.admit_gyro(sample)  # the clock starts again here
+        if isinstance(dt_s, GyroAdmission):
+            if dt_s is GyroAdmission.JUMPED_BACK:
+                _LOG.warning('time jumped back by %.3f s: resetting the engine',
+                             self._gate.jumped_back_s)
+                self.reset()
+                self.problems.report(Problem.TIME_JUMP_BACK, sample.stamp_ns)
+                self._gate.admit_gyro(sample)  # the clock starts again here
+            elif dt_s is GyroAdmission.FIRST:
+                return self._solution()  # a fix may have come first
             return None
-        if dt_s is GyroAdmission.FIRST:
-            return self._solution()  # a fix may have come first
-        if dt_s is GyroAdmission.REJECTED or self._filter.nav is None:
+        if self._filter.nav is None:
             return None
         if dt_s > cfg.max_gyro_gap_s:
             # Carry on through the gap with this rate and the odometer, and say what a turn
@@ -287,14 +299,14 @@ class NavigationEngine:
         speed = float(odometer_mps * (1.0 + kf.odometer_scale_error))
         compensated = float(rate_radps - kf.gyro_bias_radps)
         self._compensated_rate = compensated
-        stationary = stops.test(stamp_ns, compensated, kf.nav.lat_rad)
+        stationary = stops.test(stamp_ns, compensated, kf.state().lat_rad)
         if stationary != stops.stationary:
             self._catch_up()  # F and Q differ while stopped: one kind per interval
         stops.stationary = stationary
         self._pci.gyro_step(compensated, dt_s)
         if self._outage.active or (self._outage.wants_to_start() and kf.heading_initialized
                                    and self.mode is NavMode.OUTAGE):
-            self._outage.step(kf.nav, rate_radps, odometer_mps, compensated, speed, dt_s,
+            self._outage.step(kf.state(), rate_radps, odometer_mps, compensated, speed, dt_s,
                               stationary)
         self._distance_since_gnss_m += speed * dt_s
         if kf.mechanize(compensated, speed, dt_s, stationary, odometer.accel_mps2,
@@ -307,7 +319,7 @@ class NavigationEngine:
             self._catch_up()
             kf.add_variance((IDX.VEL_EAST, IDX.VEL_NORTH), STALE_SPEED_ACCEL_MPS2 ** 2 * dt_s)
         if stationary:
-            stops.collect(compensated, kf.nav.lat_rad, dt_s)
+            stops.collect(compensated, kf.state().lat_rad, dt_s)
 
     def _mark_gnss(self, stamp_ns: int) -> None:
         # Back from an outage the KF's own mechanization continues: its covariance describes

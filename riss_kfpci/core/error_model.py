@@ -98,16 +98,15 @@ class LinearizationPoint:
 
 
 def velocity_jacobian(point: LinearizationPoint) -> tuple[float, float, float, float]:
-    """
-    d(V_e, V_n) / d(A, k): (dVe/dA, dVe/dk, dVn/dA, dVn/dk) of V = v (1 + k)(sin A, cos A).
-    """
+    """d(V_e, V_n) / d(A, k): (dVe/dA, dVe/dk, dVn/dA, dVn/dk) of V = v (1 + k)(sin A, cos A)."""
     return point.v_north_mps, point.v_east_mps, -point.v_east_mps, point.v_north_mps
 
 
 class ErrorModel:
     """
-    One form of the error model: F, the noise density, the velocity measurement, P0 and the
-    feedback, so that no caller branches on the form. ``make_error_model`` picks the form.
+    One form of the error model: F, q, the velocity measurement, P0 and the feedback.
+
+    No caller branches on the form: ``make_error_model`` picks it.
     """
 
     kind: ErrorModelKind
@@ -170,8 +169,9 @@ class ErrorModel:
 
     def velocity_variance(self, point: LinearizationPoint, P: np.ndarray) -> float:
         """
-        Mean variance of the two velocity components: trace(H P H^T) / 2, H of
-        ``velocity_measurement_matrix``, in closed form (P symmetric).
+        Mean variance of the two velocity components, trace(H P H^T) / 2.
+
+        H is that of ``velocity_measurement_matrix``; in closed form (P symmetric).
         """
         return 0.5 * (P.item(IDX.VEL_EAST, IDX.VEL_EAST) + P.item(IDX.VEL_NORTH, IDX.VEL_NORTH))
 
@@ -198,9 +198,10 @@ class ErrorModel:
 
 class PaperErrorModel(ErrorModel):
     """
-    Eqs. (1)-(5) as printed: dV integrated from the odometer-acceleration error and the
-    azimuth error (eq. 3). The mechanization recomputes V from speed and corrected azimuth, so
-    dV is fed back (reset) too.
+    Eqs. (1)-(5) as printed.
+
+    dV is integrated from the odometer-acceleration error and the azimuth error (eq. 3). The
+    mechanization recomputes V from speed and corrected azimuth, so dV is fed back (reset) too.
     """
 
     kind = ErrorModelKind.PAPER
@@ -229,8 +230,9 @@ class PaperErrorModel(ErrorModel):
 
 class ClosedLoopErrorModel(ErrorModel):
     """
-    The algebraic velocity error of the closed-loop mechanization: states 2-3 hold the
-    velocity residual r, state 5 the odometer scale-factor error dk (module docstring).
+    The algebraic velocity error of the closed-loop mechanization (module docstring).
+
+    States 2-3 hold the velocity residual r, state 5 the odometer scale-factor error dk.
     """
 
     kind = ErrorModelKind.CLOSED_LOOP

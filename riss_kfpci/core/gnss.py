@@ -1,16 +1,15 @@
-"""
-GPS validity: fix status, finite values, covariance floors, chi-square gating, simulated outages.
-"""
+"""GPS validity: fix status, finite values, covariance, chi-square gate, simulated outages."""
 
 from collections import deque
 from dataclasses import dataclass
 import math
+from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 from scipy.special import chdtri
 
 from riss_kfpci.core.problems import Problem
-from riss_kfpci.core.samples import GnssFix, GnssVelocity
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, Sample
 
 STATUS_FIX = 0  # sensor_msgs/NavSatStatus.STATUS_FIX: a fix is valid when status >= STATUS_FIX
 REANCHOR_AGREEMENT_M = 3.0  # how closely gated fixes' innovations agree (plus 2 sigma)
@@ -31,12 +30,13 @@ class OutageWindow:
         return self.start_ns <= stamp_ns < self.end_ns
 
 
-def in_any_outage(stamp_ns: int, outages) -> bool:
+def in_any_outage(stamp_ns: int, outages: Iterable[OutageWindow]) -> bool:
     """True when ``stamp_ns`` falls inside one of the outage windows."""
     return any(window.contains(stamp_ns) for window in outages)
 
 
-def drop_gnss_in_outages(samples, outages):
+def drop_gnss_in_outages(samples: Iterable[Sample],
+                         outages: Sequence[OutageWindow]) -> Iterator[Sample]:
     """Yield the samples, leaving out GPS position and velocity inside the outage windows."""
     for sample in samples:
         if isinstance(sample, (GnssFix, GnssVelocity)) and in_any_outage(sample.stamp_ns, outages):

@@ -75,6 +75,7 @@ class InputGate:
         self.config = config
         self.problems = problems
         self.stamp_ns: int | None = None  # filter time: the newest accepted gyro stamp
+        self.jumped_back_s = 0.0  # how far the last JUMPED_BACK sample was behind it
         self.odometer = OdometerSpeed(config.odo_lag_s)
 
     def admit_gyro(self, sample: GyroSample) -> float | GyroAdmission:
@@ -92,6 +93,7 @@ class InputGate:
         dt_s = (sample.stamp_ns - self.stamp_ns) / NS_PER_S
         if dt_s <= 0.0:
             if -dt_s > self.config.time_jump_back_s:
+                self.jumped_back_s = -dt_s
                 return GyroAdmission.JUMPED_BACK
             self.problems.report(Problem.DUPLICATE_GYRO if dt_s == 0.0
                                  else Problem.OUT_OF_ORDER_GYRO, sample.stamp_ns)

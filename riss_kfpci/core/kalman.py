@@ -1,6 +1,7 @@
 """
-The Kalman filter update: Joseph form, innovation and NIS gate, PSD guard (the prediction is
-``error_model.CovariancePredictor``).
+The Kalman filter update: Joseph form, innovation and NIS gate, PSD guard.
+
+The prediction is ``error_model.CovariancePredictor``.
 """
 
 import math

@@ -1,6 +1,8 @@
 """
-The PCI component of the engine (paper section 4): training pairs at the GPS epochs, models from
-a trainer, and the azimuth correction of mechanization II in outages (eq. 13).
+The PCI component of the engine (paper section 4): training pairs, models, outage correction.
+
+Training pairs are made at the GPS epochs, models come from a trainer, and in outages they
+correct the azimuth of mechanization II (eq. 13).
 
 The engine calls a few methods and never branches on the method: ``NoPci`` (methods kf and dr)
 does nothing, ``KfPci`` (method kfpci) does the work. The formulations, the safety gate and the
@@ -171,8 +173,9 @@ class KfPci:
                          mech_azimuth_rad: float, azimuth_estimate_rad: float,
                          azimuth_after_rad: float, gyro_bias_radps: float) -> None:
         """
-        One training pair per GPS velocity epoch while moving (section 4); for ``rate`` also
-        only when the velocity passed the gate (its course is the reference).
+        Close the epoch at a GPS velocity: one training pair while moving (section 4).
+
+        For ``rate`` only when the velocity passed the gate (its course is the reference).
 
         :param mech_azimuth_rad: mechanization I's azimuth before the velocity update.
         :param azimuth_estimate_rad: the update's azimuth error estimate (0 when gated).
@@ -225,8 +228,9 @@ class KfPci:
 
     def outage_step(self) -> float | None:
         """
-        At the end of each 1 s outage epoch: the azimuth step to take from mechanization II
-        (eq. 13), else None.
+        At the end of each 1 s outage epoch, the azimuth step off mechanization II (eq. 13).
+
+        None between epochs or without a usable model.
         """
         corrector = self._outage_corrector
         if corrector is None or self._epoch_time_s < 1.0:
@@ -247,7 +251,7 @@ class KfPci:
 
     def _new_corrector(self, model: training.AzimuthModel) -> training.AzimuthCorrector:
         """A corrector for ``model`` that starts from the current segment's rate history."""
-        history = self._buffer.recent_inputs(model.pci_model.memory_length)
+        history = self._buffer.recent_inputs(model.fitted.memory_length)
         return training.AzimuthCorrector(model, history, self.settings)
 
     def _schedule_training(self, stamp_ns: int) -> None:
@@ -278,10 +282,9 @@ class KfPci:
 
     def save_model(self, path: str | Path) -> None:
         """Save the current model (ValueError if none was trained; OSError on I/O)."""
-        model = self._model
-        if model is None or model.pci_model is None:
+        if self._model is None or self._model.pci_model is None:
             raise ValueError('no PCI model has been trained yet')
-        training.save_model(model, path)
+        training.save_model(self._model, path)
 
     def load_model(self, path: str | Path) -> None:
         """Load a saved model and use it from the next outage on (ValueError, OSError)."""

@@ -1,7 +1,9 @@
 """
-What drives the solution during a GPS outage: the KF's own mechanization (method kf), or a
-second mechanization started from it (paper Fig. 4): dead reckoning on the raw sensors (dr) or
-RISS mechanization II driven by the PCI-corrected azimuth of eq. (13) (kfpci).
+What drives the solution during a GPS outage.
+
+The KF's own mechanization (method kf), or a second mechanization started from it (paper
+Fig. 4): dead reckoning on the raw sensors (dr) or RISS mechanization II driven by the
+PCI-corrected azimuth of eq. (13) (kfpci).
 """
 
 from riss_kfpci.core import riss
@@ -54,8 +56,9 @@ class OutageSolver:
 
     def on_feedback(self, north_m: float, east_m: float, azimuth_rad: float) -> None:
         """
-        Updates inside an outage (the zero-rate update at stops) correct mechanization II of
-        kfpci as well: it differs from the KF's only by the PCI correction.
+        Correct mechanization II of kfpci with an update inside the outage (a zero-rate one).
+
+        It differs from the KF's mechanization only by the PCI correction.
         """
         if self.secondary is not None and self.method is Method.KFPCI:
             self.secondary = riss.corrected(self.secondary, north_m, east_m, azimuth_rad)

@@ -53,10 +53,12 @@ import json
 import logging
 import os
 from pathlib import Path
+from typing import Any, Mapping
 import zipfile
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+from numpy.typing import ArrayLike
 
 from riss_kfpci.core.config import param, validate_fields
 
@@ -117,12 +119,12 @@ class PciConfig:
     def __post_init__(self) -> None:
         validate_fields(self, PciError)
 
-    def to_mapping(self) -> dict:
+    def to_mapping(self) -> dict[str, Any]:
         """Plain values by field name."""
         return asdict(self)
 
     @classmethod
-    def from_mapping(cls, values) -> 'PciConfig':
+    def from_mapping(cls, values: Mapping[str, Any]) -> 'PciConfig':
         """Build from a mapping of field names; unknown names raise PciError."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
@@ -175,7 +177,7 @@ class PciModel:
     u_high: np.ndarray
     report: FitReport
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         n_lags = self.config.memory_length + 1
         n_coef = self.config.polynomial_degree + 1
         arrays = {}
@@ -207,7 +209,7 @@ class PciModel:
         """R: the output at n depends on x(n - R)..x(n)."""
         return self.config.memory_length
 
-    def predict(self, x) -> np.ndarray:
+    def predict(self, x: ArrayLike) -> np.ndarray:
         """
         Model output for the input sequence x (same length as x).
 
@@ -226,7 +228,7 @@ class PciModel:
             u = np.clip(u, self.u_low, self.u_high)
         return _polyval_columns(self.coefficients, u).sum(axis=1)
 
-    def save(self, path) -> None:
+    def save(self, path: str | Path) -> None:
         """Write the model to an .npz file (atomically: a temporary file, then a rename)."""
         path = Path(path)
         tmp = path.with_name(path.name + '.tmp')
@@ -250,7 +252,7 @@ class PciModel:
         os.replace(tmp, path)
 
     @classmethod
-    def load(cls, path) -> 'PciModel':
+    def load(cls, path: str | Path) -> 'PciModel':
         """Read a model written by ``save``; a missing, corrupt or foreign file raises PciError."""
         try:
             with np.load(path, allow_pickle=False) as data:
@@ -289,7 +291,7 @@ def chance_level(residual_ms: float, n_terms: int, memory_length: int, degree: i
     return (memory_length + degree + 1) / n_terms * residual_ms
 
 
-def fit(x, y, config: PciConfig, rng: np.random.Generator) -> PciModel:
+def fit(x: ArrayLike, y: ArrayLike, config: PciConfig, rng: np.random.Generator) -> PciModel:
     """
     Identify a parallel cascade model of y from x (1-D, equal length, finite).
 
@@ -396,7 +398,7 @@ class _Builder:
                                                       cfg.memory_length, cfg.polynomial_degree))
 
     def _next_orders(self, count: int) -> np.ndarray:
-        orders = []
+        orders: list[int] = []
         max_order = self.config.max_order
         while len(orders) < count:
             order = self.cycle_position % max_order + 1
@@ -488,7 +490,7 @@ class _PolynomialFits:
         return coefficients, coefficients @ basis
 
 
-def _as_signal(values, name: str, min_length: int) -> np.ndarray:
+def _as_signal(values: ArrayLike, name: str, min_length: int) -> np.ndarray:
     """Return values as a finite 1-D float array of at least ``min_length`` samples."""
     try:
         array = np.asarray(values, dtype=float)

@@ -90,8 +90,9 @@ class ProblemLog:
 
     def recent(self, now_ns: int | None) -> tuple[Problem, ...]:
         """
-        The problems seen at most PROBLEM_MEMORY_S before ``now_ns`` or after it (a sample
-        stamped ahead of the filter), all of them when ``now_ns`` is None; sorted by name.
+        The problems seen at most PROBLEM_MEMORY_S before ``now_ns``, sorted by name.
+
+        Also those stamped after it (a sample ahead of the filter); all when ``now_ns`` is None.
         """
         memory_ns = PROBLEM_MEMORY_S * NS_PER_S
         return tuple(sorted(

@@ -1,6 +1,4 @@
-"""
-Offline replay: the engine fed straight from samples, deterministic, with simulated outages.
-"""
+"""Offline replay: the engine fed straight from samples, deterministic, with simulated outages."""
 
 from typing import Callable, Iterable, Sequence
 

@@ -1,6 +1,7 @@
 """
-The RISS Kalman filter: mechanization I with the KF's sensor-error estimates, the 7-state error
-KF with deferred covariance propagation, and closed-loop feedback (paper sections 2 and 4).
+The RISS Kalman filter: mechanization I, the 7-state error KF and closed-loop feedback.
+
+Mechanization I runs with the KF's sensor-error estimates (paper sections 2 and 4).
 
 The mechanization steps at every gyro sample; the covariance is propagated over the gyro time
 counted since the last propagation, once per ``covariance_interval_s`` and before every update
@@ -16,8 +17,14 @@ import numpy as np
 
 from riss_kfpci.core import kalman, riss
 from riss_kfpci.core.config import EngineConfig
-from riss_kfpci.core.error_model import (CovariancePredictor, ErrorModel, IDX,
-                                         LinearizationPoint, N_STATES, State)
+from riss_kfpci.core.error_model import (
+    CovariancePredictor,
+    ErrorModel,
+    IDX,
+    LinearizationPoint,
+    N_STATES,
+    State,
+)
 from riss_kfpci.core.frames import azimuth_from_velocity
 from riss_kfpci.core.measurements import Measurement
 from riss_kfpci.core.samples import GnssFix, GnssVelocity
@@ -68,7 +75,7 @@ class RissKalmanFilter:
                            std_mps: float) -> None:
         """The azimuth from a GPS velocity (eq. 11); P re-seeded with the sensor priors."""
         azimuth = azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)
-        nav = self.nav
+        nav = self.state()
         self.nav = riss.RissState(nav.lat_rad, nav.lon_rad, nav.alt_m, azimuth,
                                   velocity.v_east_mps, velocity.v_north_mps)
         self.P = self.model.initial_covariance(
@@ -82,7 +89,8 @@ class RissKalmanFilter:
 
     def reanchor(self, fix: GnssFix, std_north_m: float, std_east_m: float) -> None:
         """Re-initialize from the fix; the heading comes again from the next GPS velocity."""
-        self.nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m, self.nav.azimuth_rad)
+        self.nav = riss.RissState(fix.lat_rad, fix.lon_rad, fix.alt_m,
+                                  self.state().azimuth_rad)
         self.P[:] = 0.0
         self.P[State.NORTH, State.NORTH] = std_north_m ** 2
         self.P[State.EAST, State.EAST] = std_east_m ** 2
@@ -93,9 +101,7 @@ class RissKalmanFilter:
 
     def set_altitude(self, alt_m: float) -> None:
         """Take the altitude of a fix (2D navigation: it only scales the Earth radii)."""
-        nav = self.nav
-        self.nav = riss.RissState(nav.lat_rad, nav.lon_rad, alt_m, nav.azimuth_rad,
-                                  nav.v_east_mps, nav.v_north_mps)
+        self.nav = self.state()._replace(alt_m=alt_m)
 
     # -------------------------------------------------------------------------- time steps
 
@@ -107,16 +113,17 @@ class RissKalmanFilter:
         Before the heading is known the position is held at the last fix, and its std grows
         with the distance driven since (``distance_since_fix_m``).
         """
+        nav = self.state()
         if not self.heading_initialized:
             if speed_mps > 0.0:
                 growth = self._init_fix_std_m + distance_since_fix_m
                 north, east = IDX.NORTH, IDX.EAST
                 self.P[north, north] = self.P[east, east] = growth ** 2
                 self._stds = None
-            self.nav = self.nav._replace(azimuth_rad=riss.step(
-                self.nav, compensated_radps, 0.0, dt_s, hold_heading=stationary).azimuth_rad)
+            self.nav = nav._replace(azimuth_rad=riss.step(
+                nav, compensated_radps, 0.0, dt_s, hold_heading=stationary).azimuth_rad)
             return False
-        self.nav = nav = riss.step(self.nav, compensated_radps, speed_mps, dt_s,
+        self.nav = nav = riss.step(nav, compensated_radps, speed_mps, dt_s,
                                    hold_heading=stationary)
         sin_dt, cos_dt = math.sin(nav.azimuth_rad) * dt_s, math.cos(nav.azimuth_rad) * dt_s
         sums = self._pending_sums
@@ -142,7 +149,7 @@ class RissKalmanFilter:
             return False
         v_east, v_north, sin_a, cos_a, accel_east, accel_north = (
             total / dt_s for total in self._pending_sums)
-        nav = self.nav
+        nav = self.state()
         point = LinearizationPoint.over_interval(
             nav.lat_rad, nav.alt_m, (v_east, v_north), (sin_a, cos_a),
             (accel_east, accel_north), stationary)
@@ -167,7 +174,7 @@ class RissKalmanFilter:
         if result.accepted:
             x = result.x
             idx = IDX  # plain-int indices; item() gives plain floats
-            self.nav = riss.corrected(self.nav, x.item(idx.NORTH), x.item(idx.EAST),
+            self.nav = riss.corrected(self.state(), x.item(idx.NORTH), x.item(idx.EAST),
                                       x.item(idx.AZIMUTH))
             self.gyro_bias_radps += x.item(idx.GYRO)
             self.odometer_scale_error -= self.model.odometer_scale_error(x)
@@ -180,14 +187,22 @@ class RissKalmanFilter:
     def point(self, speed_mps: float, accel_mps2: float,
               stationary: bool) -> LinearizationPoint:
         """The linearization point of mechanization I at a speed."""
-        nav = self.nav
+        nav = self.state()
         return LinearizationPoint(nav.lat_rad, nav.alt_m, nav.azimuth_rad, speed_mps,
                                   accel_mps2, stationary)
 
+    def state(self) -> riss.RissState:
+        """Mechanization I's state (ValueError before the first fix: no position yet)."""
+        nav = self.nav
+        if nav is None:
+            raise ValueError('the filter has no position yet (no valid fix)')
+        return nav
+
     def refresh_stds(self) -> None:
         """
-        Recompute the published stds at the next solution even if P did not change: the
-        engine does after every GPS sample, so the velocity std follows the speed then.
+        Recompute the published stds at the next solution even if P did not change.
+
+        The engine does after every GPS sample, so the velocity std follows the speed then.
         """
         self._stds = None
 

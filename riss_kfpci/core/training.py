@@ -1,6 +1,8 @@
 """
-PCI azimuth-error models for KF-PCI (paper section 4): training data, training, safety gate,
-the outage corrector, and a background trainer with a model slot.
+PCI azimuth-error models for KF-PCI (paper section 4).
+
+Training data, training, the safety gate, the outage corrector, and the trainers (inline, and
+in a background worker process with a model slot).
 
 Two formulations (``PciInput``):
 
@@ -24,11 +26,13 @@ polluted by the rate-dependent error it cannot model, and the target adds the co
 """
 
 from collections import deque
-import json
 from dataclasses import dataclass, replace
+import json
 import logging
 import math
 import multiprocessing
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 import os
 from pathlib import Path
 import signal
@@ -83,6 +87,13 @@ class AzimuthModel:
     def n_cascades(self) -> int:
         return 0 if self.pci_model is None else self.pci_model.n_cascades
 
+    @property
+    def fitted(self) -> pci.PciModel:
+        """The PCI model; ValueError when the training gave none."""
+        if self.pci_model is None:
+            raise ValueError(f'model {self.version} has no PCI model: {self.reason}')
+        return self.pci_model
+
 
 class TrainingBuffer:
     """
@@ -116,7 +127,7 @@ class TrainingBuffer:
 
     def recent_inputs(self, count: int) -> np.ndarray:
         """The last ``count`` inputs of the current segment (the model's history)."""
-        out = []
+        out: list[float] = []
         for epoch in reversed(self._epochs):
             if epoch[-1] != self._segment or len(out) >= count:
                 break
@@ -230,8 +241,9 @@ def _truncated(model: pci.PciModel, n_cascades: int) -> pci.PciModel:
 
 def rate_error(model: pci.PciModel, rates: np.ndarray, settings: TrainingSettings) -> np.ndarray:
     """
-    Azimuth error rate (rad/s) of each epoch predicted from its mean gyro rate, zero at zero
-    rate, bounded.
+    Azimuth error rate (rad/s) of each epoch predicted from its mean gyro rate.
+
+    Zero at zero rate, bounded.
 
     The model's output for a car that does not turn is removed: a constant rate error is the gyro
     bias, which the KF estimates; PCI corrects only what depends on the rate (scale factor,
@@ -253,7 +265,8 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
     inputs, targets = data.inputs, data.targets
     rng = np.random.default_rng([settings.seed, version])
 
-    def result(model, score, usable, reason, gain=1.0):
+    def result(model: pci.PciModel | None, score: float, usable: bool, reason: str,
+               gain: float = 1.0) -> AzimuthModel:
         return AzimuthModel(model, settings.input_kind, score, usable, gain, n, version, reason)
 
     if n < settings.min_epochs:
@@ -295,21 +308,21 @@ class AzimuthCorrector:
     def __init__(self, model: AzimuthModel, history: np.ndarray, settings: TrainingSettings):
         self._model = model
         self._settings = settings
-        memory = model.pci_model.memory_length
+        self._pci = model.fitted
+        memory = self._pci.memory_length
         self._inputs = deque(history[-memory:].tolist(), maxlen=memory + 1)
         self.total_rad = 0.0
 
     def epoch_error(self, input_value: float, duration_s: float) -> float:
         """The azimuth error predicted for an epoch of this mean rate (rad, ``rate`` only)."""
         self._inputs.append(input_value)
-        model = self._model.pci_model
-        error_radps = float(rate_error(model, np.array(self._inputs), self._settings)[-1])
+        error_radps = float(rate_error(self._pci, np.array(self._inputs), self._settings)[-1])
         return self._model.gain * error_radps * duration_s
 
     def epoch(self, input_value: float, duration_s: float) -> float:
         """Close an outage epoch with its input; return the total correction so far (rad)."""
         settings = self._settings
-        model = self._model.pci_model
+        model = self._pci
         if self._model.input_kind is PciInput.PAPER:
             zeros = np.zeros(model.memory_length + 1)
             self.total_rad = float(model.predict(zeros)[-1])
@@ -320,16 +333,16 @@ class AzimuthCorrector:
         return self.total_rad
 
 
-def save_model(model: AzimuthModel, path) -> None:
+def save_model(model: AzimuthModel, path: str | Path) -> None:
     """Write the PCI model (.npz) and its gate result (a .json beside it)."""
     path = Path(path)
-    model.pci_model.save(path)
+    model.fitted.save(path)
     meta = {'input_kind': model.input_kind.value, 'score': model.score, 'usable': model.usable,
             'gain': model.gain, 'n_epochs': model.n_epochs, 'reason': model.reason}
     path.with_suffix('.json').write_text(json.dumps(meta, indent=1))
 
 
-def load_model(path, version: int) -> AzimuthModel:
+def load_model(path: str | Path, version: int) -> AzimuthModel:
     """Read a model written by ``save_model``; ValueError on a bad file."""
     path = Path(path)
     try:
@@ -388,7 +401,7 @@ class InlineTrainer:
 class ModelSlot:
     """Hands a trained model from the trainer's thread to the filter thread (lock + version)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._lock = threading.Lock()
         self._model: AzimuthModel | None = None
 
@@ -406,8 +419,10 @@ class ModelSlot:
 
 class BackgroundTrainer:
     """
-    Trains on snapshots in one worker process; the filter waits neither for the training nor
-    for the interpreter lock while PCI fits (a trainer thread made callbacks wait for it).
+    Trains on snapshots in one worker process.
+
+    The filter waits neither for the training nor for the interpreter lock while PCI fits (a
+    trainer thread made callbacks wait for it).
 
     The worker is spawned ('spawn': the node has DDS threads, so never fork; the main module
     must be safe to import) at the first job, runs on idle CPU time only and calls
@@ -422,8 +437,8 @@ class BackgroundTrainer:
         self.settings = settings
         self.slot = ModelSlot()
         self._context = multiprocessing.get_context('spawn')
-        self._connection = None  # this process's end of the pipe to the worker
-        self._process = None
+        self._connection: Connection | None = None  # this process's end of the pipe
+        self._process: BaseProcess | None = None
         self._process_lock = threading.Lock()  # the worker's start and stop
         self._stopping = False
         self._dead = False
@@ -450,19 +465,19 @@ class BackgroundTrainer:
         """The latest model the worker sent back, if newer than ``version``."""
         return self.slot.take_newer(version)
 
-    def _start_worker(self) -> bool:
-        """Spawn the worker if it is not running yet; False when closing."""
+    def _start_worker(self) -> Connection | None:
+        """Spawn the worker if it is not running yet; its pipe, or None when closing."""
         with self._process_lock:
             if self._stopping:
-                return False
-            if self._process is None:
+                return None
+            if self._process is None or self._connection is None:
                 self._connection, worker_end = self._context.Pipe()
                 self._process = self._context.Process(
                     target=_train_in_worker, args=(worker_end, self.settings),
                     name='pci-trainer', daemon=True)
                 self._process.start()
                 worker_end.close()
-            return True
+            return self._connection
 
     def _run(self) -> None:
         while True:
@@ -475,10 +490,11 @@ class BackgroundTrainer:
             if job is None:
                 continue
             try:
-                if not self._start_worker():
+                connection = self._start_worker()
+                if connection is None:
                     continue
-                self._connection.send(job)
-                kind, result = self._connection.recv()
+                connection.send(job)
+                kind, result = connection.recv()
             except (EOFError, OSError) as error:
                 with self._lock:
                     self._dead, self._job = True, None
@@ -508,7 +524,7 @@ class BackgroundTrainer:
             self._job = None
 
 
-def _train_in_worker(connection, settings: TrainingSettings) -> None:
+def _train_in_worker(connection: Connection, settings: TrainingSettings) -> None:
     """The worker process: train each job received, send back the model or the traceback."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C reaches the node, which closes us
     _yield_cpu_to_the_filter()
@@ -517,6 +533,7 @@ def _train_in_worker(connection, settings: TrainingSettings) -> None:
             data, version = connection.recv()
         except EOFError:
             return
+        reply: tuple[str, AzimuthModel | str]
         try:
             reply = ('model', train_model(data, settings, version))
         except Exception:  # noqa: B902 - a failed training must not stop the worker

@@ -5,9 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from riss_kfpci.core.earth import (ECCENTRICITY_SQ, FLATTENING, horizontal_distance_m,
-                                   LocalTangentPlane, meridian_radius_m, normal_radius_m,
-                                   SEMI_MAJOR_AXIS_M)
+from riss_kfpci.core.earth import (
+    ECCENTRICITY_SQ,
+    FLATTENING,
+    horizontal_distance_m,
+    LocalTangentPlane,
+    meridian_radius_m,
+    normal_radius_m,
+    SEMI_MAJOR_AXIS_M,
+)
 
 A = 6378137.0
 E2 = 6.69437999014e-3  # WGS-84 first eccentricity squared

@@ -477,10 +477,11 @@ def test_a_short_gps_jump_does_not_re_anchor(bad_input):
 
 def test_fixes_that_agree_with_each_other_but_not_the_filter_re_anchor_it(caplog):
     """
-    From 150 s on every fix is 30 m east (a receiver that jumped to a new solution and stays
-    there): the first gnss_reanchor_count are gated (the solution is in outage mode then), then
-    the filter re-anchors on them once, takes its heading again from the next GPS velocity, and
-    follows the fixes.
+    From 150 s on every fix is 30 m east: the filter re-anchors on them once.
+
+    A receiver that jumped to a new solution and stays there: the first gnss_reanchor_count
+    fixes are gated (the solution is in outage mode then), then the filter re-anchors, takes
+    its heading again from the next GPS velocity, and follows the fixes.
     """
     drive = simulate_drive(seed=5, duration_s=240.0, config=NO_JUMPS)
     offset_m = 30.0
@@ -573,8 +574,10 @@ def test_speed_gap_while_accelerating_keeps_gps_usable(gap_drive):
 
 def test_covariance_interval_changes_little(drive, kf):
     """
-    Propagating P once a second (the default) instead of at every gyro sample (10 Hz):
-    the 60 s outage's error and std and the error with GPS within 2 % (measured 0.5, 0.7, 0.4 %).
+    Propagating P once a second (the default) instead of at every gyro sample changes little.
+
+    The 60 s outage's error and std and the error with GPS within 2 % of those with a 10 Hz
+    propagation (measured 0.5, 0.7, 0.4 %).
     """
     every_sample = replay(drive, EngineConfig(covariance_interval_s=0.0),
                           outages=[outage_window(drive)])
@@ -622,8 +625,10 @@ def test_reset_keeps_counts_and_forgets_the_state(drive):
 @pytest.mark.slow
 def test_kfpci_beats_the_kf_on_a_strongly_nonlinear_gyro():
     """
-    A gyro with a strong even + odd rate nonlinearity (1 deg/s + 0.5 deg/s at 30 deg/s, on top
-    of the ``adi`` profile): the KF's bias state cannot model it, PCI on the gyro rate can.
+    KF-PCI beats the KF on a gyro with a strong even + odd rate nonlinearity.
+
+    1 deg/s + 0.5 deg/s at 30 deg/s, on top of the ``adi`` profile: the KF's bias state cannot
+    model it, PCI on the gyro rate can.
 
     Measured (seed 7, 3600 s, 8 x 120 s outages): mean per-outage max error 24.3 m (KF) ->
     16.2 m (KF-PCI); about 10 m with the exact nonlinearity as the model or without the

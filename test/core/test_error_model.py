@@ -17,11 +17,22 @@ from scipy.linalg import expm
 
 from riss_kfpci.core import riss
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind
-from riss_kfpci.core.earth import (EARTH_RATE_RADPS, ECCENTRICITY_SQ, meridian_radius_m,
-                                   normal_radius_m)
-from riss_kfpci.core.error_model import (ClosedLoopErrorModel, CovariancePredictor,
-                                         LinearizationPoint, make_error_model, N_STATES,
-                                         PaperErrorModel, State, velocity_jacobian)
+from riss_kfpci.core.earth import (
+    EARTH_RATE_RADPS,
+    ECCENTRICITY_SQ,
+    meridian_radius_m,
+    normal_radius_m,
+)
+from riss_kfpci.core.error_model import (
+    ClosedLoopErrorModel,
+    CovariancePredictor,
+    LinearizationPoint,
+    make_error_model,
+    N_STATES,
+    PaperErrorModel,
+    State,
+    velocity_jacobian,
+)
 
 CONFIG = EngineConfig()
 ALT_M = 75.0
@@ -38,7 +49,7 @@ def system_matrix(kind, point):
 
 
 def process_noise_density(kind, point):
-    """q of one error model at a point."""
+    """Q of one error model at a point."""
     return MODELS[kind].process_noise_density(point.stationary)
 
 
@@ -470,7 +481,7 @@ def test_discretize_against_the_matrix_exponential(kind, dt_s, phi_bound, qd_bou
 
 
 def test_predictor_propagates_with_its_transition():
-    """predict gives Phi x and Phi P Phi^T + Qd (symmetrized) of ``transition``, in place."""
+    """Predict gives Phi x and Phi P Phi^T + Qd (symmetrized) of ``transition``, in place."""
     rng = np.random.default_rng(3)
     for kind in (CLOSED, PAPER):
         predictor = CovariancePredictor(MODELS[kind])

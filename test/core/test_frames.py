@@ -5,8 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from riss_kfpci.core.frames import (azimuth_from_velocity, azimuth_to_yaw, quaternion_to_yaw,
-                                    wrap_pi, wrap_two_pi, yaw_to_azimuth, yaw_to_quaternion)
+from riss_kfpci.core.frames import (
+    azimuth_from_velocity,
+    azimuth_to_yaw,
+    quaternion_to_yaw,
+    wrap_pi,
+    wrap_two_pi,
+    yaw_to_azimuth,
+    yaw_to_quaternion,
+)
 
 PI = math.pi
 

@@ -6,9 +6,16 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from riss_kfpci.core.gnss import (chi_square_gate, drop_gnss_in_outages, fix_problem,
-                                  GatedFixes, in_any_outage, OutageWindow, STATUS_FIX,
-                                  velocity_problem)
+from riss_kfpci.core.gnss import (
+    chi_square_gate,
+    drop_gnss_in_outages,
+    fix_problem,
+    GatedFixes,
+    in_any_outage,
+    OutageWindow,
+    STATUS_FIX,
+    velocity_problem,
+)
 from riss_kfpci.core.problems import Problem
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
 

@@ -5,8 +5,7 @@ import math
 import pytest
 
 from riss_kfpci.core.config import EngineConfig
-from riss_kfpci.core.inputs import (GyroAdmission, InputGate, MAX_EXTRAPOLATION_S,
-                                    OdometerSpeed)
+from riss_kfpci.core.inputs import GyroAdmission, InputGate, MAX_EXTRAPOLATION_S, OdometerSpeed
 from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
 

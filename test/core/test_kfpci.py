@@ -1,6 +1,8 @@
 """
-Tests of the engine's PCI component: the training pairs (targets), the trainer hand-over, the
-outage correction, and the do-nothing component of methods kf and dr.
+Tests of the engine's PCI component.
+
+The training pairs (targets), the trainer hand-over, the outage correction, and the
+do-nothing component of methods kf and dr.
 """
 
 import math

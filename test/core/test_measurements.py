@@ -9,8 +9,11 @@ from scipy.stats import chi2
 from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.earth import meridian_radius_m, normal_radius_m
 from riss_kfpci.core.error_model import LinearizationPoint, make_error_model, N_STATES, State
-from riss_kfpci.core.measurements import (PositionMeasurements, VelocityMeasurements,
-                                          ZeroRateMeasurements)
+from riss_kfpci.core.measurements import (
+    PositionMeasurements,
+    VelocityMeasurements,
+    ZeroRateMeasurements,
+)
 from riss_kfpci.core.riss import RissState
 from riss_kfpci.core.samples import GnssFix, GnssVelocity
 

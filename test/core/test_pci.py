@@ -10,8 +10,16 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from riss_kfpci.core.pci import (chance_level, fit, FitReport, PciConfig, PciError, PciModel,
-                                 significance_threshold, StopReason)
+from riss_kfpci.core.pci import (
+    chance_level,
+    fit,
+    FitReport,
+    PciConfig,
+    PciError,
+    PciModel,
+    significance_threshold,
+    StopReason,
+)
 
 N_TRAIN = 3000
 N_TEST = 2000

@@ -1,6 +1,8 @@
 """
-Tests of the RISS Kalman filter: initialization, deferred propagation, the update path with
-its feedback, and the published std that must follow every change of P.
+Tests of the RISS Kalman filter.
+
+Initialization, deferred propagation, the update path with its feedback, and the published std
+that must follow every change of P.
 """
 
 import math

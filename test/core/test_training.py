@@ -1,6 +1,4 @@
-"""
-Tests of the KF-PCI training, safety gate and outage corrector (core/training.py).
-"""
+"""Tests of the KF-PCI training, safety gate and outage corrector (core/training.py)."""
 
 import dataclasses
 import logging
