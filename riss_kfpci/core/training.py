@@ -68,6 +68,7 @@ class TrainingSettings:
 
 
 SHADOW_SPACING_EPOCHS = 10  # held-out shadow outages start this many epochs apart
+MIN_HELD_OUT_EPOCHS = 10    # fewer held-out epochs cannot say whether a model helps
 
 
 @dataclass(frozen=True)
@@ -193,10 +194,11 @@ def shadow_cross_track(data: TrainingData, predicted: np.ndarray,
     A shadow outage over epochs [s, s + L) is a copy of the filter without GPS from s on: its
     gyro bias stays at the estimate of epoch s, so its per-epoch azimuth error is the KF's
     correction of that epoch minus the bias the KF learned since s (1 s epochs). The error
-    accumulates, and the cross-track error grows as cumsum(speed * azimuth error).
+    accumulates, and the cross-track error grows as cumsum(speed * azimuth error). L is
+    ``shadow_length_epochs``, or all of the data when that is shorter.
     :return: (shadows x L) cross-track error without a model, and the part the model removes.
     """
-    length = settings.shadow_length_epochs
+    length = min(settings.shadow_length_epochs, len(data))
     without, removed = [], []
     for start in range(0, max(len(data) - length, 0) + 1, settings.shadow_spacing_epochs):
         window = slice(start, start + length)
@@ -272,6 +274,9 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
     if n < settings.min_epochs:
         return result(None, math.nan, False, f'only {n} epochs')
     split = int(round(n * (1.0 - settings.holdout_fraction)))
+    if n - split < MIN_HELD_OUT_EPOCHS:
+        return result(None, math.nan, False,
+                      f'{n - split} held-out epochs are too few to score a model')
     config = pci_config(settings)
     try:
         if settings.input_kind is PciInput.PAPER:

@@ -237,3 +237,39 @@ def test_saved_model_loads_back_and_predicts_the_same(tmp_path):
     (tmp_path / 'bad.json').write_text('{}')
     with pytest.raises(ValueError):
         training.load_model(tmp_path / 'bad.npz', version=1)
+
+
+def pci_range_edges():
+    """(name, value) at both ends of every ranged pci_* parameter."""
+    for f in dataclasses.fields(EngineConfig):
+        low, high = f.metadata['range']
+        if f.name.startswith('pci_') and low is not None:
+            for value in (low, high):
+                yield f.name, int(value) if f.type is int else value
+
+
+@pytest.mark.parametrize('name, value', list(pci_range_edges()))
+def test_training_works_at_the_edges_of_every_pci_range(name, value):
+    """
+    No valid setting makes training raise (pci_window_s = pci_min_train_s = 60 did).
+
+    The window is trained at its first scheduled size (min_epochs, or the whole window when
+    that is smaller) and when full (capped at 5000 epochs to keep the test short).
+    """
+    settings = training.settings_from_config(EngineConfig(**{name: value}))
+    rng = np.random.default_rng(12)
+    first = min(settings.min_epochs, settings.buffer_epochs)
+    for n in sorted({first, min(settings.buffer_epochs, 5000)}):
+        rates = coloured_rates(rng, n)
+        model = training.train_model(epochs(0.01 * rates ** 2, rates), settings, version=1)
+        assert isinstance(model.reason, str) and model.n_epochs == n
+        assert not model.usable or model.pci_model is not None
+
+
+def test_a_window_shorter_than_the_shadow_outages_is_scored_on_what_there_is():
+    settings = training.settings_from_config(EngineConfig(pci_window_s=60.0,
+                                                          pci_min_train_s=60.0))
+    rng = np.random.default_rng(13)
+    rates = coloured_rates(rng, 60)
+    model = training.train_model(epochs(0.01 * rates ** 2, rates), settings, version=1)
+    assert model.n_epochs == 60 and math.isfinite(model.score)  # 18 held out, 18 s shadows
