@@ -8,19 +8,17 @@ type name to its converter; ``input_converter(role, msgtype)`` picks one.
 
 Outputs: the ``*_spec`` functions describe a message as a ``MessageSpec`` tree (type name plus
 field values) without touching any message library; ``build_message(spec, factory)`` turns the
-tree into real objects, with ``rosbags_factory(typestore)`` for bag writing and
-``ros_python_factory`` for rclpy publishers. Solutions, one per IMU sample, skip the tree and
-the message objects: ``SolutionSerializer`` writes their Odometry and NavSatFix as CDR bytes,
-which the node publishes and the bag writer stores as they are.
+tree into real objects, with ``rosbags_factory(typestore)`` for bag writing. Solutions, one
+per IMU sample, skip the tree and the message objects: ``SolutionSerializer`` writes their
+Odometry and NavSatFix as CDR bytes, which the node publishes and the bag writer stores as
+they are.
 Conventions: ENU positions around a datum, frame ``map`` and child ``base_link`` for odometry
 (REP-105), twist in the child frame, yaw via ``core.frames`` only, covariance from the
 solution's standard deviations, and a large variance (``UNESTIMATED_VARIANCE``) on the axes a
 2D solution does not estimate.
 """
 
-from dataclasses import dataclass, field, fields
-import functools
-import importlib
+from dataclasses import dataclass, field
 import math
 import operator
 import struct
@@ -210,14 +208,6 @@ def odometry_azimuth_rad(msg) -> float:
 def odometry_to_heading(msg) -> ReferenceHeading:
     """Convert a reference nav_msgs/Odometry to its stamp and azimuth."""
     return ReferenceHeading(header_stamp_ns(msg), odometry_azimuth_rad(msg))
-
-
-def odometry_to_reference(msg, datum: LocalTangentPlane) -> ReferencePose:
-    """Convert a reference Odometry (ENU pose around ``datum``) to ReferencePose."""
-    p = msg.pose.pose.position
-    lat, lon, alt = datum.to_geodetic(float(p.x), float(p.y), float(p.z))
-    return ReferencePose(header_stamp_ns(msg), float(lat), float(lon), float(alt),
-                         odometry_azimuth_rad(msg))
 
 
 INPUT_CONVERTERS: Mapping[str, Mapping[str, Callable]] = {
@@ -631,38 +621,3 @@ def rosbags_factory(typestore) -> MessageFactory:
         except TypeError as err:
             raise ConversionError(f'{msgtype}: {err}') from None
     return make
-
-
-@functools.lru_cache(maxsize=None)
-def _ros_python_class(msgtype: str):
-    package, _, name = normalize_msgtype(msgtype).split('/')
-    cls = getattr(importlib.import_module(f'{package}.msg'), name)
-    return cls, frozenset(cls.get_fields_and_field_types())
-
-
-def ros_python_factory(msgtype: str, values: dict):
-    """
-    Build ROS Python (rclpy) message objects: 'pkg/msg/Type' -> pkg.msg.Type(**values).
-
-    Fields the ROS 2 type lacks (ROS 1 ``Header.seq``) are dropped.
-    """
-    cls, names = _ros_python_class(msgtype)
-    return cls(**{k: v for k, v in values.items() if k in names})
-
-
-def spec_from_message(msg) -> MessageSpec:
-    """
-    Describe a rosbags-deserialized message as a MessageSpec (to rebuild it, e.g. for rclpy).
-
-    ``build_message(spec_from_message(msg), ros_python_factory)`` turns a message read from a
-    bag into the rclpy message a player publishes.
-    """
-    def value_of(value):
-        if hasattr(value, '__msgtype__'):
-            return spec_from_message(value)
-        if isinstance(value, list):
-            return [value_of(v) for v in value]
-        return value
-    values = {f.name: value_of(getattr(msg, f.name)) for f in fields(msg)
-              if not str(f.type).startswith('ClassVar')}  # rosbags lists constants too
-    return MessageSpec(msg.__msgtype__, values)

@@ -12,6 +12,7 @@ from riss_kfpci.core.frames import azimuth_to_yaw, yaw_to_quaternion
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
                                      ReferencePose, SpeedSample)
 from riss_kfpci.io import conversions as conv
+from riss_kfpci.ros.runtime import message_type
 
 LAT0 = math.radians(44.2325)
 LON0 = math.radians(-76.4665)
@@ -20,7 +21,7 @@ STAMP_NS = 1_214_244_928_123_456_789
 FACTORIES = {
     'rosbags_ros2': conv.rosbags_factory(get_typestore(Stores.ROS2_JAZZY)),
     'rosbags_ros1': conv.rosbags_factory(get_typestore(Stores.ROS1_NOETIC)),
-    'rclpy': conv.ros_python_factory,
+    'rclpy': lambda msgtype, values: message_type(msgtype)(**values),
 }
 
 
@@ -54,13 +55,6 @@ def fill(request):
 
 def rclpy_messages(sol: NavSolution, datum: LocalTangentPlane):
     return deserialize_rclpy(*conv.SolutionSerializer().serialize(sol, datum))
-
-
-def as_rclpy(msg):
-    """An rclpy message equal to a message of any of the three libraries."""
-    if hasattr(msg, '__msgtype__'):  # rosbags
-        return conv.build_message(conv.spec_from_message(msg), conv.ros_python_factory)
-    return msg
 
 
 def solution(**changes) -> NavSolution:
@@ -236,7 +230,7 @@ def test_serialized_imu_gives_the_gyro_sample_of_the_message(frame_id):
     from sensor_msgs.msg import Imu
 
     msg = conv.build_message(conv.gyro_spec(GyroSample(STAMP_NS, -0.123), frame_id),
-                             conv.ros_python_factory)
+                             FACTORIES['rclpy'])
     msg.angular_velocity.y = 7.0
     msg.orientation_covariance[8] = 5.0
     data = serialize_message(msg)
@@ -271,7 +265,12 @@ def test_serialized_solution_is_what_rclpy_and_rosbags_serialize(frame_id, child
         assert (bytes(store.serialize_cdr(bag_odometry, conv.ODOMETRY)),
                 bytes(store.serialize_cdr(bag_fix, conv.NAV_SAT_FIX))) == (odometry_bytes,
                                                                           fix_bytes)
-        assert (as_rclpy(bag_odometry), as_rclpy(bag_fix)) == (odometry, fix)
+        # rclpy read the same values: its messages, serialized again and rewritten by rosbags
+        # (which zeroes the padding), are the same bytes
+        assert tuple(bytes(store.serialize_cdr(store.deserialize_cdr(serialize_message(msg),
+                                                                     msgtype), msgtype))
+                     for msg, msgtype in ((odometry, conv.ODOMETRY), (fix, conv.NAV_SAT_FIX))
+                     ) == (odometry_bytes, fix_bytes)
         assert (odometry.header.frame_id, odometry.child_frame_id) == (frame_id, child_frame_id)
 
 
@@ -288,15 +287,16 @@ def test_reference_odometry_to_reference_pose(build):
     datum = LocalTangentPlane(LAT0, LON0, 70.0)
     ref = ReferencePose(STAMP_NS, LAT0 + 1e-4, LON0 - 2e-4, 72.0, math.radians(250.0))
     msg = build(conv.reference_odometry_spec(ref, datum, 3.0, 4.0))
-    back = conv.odometry_to_reference(msg, datum)
-    assert back.stamp_ns == STAMP_NS
-    assert (back.lat_rad, back.lon_rad, back.alt_m) == pytest.approx(
+    p = msg.pose.pose.position
+    assert conv.header_stamp_ns(msg) == STAMP_NS
+    assert datum.to_geodetic(p.x, p.y, p.z) == pytest.approx(
         (ref.lat_rad, ref.lon_rad, ref.alt_m), abs=1e-12)
-    assert back.azimuth_rad == pytest.approx(ref.azimuth_rad, abs=1e-12)
+    azimuth = conv.odometry_azimuth_rad(msg)
+    assert azimuth == pytest.approx(ref.azimuth_rad, abs=1e-12)
     forward, left = conv.body_velocity(3.0, 4.0, ref.azimuth_rad)
     assert (msg.twist.twist.linear.x, msg.twist.twist.linear.y) == pytest.approx(
         (forward, left))
-    assert conv.odometry_to_heading(msg) == conv.ReferenceHeading(STAMP_NS, back.azimuth_rad)
+    assert conv.odometry_to_heading(msg) == conv.ReferenceHeading(STAMP_NS, azimuth)
     ref_fix = build(conv.reference_fix_spec(ref))
     assert conv.navsatfix_to_reference(ref_fix).lat_rad == pytest.approx(ref.lat_rad, abs=1e-15)
 
@@ -315,28 +315,13 @@ def test_rosbags_factory_names_a_missing_nested_field():
         conv.build_message(spec, factory)
 
 
-@pytest.mark.parametrize('store', [Stores.ROS2_JAZZY, Stores.ROS1_NOETIC])
-def test_rosbags_message_to_rclpy_message(store):
-    datum = LocalTangentPlane(LAT0, LON0, 80.0)
-    spec = conv.reference_odometry_spec(
-        ReferencePose(STAMP_NS, LAT0 + 1e-4, LON0, 81.0, 1.0), datum, 3.0, 4.0)
-    bag_msg = conv.build_message(spec, conv.rosbags_factory(get_typestore(store)))
-    ros_msg = conv.build_message(conv.spec_from_message(bag_msg), conv.ros_python_factory)
-    assert type(ros_msg).__module__.startswith('nav_msgs.msg')
-    assert ros_msg == conv.build_message(spec, conv.ros_python_factory)
-
-
-def test_message_lists_convert_between_libraries():
+def test_message_lists_are_built_as_lists(build):
     key_value = conv.MessageSpec('diagnostic_msgs/msg/KeyValue', {'key': 'mode', 'value': 'gnss'})
     status = conv.MessageSpec('diagnostic_msgs/msg/DiagnosticStatus', {
         'level': 1, 'name': 'riss', 'message': 'ok', 'hardware_id': '',
         'values': [key_value, key_value]})
     spec = conv.MessageSpec('diagnostic_msgs/msg/DiagnosticArray', {
         'header': conv.header_spec(STAMP_NS, ''), 'status': [status]})
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    raw = typestore.serialize_cdr(conv.build_message(spec, conv.rosbags_factory(typestore)),
-                                  spec.msgtype)
-    bag_msg = typestore.deserialize_cdr(raw, spec.msgtype)
-    ros_msg = conv.build_message(conv.spec_from_message(bag_msg), conv.ros_python_factory)
-    assert [kv.value for kv in ros_msg.status[0].values] == ['gnss', 'gnss']
-    assert conv.header_stamp_ns(ros_msg) == STAMP_NS and ros_msg.status[0].name == 'riss'
+    msg = build(spec)
+    assert [kv.value for kv in msg.status[0].values] == ['gnss', 'gnss']
+    assert conv.header_stamp_ns(msg) == STAMP_NS and msg.status[0].name == 'riss'

@@ -98,7 +98,7 @@ class Source(Collector):
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import Odometry
 
-        from riss_kfpci.ros.runtime import reliable_qos
+        from riss_kfpci.ros.runtime import message_type, reliable_qos
 
         self.received_ns: dict[int, int] = {}
         self.reports: list[tuple[int, dict[str, str]]] = []  # (arrival ns, 'inputs' values)
@@ -108,7 +108,8 @@ class Source(Collector):
         publishers = {}
         for arrival_ns, sample in drive.records:
             (record,) = bags.sample_records([sample], topics)
-            msg = conv.build_message(record.spec, conv.ros_python_factory)
+            msg = conv.build_message(record.spec,
+                                     lambda msgtype, values: message_type(msgtype)(**values))
             publisher = publishers.get(record.topic)
             if publisher is None:
                 publisher = publishers[record.topic] = self.node.create_publisher(
