@@ -12,7 +12,8 @@ import pytest
 from riss_kfpci.cli import evaluate, replay
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.samples import GnssFix, GyroSample
-from riss_kfpci.io.bags import read_bag, read_solution_track, write_samples_bag
+from riss_kfpci.io.bags import iter_messages, read_bag, write_samples_bag
+from riss_kfpci.io.conversions import header_stamp_ns, odometry_azimuth_rad
 from riss_kfpci.io.metrics import evaluate_method, NS_PER_S, Track, track_from_poses
 from riss_kfpci.io.simulator import simulate_drive, write_drive_bag
 
@@ -25,6 +26,17 @@ def bag(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp('bags') / 'sim400'
     write_drive_bag(path, simulate_drive(seed=3, duration_s=400.0))
     return path
+
+
+def solution_track(path: Path) -> Track:
+    """The fused track of an output bag: positions from the fixes, azimuths from the odometry."""
+    fixes = [m for _, _, _, m in iter_messages(path, ['/riss_kfpci/fix'])]
+    odometry = [m for _, _, _, m in iter_messages(path, ['/riss_kfpci/odometry'])]
+    stamps_ns = [header_stamp_ns(m) for m in fixes]
+    assert [header_stamp_ns(m) for m in odometry] == stamps_ns
+    return Track(np.array(stamps_ns), np.radians([m.latitude for m in fixes]),
+                 np.radians([m.longitude for m in fixes]),
+                 np.array([odometry_azimuth_rad(m) for m in odometry]))
 
 
 def run(module, argv, capsys) -> tuple[int, str, str]:
@@ -71,11 +83,11 @@ def test_replay_writes_a_solution_per_gyro_sample_matching_the_evaluation(bag, t
     code, _, _ = run(replay, [bag, '--output', output, '--outage', '200:30', '--method', 'kf',
                               '-q'], capsys)
     assert code == 0
-    solution = read_solution_track(output)
+    solution = solution_track(output)
     data = read_bag(bag)
     gyro_ns = np.array([s.stamp_ns for s in data.samples if isinstance(s, GyroSample)])
-    first = int(solution.stamp_ns[0])
-    assert np.array_equal(solution.stamp_ns, gyro_ns[gyro_ns >= first])
+    first = int(solution.stamps_ns[0])
+    assert np.array_equal(solution.stamps_ns, gyro_ns[gyro_ns >= first])
     assert np.all(np.isfinite(solution.azimuth_rad))
 
     report = tmp_path / 'report'
@@ -87,8 +99,7 @@ def test_replay_writes_a_solution_per_gyro_sample_matching_the_evaluation(bag, t
     assert case['windows'][0]['start_s'] == 200.0
     assert 0.0 <= case['windows'][0]['moving_fraction'] <= 1.0
     from_bag = evaluate_method(
-        'kf', Track(solution.stamp_ns, solution.lat_rad, solution.lon_rad, solution.azimuth_rad),
-        track_from_poses(data.reference),
+        'kf', solution, track_from_poses(data.reference),
         [OutageWindow(data.start_ns + 200 * NS_PER_S, 30 * NS_PER_S)]).outages[0]
     expected = case['methods']['kf']['outages'][0]
     assert from_bag.max_m == pytest.approx(expected['max_m'], abs=1e-3)

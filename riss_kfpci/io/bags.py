@@ -15,7 +15,7 @@ import enum
 import logging
 import math
 from pathlib import Path
-from typing import Iterable, Iterator, NamedTuple, Sequence
+from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 from rosbags.highlevel import AnyReader
@@ -107,15 +107,6 @@ class SolutionWriteSummary:
 
     solutions_written: int
     skipped_non_finite: int
-
-
-class SolutionTrack(NamedTuple):
-    """Output track as arrays (azimuth NaN where no odometry matched the fix stamp)."""
-
-    stamp_ns: np.ndarray
-    lat_rad: np.ndarray
-    lon_rad: np.ndarray
-    azimuth_rad: np.ndarray
 
 
 # ---------------------------------------------------------------------------------------------
@@ -268,27 +259,6 @@ def read_bag(path, topics: TopicNames = TopicNames()) -> BagData:
         message_counts={topic: counts[topic] for topic in converters},
         skipped=dict(skipped),
         skipped_by_topic={t: dict(c) for t, c in skipped_by_topic.items() if c})
-
-
-def read_solution_track(path, fix_topic: str = OUTPUT_FIX_TOPIC,
-                        odometry_topic: str = OUTPUT_ODOMETRY_TOPIC) -> SolutionTrack:
-    """Read an output bag's fused track back to arrays (lat/lon from fix, azimuth from odom)."""
-    fixes, azimuth_by_stamp = [], {}
-    for topic, _, _, msg in iter_messages(path, [fix_topic, odometry_topic]):
-        if topic == fix_topic:
-            fix = conv.navsatfix_to_reference(msg)
-            fixes.append((fix.stamp_ns, fix.lat_rad, fix.lon_rad))
-        else:
-            heading = conv.odometry_to_heading(msg)
-            azimuth_by_stamp[heading.stamp_ns] = heading.azimuth_rad
-    if not fixes:
-        raise BagError(f'{Path(path)}: no messages on {fix_topic}')
-    stamps = np.array([f[0] for f in fixes], dtype=np.int64)
-    return SolutionTrack(
-        stamp_ns=stamps,
-        lat_rad=np.array([f[1] for f in fixes]),
-        lon_rad=np.array([f[2] for f in fixes]),
-        azimuth_rad=np.array([azimuth_by_stamp.get(int(s), math.nan) for s in stamps]))
 
 
 # ---------------------------------------------------------------------------------------------

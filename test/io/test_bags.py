@@ -242,12 +242,16 @@ def test_solutions_round_trip(tmp_path):
     datum = LocalTangentPlane(LAT0, LON0, 75.0)
     summary = bags.write_solutions(tmp_path / 'out', sols, datum)
     assert summary == bags.SolutionWriteSummary(solutions_written=20, skipped_non_finite=0)
-    track = bags.read_solution_track(tmp_path / 'out')
-    assert list(track.stamp_ns) == [s.stamp_ns for s in sols]
-    assert track.lat_rad == pytest.approx([s.lat_rad for s in sols], abs=1e-15)
-    assert track.lon_rad == pytest.approx([s.lon_rad for s in sols], abs=1e-15)
-    azimuth_error = np.remainder(track.azimuth_rad - [s.azimuth_rad for s in sols]
-                                 + math.pi, 2 * math.pi) - math.pi
+    fixes = [conv.navsatfix_to_reference(m) for _, _, _, m in bags.iter_messages(
+        tmp_path / 'out', ['/riss_kfpci/fix'])]
+    headings = [conv.odometry_to_heading(m) for _, _, _, m in bags.iter_messages(
+        tmp_path / 'out', ['/riss_kfpci/odometry'])]
+    assert [f.stamp_ns for f in fixes] == [h.stamp_ns for h in headings] == [
+        s.stamp_ns for s in sols]
+    assert [f.lat_rad for f in fixes] == pytest.approx([s.lat_rad for s in sols], abs=1e-15)
+    assert [f.lon_rad for f in fixes] == pytest.approx([s.lon_rad for s in sols], abs=1e-15)
+    azimuth_error = np.remainder(np.array([h.azimuth_rad for h in headings])
+                                 - [s.azimuth_rad for s in sols] + math.pi, 2 * math.pi) - math.pi
     assert np.max(np.abs(azimuth_error)) < 1e-12
     types = {topic: msgtype for topic, msgtype, _, _ in bags.iter_messages(tmp_path / 'out')}
     assert types == {'/riss_kfpci/fix': conv.NAV_SAT_FIX, '/riss_kfpci/odometry': conv.ODOMETRY}
@@ -265,11 +269,6 @@ def test_non_finite_solutions_are_not_written(tmp_path, caplog):
                                    LocalTangentPlane(LAT0, LON0))
     assert summary == bags.SolutionWriteSummary(4, 1)
     assert 'std_azimuth_rad' in caplog.text
-    track = bags.read_solution_track(tmp_path / 'out')
-    assert sols[2].stamp_ns not in set(track.stamp_ns.tolist()) and len(track.stamp_ns) == 4
-
-
-def test_solution_track_needs_the_fix_topic(tmp_path):
-    bags.write_samples_bag(tmp_path / 'b', make_samples())
-    with pytest.raises(bags.BagError, match='no messages on /riss_kfpci/fix'):
-        bags.read_solution_track(tmp_path / 'b')
+    stamps = [log_ns for _, _, log_ns, _ in bags.iter_messages(tmp_path / 'out',
+                                                                ['/riss_kfpci/fix'])]
+    assert sols[2].stamp_ns not in stamps and len(stamps) == 4
