@@ -19,7 +19,7 @@ from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.samples import GnssVelocity, SpeedSample
 from riss_kfpci.io.bags import BagData, read_bag
 from riss_kfpci.io.metrics import place_outages, PlacementRule
-from riss_kfpci.io.params import load_engine_config
+from riss_kfpci.io.params import load_parameters
 
 ROOT = Path(__file__).resolve().parent.parent
 SIM_BAG = ROOT / 'bags' / 'sim_urban'
@@ -56,7 +56,7 @@ def kingston_bag() -> Path:
 
 def kingston_config() -> EngineConfig:
     """The engine parameters for the Kingston drive with its own (HG1700-class) gyro."""
-    return load_engine_config(KINGSTON_PARAMS)
+    return load_parameters(KINGSTON_PARAMS).engine
 
 
 def outages(data: BagData, config: EngineConfig, count: int, duration_s: float = 60.0,

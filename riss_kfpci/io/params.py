@@ -118,7 +118,3 @@ def load_parameters(path: str | Path, node_parameters: Iterable[str] = NODE_PARA
     return Parameters(engine=engine,
                       node={k: v for k, v in values.items() if k not in engine_keys})
 
-
-def load_engine_config(path: str | Path) -> EngineConfig:
-    """Load the EngineConfig of a parameter file (node parameters accepted, not returned)."""
-    return load_parameters(path).engine

@@ -3,7 +3,7 @@
 import pytest
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, ErrorModelKind
-from riss_kfpci.io.params import load_engine_config, load_parameters, read_parameter_mapping
+from riss_kfpci.io.params import load_parameters, read_parameter_mapping
 
 
 def write(tmp_path, text: str):
@@ -13,8 +13,8 @@ def write(tmp_path, text: str):
 
 
 def test_flat_mapping_sets_engine_fields(tmp_path):
-    config = load_engine_config(write(tmp_path, 'gyro_noise_radps: 0.002\n'
-                                                'error_model: paper\n'))
+    config = load_parameters(write(tmp_path, 'gyro_noise_radps: 0.002\n'
+                                             'error_model: paper\n')).engine
     assert config.gyro_noise_radps == 0.002
     assert config.error_model is ErrorModelKind.PAPER
     assert config.speed_noise_mps == EngineConfig().speed_noise_mps
@@ -57,10 +57,10 @@ def test_nested_ros_parameters_become_dotted_names(tmp_path):
 ])
 def test_bad_files_raise_config_error_naming_the_problem(tmp_path, text, message):
     with pytest.raises(ConfigError, match=message):
-        load_engine_config(write(tmp_path, text))
+        load_parameters(write(tmp_path, text))
 
 
 def test_empty_file_and_missing_file(tmp_path):
-    assert load_engine_config(write(tmp_path, '')) == EngineConfig()
+    assert load_parameters(write(tmp_path, '')).engine == EngineConfig()
     with pytest.raises(ConfigError, match='cannot read'):
-        load_engine_config(tmp_path / 'missing.yaml')
+        load_parameters(tmp_path / 'missing.yaml')

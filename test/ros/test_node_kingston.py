@@ -13,7 +13,7 @@ from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.earth import horizontal_distance_m
 from riss_kfpci.io.conversions import header_stamp_ns
 from riss_kfpci.io.navinst import import_navinst
-from riss_kfpci.io.params import load_engine_config
+from riss_kfpci.io.params import load_parameters
 from ros_helpers import PROJECT_ROOT
 from test_node import live_replay, navigation
 
@@ -41,7 +41,7 @@ def kingston_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('kingston_node')
     bag = tmp / 'kingston'
     import_navinst(DATASET, bag)
-    config = load_engine_config(PARAMS)
+    config = load_parameters(PARAMS).engine
     return live_replay(tmp, bag, OUTAGES_S, rate=40, config=config,
                        node_args=('-p', 'diagnostics_period_s:=5.0', *_ros_parameters(config)))
 
