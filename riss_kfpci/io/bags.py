@@ -28,6 +28,8 @@ from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavSolution,
                                      ReferencePose, Sample, SpeedSample)
 from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.msgtypes import (NAV_SAT_FIX, normalize_msgtype, ODOMETRY, TWIST_STAMPED,
+                                    TWIST_WITH_COVARIANCE_STAMPED)
 
 _LOG = logging.getLogger(__name__)
 
@@ -146,7 +148,7 @@ def open_reader(path) -> Iterator[AnyReader]:
 
 def bag_topics(reader: AnyReader) -> dict[str, str]:
     """Topic -> message type name of every topic in an open reader."""
-    return {topic: conv.normalize_msgtype(info.msgtype or '?')
+    return {topic: normalize_msgtype(info.msgtype or '?')
             for topic, info in sorted(reader.topics.items())}
 
 
@@ -164,7 +166,7 @@ def iter_messages(path, topics: Sequence[str] | None = None
         if not connections:  # rosbags reads every connection when given none
             return
         for connection, log_time_ns, raw in reader.messages(connections=connections):
-            yield (connection.topic, conv.normalize_msgtype(connection.msgtype), log_time_ns,
+            yield (connection.topic, normalize_msgtype(connection.msgtype), log_time_ns,
                    reader.deserialize(raw, connection.msgtype))
 
 
@@ -324,8 +326,8 @@ def write_records(out_path, records: Iterable[BagRecord],
 
 
 def sample_records(samples: Iterable[Sample], topics: TopicNames = TopicNames(),
-                   speed_msgtype: str = conv.TWIST_STAMPED,
-                   gps_vel_msgtype: str = conv.TWIST_WITH_COVARIANCE_STAMPED
+                   speed_msgtype: str = TWIST_STAMPED,
+                   gps_vel_msgtype: str = TWIST_WITH_COVARIANCE_STAMPED
                    ) -> Iterator[BagRecord]:
     """Yield input samples as records on the input topics, logged at their stamps."""
     for sample in samples:
@@ -371,8 +373,8 @@ def write_samples_bag(out_path, samples: Iterable[Sample],
                       references: Sequence[ReferencePose] = (), *,
                       topics: TopicNames = TopicNames(),
                       storage: BagFormat = BagFormat.MCAP,
-                      speed_msgtype: str = conv.TWIST_STAMPED,
-                      gps_vel_msgtype: str = conv.TWIST_WITH_COVARIANCE_STAMPED,
+                      speed_msgtype: str = TWIST_STAMPED,
+                      gps_vel_msgtype: str = TWIST_WITH_COVARIANCE_STAMPED,
                       reference_velocity_enu_mps: np.ndarray | None = None,
                       reference_datum: LocalTangentPlane | None = None) -> dict[str, int]:
     """Write input samples and reference poses to a new bag in stamp order (stable)."""
@@ -401,7 +403,7 @@ def write_solutions(out_path, solutions: Iterable[NavSolution], datum: LocalTang
                 skipped += 1
                 _LOG.warning('not written: %s', err)
                 continue
-            writer.write_serialized(fix_topic, conv.NAV_SAT_FIX, fix, solution.stamp_ns)
-            writer.write_serialized(odometry_topic, conv.ODOMETRY, odometry, solution.stamp_ns)
+            writer.write_serialized(fix_topic, NAV_SAT_FIX, fix, solution.stamp_ns)
+            writer.write_serialized(odometry_topic, ODOMETRY, odometry, solution.stamp_ns)
             written += 1
     return SolutionWriteSummary(written, skipped)

@@ -31,22 +31,12 @@ from riss_kfpci.core.frames import (azimuth_to_yaw, quaternion_to_yaw, yaw_to_az
                                     yaw_to_quaternion)
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavSolution,
                                      ReferencePose, SpeedSample)
+from riss_kfpci.io.msgtypes import (BASE_FRAME, COVARIANCE_TYPE_APPROXIMATED,
+                                    COVARIANCE_TYPE_DIAGONAL_KNOWN, COVARIANCE_TYPE_UNKNOWN, IMU,
+                                    MAP_FRAME, NAV_SAT_FIX, normalize_msgtype, ODOMETRY,
+                                    SERVICE_GPS, STATUS_FIX, TWIST_STAMPED,
+                                    TWIST_WITH_COVARIANCE_STAMPED)
 
-IMU = 'sensor_msgs/msg/Imu'
-NAV_SAT_FIX = 'sensor_msgs/msg/NavSatFix'
-ODOMETRY = 'nav_msgs/msg/Odometry'
-TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'
-TWIST_WITH_COVARIANCE_STAMPED = 'geometry_msgs/msg/TwistWithCovarianceStamped'
-
-# sensor_msgs/NavSatFix and NavSatStatus constants.
-COVARIANCE_TYPE_UNKNOWN = 0
-COVARIANCE_TYPE_APPROXIMATED = 1
-COVARIANCE_TYPE_DIAGONAL_KNOWN = 2
-STATUS_FIX = 0
-SERVICE_GPS = 1
-
-MAP_FRAME = 'map'
-BASE_FRAME = 'base_link'
 UNESTIMATED_VARIANCE = 1.0e6  # variance of an axis the 2D solution does not estimate
 DEFAULT_YAW_RATE_STD_RADPS = math.radians(0.5)  # ADI gyro bias bound after calibration
 
@@ -84,14 +74,6 @@ MessageFactory = Callable[[str, dict], Any]
 
 # ---------------------------------------------------------------------------------------------
 # Inputs: messages -> core samples
-
-
-def normalize_msgtype(msgtype: str) -> str:
-    """'sensor_msgs/Imu' or 'sensor_msgs/msg/Imu' -> 'sensor_msgs/msg/Imu'."""
-    parts = msgtype.split('/')
-    if len(parts) == 2:
-        return f'{parts[0]}/msg/{parts[1]}'
-    return msgtype
 
 
 def stamp_to_ns(stamp) -> int:

@@ -36,6 +36,7 @@ from riss_kfpci.core.samples import GnssVelocity, ReferencePose, SpeedSample
 from riss_kfpci.io import bags
 from riss_kfpci.io import conversions as conv
 from riss_kfpci.io.gyro_errors import apply_gyro_errors, check_profile, ERROR_TERMS
+from riss_kfpci.io.msgtypes import STATUS_FIX
 
 _LOG = logging.getLogger(__name__)
 
@@ -199,7 +200,7 @@ def _fix_records(data: NavinstData, topic: str):
     for stamp, lat, lon, alt, std in zip(gps_to_unix_ns(data.gps_sow), data.gps_lat_deg,
                                          data.gps_lon_deg, data.gps_alt_m, data.gps_std_enu_m):
         spec = conv.navsatfix_spec(int(stamp), math.radians(lat), math.radians(lon),
-                                   float(alt), conv.STATUS_FIX, *map(float, std))
+                                   float(alt), STATUS_FIX, *map(float, std))
         yield bags.BagRecord(topic, spec, int(stamp))
 
 

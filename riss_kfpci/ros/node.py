@@ -43,6 +43,9 @@ from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import GyroSample, NavMode, NavSolution
 from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.msgtypes import (BASE_FRAME, COVARIANCE_TYPE_UNKNOWN, IMU, MAP_FRAME,
+                                    NAV_SAT_FIX, ODOMETRY, STATUS_FIX, TWIST_STAMPED,
+                                    TWIST_WITH_COVARIANCE_STAMPED)
 from riss_kfpci.io.params import read_parameter_mapping
 from riss_kfpci.ros.reorder import StampOrderBuffer
 from riss_kfpci.ros.runtime import (
@@ -65,15 +68,15 @@ CALLBACK_TIMES_KEPT = 10000    # IMU callback times kept per diagnostics period 
 UNSET = ''
 
 SPEED_MSG_TYPES = {
-    'TwistStamped': (TwistStamped, conv.TWIST_STAMPED),
+    'TwistStamped': (TwistStamped, TWIST_STAMPED),
     'TwistWithCovarianceStamped': (TwistWithCovarianceStamped,
-                                   conv.TWIST_WITH_COVARIANCE_STAMPED),
-    'Odometry': (Odometry, conv.ODOMETRY),
+                                   TWIST_WITH_COVARIANCE_STAMPED),
+    'Odometry': (Odometry, ODOMETRY),
 }
 GPS_VEL_MSG_TYPES = {
     'TwistWithCovarianceStamped': (TwistWithCovarianceStamped,
-                                   conv.TWIST_WITH_COVARIANCE_STAMPED),
-    'TwistStamped': (TwistStamped, conv.TWIST_STAMPED),
+                                   TWIST_WITH_COVARIANCE_STAMPED),
+    'TwistStamped': (TwistStamped, TWIST_STAMPED),
 }
 
 INPUT_ROLES = ('imu', 'speed', 'gps_fix', 'gps_vel')
@@ -161,8 +164,8 @@ NODE_PARAMETERS = (
                   'nav_msgs/Odometry output (local ENU around the datum)', read_only=True),
     ParameterSpec('fix_topic', '/riss_kfpci/fix', 'sensor_msgs/NavSatFix output',
                   read_only=True),
-    ParameterSpec('frame_id', conv.MAP_FRAME, 'frame of the odometry pose (REP-105 map)'),
-    ParameterSpec('child_frame_id', conv.BASE_FRAME,
+    ParameterSpec('frame_id', MAP_FRAME, 'frame of the odometry pose (REP-105 map)'),
+    ParameterSpec('child_frame_id', BASE_FRAME,
                   'vehicle frame: odometry child frame and NavSatFix frame'),
     ParameterSpec('datum_lat_deg', math.nan,
                   'latitude of the ENU datum (deg); NaN: the first solution (first valid fix)',
@@ -362,7 +365,7 @@ def fix_message_problems(msg) -> list[str]:
     non-finite altitude.
     """
     problems = []
-    if int(msg.position_covariance_type) == conv.COVARIANCE_TYPE_UNKNOWN:
+    if int(msg.position_covariance_type) == COVARIANCE_TYPE_UNKNOWN:
         problems.append('unknown_fix_covariance')
     else:
         east, north = float(msg.position_covariance[0]), float(msg.position_covariance[4])
@@ -458,9 +461,9 @@ class NavigationNode(Node):
             values['input_queue_depth'])
         speed_class, speed_type = SPEED_MSG_TYPES[values['speed_msg_type']]
         vel_class, vel_type = GPS_VEL_MSG_TYPES[values['gps_vel_msg_type']]
-        inputs = (('imu', Imu, conv.IMU, values['imu_topic']),
+        inputs = (('imu', Imu, IMU, values['imu_topic']),
                   ('speed', speed_class, speed_type, values['speed_topic']),
-                  ('gps_fix', NavSatFix, conv.NAV_SAT_FIX, values['gps_fix_topic']),
+                  ('gps_fix', NavSatFix, NAV_SAT_FIX, values['gps_fix_topic']),
                   ('gps_vel', vel_class, vel_type, values['gps_vel_topic']))
         self._inputs = []
         for role, msg_class, msgtype, topic in inputs:
@@ -613,7 +616,7 @@ class NavigationNode(Node):
         def callback(msg: NavSatFix) -> None:
             sample = convert(msg)
             monitor.add(sample.stamp_ns)
-            if sample.status >= conv.STATUS_FIX:
+            if sample.status >= STATUS_FIX:
                 for problem in fix_message_problems(msg):
                     self._node_problem(problem, sample.stamp_ns)
             self._process(self._order.push(sample))

@@ -10,6 +10,8 @@ from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode,
                                      ReferencePose, SpeedSample)
 from riss_kfpci.io import bags
 from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.msgtypes import (NAV_SAT_FIX, ODOMETRY, TWIST_STAMPED,
+                                    TWIST_WITH_COVARIANCE_STAMPED)
 
 T0_NS = 1_214_244_928_000_000_000
 LAT0 = math.radians(44.2325)
@@ -61,7 +63,7 @@ def test_round_trip_in_each_format(tmp_path, storage, name):
     assert_same_samples(data.samples, samples)
     assert data.start_ns == T0_NS and data.end_ns == ns(4.9)
     assert data.skipped == {} and data.skipped_by_topic == {}
-    assert data.topic_types['/vehicle/speed'] == conv.TWIST_STAMPED
+    assert data.topic_types['/vehicle/speed'] == TWIST_STAMPED
     assert data.message_counts['/imu/data'] == 50
     assert len(data.reference) == 5
     for got, ref in zip(data.reference, references):
@@ -78,14 +80,14 @@ def test_bag_storage_file_path_is_accepted(tmp_path):
     assert len(bags.read_bag(storage_file).samples) == 65
 
 
-@pytest.mark.parametrize('speed_type', [conv.TWIST_WITH_COVARIANCE_STAMPED, conv.ODOMETRY])
+@pytest.mark.parametrize('speed_type', [TWIST_WITH_COVARIANCE_STAMPED, ODOMETRY])
 def test_speed_and_velocity_types_are_detected(tmp_path, speed_type):
     samples = make_samples()
     bags.write_samples_bag(tmp_path / 'b', samples, speed_msgtype=speed_type,
-                           gps_vel_msgtype=conv.TWIST_STAMPED)
+                           gps_vel_msgtype=TWIST_STAMPED)
     data = bags.read_bag(tmp_path / 'b')
     assert data.topic_types['/vehicle/speed'] == speed_type
-    assert data.topic_types['/gps/vel'] == conv.TWIST_STAMPED
+    assert data.topic_types['/gps/vel'] == TWIST_STAMPED
     speeds = [s for s in data.samples if isinstance(s, SpeedSample)]
     assert speeds == [s for s in samples if isinstance(s, SpeedSample)]
     velocities = [s for s in data.samples if isinstance(s, GnssVelocity)]
@@ -254,7 +256,7 @@ def test_solutions_round_trip(tmp_path):
                                  - [s.azimuth_rad for s in sols] + math.pi, 2 * math.pi) - math.pi
     assert np.max(np.abs(azimuth_error)) < 1e-12
     types = {topic: msgtype for topic, msgtype, _, _ in bags.iter_messages(tmp_path / 'out')}
-    assert types == {'/riss_kfpci/fix': conv.NAV_SAT_FIX, '/riss_kfpci/odometry': conv.ODOMETRY}
+    assert types == {'/riss_kfpci/fix': NAV_SAT_FIX, '/riss_kfpci/odometry': ODOMETRY}
     last = [m for t, _, log_ns, m in bags.iter_messages(tmp_path / 'out', ['/riss_kfpci/odometry'])
             if log_ns == sols[-1].stamp_ns][0]
     assert last.pose.covariance[0] == pytest.approx(20.0 ** 2)

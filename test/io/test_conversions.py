@@ -12,6 +12,9 @@ from riss_kfpci.core.frames import azimuth_to_yaw, yaw_to_quaternion
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
                                      ReferencePose, SpeedSample)
 from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.msgtypes import (COVARIANCE_TYPE_APPROXIMATED, COVARIANCE_TYPE_DIAGONAL_KNOWN,
+                                    COVARIANCE_TYPE_UNKNOWN, IMU, NAV_SAT_FIX, ODOMETRY,
+                                    STATUS_FIX, TWIST_STAMPED, TWIST_WITH_COVARIANCE_STAMPED)
 from riss_kfpci.ros.runtime import message_type
 
 LAT0 = math.radians(44.2325)
@@ -41,8 +44,8 @@ def deserialize_rclpy(odometry_bytes: bytes, fix_bytes: bytes):
 
 def deserialize_rosbags(odometry_bytes: bytes, fix_bytes: bytes):
     store = get_typestore(Stores.ROS2_JAZZY)
-    return (store.deserialize_cdr(odometry_bytes, conv.ODOMETRY),
-            store.deserialize_cdr(fix_bytes, conv.NAV_SAT_FIX))
+    return (store.deserialize_cdr(odometry_bytes, ODOMETRY),
+            store.deserialize_cdr(fix_bytes, NAV_SAT_FIX))
 
 
 @pytest.fixture(params=[deserialize_rclpy, deserialize_rosbags], ids=['rclpy', 'rosbags'])
@@ -86,8 +89,8 @@ def test_full_imu_spec_keeps_all_axes(build):
     assert msg.linear_acceleration_covariance[0] == 0.0
 
 
-@pytest.mark.parametrize('msgtype', [conv.TWIST_STAMPED, conv.TWIST_WITH_COVARIANCE_STAMPED,
-                                     conv.ODOMETRY])
+@pytest.mark.parametrize('msgtype', [TWIST_STAMPED, TWIST_WITH_COVARIANCE_STAMPED,
+                                     ODOMETRY])
 def test_speed_round_trip_for_each_type(build, msgtype):
     msg = build(conv.speed_spec(SpeedSample(STAMP_NS, 12.5), msgtype))
     assert conv.input_converter('speed', msgtype)(msg) == SpeedSample(STAMP_NS, 12.5)
@@ -98,7 +101,7 @@ def test_navsatfix_degrees_and_enu_covariance(build):
     msg = build(conv.fix_spec(fix, std_up_m=4.0))
     assert msg.latitude == pytest.approx(44.2325, abs=1e-12)
     assert msg.longitude == pytest.approx(-76.4665, abs=1e-12)
-    assert msg.position_covariance_type == conv.COVARIANCE_TYPE_DIAGONAL_KNOWN
+    assert msg.position_covariance_type == COVARIANCE_TYPE_DIAGONAL_KNOWN
     assert list(msg.position_covariance[[0, 4, 8]]) == [2.25, 6.25, 16.0]
     back = conv.navsatfix_to_fix(msg)
     assert back.std_east_m == 1.5 and back.std_north_m == 2.5 and back.status == 0
@@ -108,11 +111,11 @@ def test_navsatfix_degrees_and_enu_covariance(build):
 
 def test_navsatfix_unknown_or_bad_covariance_gives_nan_std(build):
     msg = build(conv.fix_spec(GnssFix(STAMP_NS, LAT0, LON0, 74.0, -1)))
-    assert msg.position_covariance_type == conv.COVARIANCE_TYPE_UNKNOWN
+    assert msg.position_covariance_type == COVARIANCE_TYPE_UNKNOWN
     back = conv.navsatfix_to_fix(msg)
     assert math.isnan(back.std_east_m) and math.isnan(back.std_north_m)
     assert back.status == -1
-    msg.position_covariance_type = conv.COVARIANCE_TYPE_DIAGONAL_KNOWN
+    msg.position_covariance_type = COVARIANCE_TYPE_DIAGONAL_KNOWN
     msg.position_covariance[0] = -1.0
     msg.position_covariance[4] = math.inf
     back = conv.navsatfix_to_fix(msg)
@@ -123,7 +126,7 @@ def test_navsatfix_unknown_or_bad_covariance_gives_nan_std(build):
 
 def test_unknown_vertical_std_is_approximated_not_known(build):
     msg = build(conv.fix_spec(GnssFix(STAMP_NS, LAT0, LON0, 74.0, 0, 1.0, 1.0)))
-    assert msg.position_covariance_type == conv.COVARIANCE_TYPE_APPROXIMATED
+    assert msg.position_covariance_type == COVARIANCE_TYPE_APPROXIMATED
     assert msg.position_covariance[8] == conv.UNESTIMATED_VARIANCE
 
 
@@ -133,7 +136,7 @@ def test_gnss_velocity_round_trips(build):
     assert conv.twist_with_covariance_to_gnss_velocity(msg) == sample
     unknown = build(conv.gnss_velocity_spec(GnssVelocity(STAMP_NS, 3.0, -4.0)))
     assert math.isnan(conv.twist_with_covariance_to_gnss_velocity(unknown).std_mps)
-    plain = build(conv.gnss_velocity_spec(sample, conv.TWIST_STAMPED))
+    plain = build(conv.gnss_velocity_spec(sample, TWIST_STAMPED))
     back = conv.twist_stamped_to_gnss_velocity(plain)
     assert (back.v_east_mps, back.v_north_mps) == (3.0, -4.0) and math.isnan(back.std_mps)
 
@@ -146,7 +149,7 @@ def test_registry_accepts_ros1_names_and_rejects_others():
         conv.input_converter('speed', 'std_msgs/msg/Float64')
     assert 'nav_msgs/msg/Odometry' in str(err.value)
     with pytest.raises(conv.UnsupportedMessageTypeError, match='unknown input role'):
-        conv.input_converter('lidar', conv.IMU)
+        conv.input_converter('lidar', IMU)
 
 
 def test_body_velocity_closed_form():
@@ -196,8 +199,8 @@ def test_odometry_azimuth_round_trip(azimuth_deg):
 def test_solution_fix_status_and_covariance(fill):
     _, msg = fill(solution(), LocalTangentPlane(LAT0, LON0))
     assert msg.header.frame_id == 'base_link'
-    assert msg.status.status == conv.STATUS_FIX
-    assert msg.position_covariance_type == conv.COVARIANCE_TYPE_APPROXIMATED
+    assert msg.status.status == STATUS_FIX
+    assert msg.position_covariance_type == COVARIANCE_TYPE_APPROXIMATED
     assert list(msg.position_covariance) == [4.0, 0, 0, 0, 9.0, 0, 0, 0,
                                              conv.UNESTIMATED_VARIANCE]
     assert math.radians(msg.latitude) == pytest.approx(solution().lat_rad, abs=1e-15)
@@ -262,14 +265,14 @@ def test_serialized_solution_is_what_rclpy_and_rosbags_serialize(frame_id, child
         assert (len(serialize_message(odometry)), len(serialize_message(fix))) == (
             len(odometry_bytes), len(fix_bytes))
         bag_odometry, bag_fix = deserialize_rosbags(odometry_bytes, fix_bytes)
-        assert (bytes(store.serialize_cdr(bag_odometry, conv.ODOMETRY)),
-                bytes(store.serialize_cdr(bag_fix, conv.NAV_SAT_FIX))) == (odometry_bytes,
+        assert (bytes(store.serialize_cdr(bag_odometry, ODOMETRY)),
+                bytes(store.serialize_cdr(bag_fix, NAV_SAT_FIX))) == (odometry_bytes,
                                                                           fix_bytes)
         # rclpy read the same values: its messages, serialized again and rewritten by rosbags
         # (which zeroes the padding), are the same bytes
         assert tuple(bytes(store.serialize_cdr(store.deserialize_cdr(serialize_message(msg),
                                                                      msgtype), msgtype))
-                     for msg, msgtype in ((odometry, conv.ODOMETRY), (fix, conv.NAV_SAT_FIX))
+                     for msg, msgtype in ((odometry, ODOMETRY), (fix, NAV_SAT_FIX))
                      ) == (odometry_bytes, fix_bytes)
         assert (odometry.header.frame_id, odometry.child_frame_id) == (frame_id, child_frame_id)
 

@@ -17,8 +17,8 @@ import pytest
 
 from riss_kfpci.core.earth import horizontal_distance_m
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
-from riss_kfpci.io import conversions as conv
 from riss_kfpci.io.conversions import header_stamp_ns
+from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_DIAGONAL_KNOWN, COVARIANCE_TYPE_UNKNOWN
 from ros_helpers import (all_floats, Collector, DATUM, diagnostic_status, diagnostic_values,
                          Drive, fix_record, modify, offset_ns, Processes, simulate_drive,
                          unique_domain_id, write_drive_bag)
@@ -154,10 +154,10 @@ def faulty_drive() -> tuple[Drive, list]:
     drive = with_stale_stamp(drive, SpeedSample, 45.1, 44.5)
     # Covariances no GnssFix can express: sent as raw NavSatFix fields instead.
     covariances = {21.0: {'position_covariance': np.zeros(9),
-                          'position_covariance_type': conv.COVARIANCE_TYPE_DIAGONAL_KNOWN},
+                          'position_covariance_type': COVARIANCE_TYPE_DIAGONAL_KNOWN},
                    22.0: {'position_covariance': np.diag([-1.0, 1.0, 1.0]).ravel()},
                    23.0: {'position_covariance': np.zeros(9),
-                          'position_covariance_type': conv.COVARIANCE_TYPE_UNKNOWN},
+                          'position_covariance_type': COVARIANCE_TYPE_UNKNOWN},
                    24.0: {'position_covariance': np.full(9, nan)}}
     extra, records = [], []
     for arrival, sample in drive.records:

@@ -12,6 +12,7 @@ from rosbags.typesys import get_typestore, Stores
 from riss_kfpci.core.samples import GnssFix, GyroSample
 from riss_kfpci.io import bags
 from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX
 from riss_kfpci.ros import player, recorder
 
 NS_PER_S = 1_000_000_000
@@ -27,8 +28,8 @@ def write_mixed_bag(path: Path, storage: StoragePlugin = StoragePlugin.MCAP) -> 
     written = []
     with Writer(path, version=9, storage_plugin=storage) as writer:
         connections = {topic: writer.add_connection(topic, msgtype, typestore=TYPESTORE)
-                       for topic, msgtype in (('/imu/data', conv.IMU),
-                                              ('/gps/fix', conv.NAV_SAT_FIX),
+                       for topic, msgtype in (('/imu/data', IMU),
+                                              ('/gps/fix', NAV_SAT_FIX),
                                               ('/chatter', 'std_msgs/msg/String'))}
         events = [(i * 20_000_000, '/imu/data') for i in range(150)]
         events += [(i * 200_000_000 + 5_000_000, '/gps/fix') for i in range(15)]
@@ -37,11 +38,11 @@ def write_mixed_bag(path: Path, storage: StoragePlugin = StoragePlugin.MCAP) -> 
             stamp = START_NS + offset
             if topic == '/imu/data':
                 spec = conv.gyro_spec(GyroSample(stamp, 0.001 * offset / NS_PER_S))
-                msg, msgtype = conv.build_message(spec, factory), conv.IMU
+                msg, msgtype = conv.build_message(spec, factory), IMU
             elif topic == '/gps/fix':
                 spec = conv.fix_spec(GnssFix(stamp, 0.77, -1.33, 90.0 + offset / NS_PER_S,
                                              0, 1.5, 2.5))
-                msg, msgtype = conv.build_message(spec, factory), conv.NAV_SAT_FIX
+                msg, msgtype = conv.build_message(spec, factory), NAV_SAT_FIX
             else:
                 msg, msgtype = string(data=f'message at {offset} ns'), 'std_msgs/msg/String'
             raw = TYPESTORE.serialize_cdr(msg, msgtype)
@@ -81,7 +82,7 @@ def test_round_trip_is_identical_message_by_message(ros, tmp_path, storage):
         received = [raw for t, _, raw, _ in recorded if t == topic]
         assert received == sent, f'{topic}: {len(received)} of {len(sent)} received'
     types = {t: msgtype for t, _, _, msgtype in recorded}
-    assert types == {'/imu/data': conv.IMU, '/gps/fix': conv.NAV_SAT_FIX,
+    assert types == {'/imu/data': IMU, '/gps/fix': NAV_SAT_FIX,
                      '/chatter': 'std_msgs/msg/String'}
     assert 'played 171 messages' in play.output()
 
