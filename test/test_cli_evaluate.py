@@ -13,7 +13,7 @@ from riss_kfpci.cli import evaluate, replay
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.samples import GnssFix, GyroSample
 from riss_kfpci.io.bags import iter_messages, read_bag, write_samples_bag
-from riss_kfpci.io.conversions import header_stamp_ns, odometry_azimuth_rad
+from riss_kfpci.io.converters import header_stamp_ns, odometry_azimuth_rad
 from riss_kfpci.io.metrics import evaluate_method, NS_PER_S, Track, track_from_poses
 from riss_kfpci.io.simulator import simulate_drive, write_drive_bag
 

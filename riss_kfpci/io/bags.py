@@ -28,6 +28,7 @@ from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavSolution,
                                      ReferencePose, Sample, SpeedSample)
 from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.converters import input_converter, ReferenceHeading, UnsupportedMessageTypeError
 from riss_kfpci.io.msgtypes import (NAV_SAT_FIX, normalize_msgtype, ODOMETRY, TWIST_STAMPED,
                                     TWIST_WITH_COVARIANCE_STAMPED)
 
@@ -178,14 +179,14 @@ def _sample_is_finite(sample) -> bool:
         return isfinite(sample.speed_mps)
     if isinstance(sample, GnssVelocity):
         return isfinite(sample.v_east_mps) and isfinite(sample.v_north_mps)
-    if isinstance(sample, conv.ReferenceHeading):
+    if isinstance(sample, ReferenceHeading):
         return isfinite(sample.azimuth_rad)
     # GnssFix, ReferencePose: altitude may be NaN (unknown), stds may be NaN (unknown)
     return isfinite(sample.lat_rad) and isfinite(sample.lon_rad)
 
 
 def _merge_headings(fixes: list[ReferencePose],
-                    headings: list[conv.ReferenceHeading]) -> list[ReferencePose]:
+                    headings: list[ReferenceHeading]) -> list[ReferencePose]:
     """Give each reference fix the azimuth of the nearest reference odometry within 50 ms."""
     if not headings:
         return fixes
@@ -219,8 +220,8 @@ def read_bag(path, topics: TopicNames = TopicNames()) -> BagData:
                                    f'{_describe_topics(available)}')
                 continue
             try:
-                converters[topic] = (role, conv.input_converter(role, available[topic]))
-            except conv.UnsupportedMessageTypeError as err:
+                converters[topic] = (role, input_converter(role, available[topic]))
+            except UnsupportedMessageTypeError as err:
                 if role in REQUIRED_ROLES:
                     raise BagError(f'{Path(path)}: topic {topic}: {err}') from None
                 _LOG.warning('%s: ignoring topic %s: %s', Path(path), topic, err)

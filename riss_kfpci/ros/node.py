@@ -43,6 +43,7 @@ from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import GyroSample, NavMode, NavSolution
 from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.converters import ConversionError, imu_cdr_to_gyro, input_converter
 from riss_kfpci.io.msgtypes import (BASE_FRAME, COVARIANCE_TYPE_UNKNOWN, IMU, MAP_FRAME,
                                     NAV_SAT_FIX, ODOMETRY, STATUS_FIX, TWIST_STAMPED,
                                     TWIST_WITH_COVARIANCE_STAMPED)
@@ -467,7 +468,7 @@ class NavigationNode(Node):
                   ('gps_vel', vel_class, vel_type, values['gps_vel_topic']))
         self._inputs = []
         for role, msg_class, msgtype, topic in inputs:
-            convert = conv.input_converter(role, msgtype)
+            convert = input_converter(role, msgtype)
             callback = (self._fix_callback(convert) if role == 'gps_fix'
                         else self._imu_callback(convert) if role == 'imu'
                         else self._sample_callback(role, convert))
@@ -586,13 +587,13 @@ class NavigationNode(Node):
     def _imu_callback(self, convert: Callable) -> Callable:
         """
         The IMU's sample callback on the serialized message, timed from entry to the solution
-        published. Plain CDR is read in place (``conv.imu_cdr_to_gyro``); another encoding is
+        published. Plain CDR is read in place (``imu_cdr_to_gyro``); another encoding is
         deserialized by rclpy and converted by ``convert``.
         """
         def to_sample(data: bytes) -> GyroSample:
             try:
-                return conv.imu_cdr_to_gyro(data)
-            except conv.ConversionError:
+                return imu_cdr_to_gyro(data)
+            except ConversionError:
                 return convert(deserialize_message(data, Imu))
 
         process = self._sample_callback('imu', to_sample)

@@ -10,6 +10,7 @@ from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode,
                                      ReferencePose, SpeedSample)
 from riss_kfpci.io import bags
 from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.converters import navsatfix_to_reference, odometry_to_heading
 from riss_kfpci.io.msgtypes import (NAV_SAT_FIX, ODOMETRY, TWIST_STAMPED,
                                     TWIST_WITH_COVARIANCE_STAMPED)
 
@@ -244,9 +245,9 @@ def test_solutions_round_trip(tmp_path):
     datum = LocalTangentPlane(LAT0, LON0, 75.0)
     summary = bags.write_solutions(tmp_path / 'out', sols, datum)
     assert summary == bags.SolutionWriteSummary(solutions_written=20, skipped_non_finite=0)
-    fixes = [conv.navsatfix_to_reference(m) for _, _, _, m in bags.iter_messages(
+    fixes = [navsatfix_to_reference(m) for _, _, _, m in bags.iter_messages(
         tmp_path / 'out', ['/riss_kfpci/fix'])]
-    headings = [conv.odometry_to_heading(m) for _, _, _, m in bags.iter_messages(
+    headings = [odometry_to_heading(m) for _, _, _, m in bags.iter_messages(
         tmp_path / 'out', ['/riss_kfpci/odometry'])]
     assert [f.stamp_ns for f in fixes] == [h.stamp_ns for h in headings] == [
         s.stamp_ns for s in sols]

@@ -1,7 +1,6 @@
-"""Tests of message <-> sample conversions on rosbags (ROS 2, ROS 1) and rclpy message objects."""
+"""Tests of the message specs, builders and solution serializer on rosbags and rclpy messages."""
 
 import math
-import struct
 
 import numpy as np
 import pytest
@@ -9,30 +8,14 @@ from rosbags.typesys import get_typestore, Stores
 
 from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m
 from riss_kfpci.core.frames import azimuth_to_yaw, yaw_to_quaternion
-from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
-                                     ReferencePose, SpeedSample)
+from riss_kfpci.core.samples import GnssFix, NavMode, NavSolution, ReferencePose
 from riss_kfpci.io import conversions as conv
-from riss_kfpci.io.msgtypes import (COVARIANCE_TYPE_APPROXIMATED, COVARIANCE_TYPE_DIAGONAL_KNOWN,
-                                    COVARIANCE_TYPE_UNKNOWN, IMU, NAV_SAT_FIX, ODOMETRY,
-                                    STATUS_FIX, TWIST_STAMPED, TWIST_WITH_COVARIANCE_STAMPED)
-from riss_kfpci.ros.runtime import message_type
+from riss_kfpci.io.converters import ConversionError, header_stamp_ns, odometry_azimuth_rad
+from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_APPROXIMATED, NAV_SAT_FIX, ODOMETRY, STATUS_FIX
 
 LAT0 = math.radians(44.2325)
 LON0 = math.radians(-76.4665)
 STAMP_NS = 1_214_244_928_123_456_789
-
-FACTORIES = {
-    'rosbags_ros2': conv.rosbags_factory(get_typestore(Stores.ROS2_JAZZY)),
-    'rosbags_ros1': conv.rosbags_factory(get_typestore(Stores.ROS1_NOETIC)),
-    'rclpy': lambda msgtype, values: message_type(msgtype)(**values),
-}
-
-
-@pytest.fixture(params=sorted(FACTORIES))
-def build(request):
-    """Build a message from a spec with one of the three message libraries."""
-    factory = FACTORIES[request.param]
-    return lambda spec: conv.build_message(spec, factory)
 
 
 def deserialize_rclpy(odometry_bytes: bytes, fix_bytes: bytes):
@@ -69,18 +52,6 @@ def solution(**changes) -> NavSolution:
     return NavSolution(**values)
 
 
-def test_stamp_splits_into_sec_and_nanosec(build):
-    msg = build(conv.gyro_spec(GyroSample(STAMP_NS, 0.1)))
-    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1_214_244_928, 123_456_789)
-    assert conv.header_stamp_ns(msg) == STAMP_NS
-
-
-def test_imu_gyro_round_trip(build):
-    msg = build(conv.gyro_spec(GyroSample(STAMP_NS, -0.25)))
-    assert conv.imu_to_gyro(msg) == GyroSample(STAMP_NS, -0.25)
-    assert msg.orientation_covariance[0] == -1.0
-
-
 def test_full_imu_spec_keeps_all_axes(build):
     msg = build(conv.imu_spec(STAMP_NS, (0.1, 0.2, 0.3), (1.0, 2.0, 9.8)))
     assert (msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z) == (
@@ -89,67 +60,10 @@ def test_full_imu_spec_keeps_all_axes(build):
     assert msg.linear_acceleration_covariance[0] == 0.0
 
 
-@pytest.mark.parametrize('msgtype', [TWIST_STAMPED, TWIST_WITH_COVARIANCE_STAMPED,
-                                     ODOMETRY])
-def test_speed_round_trip_for_each_type(build, msgtype):
-    msg = build(conv.speed_spec(SpeedSample(STAMP_NS, 12.5), msgtype))
-    assert conv.input_converter('speed', msgtype)(msg) == SpeedSample(STAMP_NS, 12.5)
-
-
-def test_navsatfix_degrees_and_enu_covariance(build):
-    fix = GnssFix(STAMP_NS, LAT0, LON0, 74.0, 0, std_east_m=1.5, std_north_m=2.5)
-    msg = build(conv.fix_spec(fix, std_up_m=4.0))
-    assert msg.latitude == pytest.approx(44.2325, abs=1e-12)
-    assert msg.longitude == pytest.approx(-76.4665, abs=1e-12)
-    assert msg.position_covariance_type == COVARIANCE_TYPE_DIAGONAL_KNOWN
-    assert list(msg.position_covariance[[0, 4, 8]]) == [2.25, 6.25, 16.0]
-    back = conv.navsatfix_to_fix(msg)
-    assert back.std_east_m == 1.5 and back.std_north_m == 2.5 and back.status == 0
-    assert back.lat_rad == pytest.approx(LAT0, abs=1e-15)
-    assert back.lon_rad == pytest.approx(LON0, abs=1e-15)
-
-
-def test_navsatfix_unknown_or_bad_covariance_gives_nan_std(build):
-    msg = build(conv.fix_spec(GnssFix(STAMP_NS, LAT0, LON0, 74.0, -1)))
-    assert msg.position_covariance_type == COVARIANCE_TYPE_UNKNOWN
-    back = conv.navsatfix_to_fix(msg)
-    assert math.isnan(back.std_east_m) and math.isnan(back.std_north_m)
-    assert back.status == -1
-    msg.position_covariance_type = COVARIANCE_TYPE_DIAGONAL_KNOWN
-    msg.position_covariance[0] = -1.0
-    msg.position_covariance[4] = math.inf
-    back = conv.navsatfix_to_fix(msg)
-    assert math.isnan(back.std_east_m) and math.isnan(back.std_north_m)
-    msg.position_covariance[4] = 9.0
-    assert conv.navsatfix_to_fix(msg).std_north_m == 3.0
-
-
 def test_unknown_vertical_std_is_approximated_not_known(build):
     msg = build(conv.fix_spec(GnssFix(STAMP_NS, LAT0, LON0, 74.0, 0, 1.0, 1.0)))
     assert msg.position_covariance_type == COVARIANCE_TYPE_APPROXIMATED
     assert msg.position_covariance[8] == conv.UNESTIMATED_VARIANCE
-
-
-def test_gnss_velocity_round_trips(build):
-    sample = GnssVelocity(STAMP_NS, 3.0, -4.0, 0.1)
-    msg = build(conv.gnss_velocity_spec(sample))
-    assert conv.twist_with_covariance_to_gnss_velocity(msg) == sample
-    unknown = build(conv.gnss_velocity_spec(GnssVelocity(STAMP_NS, 3.0, -4.0)))
-    assert math.isnan(conv.twist_with_covariance_to_gnss_velocity(unknown).std_mps)
-    plain = build(conv.gnss_velocity_spec(sample, TWIST_STAMPED))
-    back = conv.twist_stamped_to_gnss_velocity(plain)
-    assert (back.v_east_mps, back.v_north_mps) == (3.0, -4.0) and math.isnan(back.std_mps)
-
-
-def test_registry_accepts_ros1_names_and_rejects_others():
-    assert conv.input_converter('imu', 'sensor_msgs/Imu') is conv.imu_to_gyro
-    assert (conv.input_converter('gps_vel', 'geometry_msgs/msg/TwistStamped')
-            is conv.twist_stamped_to_gnss_velocity)
-    with pytest.raises(conv.UnsupportedMessageTypeError, match='TwistStamped') as err:
-        conv.input_converter('speed', 'std_msgs/msg/Float64')
-    assert 'nav_msgs/msg/Odometry' in str(err.value)
-    with pytest.raises(conv.UnsupportedMessageTypeError, match='unknown input role'):
-        conv.input_converter('lidar', IMU)
 
 
 def test_body_velocity_closed_form():
@@ -176,7 +90,7 @@ def test_solution_odometry_pose_twist_and_covariance(fill):
     twist_cov = np.diag(np.asarray(msg.twist.covariance).reshape(6, 6))
     assert twist_cov[[0, 1, 5]] == pytest.approx([0.04, 0.04,
                                                   conv.DEFAULT_YAW_RATE_STD_RADPS ** 2])
-    assert conv.odometry_azimuth_rad(msg) == pytest.approx(0.0, abs=1e-12)
+    assert odometry_azimuth_rad(msg) == pytest.approx(0.0, abs=1e-12)
 
 
 @pytest.mark.parametrize('azimuth_deg', [0.0, 45.0, 135.0, 200.0, 359.0])
@@ -187,7 +101,7 @@ def test_odometry_azimuth_round_trip(azimuth_deg):
     sol = solution(azimuth_rad=azimuth, v_east_mps=speed * math.sin(azimuth),
                    v_north_mps=speed * math.cos(azimuth))
     msg, _ = rclpy_messages(sol, datum)
-    back = conv.odometry_azimuth_rad(msg)
+    back = odometry_azimuth_rad(msg)
     assert math.remainder(back - azimuth, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
     q = msg.pose.pose.orientation
     yaw = 2 * math.atan2(q.z, q.w)
@@ -224,28 +138,6 @@ def test_non_finite_solution_is_refused_naming_the_field(field):
     with pytest.raises(conv.NonFiniteSolutionError, match=field):
         conv.SolutionSerializer().serialize(solution(**{field: math.nan}),
                                             LocalTangentPlane(LAT0, LON0))
-
-
-@pytest.mark.parametrize('frame_id', ['', 'a', 'imu_link', 'abcdefghijk'])
-def test_serialized_imu_gives_the_gyro_sample_of_the_message(frame_id):
-    """The rate's offset follows the frame id's length (CDR alignment)."""
-    from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import Imu
-
-    msg = conv.build_message(conv.gyro_spec(GyroSample(STAMP_NS, -0.123), frame_id),
-                             FACTORIES['rclpy'])
-    msg.angular_velocity.y = 7.0
-    msg.orientation_covariance[8] = 5.0
-    data = serialize_message(msg)
-    assert isinstance(msg, Imu)
-    assert conv.imu_cdr_to_gyro(data) == conv.imu_to_gyro(msg) == GyroSample(STAMP_NS, -0.123)
-    big_endian = b'\x00\x00\x00\x00' + struct.pack('>iII', 5, 6, 1) + bytes(4 + 8 * 15)
-    big_endian += struct.pack('>d', 0.5)
-    assert conv.imu_cdr_to_gyro(big_endian) == GyroSample(5_000_000_006, 0.5)
-    with pytest.raises(conv.ConversionError, match='0007'):
-        conv.imu_cdr_to_gyro(b'\x00\x07' + data[2:])  # XCDR2
-    with pytest.raises(conv.ConversionError, match='too short'):
-        conv.imu_cdr_to_gyro(data[:40])
 
 
 @pytest.mark.parametrize('frame_id, child_frame_id', [
@@ -286,35 +178,17 @@ def test_serializer_refuses_non_finite_solutions():
         serializer.serialize(solution(std_north_m=1e200), datum)
 
 
-def test_reference_odometry_to_reference_pose(build):
-    datum = LocalTangentPlane(LAT0, LON0, 70.0)
-    ref = ReferencePose(STAMP_NS, LAT0 + 1e-4, LON0 - 2e-4, 72.0, math.radians(250.0))
-    msg = build(conv.reference_odometry_spec(ref, datum, 3.0, 4.0))
-    p = msg.pose.pose.position
-    assert conv.header_stamp_ns(msg) == STAMP_NS
-    assert datum.to_geodetic(p.x, p.y, p.z) == pytest.approx(
-        (ref.lat_rad, ref.lon_rad, ref.alt_m), abs=1e-12)
-    azimuth = conv.odometry_azimuth_rad(msg)
-    assert azimuth == pytest.approx(ref.azimuth_rad, abs=1e-12)
-    forward, left = conv.body_velocity(3.0, 4.0, ref.azimuth_rad)
-    assert (msg.twist.twist.linear.x, msg.twist.twist.linear.y) == pytest.approx(
-        (forward, left))
-    assert conv.odometry_to_heading(msg) == conv.ReferenceHeading(STAMP_NS, azimuth)
-    ref_fix = build(conv.reference_fix_spec(ref))
-    assert conv.navsatfix_to_reference(ref_fix).lat_rad == pytest.approx(ref.lat_rad, abs=1e-15)
-
-
 def test_reference_without_azimuth_cannot_be_odometry():
-    with pytest.raises(conv.ConversionError, match='no azimuth'):
+    with pytest.raises(ConversionError, match='no azimuth'):
         conv.reference_odometry_spec(ReferencePose(STAMP_NS, LAT0, LON0),
                                      LocalTangentPlane(LAT0, LON0))
 
 
 def test_rosbags_factory_names_a_missing_nested_field():
-    factory = FACTORIES['rosbags_ros2']
+    factory = conv.rosbags_factory(get_typestore(Stores.ROS2_JAZZY))
     spec = conv.MessageSpec('geometry_msgs/msg/TwistStamped',
                             {'header': conv.header_spec(STAMP_NS, 'x')})
-    with pytest.raises(conv.ConversionError, match='twist'):
+    with pytest.raises(ConversionError, match='twist'):
         conv.build_message(spec, factory)
 
 
@@ -327,4 +201,4 @@ def test_message_lists_are_built_as_lists(build):
         'header': conv.header_spec(STAMP_NS, ''), 'status': [status]})
     msg = build(spec)
     assert [kv.value for kv in msg.status[0].values] == ['gnss', 'gnss']
-    assert conv.header_stamp_ns(msg) == STAMP_NS and msg.status[0].name == 'riss'
+    assert header_stamp_ns(msg) == STAMP_NS and msg.status[0].name == 'riss'

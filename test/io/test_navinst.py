@@ -10,8 +10,8 @@ import scipy.io
 from riss_kfpci.cli import import_navinst as cli
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
 from riss_kfpci.io import bags
-from riss_kfpci.io import conversions as conv
 from riss_kfpci.io import navinst
+from riss_kfpci.io.converters import odometry_azimuth_rad
 from riss_kfpci.io.gyro_errors import apply_gyro_errors
 
 DATASET = Path(__file__).resolve().parents[3] / 'shared' / 'datasets' / \
@@ -168,6 +168,6 @@ def test_message_fields_follow_the_topic_contract(imported):
     p = odom.pose.pose.position
     assert (p.x, p.y, p.z) == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)  # datum: first fix
     ins = load(navinst.FILES['reference'])
-    assert math.degrees(conv.odometry_azimuth_rad(odom)) == pytest.approx(ins['INS_Azi'][0])
+    assert math.degrees(odometry_azimuth_rad(odom)) == pytest.approx(ins['INS_Azi'][0])
     assert math.hypot(odom.twist.twist.linear.x, odom.twist.twist.linear.y) == pytest.approx(
         math.hypot(ins['INS_ve'][0], ins['INS_vn'][0]))

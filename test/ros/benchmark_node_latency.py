@@ -53,6 +53,7 @@ from ros_helpers import (Collector, diagnostic_status, diagnostic_values,  # noq
                          Processes, simulate_drive, START_NS, unique_domain_id)
 from riss_kfpci.io import bags  # noqa: E402
 from riss_kfpci.io import conversions as conv  # noqa: E402
+from riss_kfpci.io.converters import header_stamp_ns  # noqa: E402
 
 NS_PER_S = 1_000_000_000
 ODOMETRY_TOPIC = '/riss_kfpci/odometry'
@@ -121,7 +122,7 @@ class Source(Collector):
 
     def _store(self, topic: str):
         def odometry(msg) -> None:
-            self.received_ns[conv.header_stamp_ns(msg)] = time.time_ns()
+            self.received_ns[header_stamp_ns(msg)] = time.time_ns()
 
         def diagnostics(msg) -> None:
             values = diagnostic_values(diagnostic_status(msg, 'inputs'))

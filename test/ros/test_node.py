@@ -17,7 +17,7 @@ from riss_kfpci.core.frames import quaternion_to_yaw, wrap_pi
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.io import bags
-from riss_kfpci.io.conversions import header_stamp_ns
+from riss_kfpci.io.converters import header_stamp_ns
 from riss_kfpci.io.params import load_parameters, read_parameter_mapping
 from riss_kfpci.ros import node as node_module
 from ros_helpers import (all_floats, Collector, diagnostic_status, diagnostic_values,

@@ -17,7 +17,7 @@ import pytest
 
 from riss_kfpci.core.earth import horizontal_distance_m
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
-from riss_kfpci.io.conversions import header_stamp_ns
+from riss_kfpci.io.converters import header_stamp_ns
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_DIAGONAL_KNOWN, COVARIANCE_TYPE_UNKNOWN
 from ros_helpers import (all_floats, Collector, DATUM, diagnostic_status, diagnostic_values,
                          Drive, fix_record, modify, offset_ns, Processes, simulate_drive,

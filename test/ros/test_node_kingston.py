@@ -11,7 +11,7 @@ import pytest
 
 from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.earth import horizontal_distance_m
-from riss_kfpci.io.conversions import header_stamp_ns
+from riss_kfpci.io.converters import header_stamp_ns
 from riss_kfpci.io.navinst import import_navinst
 from riss_kfpci.io.params import load_parameters
 from ros_helpers import PROJECT_ROOT

@@ -12,6 +12,7 @@ from rosbags.typesys import get_typestore, Stores
 from riss_kfpci.core.samples import GnssFix, GyroSample
 from riss_kfpci.io import bags
 from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.converters import navsatfix_to_fix
 from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX
 from riss_kfpci.ros import player, recorder
 
@@ -133,7 +134,7 @@ def test_ros1_bag_is_published_in_ros2_form(ros, tmp_path):
     bags.write_records(tmp_path / 'in.bag', records, bags.BagFormat.ROS1)
     recorded, _, _ = play_and_record(ros, tmp_path / 'in.bag', tmp_path / 'out', ['/gps/fix'],
                                      *PLAY_ARGS)
-    received = [conv.navsatfix_to_fix(TYPESTORE.deserialize_cdr(raw, msgtype))
+    received = [navsatfix_to_fix(TYPESTORE.deserialize_cdr(raw, msgtype))
                 for _, _, raw, msgtype in recorded]
     assert received == fixes
 

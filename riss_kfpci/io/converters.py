@@ -1,0 +1,184 @@
+"""
+ROS messages -> core samples, duck-typed for rosbags and rclpy message objects alike.
+
+The converters read fields by name (``msg.header.stamp.sec``, ``msg.twist.linear.x``...), which
+rosbags-deserialized messages (ROS 2 and ROS 1) and rclpy messages share.
+``INPUT_CONVERTERS`` maps each input role (the field names of ``bags.TopicNames``) and message
+type name to its converter; ``input_converter(role, msgtype)`` picks one. The node reads its IMU
+messages as CDR bytes: ``imu_cdr_to_gyro`` takes the two fields it needs straight from them.
+Azimuths come from orientations through ``core.frames`` only.
+"""
+
+from dataclasses import dataclass
+import math
+import struct
+from typing import Callable, Mapping
+
+from riss_kfpci.core.frames import quaternion_to_yaw, yaw_to_azimuth
+from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, ReferencePose,
+                                     SpeedSample)
+from riss_kfpci.io.msgtypes import (COVARIANCE_TYPE_UNKNOWN, IMU, NAV_SAT_FIX, normalize_msgtype,
+                                    ODOMETRY, TWIST_STAMPED, TWIST_WITH_COVARIANCE_STAMPED)
+
+
+class ConversionError(ValueError):
+    """A message cannot be converted (to a sample, or from a spec to a message)."""
+
+
+class UnsupportedMessageTypeError(ConversionError):
+    """No converter for this (role, message type)."""
+
+
+@dataclass(frozen=True)
+class ReferenceHeading:
+    """Reference azimuth (clockwise from north) at one stamp, from a reference Odometry."""
+
+    stamp_ns: int
+    azimuth_rad: float
+
+
+def stamp_to_ns(stamp) -> int:
+    """builtin_interfaces/Time (sec, nanosec) -> int nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def header_stamp_ns(msg) -> int:
+    """Return the header stamp of a stamped message in int nanoseconds."""
+    return stamp_to_ns(msg.header.stamp)
+
+
+def _std_from_variance(variance: float) -> float:
+    variance = float(variance)
+    return math.sqrt(variance) if math.isfinite(variance) and variance > 0.0 else math.nan
+
+
+def imu_to_gyro(msg) -> GyroSample:
+    """sensor_msgs/Imu -> the vertical gyro rate (angular_velocity.z, rad/s, z up)."""
+    return GyroSample(header_stamp_ns(msg), float(msg.angular_velocity.z))
+
+
+# CDR encapsulation kind (first two bytes) -> (stamp + string length, float64) of that byte order.
+_CDR_READERS = {b'\x00\x01': (struct.Struct('<iII'), struct.Struct('<d')),  # CDR_LE
+                b'\x00\x00': (struct.Struct('>iII'), struct.Struct('>d'))}  # CDR_BE
+_IMU_DOUBLES_BEFORE_RATE_Z = 4 + 9 + 2  # orientation, its covariance, angular_velocity x, y
+
+
+def imu_cdr_to_gyro(data: bytes) -> GyroSample:
+    """
+    Serialized sensor_msgs/Imu (CDR, as a raw subscription gives it) -> GyroSample.
+
+    Reads only the stamp and angular_velocity.z (rclpy's full deserialization of an Imu costs
+    about 45 us). Layout after the 4-byte encapsulation header: int32 sec, uint32 nanosec,
+    frame_id (uint32 length with the NUL, then the text), then float64 fields aligned to 8 from
+    the start of the body: orientation (4), orientation_covariance (9), angular_velocity (3)...
+
+    :raises ConversionError: not plain CDR (another encapsulation) or too short.
+    """
+    readers = _CDR_READERS.get(bytes(data[:2]))
+    if readers is None:
+        raise ConversionError(f'Imu: CDR encapsulation {bytes(data[:2]).hex()} not supported')
+    head, double = readers
+    try:
+        sec, nanosec, length = head.unpack_from(data, 4)
+        body_offset = 12 + length
+        body_offset += -body_offset % 8
+        (rate,) = double.unpack_from(data, 4 + body_offset + 8 * _IMU_DOUBLES_BEFORE_RATE_Z)
+    except struct.error as err:
+        raise ConversionError(f'Imu: {len(data)} bytes is too short ({err})') from None
+    return GyroSample(sec * 1_000_000_000 + nanosec, rate)
+
+
+def twist_stamped_to_speed(msg) -> SpeedSample:
+    """geometry_msgs/TwistStamped -> forward speed (twist.linear.x)."""
+    return SpeedSample(header_stamp_ns(msg), float(msg.twist.linear.x))
+
+
+def twist_with_covariance_to_speed(msg) -> SpeedSample:
+    """geometry_msgs/TwistWithCovarianceStamped -> forward speed (twist.twist.linear.x)."""
+    return SpeedSample(header_stamp_ns(msg), float(msg.twist.twist.linear.x))
+
+
+def odometry_to_speed(msg) -> SpeedSample:
+    """nav_msgs/Odometry -> forward speed (twist.twist.linear.x, child frame)."""
+    return SpeedSample(header_stamp_ns(msg), float(msg.twist.twist.linear.x))
+
+
+def navsatfix_to_fix(msg) -> GnssFix:
+    """
+    sensor_msgs/NavSatFix -> GnssFix.
+
+    Degrees -> radians; stds from the ENU covariance diagonal (east var at [0], north var at
+    [4]); NaN std when the covariance type is unknown or the variance is not positive and finite.
+    """
+    covariance = msg.position_covariance
+    known = int(msg.position_covariance_type) != COVARIANCE_TYPE_UNKNOWN
+    return GnssFix(
+        stamp_ns=header_stamp_ns(msg),
+        lat_rad=math.radians(float(msg.latitude)),
+        lon_rad=math.radians(float(msg.longitude)),
+        alt_m=float(msg.altitude),
+        status=int(msg.status.status),
+        std_east_m=_std_from_variance(covariance[0]) if known else math.nan,
+        std_north_m=_std_from_variance(covariance[4]) if known else math.nan,
+    )
+
+
+def twist_with_covariance_to_gnss_velocity(msg) -> GnssVelocity:
+    """Convert TwistWithCovarianceStamped (ENU, as ublox_gps); std from covariance[0]."""
+    linear = msg.twist.twist.linear
+    return GnssVelocity(header_stamp_ns(msg), float(linear.x), float(linear.y),
+                        _std_from_variance(msg.twist.covariance[0]))
+
+
+def twist_stamped_to_gnss_velocity(msg) -> GnssVelocity:
+    """Convert TwistStamped (ENU, as nmea_navsat_driver) to GnssVelocity, std unknown."""
+    linear = msg.twist.linear
+    return GnssVelocity(header_stamp_ns(msg), float(linear.x), float(linear.y))
+
+
+def navsatfix_to_reference(msg) -> ReferencePose:
+    """Convert a reference sensor_msgs/NavSatFix to ReferencePose (azimuth unknown)."""
+    return ReferencePose(header_stamp_ns(msg), math.radians(float(msg.latitude)),
+                         math.radians(float(msg.longitude)), float(msg.altitude))
+
+
+def odometry_azimuth_rad(msg) -> float:
+    """Return the azimuth (clockwise from north) of an Odometry's orientation."""
+    q = msg.pose.pose.orientation
+    return yaw_to_azimuth(quaternion_to_yaw(float(q.x), float(q.y), float(q.z), float(q.w)))
+
+
+def odometry_to_heading(msg) -> ReferenceHeading:
+    """Convert a reference nav_msgs/Odometry to its stamp and azimuth."""
+    return ReferenceHeading(header_stamp_ns(msg), odometry_azimuth_rad(msg))
+
+
+INPUT_CONVERTERS: Mapping[str, Mapping[str, Callable]] = {
+    'imu': {IMU: imu_to_gyro},
+    'speed': {
+        TWIST_STAMPED: twist_stamped_to_speed,
+        TWIST_WITH_COVARIANCE_STAMPED: twist_with_covariance_to_speed,
+        ODOMETRY: odometry_to_speed,
+    },
+    'gps_fix': {NAV_SAT_FIX: navsatfix_to_fix},
+    'gps_vel': {
+        TWIST_WITH_COVARIANCE_STAMPED: twist_with_covariance_to_gnss_velocity,
+        TWIST_STAMPED: twist_stamped_to_gnss_velocity,
+    },
+    'reference_fix': {NAV_SAT_FIX: navsatfix_to_reference},
+    'reference_odometry': {ODOMETRY: odometry_to_heading},
+}
+
+
+def input_converter(role: str, msgtype: str) -> Callable:
+    """Return the converter for an input role ('imu', 'speed', ...) and message type."""
+    if role not in INPUT_CONVERTERS:
+        raise UnsupportedMessageTypeError(
+            f'unknown input role {role!r}; known: {", ".join(INPUT_CONVERTERS)}')
+    by_type = INPUT_CONVERTERS[role]
+    converter = by_type.get(normalize_msgtype(msgtype))
+    if converter is None:
+        raise UnsupportedMessageTypeError(
+            f'{role}: message type {msgtype!r} is not supported; expected one of '
+            f'{", ".join(by_type)}')
+    return converter
