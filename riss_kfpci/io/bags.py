@@ -31,6 +31,7 @@ from riss_kfpci.io import conversions as conv
 from riss_kfpci.io.converters import input_converter, ReferenceHeading, UnsupportedMessageTypeError
 from riss_kfpci.io.msgtypes import (NAV_SAT_FIX, normalize_msgtype, ODOMETRY, TWIST_STAMPED,
                                     TWIST_WITH_COVARIANCE_STAMPED)
+from riss_kfpci.io.serializer import NonFiniteSolutionError, SolutionSerializer
 
 _LOG = logging.getLogger(__name__)
 
@@ -395,12 +396,12 @@ def write_solutions(out_path, solutions: Iterable[NavSolution], datum: LocalTang
     A solution holding NaN or Inf is not written: it is counted and logged.
     """
     written = skipped = 0
-    serializer = conv.SolutionSerializer()  # rosbag2 stores messages as CDR: no message objects
+    serializer = SolutionSerializer()  # rosbag2 stores messages as CDR: no message objects
     with _BagWriter(out_path, BagFormat.MCAP) as writer:
         for solution in solutions:
             try:
                 odometry, fix = serializer.serialize(solution, datum)
-            except conv.NonFiniteSolutionError as err:
+            except NonFiniteSolutionError as err:
                 skipped += 1
                 _LOG.warning('not written: %s', err)
                 continue

@@ -2,9 +2,9 @@
 riss_kfpci_node: the real-time RISS/GPS navigation node.
 
 A thin shell around ``core.engine.NavigationEngine``: subscriptions convert messages to samples
-(``io.conversions``), the engine does the navigation on the executor thread, and every solution
+(``io.converters``), the engine does the navigation on the executor thread, and every solution
 is published as ``nav_msgs/Odometry`` and ``sensor_msgs/NavSatFix`` (serialized by
-``conv.SolutionSerializer``, published as bytes). Time comes from the message
+``io.serializer.SolutionSerializer``, published as bytes). Time comes from the message
 stamps only; the node clock (wall or ``/clock`` with ``use_sim_time``) only paces
 ``/diagnostics``. Every EngineConfig field is a parameter, validated on set; a change re-creates
 the engine. Nothing non-finite is ever published.
@@ -42,12 +42,12 @@ import yaml
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import GyroSample, NavMode, NavSolution
-from riss_kfpci.io import conversions as conv
 from riss_kfpci.io.converters import ConversionError, imu_cdr_to_gyro, input_converter
 from riss_kfpci.io.msgtypes import (BASE_FRAME, COVARIANCE_TYPE_UNKNOWN, IMU, MAP_FRAME,
                                     NAV_SAT_FIX, ODOMETRY, STATUS_FIX, TWIST_STAMPED,
                                     TWIST_WITH_COVARIANCE_STAMPED)
 from riss_kfpci.io.params import read_parameter_mapping
+from riss_kfpci.io.serializer import NonFiniteSolutionError, SolutionSerializer
 from riss_kfpci.ros.reorder import StampOrderBuffer
 from riss_kfpci.ros.runtime import (
     EXECUTORS, reliable_qos, ros_session, sensor_qos, spin_until_stopped, split_ros_args)
@@ -420,7 +420,7 @@ class NavigationNode(Node):
         logging.getLogger(PACKAGE).setLevel(logging.INFO)
         self._frames = {'frame_id': values['frame_id'],
                         'child_frame_id': values['child_frame_id']}
-        self._serializer = conv.SolutionSerializer(**self._frames)
+        self._serializer = SolutionSerializer(**self._frames)
         self._max_imu_rate_hz = values['max_imu_rate_hz']
         self._pci_model_path = values['pci_model_path']
         self._datum: LocalTangentPlane | None = None
@@ -552,7 +552,7 @@ class NavigationNode(Node):
         for parameter in parameters:
             if parameter.name in self._frames:
                 self._frames[parameter.name] = parameter.value
-                self._serializer = conv.SolutionSerializer(**self._frames)
+                self._serializer = SolutionSerializer(**self._frames)
             elif parameter.name == 'max_imu_rate_hz':
                 self._max_imu_rate_hz = parameter.value
             elif parameter.name == 'pci_model_path':
@@ -654,7 +654,7 @@ class NavigationNode(Node):
     def _publish(self, solution: NavSolution) -> None:
         try:
             odometry, fix = self._serializer.serialize(solution, self._datum_for(solution))
-        except conv.NonFiniteSolutionError as err:
+        except NonFiniteSolutionError as err:
             self._non_finite(solution.stamp_ns, str(err))
             return
         self._odometry_pub.publish(odometry)
