@@ -2,7 +2,7 @@
 Read input samples from rosbag2 (MCAP, sqlite3) and ROS 1 bags; write input and output bags.
 
 Reading: ``read_bag(path, topics)`` detects each topic's message type from the bag, converts with
-``conversions.INPUT_CONVERTERS``, skips (and counts) non-finite values and non-increasing stamps
+``converters.INPUT_CONVERTERS``, skips (and counts) non-finite values and non-increasing stamps
 per topic, and returns the samples sorted by header stamp. Writing: ``write_records`` writes
 ``MessageSpec`` trees to any of the three formats (log time = header stamp); the sample and
 solution writers are built on it. MCAP output uses zstd chunk compression.
@@ -27,8 +27,10 @@ from rosbags.typesys import get_typestore, Stores
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavSolution,
                                      ReferencePose, Sample, SpeedSample)
-from riss_kfpci.io import conversions as conv
 from riss_kfpci.io.converters import input_converter, ReferenceHeading, UnsupportedMessageTypeError
+from riss_kfpci.io.messages import (build_message, fix_spec, gnss_velocity_spec, gyro_spec,
+                                    MessageSpec, reference_fix_spec, reference_odometry_spec,
+                                    rosbags_factory, speed_spec)
 from riss_kfpci.io.msgtypes import (NAV_SAT_FIX, normalize_msgtype, ODOMETRY, TWIST_STAMPED,
                                     TWIST_WITH_COVARIANCE_STAMPED)
 from riss_kfpci.io.serializer import NonFiniteSolutionError, SolutionSerializer
@@ -101,7 +103,7 @@ class BagRecord:
     """One message to write: topic, the message as a spec, and its log time (ns)."""
 
     topic: str
-    spec: conv.MessageSpec
+    spec: MessageSpec
     log_time_ns: int
 
 
@@ -280,7 +282,7 @@ class _BagWriter:
         if self.is_ros1 and out.suffix != '.bag':
             raise BagError(f'{out}: a ROS 1 bag name must end in .bag')
         self.typestore = get_typestore(Stores.ROS1_NOETIC if self.is_ros1 else Stores.ROS2_JAZZY)
-        self.factory = conv.rosbags_factory(self.typestore)
+        self.factory = rosbags_factory(self.typestore)
         if self.is_ros1:
             self.writer = Writer1(out)
         else:
@@ -301,7 +303,7 @@ class _BagWriter:
     def write(self, record: BagRecord) -> None:
         """Build, serialize and write the message of a record."""
         msgtype = record.spec.msgtype
-        msg = conv.build_message(record.spec, self.factory)
+        msg = build_message(record.spec, self.factory)
         data = (self.typestore.serialize_ros1(msg, msgtype) if self.is_ros1
                 else self.typestore.serialize_cdr(msg, msgtype))
         self.write_serialized(record.topic, msgtype, data, record.log_time_ns)
@@ -334,13 +336,13 @@ def sample_records(samples: Iterable[Sample], topics: TopicNames = TopicNames(),
     """Yield input samples as records on the input topics, logged at their stamps."""
     for sample in samples:
         if isinstance(sample, GyroSample):
-            topic, spec = topics.imu, conv.gyro_spec(sample)
+            topic, spec = topics.imu, gyro_spec(sample)
         elif isinstance(sample, SpeedSample):
-            topic, spec = topics.speed, conv.speed_spec(sample, speed_msgtype)
+            topic, spec = topics.speed, speed_spec(sample, speed_msgtype)
         elif isinstance(sample, GnssFix):
-            topic, spec = topics.gps_fix, conv.fix_spec(sample)
+            topic, spec = topics.gps_fix, fix_spec(sample)
         elif isinstance(sample, GnssVelocity):
-            topic, spec = topics.gps_vel, conv.gnss_velocity_spec(sample, gps_vel_msgtype)
+            topic, spec = topics.gps_vel, gnss_velocity_spec(sample, gps_vel_msgtype)
         else:
             raise BagError(f'not an input sample: {sample!r}')
         yield BagRecord(topic, spec, sample.stamp_ns)
@@ -361,13 +363,13 @@ def reference_records(references: Sequence[ReferencePose], topics: TopicNames = 
         first = references[0]
         datum = LocalTangentPlane(first.lat_rad, first.lon_rad, first.alt_m)
     for i, ref in enumerate(references):
-        yield BagRecord(topics.reference_fix, conv.reference_fix_spec(ref), ref.stamp_ns)
+        yield BagRecord(topics.reference_fix, reference_fix_spec(ref), ref.stamp_ns)
         if math.isfinite(ref.azimuth_rad):
             v_east, v_north = ((math.nan, math.nan) if velocity_enu_mps is None
                                else (float(velocity_enu_mps[i][0]),
                                      float(velocity_enu_mps[i][1])))
             yield BagRecord(topics.reference_odometry,
-                            conv.reference_odometry_spec(ref, datum, v_east, v_north),
+                            reference_odometry_spec(ref, datum, v_east, v_north),
                             ref.stamp_ns)
 
 

@@ -34,8 +34,8 @@ import scipy.io
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import GnssVelocity, ReferencePose, SpeedSample
 from riss_kfpci.io import bags
-from riss_kfpci.io import conversions as conv
 from riss_kfpci.io.gyro_errors import apply_gyro_errors, check_profile, ERROR_TERMS
+from riss_kfpci.io.messages import gnss_velocity_spec, imu_spec, navsatfix_spec, speed_spec
 from riss_kfpci.io.msgtypes import STATUS_FIX
 
 _LOG = logging.getLogger(__name__)
@@ -187,27 +187,27 @@ def _imu_records(data: NavinstData, gyro_errors: str, seed: int, terms: tuple[st
     rates = data.gyro_radps.copy()
     rates[:, 2] = apply_gyro_errors(data.imu_sow, rates[:, 2], gyro_errors, seed, terms)
     for stamp, w, f in zip(gps_to_unix_ns(data.imu_sow), rates, data.accel_mps2):
-        yield bags.BagRecord(topic, conv.imu_spec(int(stamp), w, f), int(stamp))
+        yield bags.BagRecord(topic, imu_spec(int(stamp), w, f), int(stamp))
 
 
 def _speed_records(data: NavinstData, topic: str):
     for stamp, v in zip(gps_to_unix_ns(data.speed_sow), data.speed_mps):
-        yield bags.BagRecord(topic, conv.speed_spec(SpeedSample(int(stamp), float(v))),
+        yield bags.BagRecord(topic, speed_spec(SpeedSample(int(stamp), float(v))),
                              int(stamp))
 
 
 def _fix_records(data: NavinstData, topic: str):
     for stamp, lat, lon, alt, std in zip(gps_to_unix_ns(data.gps_sow), data.gps_lat_deg,
                                          data.gps_lon_deg, data.gps_alt_m, data.gps_std_enu_m):
-        spec = conv.navsatfix_spec(int(stamp), math.radians(lat), math.radians(lon),
-                                   float(alt), STATUS_FIX, *map(float, std))
+        spec = navsatfix_spec(int(stamp), math.radians(lat), math.radians(lon), float(alt),
+                              STATUS_FIX, *map(float, std))
         yield bags.BagRecord(topic, spec, int(stamp))
 
 
 def _velocity_records(data: NavinstData, topic: str):
     for stamp, (ve, vn) in zip(gps_to_unix_ns(data.vel_sow), data.vel_enu_mps):
         sample = GnssVelocity(int(stamp), float(ve), float(vn))
-        yield bags.BagRecord(topic, conv.gnss_velocity_spec(sample), int(stamp))
+        yield bags.BagRecord(topic, gnss_velocity_spec(sample), int(stamp))
 
 
 def import_navinst(directory, out_path, gyro_errors: str = 'none', seed: int = 0,

@@ -117,4 +117,3 @@ def load_parameters(path: str | Path, node_parameters: Iterable[str] = NODE_PARA
         raise ConfigError(f'{path}: {error}') from None
     return Parameters(engine=engine,
                       node={k: v for k, v in values.items() if k not in engine_keys})
-

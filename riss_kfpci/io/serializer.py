@@ -1,7 +1,7 @@
 """
 Solutions as the CDR bytes of their Odometry and NavSatFix, for the node and the bag writer.
 
-Solutions, one per IMU sample, skip the message trees (``MessageSpec``) and the message
+Solutions, one per IMU sample, skip the message trees of ``io.messages`` and the message
 objects: ``SolutionSerializer`` writes the bytes that rclpy publishes (``Publisher.publish``
 takes them as they are) and rosbag2 stores. Nothing non-finite is written:
 ``check_solution_finite`` and the serializer raise ``NonFiniteSolutionError`` instead.
@@ -14,8 +14,8 @@ import struct
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.frames import azimuth_to_yaw, yaw_to_quaternion
 from riss_kfpci.core.samples import NavSolution
-from riss_kfpci.io.conversions import body_velocity, UNESTIMATED_VARIANCE
 from riss_kfpci.io.converters import ConversionError
+from riss_kfpci.io.messages import body_velocity, UNESTIMATED_VARIANCE
 from riss_kfpci.io.msgtypes import (BASE_FRAME, COVARIANCE_TYPE_APPROXIMATED, MAP_FRAME,
                                     SERVICE_GPS, STATUS_FIX)
 

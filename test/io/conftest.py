@@ -3,7 +3,7 @@
 import pytest
 from rosbags.typesys import get_typestore, Stores
 
-from riss_kfpci.io.conversions import build_message, rosbags_factory
+from riss_kfpci.io.messages import build_message, rosbags_factory
 from riss_kfpci.ros.runtime import message_type
 
 FACTORIES = {

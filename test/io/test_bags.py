@@ -9,8 +9,9 @@ from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
                                      ReferencePose, SpeedSample)
 from riss_kfpci.io import bags
-from riss_kfpci.io import conversions as conv
 from riss_kfpci.io.converters import navsatfix_to_reference, odometry_to_heading
+from riss_kfpci.io.messages import (fix_spec, gyro_spec, reference_fix_spec,
+                                    reference_odometry_spec, speed_spec)
 from riss_kfpci.io.msgtypes import (NAV_SAT_FIX, ODOMETRY, TWIST_STAMPED,
                                     TWIST_WITH_COVARIANCE_STAMPED)
 
@@ -123,7 +124,7 @@ def test_optional_topics_may_be_missing(tmp_path):
 
 
 def test_unsupported_required_type_is_an_error(tmp_path):
-    records = [bags.BagRecord('/vehicle/speed', conv.gyro_spec(GyroSample(ns(0), 0.0)), ns(0))]
+    records = [bags.BagRecord('/vehicle/speed', gyro_spec(GyroSample(ns(0), 0.0)), ns(0))]
     records += [r for r in bags.sample_records(make_samples()) if r.topic != '/vehicle/speed']
     bags.write_records(tmp_path / 'b', sorted(records, key=lambda r: r.log_time_ns))
     with pytest.raises(bags.BagError, match='sensor_msgs/msg/Imu.*is not supported'):
@@ -166,12 +167,12 @@ def test_unknown_altitude_is_kept(tmp_path):
 
 def test_non_monotonic_stamps_are_skipped_per_topic(tmp_path):
     gyro_stamps_s = [0.0, 0.1, 0.2, 0.2, 0.15, 0.3]
-    records = [bags.BagRecord('/imu/data', conv.gyro_spec(GyroSample(ns(t), float(i))),
+    records = [bags.BagRecord('/imu/data', gyro_spec(GyroSample(ns(t), float(i))),
                               ns(0.01 * i))
                for i, t in enumerate(gyro_stamps_s)]
-    records += [bags.BagRecord('/vehicle/speed', conv.speed_spec(SpeedSample(ns(t), 1.0)),
+    records += [bags.BagRecord('/vehicle/speed', speed_spec(SpeedSample(ns(t), 1.0)),
                                ns(t)) for t in (0.0, 0.1)]
-    records += [bags.BagRecord('/gps/fix', conv.fix_spec(GnssFix(ns(0.05), LAT0, LON0, 0.0)),
+    records += [bags.BagRecord('/gps/fix', fix_spec(GnssFix(ns(0.05), LAT0, LON0, 0.0)),
                                ns(0.05))]
     bags.write_records(tmp_path / 'b', sorted(records, key=lambda r: r.log_time_ns))
     data = bags.read_bag(tmp_path / 'b')
@@ -193,7 +194,7 @@ def test_samples_sorted_by_stamp_with_documented_tie_order(tmp_path):
 
 def test_reference_heading_merge_tolerance(tmp_path):
     refs = make_references()
-    records = [bags.BagRecord('/reference/fix', conv.reference_fix_spec(r), r.stamp_ns)
+    records = [bags.BagRecord('/reference/fix', reference_fix_spec(r), r.stamp_ns)
                for r in refs]
     datum = LocalTangentPlane(LAT0, LON0)
     offsets_ms = [0, 30, -49, 60, -200]
@@ -201,7 +202,7 @@ def test_reference_heading_merge_tolerance(tmp_path):
         shifted = ReferencePose(ref.stamp_ns + offset * 1_000_000, ref.lat_rad, ref.lon_rad,
                                 ref.alt_m, ref.azimuth_rad)
         records.append(bags.BagRecord('/reference/odometry',
-                                      conv.reference_odometry_spec(shifted, datum),
+                                      reference_odometry_spec(shifted, datum),
                                       shifted.stamp_ns))
     records += bags.sample_records(make_samples())
     bags.write_records(tmp_path / 'b', sorted(records, key=lambda r: r.log_time_ns))
@@ -221,8 +222,8 @@ def test_writers_refuse_existing_paths(tmp_path):
 
 
 def test_one_type_per_topic(tmp_path):
-    records = [bags.BagRecord('/x', conv.gyro_spec(GyroSample(ns(0), 0.0)), ns(0)),
-               bags.BagRecord('/x', conv.speed_spec(SpeedSample(ns(1), 0.0)), ns(1))]
+    records = [bags.BagRecord('/x', gyro_spec(GyroSample(ns(0), 0.0)), ns(0)),
+               bags.BagRecord('/x', speed_spec(SpeedSample(ns(1), 0.0)), ns(1))]
     with pytest.raises(bags.BagError, match='one type per topic'):
         bags.write_records(tmp_path / 'b', records)
 
@@ -273,5 +274,5 @@ def test_non_finite_solutions_are_not_written(tmp_path, caplog):
     assert summary == bags.SolutionWriteSummary(4, 1)
     assert 'std_azimuth_rad' in caplog.text
     stamps = [log_ns for _, _, log_ns, _ in bags.iter_messages(tmp_path / 'out',
-                                                                ['/riss_kfpci/fix'])]
+                                                               ['/riss_kfpci/fix'])]
     assert sols[2].stamp_ns not in stamps and len(stamps) == 4

@@ -7,7 +7,6 @@ import pytest
 
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, ReferencePose, SpeedSample
-from riss_kfpci.io import conversions as conv
 from riss_kfpci.io.converters import (ConversionError, header_stamp_ns, imu_cdr_to_gyro,
                                       imu_to_gyro, input_converter, navsatfix_to_fix,
                                       navsatfix_to_reference, odometry_azimuth_rad,
@@ -15,6 +14,8 @@ from riss_kfpci.io.converters import (ConversionError, header_stamp_ns, imu_cdr_
                                       twist_stamped_to_gnss_velocity,
                                       twist_with_covariance_to_gnss_velocity,
                                       UnsupportedMessageTypeError)
+from riss_kfpci.io.messages import (body_velocity, fix_spec, gnss_velocity_spec, gyro_spec,
+                                    reference_fix_spec, reference_odometry_spec, speed_spec)
 from riss_kfpci.io.msgtypes import (COVARIANCE_TYPE_DIAGONAL_KNOWN, COVARIANCE_TYPE_UNKNOWN, IMU,
                                     ODOMETRY, TWIST_STAMPED, TWIST_WITH_COVARIANCE_STAMPED)
 
@@ -24,13 +25,13 @@ STAMP_NS = 1_214_244_928_123_456_789
 
 
 def test_stamp_splits_into_sec_and_nanosec(build):
-    msg = build(conv.gyro_spec(GyroSample(STAMP_NS, 0.1)))
+    msg = build(gyro_spec(GyroSample(STAMP_NS, 0.1)))
     assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1_214_244_928, 123_456_789)
     assert header_stamp_ns(msg) == STAMP_NS
 
 
 def test_imu_gyro_round_trip(build):
-    msg = build(conv.gyro_spec(GyroSample(STAMP_NS, -0.25)))
+    msg = build(gyro_spec(GyroSample(STAMP_NS, -0.25)))
     assert imu_to_gyro(msg) == GyroSample(STAMP_NS, -0.25)
     assert msg.orientation_covariance[0] == -1.0
 
@@ -38,13 +39,13 @@ def test_imu_gyro_round_trip(build):
 @pytest.mark.parametrize('msgtype', [TWIST_STAMPED, TWIST_WITH_COVARIANCE_STAMPED,
                                      ODOMETRY])
 def test_speed_round_trip_for_each_type(build, msgtype):
-    msg = build(conv.speed_spec(SpeedSample(STAMP_NS, 12.5), msgtype))
+    msg = build(speed_spec(SpeedSample(STAMP_NS, 12.5), msgtype))
     assert input_converter('speed', msgtype)(msg) == SpeedSample(STAMP_NS, 12.5)
 
 
 def test_navsatfix_degrees_and_enu_covariance(build):
     fix = GnssFix(STAMP_NS, LAT0, LON0, 74.0, 0, std_east_m=1.5, std_north_m=2.5)
-    msg = build(conv.fix_spec(fix, std_up_m=4.0))
+    msg = build(fix_spec(fix, std_up_m=4.0))
     assert msg.latitude == pytest.approx(44.2325, abs=1e-12)
     assert msg.longitude == pytest.approx(-76.4665, abs=1e-12)
     assert msg.position_covariance_type == COVARIANCE_TYPE_DIAGONAL_KNOWN
@@ -56,7 +57,7 @@ def test_navsatfix_degrees_and_enu_covariance(build):
 
 
 def test_navsatfix_unknown_or_bad_covariance_gives_nan_std(build):
-    msg = build(conv.fix_spec(GnssFix(STAMP_NS, LAT0, LON0, 74.0, -1)))
+    msg = build(fix_spec(GnssFix(STAMP_NS, LAT0, LON0, 74.0, -1)))
     assert msg.position_covariance_type == COVARIANCE_TYPE_UNKNOWN
     back = navsatfix_to_fix(msg)
     assert math.isnan(back.std_east_m) and math.isnan(back.std_north_m)
@@ -72,11 +73,11 @@ def test_navsatfix_unknown_or_bad_covariance_gives_nan_std(build):
 
 def test_gnss_velocity_round_trips(build):
     sample = GnssVelocity(STAMP_NS, 3.0, -4.0, 0.1)
-    msg = build(conv.gnss_velocity_spec(sample))
+    msg = build(gnss_velocity_spec(sample))
     assert twist_with_covariance_to_gnss_velocity(msg) == sample
-    unknown = build(conv.gnss_velocity_spec(GnssVelocity(STAMP_NS, 3.0, -4.0)))
+    unknown = build(gnss_velocity_spec(GnssVelocity(STAMP_NS, 3.0, -4.0)))
     assert math.isnan(twist_with_covariance_to_gnss_velocity(unknown).std_mps)
-    plain = build(conv.gnss_velocity_spec(sample, TWIST_STAMPED))
+    plain = build(gnss_velocity_spec(sample, TWIST_STAMPED))
     back = twist_stamped_to_gnss_velocity(plain)
     assert (back.v_east_mps, back.v_north_mps) == (3.0, -4.0) and math.isnan(back.std_mps)
 
@@ -98,7 +99,7 @@ def test_serialized_imu_gives_the_gyro_sample_of_the_message(build_rclpy, frame_
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import Imu
 
-    msg = build_rclpy(conv.gyro_spec(GyroSample(STAMP_NS, -0.123), frame_id))
+    msg = build_rclpy(gyro_spec(GyroSample(STAMP_NS, -0.123), frame_id))
     msg.angular_velocity.y = 7.0
     msg.orientation_covariance[8] = 5.0
     data = serialize_message(msg)
@@ -116,16 +117,16 @@ def test_serialized_imu_gives_the_gyro_sample_of_the_message(build_rclpy, frame_
 def test_reference_odometry_to_reference_pose(build):
     datum = LocalTangentPlane(LAT0, LON0, 70.0)
     ref = ReferencePose(STAMP_NS, LAT0 + 1e-4, LON0 - 2e-4, 72.0, math.radians(250.0))
-    msg = build(conv.reference_odometry_spec(ref, datum, 3.0, 4.0))
+    msg = build(reference_odometry_spec(ref, datum, 3.0, 4.0))
     p = msg.pose.pose.position
     assert header_stamp_ns(msg) == STAMP_NS
     assert datum.to_geodetic(p.x, p.y, p.z) == pytest.approx(
         (ref.lat_rad, ref.lon_rad, ref.alt_m), abs=1e-12)
     azimuth = odometry_azimuth_rad(msg)
     assert azimuth == pytest.approx(ref.azimuth_rad, abs=1e-12)
-    forward, left = conv.body_velocity(3.0, 4.0, ref.azimuth_rad)
+    forward, left = body_velocity(3.0, 4.0, ref.azimuth_rad)
     assert (msg.twist.twist.linear.x, msg.twist.twist.linear.y) == pytest.approx(
         (forward, left))
     assert odometry_to_heading(msg) == ReferenceHeading(STAMP_NS, azimuth)
-    ref_fix = build(conv.reference_fix_spec(ref))
+    ref_fix = build(reference_fix_spec(ref))
     assert navsatfix_to_reference(ref_fix).lat_rad == pytest.approx(ref.lat_rad, abs=1e-15)

@@ -9,8 +9,8 @@ from rosbags.typesys import get_typestore, Stores
 from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m
 from riss_kfpci.core.frames import azimuth_to_yaw, yaw_to_quaternion
 from riss_kfpci.core.samples import NavMode, NavSolution
-from riss_kfpci.io.conversions import UNESTIMATED_VARIANCE
 from riss_kfpci.io.converters import odometry_azimuth_rad
+from riss_kfpci.io.messages import UNESTIMATED_VARIANCE
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_APPROXIMATED, NAV_SAT_FIX, ODOMETRY, STATUS_FIX
 from riss_kfpci.io.serializer import (DEFAULT_YAW_RATE_STD_RADPS, NonFiniteSolutionError,
                                       SolutionSerializer)
@@ -118,7 +118,7 @@ def test_a_reused_serializer_gives_the_bytes_of_a_fresh_one():
 def test_non_finite_solution_is_refused_naming_the_field(field):
     with pytest.raises(NonFiniteSolutionError, match=field):
         SolutionSerializer().serialize(solution(**{field: math.nan}),
-                                            LocalTangentPlane(LAT0, LON0))
+                                       LocalTangentPlane(LAT0, LON0))
 
 
 @pytest.mark.parametrize('frame_id, child_frame_id', [
@@ -139,8 +139,7 @@ def test_serialized_solution_is_what_rclpy_and_rosbags_serialize(frame_id, child
             len(odometry_bytes), len(fix_bytes))
         bag_odometry, bag_fix = deserialize_rosbags(odometry_bytes, fix_bytes)
         assert (bytes(store.serialize_cdr(bag_odometry, ODOMETRY)),
-                bytes(store.serialize_cdr(bag_fix, NAV_SAT_FIX))) == (odometry_bytes,
-                                                                          fix_bytes)
+                bytes(store.serialize_cdr(bag_fix, NAV_SAT_FIX))) == (odometry_bytes, fix_bytes)
         # rclpy read the same values: its messages, serialized again and rewritten by rosbags
         # (which zeroes the padding), are the same bytes
         assert tuple(bytes(store.serialize_cdr(store.deserialize_cdr(serialize_message(msg),

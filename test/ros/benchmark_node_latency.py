@@ -52,8 +52,8 @@ from benchmark_node_cpu import start_script  # noqa: E402
 from ros_helpers import (Collector, diagnostic_status, diagnostic_values,  # noqa: E402
                          Processes, simulate_drive, START_NS, unique_domain_id)
 from riss_kfpci.io import bags  # noqa: E402
-from riss_kfpci.io import conversions as conv  # noqa: E402
 from riss_kfpci.io.converters import header_stamp_ns  # noqa: E402
+from riss_kfpci.io.messages import build_message  # noqa: E402
 
 NS_PER_S = 1_000_000_000
 ODOMETRY_TOPIC = '/riss_kfpci/odometry'
@@ -109,8 +109,8 @@ class Source(Collector):
         publishers = {}
         for arrival_ns, sample in drive.records:
             (record,) = bags.sample_records([sample], topics)
-            msg = conv.build_message(record.spec,
-                                     lambda msgtype, values: message_type(msgtype)(**values))
+            msg = build_message(record.spec,
+                                lambda msgtype, values: message_type(msgtype)(**values))
             publisher = publishers.get(record.topic)
             if publisher is None:
                 publisher = publishers[record.topic] = self.node.create_publisher(

@@ -23,7 +23,7 @@ from riss_kfpci.core.earth import EARTH_RATE_RADPS, LocalTangentPlane
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, ReferencePose, Sample,
                                      SpeedSample)
 from riss_kfpci.io import bags
-from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.messages import fix_spec, MessageSpec
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
@@ -163,10 +163,10 @@ def write_drive_bag(path: Path, drive: Drive,
 
 def fix_record(fix: GnssFix, arrival_ns: int, **overrides) -> bags.BagRecord:
     """Make a /gps/fix record with NavSatFix fields overridden (e.g. a negative covariance)."""
-    spec = conv.fix_spec(fix)
+    spec = fix_spec(fix)
     fields = dict(spec.fields)
     fields.update(overrides)
-    return bags.BagRecord(bags.TopicNames().gps_fix, conv.MessageSpec(spec.msgtype, fields),
+    return bags.BagRecord(bags.TopicNames().gps_fix, MessageSpec(spec.msgtype, fields),
                           arrival_ns)
 
 

@@ -11,8 +11,8 @@ from rosbags.typesys import get_typestore, Stores
 
 from riss_kfpci.core.samples import GnssFix, GyroSample
 from riss_kfpci.io import bags
-from riss_kfpci.io import conversions as conv
 from riss_kfpci.io.converters import navsatfix_to_fix
+from riss_kfpci.io.messages import build_message, fix_spec, gyro_spec, rosbags_factory
 from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX
 from riss_kfpci.ros import player, recorder
 
@@ -25,7 +25,7 @@ PLAY_ARGS = ('--rate', '20', '--wait-for-subscribers', '1', '--start-delay', '0.
 def write_mixed_bag(path: Path, storage: StoragePlugin = StoragePlugin.MCAP) -> list:
     """3 s of /imu/data at 50 Hz, /gps/fix at 5 Hz and /chatter at 2 Hz; the written records."""
     string = TYPESTORE.types['std_msgs/msg/String']
-    factory = conv.rosbags_factory(TYPESTORE)
+    factory = rosbags_factory(TYPESTORE)
     written = []
     with Writer(path, version=9, storage_plugin=storage) as writer:
         connections = {topic: writer.add_connection(topic, msgtype, typestore=TYPESTORE)
@@ -38,12 +38,12 @@ def write_mixed_bag(path: Path, storage: StoragePlugin = StoragePlugin.MCAP) -> 
         for offset, topic in sorted(events):
             stamp = START_NS + offset
             if topic == '/imu/data':
-                spec = conv.gyro_spec(GyroSample(stamp, 0.001 * offset / NS_PER_S))
-                msg, msgtype = conv.build_message(spec, factory), IMU
+                spec = gyro_spec(GyroSample(stamp, 0.001 * offset / NS_PER_S))
+                msg, msgtype = build_message(spec, factory), IMU
             elif topic == '/gps/fix':
-                spec = conv.fix_spec(GnssFix(stamp, 0.77, -1.33, 90.0 + offset / NS_PER_S,
-                                             0, 1.5, 2.5))
-                msg, msgtype = conv.build_message(spec, factory), NAV_SAT_FIX
+                spec = fix_spec(GnssFix(stamp, 0.77, -1.33, 90.0 + offset / NS_PER_S, 0, 1.5,
+                                        2.5))
+                msg, msgtype = build_message(spec, factory), NAV_SAT_FIX
             else:
                 msg, msgtype = string(data=f'message at {offset} ns'), 'std_msgs/msg/String'
             raw = TYPESTORE.serialize_cdr(msg, msgtype)
@@ -130,7 +130,7 @@ def test_clock_follows_the_bag_time(ros, tmp_path):
 def test_ros1_bag_is_published_in_ros2_form(ros, tmp_path):
     fixes = [GnssFix(START_NS + i * NS_PER_S // 10, 0.77, -1.33, 90.0 + i, 0, 1.0, 2.0)
              for i in range(20)]
-    records = [bags.BagRecord('/gps/fix', conv.fix_spec(f), f.stamp_ns) for f in fixes]
+    records = [bags.BagRecord('/gps/fix', fix_spec(f), f.stamp_ns) for f in fixes]
     bags.write_records(tmp_path / 'in.bag', records, bags.BagFormat.ROS1)
     recorded, _, _ = play_and_record(ros, tmp_path / 'in.bag', tmp_path / 'out', ['/gps/fix'],
                                      *PLAY_ARGS)

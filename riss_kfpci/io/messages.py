@@ -1,14 +1,13 @@
 """
-Core samples and solutions -> ROS messages (the converters, ``io.converters``, go the other way).
+Core samples and reference poses -> ROS messages, for writing bags (``io.converters`` reads them).
 
 The ``*_spec`` functions describe a message as a ``MessageSpec`` tree (type name plus field
 values) without touching any message library; ``build_message(spec, factory)`` turns the tree
-into real objects, with ``rosbags_factory(typestore)`` for bag writing. (Solutions skip the
-trees: ``io.serializer`` writes their messages as CDR bytes.)
-Conventions: ENU positions around a datum, frame ``map`` and child ``base_link`` for odometry
-(REP-105), twist in the child frame, yaw via ``core.frames`` only, covariance from the
-solution's standard deviations, and a large variance (``UNESTIMATED_VARIANCE``) on the axes a
-2D solution does not estimate.
+into real objects, with ``rosbags_factory(typestore)`` for bag writing. Solutions skip the
+trees: ``io.serializer`` writes their messages as CDR bytes.
+Conventions, shared with the serializer: ENU positions around a datum, frame ``map`` and child
+``base_link`` for odometry (REP-105), twist in the child frame, yaw via ``core.frames`` only,
+and a large variance (``UNESTIMATED_VARIANCE``) on the axes a 2D solution does not estimate.
 """
 
 from dataclasses import dataclass, field
