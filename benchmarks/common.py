@@ -18,7 +18,7 @@ import numpy as np
 from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.samples import GnssVelocity, SpeedSample
 from riss_kfpci.io.bags import BagData, read_bag
-from riss_kfpci.io.metrics import place_outages, PlacementRule
+from riss_kfpci.io.outages import place_outages, PlacementRule
 from riss_kfpci.io.params import load_parameters
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -7,7 +7,7 @@ riss_kfpci_evaluate: the paper's section 5 on a bag with a reference track.
                         [--report DIR] [--methods dr kf kfpci] [--error-model closed_loop|paper]
                         [--params FILE] [--seed N|none]
 
-For each outage duration, ``count`` windows are placed by the rule of ``metrics.PlacementRule``
+For each outage duration, ``count`` windows are placed by the rule of ``outages.PlacementRule``
 (or the ``--outage`` windows are used, grouped by duration); each method runs once over the
 whole bag with all of that duration's windows (they are separated by GPS time), and its solution
 is compared with ``/reference/fix``. Prints the per-outage and summary tables; with ``--report``
@@ -28,8 +28,8 @@ from riss_kfpci.cli.common import (check_bag_path, CliError, load_config, Onelin
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
 from riss_kfpci.core.samples import GnssVelocity, SpeedSample
 from riss_kfpci.io.bags import read_bag
-from riss_kfpci.io.metrics import (ERROR_THRESHOLD_M, evaluate_method, moving_fraction,
-                                   NS_PER_S, place_outages, PlacementRule, track_from_poses)
+from riss_kfpci.io.metrics import ERROR_THRESHOLD_M, evaluate_method, NS_PER_S, track_from_poses
+from riss_kfpci.io.outages import moving_fraction, place_outages, PlacementRule
 from riss_kfpci.io.report import EvaluationCase, method_label, text_report, write_report
 
 _LOG = logging.getLogger('riss_kfpci')
