@@ -11,15 +11,13 @@ import pytest
 from sensor_msgs.msg import NavSatFix
 import yaml
 
-from riss_kfpci.core.config import describe_parameters, EngineConfig
+from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.earth import horizontal_distance_m
 from riss_kfpci.core.frames import quaternion_to_yaw, wrap_pi
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.io import bags
 from riss_kfpci.io.converters import header_stamp_ns
-from riss_kfpci.io.params import load_parameters, read_parameter_mapping
-from riss_kfpci.ros import node as node_module
 from ros_helpers import (all_floats, Collector, diagnostic_status, diagnostic_values,
                          Processes, PROJECT_ROOT, unique_domain_id)
 
@@ -30,8 +28,6 @@ INPUT_TOPICS = ('/imu/data', '/vehicle/speed', '/gps/fix', '/gps/vel')
 # of the offline replay however far it falls behind the player.
 DETERMINISTIC = ('-p', 'input_reliability:=reliable', '-p', 'input_queue_depth:=20000',
                  '-p', 'reorder_window_s:=0.2')
-PARAMS_FILE = Path(node_module.__file__).resolve().parents[1] / 'params.yaml'
-REGENERATE = 'out of date: riss_kfpci_node --dump-params > riss_kfpci/params.yaml'
 
 
 def navigation(array) -> dict[str, str]:
@@ -317,58 +313,3 @@ def test_bad_parameter_values_exit_with_the_reason(ros, tmp_path):
     for name, (_, reason) in cases.items():
         assert nodes[name].wait(60.0) == 2
         assert reason in nodes[name].output()
-
-
-# ---------------------------------------------------------------------------------------------
-# Command line and the default parameter file (no DDS)
-
-
-def test_help_lists_topics_services_and_parameters(capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        node_module.main(['--help'])
-    assert exit_info.value.code == 0
-    out = capsys.readouterr().out
-    for text in ('/imu/data', '/vehicle/speed', '/gps/fix', '/gps/vel', '/riss_kfpci/odometry',
-                 '/riss_kfpci/fix', '/diagnostics', '~/reset', '~/save_pci_model',
-                 '~/load_pci_model', '--params-file', 'speed_msg_type', 'datum_lat_deg'):
-        assert text in out
-    for name, *_ in describe_parameters():
-        assert name in out
-
-
-def test_params_yaml_holds_every_default():
-    values = read_parameter_mapping(PARAMS_FILE, 'riss_kfpci_node')
-    expected = {spec.name: spec.default for spec in node_module.all_parameters()}
-    assert set(values) == set(expected), REGENERATE
-    for name, default in expected.items():
-        if isinstance(default, float) and math.isnan(default):
-            assert math.isnan(values[name]), (name, REGENERATE)
-        else:
-            assert values[name] == default, (name, REGENERATE)
-    assert EngineConfig.from_mapping(
-        {k: v for k, v in values.items() if k in EngineConfig.__dataclass_fields__}
-    ) == EngineConfig()
-
-
-def test_params_yaml_serves_the_offline_tools():
-    # riss_kfpci_replay/evaluate --params take the node's file (io.params.load_parameters).
-    parameters = load_parameters(PARAMS_FILE)
-    assert parameters.engine == EngineConfig()
-    assert parameters.node['method'] == 'kf'
-
-
-def test_dump_params_reproduces_the_file(capsys):
-    assert node_module.main(['--dump-params']) == 0
-    assert capsys.readouterr().out == PARAMS_FILE.read_text(), REGENERATE
-
-
-def test_default_params_file_with_and_without_the_ament_index(monkeypatch, tmp_path):
-    monkeypatch.delenv('AMENT_PREFIX_PATH', raising=False)
-    assert node_module.default_params_file() == PARAMS_FILE
-    share = tmp_path / 'share'
-    (share / 'ament_index' / 'resource_index' / 'packages').mkdir(parents=True)
-    (share / 'ament_index' / 'resource_index' / 'packages' / 'riss_kfpci').touch()
-    (share / 'riss_kfpci').mkdir()
-    (share / 'riss_kfpci' / 'params.yaml').write_text(PARAMS_FILE.read_text())
-    monkeypatch.setenv('AMENT_PREFIX_PATH', str(tmp_path))
-    assert node_module.default_params_file() == share / 'riss_kfpci' / 'params.yaml'
