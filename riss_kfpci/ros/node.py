@@ -4,14 +4,12 @@ riss_kfpci_node: the real-time RISS/GPS navigation node.
 A thin shell around ``core.engine.NavigationEngine``: subscriptions convert messages to samples
 (``io.converters``), the engine does the navigation on the executor thread, and every solution
 is published as ``nav_msgs/Odometry`` and ``sensor_msgs/NavSatFix`` (serialized by
-``io.serializer.SolutionSerializer``, published as bytes). Time comes from the message
-stamps only; the node clock (wall or ``/clock`` with ``use_sim_time``) only paces
-``/diagnostics``. Every EngineConfig field is a parameter, validated on set; a change re-creates
-the engine (the parameters and ``--help``: ``ros.parameters``). Nothing non-finite is ever
-published.
+``io.serializer.SolutionSerializer``, published as bytes). Time comes from the message stamps
+only; the node clock (wall or ``/clock`` with ``use_sim_time``) only paces ``/diagnostics``
+(built by ``ros.diagnostics``). Every EngineConfig field is a parameter (``ros.parameters``),
+validated on set; a change re-creates the engine. Nothing non-finite is ever published.
 """
 
-from collections import Counter, deque
 from dataclasses import fields
 import logging
 import math
@@ -20,9 +18,8 @@ import sys
 import time
 from typing import Any, Callable, Sequence, TYPE_CHECKING
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
-import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
@@ -36,11 +33,12 @@ import yaml
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.earth import LocalTangentPlane
-from riss_kfpci.core.samples import GyroSample, NavMode, NavSolution
+from riss_kfpci.core.samples import GyroSample, NavSolution
 from riss_kfpci.io.converters import ConversionError, imu_cdr_to_gyro, input_converter
-from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_UNKNOWN, IMU, NAV_SAT_FIX, STATUS_FIX
+from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX, STATUS_FIX
 from riss_kfpci.io.params import NODE_NAME
 from riss_kfpci.io.serializer import NonFiniteSolutionError, SolutionSerializer
+from riss_kfpci.ros.diagnostics import fix_message_problems, NodeDiagnostics
 from riss_kfpci.ros.parameters import (all_parameters, build_parser, default_params_file,
                                        GPS_VEL_MSG_TYPES, load_defaults, PACKAGE,
                                        render_params_yaml, SPEED_MSG_TYPES)
@@ -53,81 +51,10 @@ if TYPE_CHECKING:
 
 NS_PER_S = 1_000_000_000
 OUTPUT_QUEUE_DEPTH = 1000
-RATE_MESSAGES = 50             # input rates are measured over this many recent messages
-PROBLEM_MEMORY_S = 10.0        # a node-level problem stays listed this long (stamp time)
-JUMP_BACK_NS = NS_PER_S        # an input stamp this far behind the latest restarts its rate
 REORDER_HOLD_LIMIT_S = 10.0    # inputs stamped further ahead of the gyro are not held back
 IDLE_FLUSH_PERIOD_S = 0.5      # held inputs are released after this long without gyro data
-IMU_SILENCE_S = 1.0            # no IMU message for this long (node clock): imu_topic_silent
-CALLBACK_TIMES_KEPT = 10000    # IMU callback times kept per diagnostics period (the newest)
 
 INPUT_ROLES = ('imu', 'speed', 'gps_fix', 'gps_vel')
-
-# Problems the node itself names (the engine names the others, see status().problems).
-ERROR_PROBLEMS = frozenset({'non_finite_solution', 'imu_topic_silent'})
-NOTE_PROBLEMS = frozenset({'unknown_fix_covariance'})
-
-
-class InputMonitor:
-    """Per-input message count, first and newest stamp, and the stamp rate of recent messages."""
-
-    def __init__(self) -> None:
-        self.received = 0
-        self.first_stamp_ns: int | None = None
-        self.last_stamp_ns: int | None = None
-        self._stamps: deque[int] = deque(maxlen=RATE_MESSAGES)
-
-    def add(self, stamp_ns: int) -> None:
-        self.received += 1
-        if self.last_stamp_ns is None or stamp_ns < self.last_stamp_ns - JUMP_BACK_NS:
-            self._stamps.clear()  # the first message, or time jumped back (a bag loop)
-            self.first_stamp_ns = self.last_stamp_ns = stamp_ns
-        self.last_stamp_ns = max(self.last_stamp_ns, stamp_ns)
-        self._stamps.append(stamp_ns)
-
-    def rate_hz(self) -> float:
-        """Messages per second of stamp time over the last RATE_MESSAGES (0 with fewer than 2)."""
-        span_ns = self._stamps[-1] - self._stamps[0] if len(self._stamps) > 1 else 0
-        return (len(self._stamps) - 1) * NS_PER_S / span_ns if span_ns > 0 else 0.0
-
-
-class CallbackTimes:
-    """Wall times of the IMU callbacks (entry to solution published) since the last report."""
-
-    def __init__(self, max_kept: int = CALLBACK_TIMES_KEPT) -> None:
-        self._times_s: deque[float] = deque(maxlen=max_kept)
-
-    def add(self, duration_s: float) -> None:
-        self._times_s.append(duration_s)
-
-    def report(self) -> list[tuple[str, float | int]]:
-        """p50, p99 and max (ms) and the count of the period; the next period starts empty."""
-        count = len(self._times_s)
-        p50, p99, top = (np.percentile(self._times_s, (50.0, 99.0, 100.0)) * 1e3 if count
-                         else (math.nan,) * 3)
-        self._times_s.clear()
-        return [('callback_time_p50_ms', float(p50)), ('callback_time_p99_ms', float(p99)),
-                ('callback_time_max_ms', float(top)), ('callbacks_timed', count)]
-
-
-def fix_message_problems(msg) -> list[str]:
-    """
-    Name what the engine cannot see in a NavSatFix (its conversion makes these "unknown").
-
-    A covariance that is zero, negative or non-finite (the engine falls back to the default
-    std), an unknown covariance (the same, but normal for some receivers: a note), and a
-    non-finite altitude.
-    """
-    problems = []
-    if int(msg.position_covariance_type) == COVARIANCE_TYPE_UNKNOWN:
-        problems.append('unknown_fix_covariance')
-    else:
-        east, north = float(msg.position_covariance[0]), float(msg.position_covariance[4])
-        if not (math.isfinite(east) and math.isfinite(north) and east > 0.0 and north > 0.0):
-            problems.append('bad_fix_covariance')
-    if not math.isfinite(msg.altitude):
-        problems.append('non_finite_fix_altitude')
-    return problems
 
 
 class _RosLogHandler(logging.Handler):
@@ -145,12 +72,6 @@ class _RosLogHandler(logging.Handler):
             self._logger.warning(text)
         else:
             self._logger.info(text)
-
-
-def _format(value: Any) -> str:
-    if isinstance(value, float):
-        return f'{value:.6g}' if math.isfinite(value) else 'n/a'
-    return str(value)
 
 
 class NavigationNode(Node):
@@ -181,14 +102,9 @@ class NavigationNode(Node):
                                values['datum_alt_m'])
         self._reorder_window_s = values['reorder_window_s']
         self._order = self._make_order_buffer()
-        self._monitors = {role: InputMonitor() for role in INPUT_ROLES}
-        self._node_counts: Counter[str] = Counter()
-        self._node_problems: dict[str, int] = {}
-        self._counts_at_check: dict[str, int] = {}
-        self._imu_received_at_report = self._imu_received_at_flush = 0
-        self._imu_seen_at_ns = self.get_clock().now().nanoseconds
+        self._diagnostics = NodeDiagnostics(INPUT_ROLES, self.get_clock().now().nanoseconds)
+        self._imu_received_at_flush = 0
         self._published = 0
-        self._callback_times = CallbackTimes()
         self._load_pci_model_at_start()
         self._create_interfaces(values)
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -327,13 +243,13 @@ class NavigationNode(Node):
     # -------------------------------------------------------------------------- inputs
 
     def _sample_callback(self, role: str, convert: Callable) -> Callable:
-        monitor = self._monitors[role]
+        monitor = self._diagnostics.monitors[role]
 
         def callback(msg) -> None:
             sample = convert(msg)
             monitor.add(sample.stamp_ns)
             if role == 'imu' and monitor.rate_hz() > self._max_imu_rate_hz:
-                self._node_problem('imu_rate_high', sample.stamp_ns)
+                self._diagnostics.problem('imu_rate_high', sample.stamp_ns)
             self._process(self._order.push(sample))
         return callback
 
@@ -350,7 +266,7 @@ class NavigationNode(Node):
                 return convert(deserialize_message(data, Imu))
 
         process = self._sample_callback('imu', to_sample)
-        times = self._callback_times
+        times = self._diagnostics.callback_times
 
         def callback(data: bytes) -> None:
             start_s = time.perf_counter()
@@ -365,27 +281,23 @@ class NavigationNode(Node):
                 self._publish(solution)
 
     def _fix_callback(self, convert: Callable) -> Callable:
-        monitor = self._monitors['gps_fix']
+        monitor = self._diagnostics.monitors['gps_fix']
 
         def callback(msg: NavSatFix) -> None:
             sample = convert(msg)
             monitor.add(sample.stamp_ns)
             if sample.status >= STATUS_FIX:
                 for problem in fix_message_problems(msg):
-                    self._node_problem(problem, sample.stamp_ns)
+                    self._diagnostics.problem(problem, sample.stamp_ns)
             self._process(self._order.push(sample))
         return callback
 
     def _flush_when_idle(self) -> None:
         """Process the held samples when no gyro sample came since the last call."""
-        received = self._monitors['imu'].received
+        received = self._diagnostics.monitors['imu'].received
         if received == self._imu_received_at_flush and len(self._order):
             self._process(self._order.flush())
         self._imu_received_at_flush = received
-
-    def _node_problem(self, name: str, stamp_ns: int) -> None:
-        self._node_counts[name] += 1
-        self._node_problems[name] = stamp_ns
 
     # ------------------------------------------------------------------------- outputs
 
@@ -415,88 +327,16 @@ class NavigationNode(Node):
         self._published += 1
 
     def _non_finite(self, stamp_ns: int, reason: str) -> None:
-        self._node_problem('non_finite_solution', stamp_ns)
+        self._diagnostics.problem('non_finite_solution', stamp_ns)
         self.get_logger().error(f'not published: {reason}', throttle_duration_sec=5.0)
 
     # --------------------------------------------------------------------- diagnostics
 
-    def _current_problems(self, status, imu_silent_s: float) -> list[str]:
-        """
-        Engine problems plus the node's own, recent in stamp time.
-
-        :param imu_silent_s: node-clock time since the last report that saw new IMU messages.
-        """
-        problems = set(status.problems)
-        imu, speed = self._monitors['imu'], self._monitors['speed']
-        now_ns = imu.last_stamp_ns
-        for name, stamp_ns in self._node_problems.items():
-            if now_ns is None or abs(now_ns - stamp_ns) <= PROBLEM_MEMORY_S * NS_PER_S:
-                problems.add(name)
-        if now_ns is None:
-            return sorted(problems | {'no_imu_data_yet'})
-        speed_ns = speed.last_stamp_ns if speed.last_stamp_ns is not None else imu.first_stamp_ns
-        if now_ns - speed_ns > self._config.speed_timeout_s * NS_PER_S:
-            problems.add('speed_topic_silent')
-        if imu_silent_s > IMU_SILENCE_S:
-            problems.add('imu_topic_silent')
-        return sorted(problems)
-
     def _publish_diagnostics(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
-        received = self._monitors['imu'].received
-        if received != self._imu_received_at_report:
-            self._imu_received_at_report, self._imu_seen_at_ns = received, now_ns
-        imu_silent_s = (now_ns - self._imu_seen_at_ns) / NS_PER_S
-        status = self._engine.status()
-        counts = Counter(status.counts)
-        counts.update(self._node_counts)
-        new_counts = sorted(k for k, v in counts.items() if v > self._counts_at_check.get(k, 0))
-        self._counts_at_check = dict(counts)
-        # Recent in stamp time, or new since the last report: every problem is named once.
-        problems = sorted(set(self._current_problems(status, imu_silent_s)) | set(new_counts))
-        errors = [p for p in problems if p in ERROR_PROBLEMS]
-        notes = [p for p in problems if p in NOTE_PROBLEMS]
-        warnings = [p for p in problems if p not in ERROR_PROBLEMS and p not in NOTE_PROBLEMS]
-        level = (DiagnosticStatus.ERROR if errors else
-                 DiagnosticStatus.WARN if warnings or status.mode is NavMode.OUTAGE else
-                 DiagnosticStatus.OK)
-        summary = status.mode.value
-        if errors or warnings:
-            summary += ': ' + ', '.join(errors + warnings)
-        if notes:
-            summary += f' (note: {", ".join(notes)})'
-        navigation = [
-            ('mode', status.mode.value), ('method', self._method.value),
-            ('error_model', self._config.error_model.value),
-            ('initialized', status.initialized),
-            ('heading_initialized', status.heading_initialized),
-            ('time_since_gnss_s', status.time_since_gnss_s),
-            ('distance_since_gnss_m', status.distance_since_gnss_m),
-            ('gyro_bias_deg_per_h', math.degrees(status.gyro_bias_radps) * 3600.0),
-            ('odometer_scale', status.odometer_scale), ('stationary', status.stationary),
-            ('pci_state', status.pci_state), ('pci_score', status.pci_score),
-            ('solutions_published', self._published),
-            ('problems', ', '.join(problems) or 'none'),
-        ]
-        inputs = [(f'rate_{role}_hz', monitor.rate_hz())
-                  for role, monitor in self._monitors.items()]
-        inputs += [(f'received_{role}', monitor.received)
-                   for role, monitor in self._monitors.items()]
-        inputs += [(f'count_{name}', count) for name, count in sorted(counts.items())]
-        inputs += self._callback_times.report()
-        array = DiagnosticArray()
+        array = self._diagnostics.report(self._engine.status(), now_ns, self._method,
+                                         self._config, self._published)
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [
-            DiagnosticStatus(level=level, name=f'{NODE_NAME}: navigation', message=summary,
-                             hardware_id=PACKAGE,
-                             values=[KeyValue(key=k, value=_format(v)) for k, v in navigation]),
-            DiagnosticStatus(level=DiagnosticStatus.WARN if new_counts else DiagnosticStatus.OK,
-                             name=f'{NODE_NAME}: inputs',
-                             message=('rejected or dropped since the last report: '
-                                      + ', '.join(new_counts) if new_counts else 'ok'),
-                             hardware_id=PACKAGE,
-                             values=[KeyValue(key=k, value=_format(v)) for k, v in inputs]),
-        ]
         self._diagnostics_pub.publish(array)
 
     # ------------------------------------------------------------------------ services
@@ -504,7 +344,7 @@ class NavigationNode(Node):
     def _on_reset(self, _request, response):
         self._engine.reset()
         self._order.clear()
-        self._node_problems.clear()
+        self._diagnostics.forget_problems()
         response.success = True
         response.message = 'engine reset: waiting for the next valid fix'
         self.get_logger().info(response.message)

@@ -1,0 +1,220 @@
+"""
+The node's ``/diagnostics``: what the node sees of its inputs and itself, with the engine status.
+
+``NodeDiagnostics`` keeps a monitor per input (messages received, stamp rate), the problems the
+node names itself (each counted, and listed while recent in stamp time), and the IMU callback
+times; ``report`` joins them with ``NavigationEngine.status()`` into a DiagnosticArray of two
+statuses, navigation and inputs. A problem is an error in ``ERROR_PROBLEMS``, a note in
+``NOTE_PROBLEMS``, else a warning. ``fix_message_problems`` names what the engine cannot see in a
+NavSatFix.
+"""
+
+from collections import Counter, deque
+import math
+from typing import Any, Sequence, TYPE_CHECKING
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import numpy as np
+
+from riss_kfpci.core.config import EngineConfig, Method
+from riss_kfpci.core.samples import NavMode
+from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_UNKNOWN
+from riss_kfpci.io.params import NODE_NAME
+from riss_kfpci.ros.parameters import PACKAGE
+
+if TYPE_CHECKING:
+    from riss_kfpci.core.engine import EngineStatus
+
+NS_PER_S = 1_000_000_000
+RATE_MESSAGES = 50             # input rates are measured over this many recent messages
+PROBLEM_MEMORY_S = 10.0        # a node-level problem stays listed this long (stamp time)
+JUMP_BACK_NS = NS_PER_S        # an input stamp this far behind the latest restarts its rate
+IMU_SILENCE_S = 1.0            # no IMU message for this long (node clock): imu_topic_silent
+CALLBACK_TIMES_KEPT = 10000    # IMU callback times kept per diagnostics period (the newest)
+
+# Problems the node itself names (the engine names the others, see status().problems).
+ERROR_PROBLEMS = frozenset({'non_finite_solution', 'imu_topic_silent'})
+NOTE_PROBLEMS = frozenset({'unknown_fix_covariance'})
+
+
+class InputMonitor:
+    """Per-input message count, first and newest stamp, and the stamp rate of recent messages."""
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.first_stamp_ns: int | None = None
+        self.last_stamp_ns: int | None = None
+        self._stamps: deque[int] = deque(maxlen=RATE_MESSAGES)
+
+    def add(self, stamp_ns: int) -> None:
+        self.received += 1
+        if self.last_stamp_ns is None or stamp_ns < self.last_stamp_ns - JUMP_BACK_NS:
+            self._stamps.clear()  # the first message, or time jumped back (a bag loop)
+            self.first_stamp_ns = self.last_stamp_ns = stamp_ns
+        self.last_stamp_ns = max(self.last_stamp_ns, stamp_ns)
+        self._stamps.append(stamp_ns)
+
+    def rate_hz(self) -> float:
+        """Messages per second of stamp time over the last RATE_MESSAGES (0 with fewer than 2)."""
+        span_ns = self._stamps[-1] - self._stamps[0] if len(self._stamps) > 1 else 0
+        return (len(self._stamps) - 1) * NS_PER_S / span_ns if span_ns > 0 else 0.0
+
+
+class CallbackTimes:
+    """Wall times of the IMU callbacks (entry to solution published) since the last report."""
+
+    def __init__(self, max_kept: int = CALLBACK_TIMES_KEPT) -> None:
+        self._times_s: deque[float] = deque(maxlen=max_kept)
+
+    def add(self, duration_s: float) -> None:
+        self._times_s.append(duration_s)
+
+    def report(self) -> list[tuple[str, float | int]]:
+        """p50, p99 and max (ms) and the count of the period; the next period starts empty."""
+        count = len(self._times_s)
+        p50, p99, top = (np.percentile(self._times_s, (50.0, 99.0, 100.0)) * 1e3 if count
+                         else (math.nan,) * 3)
+        self._times_s.clear()
+        return [('callback_time_p50_ms', float(p50)), ('callback_time_p99_ms', float(p99)),
+                ('callback_time_max_ms', float(top)), ('callbacks_timed', count)]
+
+
+def fix_message_problems(msg) -> list[str]:
+    """
+    Name what the engine cannot see in a NavSatFix (its conversion makes these "unknown").
+
+    A covariance that is zero, negative or non-finite (the engine falls back to the default
+    std), an unknown covariance (the same, but normal for some receivers: a note), and a
+    non-finite altitude.
+    """
+    problems = []
+    if int(msg.position_covariance_type) == COVARIANCE_TYPE_UNKNOWN:
+        problems.append('unknown_fix_covariance')
+    else:
+        east, north = float(msg.position_covariance[0]), float(msg.position_covariance[4])
+        if not (math.isfinite(east) and math.isfinite(north) and east > 0.0 and north > 0.0):
+            problems.append('bad_fix_covariance')
+    if not math.isfinite(msg.altitude):
+        problems.append('non_finite_fix_altitude')
+    return problems
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, float):
+        return f'{value:.6g}' if math.isfinite(value) else 'n/a'
+    return str(value)
+
+
+def _status(level: bytes, name: str, message: str,
+            values: Sequence[tuple[str, Any]]) -> DiagnosticStatus:
+    return DiagnosticStatus(level=level, name=f'{NODE_NAME}: {name}', message=message,
+                            hardware_id=PACKAGE,
+                            values=[KeyValue(key=k, value=_format(v)) for k, v in values])
+
+
+class NodeDiagnostics:
+    """
+    The node's side of ``/diagnostics`` and the report that joins it with the engine status.
+
+    :param roles: the input roles to monitor ('imu' and 'speed' among them).
+    :param now_ns: node-clock time at the start (the IMU silence is measured from it).
+    """
+
+    def __init__(self, roles: Sequence[str], now_ns: int) -> None:
+        self.monitors = {role: InputMonitor() for role in roles}
+        self.callback_times = CallbackTimes()
+        self._counts: Counter[str] = Counter()
+        self._problems: dict[str, int] = {}  # name -> stamp of its latest occurrence
+        self._counts_at_report: dict[str, int] = {}
+        self._imu_received_at_report = 0
+        self._imu_seen_at_ns = now_ns
+
+    def problem(self, name: str, stamp_ns: int) -> None:
+        """Count a problem the node found in an input stamped ``stamp_ns``."""
+        self._counts[name] += 1
+        self._problems[name] = stamp_ns
+
+    def forget_problems(self) -> None:
+        """Stop listing the recent problems (after a reset); their counts stay."""
+        self._problems.clear()
+
+    def _current_problems(self, status: 'EngineStatus', imu_silent_s: float,
+                          speed_timeout_s: float) -> list[str]:
+        """
+        Engine problems plus the node's own, recent in stamp time.
+
+        :param imu_silent_s: node-clock time since the last report that saw new IMU messages.
+        """
+        problems = set(status.problems)
+        imu, speed = self.monitors['imu'], self.monitors['speed']
+        now_ns = imu.last_stamp_ns
+        for name, stamp_ns in self._problems.items():
+            if now_ns is None or abs(now_ns - stamp_ns) <= PROBLEM_MEMORY_S * NS_PER_S:
+                problems.add(name)
+        if now_ns is None:
+            return sorted(problems | {'no_imu_data_yet'})
+        speed_ns = speed.last_stamp_ns if speed.last_stamp_ns is not None else imu.first_stamp_ns
+        if now_ns - speed_ns > speed_timeout_s * NS_PER_S:
+            problems.add('speed_topic_silent')
+        if imu_silent_s > IMU_SILENCE_S:
+            problems.add('imu_topic_silent')
+        return sorted(problems)
+
+    def report(self, status: 'EngineStatus', now_ns: int, method: Method, config: EngineConfig,
+               published: int) -> DiagnosticArray:
+        """
+        The DiagnosticArray of one diagnostics period (its header stamp left to the caller).
+
+        Every problem is named once: recent in stamp time, or counted since the last report.
+
+        :param now_ns: node-clock time of the report.
+        :param published: solutions published so far.
+        """
+        received = self.monitors['imu'].received
+        if received != self._imu_received_at_report:
+            self._imu_received_at_report, self._imu_seen_at_ns = received, now_ns
+        imu_silent_s = (now_ns - self._imu_seen_at_ns) / NS_PER_S
+        counts = Counter(status.counts)
+        counts.update(self._counts)
+        new_counts = sorted(k for k, v in counts.items() if v > self._counts_at_report.get(k, 0))
+        self._counts_at_report = dict(counts)
+        problems = sorted(set(self._current_problems(status, imu_silent_s,
+                                                     config.speed_timeout_s)) | set(new_counts))
+        errors = [p for p in problems if p in ERROR_PROBLEMS]
+        notes = [p for p in problems if p in NOTE_PROBLEMS]
+        warnings = [p for p in problems if p not in ERROR_PROBLEMS and p not in NOTE_PROBLEMS]
+        level = (DiagnosticStatus.ERROR if errors else
+                 DiagnosticStatus.WARN if warnings or status.mode is NavMode.OUTAGE else
+                 DiagnosticStatus.OK)
+        summary = status.mode.value
+        if errors or warnings:
+            summary += ': ' + ', '.join(errors + warnings)
+        if notes:
+            summary += f' (note: {", ".join(notes)})'
+        navigation = [
+            ('mode', status.mode.value), ('method', method.value),
+            ('error_model', config.error_model.value),
+            ('initialized', status.initialized),
+            ('heading_initialized', status.heading_initialized),
+            ('time_since_gnss_s', status.time_since_gnss_s),
+            ('distance_since_gnss_m', status.distance_since_gnss_m),
+            ('gyro_bias_deg_per_h', math.degrees(status.gyro_bias_radps) * 3600.0),
+            ('odometer_scale', status.odometer_scale), ('stationary', status.stationary),
+            ('pci_state', status.pci_state), ('pci_score', status.pci_score),
+            ('solutions_published', published),
+            ('problems', ', '.join(problems) or 'none'),
+        ]
+        inputs = [(f'rate_{role}_hz', monitor.rate_hz())
+                  for role, monitor in self.monitors.items()]
+        inputs += [(f'received_{role}', monitor.received)
+                   for role, monitor in self.monitors.items()]
+        inputs += [(f'count_{name}', count) for name, count in sorted(counts.items())]
+        inputs += self.callback_times.report()
+        array = DiagnosticArray()
+        array.status = [
+            _status(level, 'navigation', summary, navigation),
+            _status(DiagnosticStatus.WARN if new_counts else DiagnosticStatus.OK, 'inputs',
+                    ('rejected or dropped since the last report: ' + ', '.join(new_counts)
+                     if new_counts else 'ok'), inputs),
+        ]
+        return array
