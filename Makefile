@@ -82,9 +82,9 @@ bench: venv $(BENCH_BAG)/metadata.yaml
 	done; \
 	echo "== benchmarks/bench_engine.py --drive sim100"; \
 	$(PY) benchmarks/bench_engine.py --drive sim100 --no-parts --idle-ms 0; echo; \
-	echo "== test/ros/benchmark_node_cpu.py"; $(PY) test/ros/benchmark_node_cpu.py; echo; \
-	echo "== test/ros/benchmark_node_latency.py"; $(PY) test/ros/benchmark_node_latency.py; \
-	$(PY) test/ros/benchmark_node_latency.py --gil
+	echo "== benchmarks/bench_node_cpu.py"; $(PY) benchmarks/bench_node_cpu.py; echo; \
+	echo "== benchmarks/bench_node_latency.py"; $(PY) benchmarks/bench_node_latency.py; \
+	$(PY) benchmarks/bench_node_latency.py --gil
 
 # The same core, io and CLI tests under Python 3.12 (ROS 2 Jazzy's Python on Ubuntu 24.04), in a
 # second venv; skipped with a note where no python3.12 is found.

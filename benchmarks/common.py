@@ -2,7 +2,9 @@
 Shared set-up of the benchmarks: bags, outage windows, machine line, timing helpers.
 
 The benchmarks run from the repository root with ``PYTHONPATH=.``; this module sits next to
-them (the script folder is on ``sys.path``).
+them (the script folder is on ``sys.path``). The Kingston bag is ``out/kingston_none`` of the
+repository (``make bench`` builds it; ``kingston_bag`` imports it when missing), or the
+``KINGSTON_BAG`` environment variable's path.
 """
 
 import math
@@ -24,7 +26,7 @@ from riss_kfpci.io.params import load_parameters
 ROOT = Path(__file__).resolve().parent.parent
 SIM_BAG = ROOT / 'bags' / 'sim_urban'
 KINGSTON_DATASET = ROOT.parent / 'shared' / 'datasets' / 'navinst-kingston-2008-06-23'
-KINGSTON_BAG = Path(os.environ.get('KINGSTON_BAG', '/tmp/k_none'))
+KINGSTON_BAG = Path(os.environ.get('KINGSTON_BAG', ROOT / 'out' / 'kingston_none'))
 KINGSTON_PARAMS = ROOT / 'riss_kfpci' / 'params' / 'kingston_hg1700.yaml'
 
 

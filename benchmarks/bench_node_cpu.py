@@ -4,10 +4,12 @@ Benchmark (not a test): CPU time per input message, riss_kfpci_node against bare
 Compared with a bare rclpy subscriber on the same stream.
 
 Plays a synthetic drive (IMU, speed, GPS) with riss_kfpci_play into each process in turn and
-reads the process's user + system CPU time from /proc before and after the playback.
+reads the process's user + system CPU time from /proc before and after the playback. The
+processes are started as the DDS tests start them (``test/ros/ros_helpers.py``).
 
-    cd /work/main && .venv/bin/python test/ros/benchmark_node_cpu.py [--rate 2] [--imu-hz 100]
-        [--executors events single] [--rounds 3]
+Run from the repository root:
+``PYTHONPATH=. .venv/bin/python benchmarks/bench_node_cpu.py [--rate 2] [--imu-hz 100]
+[--executors events single] [--rounds 3]``.
 """
 
 import argparse
@@ -19,11 +21,11 @@ import sys
 import tempfile
 import time
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test' / 'ros'))
 
+from riss_kfpci.ros.runtime import EXECUTORS  # noqa: E402
 from ros_helpers import (Processes, PYTHON, ros_environment, RosProcess,  # noqa: E402
                          simulate_drive, unique_domain_id, write_drive_bag)
-from riss_kfpci.ros.runtime import EXECUTORS  # noqa: E402
 
 INPUT_TOPICS = ('/imu/data', '/vehicle/speed', '/gps/fix', '/gps/vel')
 

@@ -29,7 +29,8 @@ callback would wait for the interpreter. Rows: a thread fitting PCI (600 samples
 D = 5, as benchmarks/bench_pci.py) at Python's default switch interval (5 ms) and at shorter
 ones, and the node's ``BackgroundTrainer`` given a new training job whenever it is free.
 
-    cd /work/main && .venv/bin/python test/ros/benchmark_node_latency.py [--duration 90]
+Run from the repository root:
+``PYTHONPATH=. .venv/bin/python benchmarks/bench_node_latency.py [--duration 90] [--gil]``.
 """
 
 import argparse
@@ -46,14 +47,14 @@ from typing import Callable
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test' / 'ros'))
 
-from benchmark_node_cpu import start_script  # noqa: E402
-from ros_helpers import (Collector, diagnostic_status, diagnostic_values,  # noqa: E402
-                         Processes, simulate_drive, START_NS, unique_domain_id)
+from bench_node_cpu import start_script  # noqa: E402
 from riss_kfpci.io import bags  # noqa: E402
 from riss_kfpci.io.converters import header_stamp_ns  # noqa: E402
 from riss_kfpci.io.messages import build_message  # noqa: E402
+from ros_helpers import (Collector, diagnostic_status, diagnostic_values,  # noqa: E402
+                         Processes, simulate_drive, START_NS, unique_domain_id)
 
 NS_PER_S = 1_000_000_000
 ODOMETRY_TOPIC = '/riss_kfpci/odometry'
