@@ -23,7 +23,7 @@ PIN := -c constraints.txt
 ROS_INSTALL := $(PY) -m pip install -q $(PIN) $(ROS_WHEELS)
 endif
 
-.PHONY: demo test venv clean kingston test-py312 bench constraints
+.PHONY: demo test test-fast venv clean kingston test-py312 bench constraints
 
 $(VENV)/.installed: setup.py package.xml constraints.txt
 	rm -rf $(VENV)
@@ -44,6 +44,10 @@ demo: venv
 
 test: venv
 	$(PY) -m pytest -ra
+
+# Core, io and CLI tests without DDS (the ros marker) and without the slow ones: about a minute.
+test-fast: venv
+	$(PY) -m pytest -q -m "not ros and not slow"
 
 clean:
 	rm -rf $(VENV) out build install log *.egg-info

@@ -21,6 +21,8 @@ from riss_kfpci.io.converters import header_stamp_ns
 from ros_helpers import (all_floats, Collector, diagnostic_status, diagnostic_values,
                          Processes, PROJECT_ROOT, unique_domain_id)
 
+pytestmark = pytest.mark.ros
+
 OUTPUTS = {'/riss_kfpci/odometry': Odometry, '/riss_kfpci/fix': NavSatFix,
            '/diagnostics': DiagnosticArray}
 INPUT_TOPICS = ('/imu/data', '/vehicle/speed', '/gps/fix', '/gps/vel')

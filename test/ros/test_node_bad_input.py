@@ -24,6 +24,8 @@ from ros_helpers import (all_floats, Collector, DATUM, diagnostic_status, diagno
                          unique_domain_id, write_drive_bag)
 from test_node import INPUT_TOPICS, OUTPUTS, wait_for_node, wait_until_quiet
 
+pytestmark = pytest.mark.ros
+
 # Lossless inputs with a queue for any backlog: every injected fault reaches the node.
 RELIABLE_INPUTS = ('-p', 'input_reliability:=reliable', '-p', 'input_queue_depth:=20000')
 

@@ -22,6 +22,7 @@ PARAMS = PROJECT_ROOT / 'riss_kfpci' / 'params' / 'kingston_hg1700.yaml'
 OUTAGES_S = ((900.0, 60.0), (1800.0, 60.0), (2700.0, 60.0))
 
 pytestmark = [
+    pytest.mark.ros,
     pytest.mark.slow,
     pytest.mark.skipif(not DATASET.is_dir() and not os.environ.get('CI'),
                        reason=f'dataset not found at {DATASET}'),

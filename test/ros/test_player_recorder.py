@@ -16,6 +16,8 @@ from riss_kfpci.io.messages import build_message, fix_spec, gyro_spec, rosbags_f
 from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX
 from riss_kfpci.ros import player, recorder
 
+pytestmark = pytest.mark.ros
+
 NS_PER_S = 1_000_000_000
 START_NS = 1_650_000_000 * NS_PER_S
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
