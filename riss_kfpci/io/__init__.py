@@ -1,3 +1,3 @@
 """
-Data in and out: bags, dataset importers, simulator, metrics and reports (no rclpy).
+Data in and out (no rclpy): message conversion, bags, importers, simulator, evaluation, reports.
 """

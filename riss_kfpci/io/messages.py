@@ -42,7 +42,7 @@ MessageFactory = Callable[[str, dict], Any]
 
 
 # ---------------------------------------------------------------------------------------------
-# Outputs: field trees and builders
+# Specs: samples and references -> field trees
 
 
 def _time_spec(stamp_ns: int) -> MessageSpec:

@@ -1,3 +1,3 @@
 """
-The only modules that import rclpy: the node, the bag player and the recorder.
+The only modules that import rclpy: the node (its parameters, its diagnostics), player, recorder.
 """
