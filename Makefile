@@ -23,7 +23,7 @@ PIN := -c constraints.txt
 ROS_INSTALL := $(PY) -m pip install -q $(PIN) $(ROS_WHEELS)
 endif
 
-.PHONY: demo test venv clean kingston test-py312 bench constraints
+.PHONY: demo test test-fast venv clean kingston test-py312 bench constraints
 
 $(VENV)/.installed: setup.py package.xml constraints.txt
 	rm -rf $(VENV)
@@ -44,6 +44,10 @@ demo: venv
 
 test: venv
 	$(PY) -m pytest -ra
+
+# Core, io and CLI tests without DDS (the ros marker) and without the slow ones: about a minute.
+test-fast: venv
+	$(PY) -m pytest -q -m "not ros and not slow"
 
 clean:
 	rm -rf $(VENV) out build install log *.egg-info
@@ -82,9 +86,9 @@ bench: venv $(BENCH_BAG)/metadata.yaml
 	done; \
 	echo "== benchmarks/bench_engine.py --drive sim100"; \
 	$(PY) benchmarks/bench_engine.py --drive sim100 --no-parts --idle-ms 0; echo; \
-	echo "== test/ros/benchmark_node_cpu.py"; $(PY) test/ros/benchmark_node_cpu.py; echo; \
-	echo "== test/ros/benchmark_node_latency.py"; $(PY) test/ros/benchmark_node_latency.py; \
-	$(PY) test/ros/benchmark_node_latency.py --gil
+	echo "== benchmarks/bench_node_cpu.py"; $(PY) benchmarks/bench_node_cpu.py; echo; \
+	echo "== benchmarks/bench_node_latency.py"; $(PY) benchmarks/bench_node_latency.py; \
+	$(PY) benchmarks/bench_node_latency.py --gil
 
 # The same core, io and CLI tests under Python 3.12 (ROS 2 Jazzy's Python on Ubuntu 24.04), in a
 # second venv; skipped with a note where no python3.12 is found.

@@ -2,7 +2,9 @@
 Shared set-up of the benchmarks: bags, outage windows, machine line, timing helpers.
 
 The benchmarks run from the repository root with ``PYTHONPATH=.``; this module sits next to
-them (the script folder is on ``sys.path``).
+them (the script folder is on ``sys.path``). The Kingston bag is ``out/kingston_none`` of the
+repository (``make bench`` builds it; ``kingston_bag`` imports it when missing), or the
+``KINGSTON_BAG`` environment variable's path.
 """
 
 import math
@@ -18,13 +20,13 @@ import numpy as np
 from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.samples import GnssVelocity, SpeedSample
 from riss_kfpci.io.bags import BagData, read_bag
-from riss_kfpci.io.metrics import place_outages, PlacementRule
-from riss_kfpci.io.params import load_engine_config
+from riss_kfpci.io.outages import place_outages, PlacementRule
+from riss_kfpci.io.params import load_parameters
 
 ROOT = Path(__file__).resolve().parent.parent
 SIM_BAG = ROOT / 'bags' / 'sim_urban'
 KINGSTON_DATASET = ROOT.parent / 'shared' / 'datasets' / 'navinst-kingston-2008-06-23'
-KINGSTON_BAG = Path(os.environ.get('KINGSTON_BAG', '/tmp/k_none'))
+KINGSTON_BAG = Path(os.environ.get('KINGSTON_BAG', ROOT / 'out' / 'kingston_none'))
 KINGSTON_PARAMS = ROOT / 'riss_kfpci' / 'params' / 'kingston_hg1700.yaml'
 
 
@@ -56,7 +58,7 @@ def kingston_bag() -> Path:
 
 def kingston_config() -> EngineConfig:
     """The engine parameters for the Kingston drive with its own (HG1700-class) gyro."""
-    return load_engine_config(KINGSTON_PARAMS)
+    return load_parameters(KINGSTON_PARAMS).engine
 
 
 def outages(data: BagData, config: EngineConfig, count: int, duration_s: float = 60.0,

@@ -2,7 +2,7 @@
 Read input samples from rosbag2 (MCAP, sqlite3) and ROS 1 bags; write input and output bags.
 
 Reading: ``read_bag(path, topics)`` detects each topic's message type from the bag, converts with
-``conversions.INPUT_CONVERTERS``, skips (and counts) non-finite values and non-increasing stamps
+``converters.INPUT_CONVERTERS``, skips (and counts) non-finite values and non-increasing stamps
 per topic, and returns the samples sorted by header stamp. Writing: ``write_records`` writes
 ``MessageSpec`` trees to any of the three formats (log time = header stamp); the sample and
 solution writers are built on it. MCAP output uses zstd chunk compression.
@@ -15,7 +15,7 @@ import enum
 import logging
 import math
 from pathlib import Path
-from typing import Iterable, Iterator, NamedTuple, Sequence
+from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 from rosbags.highlevel import AnyReader
@@ -27,7 +27,13 @@ from rosbags.typesys import get_typestore, Stores
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavSolution,
                                      ReferencePose, Sample, SpeedSample)
-from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.converters import input_converter, ReferenceHeading, UnsupportedMessageTypeError
+from riss_kfpci.io.messages import (build_message, fix_spec, gnss_velocity_spec, gyro_spec,
+                                    MessageSpec, reference_fix_spec, reference_odometry_spec,
+                                    rosbags_factory, speed_spec)
+from riss_kfpci.io.msgtypes import (NAV_SAT_FIX, normalize_msgtype, ODOMETRY, TWIST_STAMPED,
+                                    TWIST_WITH_COVARIANCE_STAMPED)
+from riss_kfpci.io.serializer import NonFiniteSolutionError, SolutionSerializer
 
 _LOG = logging.getLogger(__name__)
 
@@ -97,7 +103,7 @@ class BagRecord:
     """One message to write: topic, the message as a spec, and its log time (ns)."""
 
     topic: str
-    spec: conv.MessageSpec
+    spec: MessageSpec
     log_time_ns: int
 
 
@@ -107,15 +113,6 @@ class SolutionWriteSummary:
 
     solutions_written: int
     skipped_non_finite: int
-
-
-class SolutionTrack(NamedTuple):
-    """Output track as arrays (azimuth NaN where no odometry matched the fix stamp)."""
-
-    stamp_ns: np.ndarray
-    lat_rad: np.ndarray
-    lon_rad: np.ndarray
-    azimuth_rad: np.ndarray
 
 
 # ---------------------------------------------------------------------------------------------
@@ -155,7 +152,7 @@ def open_reader(path) -> Iterator[AnyReader]:
 
 def bag_topics(reader: AnyReader) -> dict[str, str]:
     """Topic -> message type name of every topic in an open reader."""
-    return {topic: conv.normalize_msgtype(info.msgtype or '?')
+    return {topic: normalize_msgtype(info.msgtype or '?')
             for topic, info in sorted(reader.topics.items())}
 
 
@@ -173,7 +170,7 @@ def iter_messages(path, topics: Sequence[str] | None = None
         if not connections:  # rosbags reads every connection when given none
             return
         for connection, log_time_ns, raw in reader.messages(connections=connections):
-            yield (connection.topic, conv.normalize_msgtype(connection.msgtype), log_time_ns,
+            yield (connection.topic, normalize_msgtype(connection.msgtype), log_time_ns,
                    reader.deserialize(raw, connection.msgtype))
 
 
@@ -185,14 +182,14 @@ def _sample_is_finite(sample) -> bool:
         return isfinite(sample.speed_mps)
     if isinstance(sample, GnssVelocity):
         return isfinite(sample.v_east_mps) and isfinite(sample.v_north_mps)
-    if isinstance(sample, conv.ReferenceHeading):
+    if isinstance(sample, ReferenceHeading):
         return isfinite(sample.azimuth_rad)
     # GnssFix, ReferencePose: altitude may be NaN (unknown), stds may be NaN (unknown)
     return isfinite(sample.lat_rad) and isfinite(sample.lon_rad)
 
 
 def _merge_headings(fixes: list[ReferencePose],
-                    headings: list[conv.ReferenceHeading]) -> list[ReferencePose]:
+                    headings: list[ReferenceHeading]) -> list[ReferencePose]:
     """Give each reference fix the azimuth of the nearest reference odometry within 50 ms."""
     if not headings:
         return fixes
@@ -226,8 +223,8 @@ def read_bag(path, topics: TopicNames = TopicNames()) -> BagData:
                                    f'{_describe_topics(available)}')
                 continue
             try:
-                converters[topic] = (role, conv.input_converter(role, available[topic]))
-            except conv.UnsupportedMessageTypeError as err:
+                converters[topic] = (role, input_converter(role, available[topic]))
+            except UnsupportedMessageTypeError as err:
                 if role in REQUIRED_ROLES:
                     raise BagError(f'{Path(path)}: topic {topic}: {err}') from None
                 _LOG.warning('%s: ignoring topic %s: %s', Path(path), topic, err)
@@ -270,27 +267,6 @@ def read_bag(path, topics: TopicNames = TopicNames()) -> BagData:
         skipped_by_topic={t: dict(c) for t, c in skipped_by_topic.items() if c})
 
 
-def read_solution_track(path, fix_topic: str = OUTPUT_FIX_TOPIC,
-                        odometry_topic: str = OUTPUT_ODOMETRY_TOPIC) -> SolutionTrack:
-    """Read an output bag's fused track back to arrays (lat/lon from fix, azimuth from odom)."""
-    fixes, azimuth_by_stamp = [], {}
-    for topic, _, _, msg in iter_messages(path, [fix_topic, odometry_topic]):
-        if topic == fix_topic:
-            fix = conv.navsatfix_to_reference(msg)
-            fixes.append((fix.stamp_ns, fix.lat_rad, fix.lon_rad))
-        else:
-            heading = conv.odometry_to_heading(msg)
-            azimuth_by_stamp[heading.stamp_ns] = heading.azimuth_rad
-    if not fixes:
-        raise BagError(f'{Path(path)}: no messages on {fix_topic}')
-    stamps = np.array([f[0] for f in fixes], dtype=np.int64)
-    return SolutionTrack(
-        stamp_ns=stamps,
-        lat_rad=np.array([f[1] for f in fixes]),
-        lon_rad=np.array([f[2] for f in fixes]),
-        azimuth_rad=np.array([azimuth_by_stamp.get(int(s), math.nan) for s in stamps]))
-
-
 # ---------------------------------------------------------------------------------------------
 # Writing
 
@@ -306,7 +282,7 @@ class _BagWriter:
         if self.is_ros1 and out.suffix != '.bag':
             raise BagError(f'{out}: a ROS 1 bag name must end in .bag')
         self.typestore = get_typestore(Stores.ROS1_NOETIC if self.is_ros1 else Stores.ROS2_JAZZY)
-        self.factory = conv.rosbags_factory(self.typestore)
+        self.factory = rosbags_factory(self.typestore)
         if self.is_ros1:
             self.writer = Writer1(out)
         else:
@@ -327,7 +303,7 @@ class _BagWriter:
     def write(self, record: BagRecord) -> None:
         """Build, serialize and write the message of a record."""
         msgtype = record.spec.msgtype
-        msg = conv.build_message(record.spec, self.factory)
+        msg = build_message(record.spec, self.factory)
         data = (self.typestore.serialize_ros1(msg, msgtype) if self.is_ros1
                 else self.typestore.serialize_cdr(msg, msgtype))
         self.write_serialized(record.topic, msgtype, data, record.log_time_ns)
@@ -354,19 +330,19 @@ def write_records(out_path, records: Iterable[BagRecord],
 
 
 def sample_records(samples: Iterable[Sample], topics: TopicNames = TopicNames(),
-                   speed_msgtype: str = conv.TWIST_STAMPED,
-                   gps_vel_msgtype: str = conv.TWIST_WITH_COVARIANCE_STAMPED
+                   speed_msgtype: str = TWIST_STAMPED,
+                   gps_vel_msgtype: str = TWIST_WITH_COVARIANCE_STAMPED
                    ) -> Iterator[BagRecord]:
     """Yield input samples as records on the input topics, logged at their stamps."""
     for sample in samples:
         if isinstance(sample, GyroSample):
-            topic, spec = topics.imu, conv.gyro_spec(sample)
+            topic, spec = topics.imu, gyro_spec(sample)
         elif isinstance(sample, SpeedSample):
-            topic, spec = topics.speed, conv.speed_spec(sample, speed_msgtype)
+            topic, spec = topics.speed, speed_spec(sample, speed_msgtype)
         elif isinstance(sample, GnssFix):
-            topic, spec = topics.gps_fix, conv.fix_spec(sample)
+            topic, spec = topics.gps_fix, fix_spec(sample)
         elif isinstance(sample, GnssVelocity):
-            topic, spec = topics.gps_vel, conv.gnss_velocity_spec(sample, gps_vel_msgtype)
+            topic, spec = topics.gps_vel, gnss_velocity_spec(sample, gps_vel_msgtype)
         else:
             raise BagError(f'not an input sample: {sample!r}')
         yield BagRecord(topic, spec, sample.stamp_ns)
@@ -387,13 +363,13 @@ def reference_records(references: Sequence[ReferencePose], topics: TopicNames = 
         first = references[0]
         datum = LocalTangentPlane(first.lat_rad, first.lon_rad, first.alt_m)
     for i, ref in enumerate(references):
-        yield BagRecord(topics.reference_fix, conv.reference_fix_spec(ref), ref.stamp_ns)
+        yield BagRecord(topics.reference_fix, reference_fix_spec(ref), ref.stamp_ns)
         if math.isfinite(ref.azimuth_rad):
             v_east, v_north = ((math.nan, math.nan) if velocity_enu_mps is None
                                else (float(velocity_enu_mps[i][0]),
                                      float(velocity_enu_mps[i][1])))
             yield BagRecord(topics.reference_odometry,
-                            conv.reference_odometry_spec(ref, datum, v_east, v_north),
+                            reference_odometry_spec(ref, datum, v_east, v_north),
                             ref.stamp_ns)
 
 
@@ -401,8 +377,8 @@ def write_samples_bag(out_path, samples: Iterable[Sample],
                       references: Sequence[ReferencePose] = (), *,
                       topics: TopicNames = TopicNames(),
                       storage: BagFormat = BagFormat.MCAP,
-                      speed_msgtype: str = conv.TWIST_STAMPED,
-                      gps_vel_msgtype: str = conv.TWIST_WITH_COVARIANCE_STAMPED,
+                      speed_msgtype: str = TWIST_STAMPED,
+                      gps_vel_msgtype: str = TWIST_WITH_COVARIANCE_STAMPED,
                       reference_velocity_enu_mps: np.ndarray | None = None,
                       reference_datum: LocalTangentPlane | None = None) -> dict[str, int]:
     """Write input samples and reference poses to a new bag in stamp order (stable)."""
@@ -422,16 +398,16 @@ def write_solutions(out_path, solutions: Iterable[NavSolution], datum: LocalTang
     A solution holding NaN or Inf is not written: it is counted and logged.
     """
     written = skipped = 0
-    serializer = conv.SolutionSerializer()  # rosbag2 stores messages as CDR: no message objects
+    serializer = SolutionSerializer()  # rosbag2 stores messages as CDR: no message objects
     with _BagWriter(out_path, BagFormat.MCAP) as writer:
         for solution in solutions:
             try:
                 odometry, fix = serializer.serialize(solution, datum)
-            except conv.NonFiniteSolutionError as err:
+            except NonFiniteSolutionError as err:
                 skipped += 1
                 _LOG.warning('not written: %s', err)
                 continue
-            writer.write_serialized(fix_topic, conv.NAV_SAT_FIX, fix, solution.stamp_ns)
-            writer.write_serialized(odometry_topic, conv.ODOMETRY, odometry, solution.stamp_ns)
+            writer.write_serialized(fix_topic, NAV_SAT_FIX, fix, solution.stamp_ns)
+            writer.write_serialized(odometry_topic, ODOMETRY, odometry, solution.stamp_ns)
             written += 1
     return SolutionWriteSummary(written, skipped)

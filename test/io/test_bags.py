@@ -9,7 +9,11 @@ from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
                                      ReferencePose, SpeedSample)
 from riss_kfpci.io import bags
-from riss_kfpci.io import conversions as conv
+from riss_kfpci.io.converters import navsatfix_to_reference, odometry_to_heading
+from riss_kfpci.io.messages import (fix_spec, gyro_spec, reference_fix_spec,
+                                    reference_odometry_spec, speed_spec)
+from riss_kfpci.io.msgtypes import (NAV_SAT_FIX, ODOMETRY, TWIST_STAMPED,
+                                    TWIST_WITH_COVARIANCE_STAMPED)
 
 T0_NS = 1_214_244_928_000_000_000
 LAT0 = math.radians(44.2325)
@@ -61,7 +65,7 @@ def test_round_trip_in_each_format(tmp_path, storage, name):
     assert_same_samples(data.samples, samples)
     assert data.start_ns == T0_NS and data.end_ns == ns(4.9)
     assert data.skipped == {} and data.skipped_by_topic == {}
-    assert data.topic_types['/vehicle/speed'] == conv.TWIST_STAMPED
+    assert data.topic_types['/vehicle/speed'] == TWIST_STAMPED
     assert data.message_counts['/imu/data'] == 50
     assert len(data.reference) == 5
     for got, ref in zip(data.reference, references):
@@ -78,14 +82,14 @@ def test_bag_storage_file_path_is_accepted(tmp_path):
     assert len(bags.read_bag(storage_file).samples) == 65
 
 
-@pytest.mark.parametrize('speed_type', [conv.TWIST_WITH_COVARIANCE_STAMPED, conv.ODOMETRY])
+@pytest.mark.parametrize('speed_type', [TWIST_WITH_COVARIANCE_STAMPED, ODOMETRY])
 def test_speed_and_velocity_types_are_detected(tmp_path, speed_type):
     samples = make_samples()
     bags.write_samples_bag(tmp_path / 'b', samples, speed_msgtype=speed_type,
-                           gps_vel_msgtype=conv.TWIST_STAMPED)
+                           gps_vel_msgtype=TWIST_STAMPED)
     data = bags.read_bag(tmp_path / 'b')
     assert data.topic_types['/vehicle/speed'] == speed_type
-    assert data.topic_types['/gps/vel'] == conv.TWIST_STAMPED
+    assert data.topic_types['/gps/vel'] == TWIST_STAMPED
     speeds = [s for s in data.samples if isinstance(s, SpeedSample)]
     assert speeds == [s for s in samples if isinstance(s, SpeedSample)]
     velocities = [s for s in data.samples if isinstance(s, GnssVelocity)]
@@ -120,7 +124,7 @@ def test_optional_topics_may_be_missing(tmp_path):
 
 
 def test_unsupported_required_type_is_an_error(tmp_path):
-    records = [bags.BagRecord('/vehicle/speed', conv.gyro_spec(GyroSample(ns(0), 0.0)), ns(0))]
+    records = [bags.BagRecord('/vehicle/speed', gyro_spec(GyroSample(ns(0), 0.0)), ns(0))]
     records += [r for r in bags.sample_records(make_samples()) if r.topic != '/vehicle/speed']
     bags.write_records(tmp_path / 'b', sorted(records, key=lambda r: r.log_time_ns))
     with pytest.raises(bags.BagError, match='sensor_msgs/msg/Imu.*is not supported'):
@@ -163,12 +167,12 @@ def test_unknown_altitude_is_kept(tmp_path):
 
 def test_non_monotonic_stamps_are_skipped_per_topic(tmp_path):
     gyro_stamps_s = [0.0, 0.1, 0.2, 0.2, 0.15, 0.3]
-    records = [bags.BagRecord('/imu/data', conv.gyro_spec(GyroSample(ns(t), float(i))),
+    records = [bags.BagRecord('/imu/data', gyro_spec(GyroSample(ns(t), float(i))),
                               ns(0.01 * i))
                for i, t in enumerate(gyro_stamps_s)]
-    records += [bags.BagRecord('/vehicle/speed', conv.speed_spec(SpeedSample(ns(t), 1.0)),
+    records += [bags.BagRecord('/vehicle/speed', speed_spec(SpeedSample(ns(t), 1.0)),
                                ns(t)) for t in (0.0, 0.1)]
-    records += [bags.BagRecord('/gps/fix', conv.fix_spec(GnssFix(ns(0.05), LAT0, LON0, 0.0)),
+    records += [bags.BagRecord('/gps/fix', fix_spec(GnssFix(ns(0.05), LAT0, LON0, 0.0)),
                                ns(0.05))]
     bags.write_records(tmp_path / 'b', sorted(records, key=lambda r: r.log_time_ns))
     data = bags.read_bag(tmp_path / 'b')
@@ -190,7 +194,7 @@ def test_samples_sorted_by_stamp_with_documented_tie_order(tmp_path):
 
 def test_reference_heading_merge_tolerance(tmp_path):
     refs = make_references()
-    records = [bags.BagRecord('/reference/fix', conv.reference_fix_spec(r), r.stamp_ns)
+    records = [bags.BagRecord('/reference/fix', reference_fix_spec(r), r.stamp_ns)
                for r in refs]
     datum = LocalTangentPlane(LAT0, LON0)
     offsets_ms = [0, 30, -49, 60, -200]
@@ -198,7 +202,7 @@ def test_reference_heading_merge_tolerance(tmp_path):
         shifted = ReferencePose(ref.stamp_ns + offset * 1_000_000, ref.lat_rad, ref.lon_rad,
                                 ref.alt_m, ref.azimuth_rad)
         records.append(bags.BagRecord('/reference/odometry',
-                                      conv.reference_odometry_spec(shifted, datum),
+                                      reference_odometry_spec(shifted, datum),
                                       shifted.stamp_ns))
     records += bags.sample_records(make_samples())
     bags.write_records(tmp_path / 'b', sorted(records, key=lambda r: r.log_time_ns))
@@ -218,8 +222,8 @@ def test_writers_refuse_existing_paths(tmp_path):
 
 
 def test_one_type_per_topic(tmp_path):
-    records = [bags.BagRecord('/x', conv.gyro_spec(GyroSample(ns(0), 0.0)), ns(0)),
-               bags.BagRecord('/x', conv.speed_spec(SpeedSample(ns(1), 0.0)), ns(1))]
+    records = [bags.BagRecord('/x', gyro_spec(GyroSample(ns(0), 0.0)), ns(0)),
+               bags.BagRecord('/x', speed_spec(SpeedSample(ns(1), 0.0)), ns(1))]
     with pytest.raises(bags.BagError, match='one type per topic'):
         bags.write_records(tmp_path / 'b', records)
 
@@ -242,15 +246,19 @@ def test_solutions_round_trip(tmp_path):
     datum = LocalTangentPlane(LAT0, LON0, 75.0)
     summary = bags.write_solutions(tmp_path / 'out', sols, datum)
     assert summary == bags.SolutionWriteSummary(solutions_written=20, skipped_non_finite=0)
-    track = bags.read_solution_track(tmp_path / 'out')
-    assert list(track.stamp_ns) == [s.stamp_ns for s in sols]
-    assert track.lat_rad == pytest.approx([s.lat_rad for s in sols], abs=1e-15)
-    assert track.lon_rad == pytest.approx([s.lon_rad for s in sols], abs=1e-15)
-    azimuth_error = np.remainder(track.azimuth_rad - [s.azimuth_rad for s in sols]
-                                 + math.pi, 2 * math.pi) - math.pi
+    fixes = [navsatfix_to_reference(m) for _, _, _, m in bags.iter_messages(
+        tmp_path / 'out', ['/riss_kfpci/fix'])]
+    headings = [odometry_to_heading(m) for _, _, _, m in bags.iter_messages(
+        tmp_path / 'out', ['/riss_kfpci/odometry'])]
+    assert [f.stamp_ns for f in fixes] == [h.stamp_ns for h in headings] == [
+        s.stamp_ns for s in sols]
+    assert [f.lat_rad for f in fixes] == pytest.approx([s.lat_rad for s in sols], abs=1e-15)
+    assert [f.lon_rad for f in fixes] == pytest.approx([s.lon_rad for s in sols], abs=1e-15)
+    azimuth_error = np.remainder(np.array([h.azimuth_rad for h in headings])
+                                 - [s.azimuth_rad for s in sols] + math.pi, 2 * math.pi) - math.pi
     assert np.max(np.abs(azimuth_error)) < 1e-12
     types = {topic: msgtype for topic, msgtype, _, _ in bags.iter_messages(tmp_path / 'out')}
-    assert types == {'/riss_kfpci/fix': conv.NAV_SAT_FIX, '/riss_kfpci/odometry': conv.ODOMETRY}
+    assert types == {'/riss_kfpci/fix': NAV_SAT_FIX, '/riss_kfpci/odometry': ODOMETRY}
     last = [m for t, _, log_ns, m in bags.iter_messages(tmp_path / 'out', ['/riss_kfpci/odometry'])
             if log_ns == sols[-1].stamp_ns][0]
     assert last.pose.covariance[0] == pytest.approx(20.0 ** 2)
@@ -265,11 +273,6 @@ def test_non_finite_solutions_are_not_written(tmp_path, caplog):
                                    LocalTangentPlane(LAT0, LON0))
     assert summary == bags.SolutionWriteSummary(4, 1)
     assert 'std_azimuth_rad' in caplog.text
-    track = bags.read_solution_track(tmp_path / 'out')
-    assert sols[2].stamp_ns not in set(track.stamp_ns.tolist()) and len(track.stamp_ns) == 4
-
-
-def test_solution_track_needs_the_fix_topic(tmp_path):
-    bags.write_samples_bag(tmp_path / 'b', make_samples())
-    with pytest.raises(bags.BagError, match='no messages on /riss_kfpci/fix'):
-        bags.read_solution_track(tmp_path / 'b')
+    stamps = [log_ns for _, _, log_ns, _ in bags.iter_messages(tmp_path / 'out',
+                                                               ['/riss_kfpci/fix'])]
+    assert sols[2].stamp_ns not in stamps and len(stamps) == 4

@@ -11,9 +11,9 @@ import pytest
 
 from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.earth import horizontal_distance_m
-from riss_kfpci.io.conversions import header_stamp_ns
+from riss_kfpci.io.converters import header_stamp_ns
 from riss_kfpci.io.navinst import import_navinst
-from riss_kfpci.io.params import load_engine_config
+from riss_kfpci.io.params import load_parameters
 from ros_helpers import PROJECT_ROOT
 from test_node import live_replay, navigation
 
@@ -22,6 +22,7 @@ PARAMS = PROJECT_ROOT / 'riss_kfpci' / 'params' / 'kingston_hg1700.yaml'
 OUTAGES_S = ((900.0, 60.0), (1800.0, 60.0), (2700.0, 60.0))
 
 pytestmark = [
+    pytest.mark.ros,
     pytest.mark.slow,
     pytest.mark.skipif(not DATASET.is_dir() and not os.environ.get('CI'),
                        reason=f'dataset not found at {DATASET}'),
@@ -41,7 +42,7 @@ def kingston_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('kingston_node')
     bag = tmp / 'kingston'
     import_navinst(DATASET, bag)
-    config = load_engine_config(PARAMS)
+    config = load_parameters(PARAMS).engine
     return live_replay(tmp, bag, OUTAGES_S, rate=40, config=config,
                        node_args=('-p', 'diagnostics_period_s:=5.0', *_ros_parameters(config)))
 

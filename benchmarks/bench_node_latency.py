@@ -29,7 +29,8 @@ callback would wait for the interpreter. Rows: a thread fitting PCI (600 samples
 D = 5, as benchmarks/bench_pci.py) at Python's default switch interval (5 ms) and at shorter
 ones, and the node's ``BackgroundTrainer`` given a new training job whenever it is free.
 
-    cd /work/main && .venv/bin/python test/ros/benchmark_node_latency.py [--duration 90]
+Run from the repository root:
+``PYTHONPATH=. .venv/bin/python benchmarks/bench_node_latency.py [--duration 90] [--gil]``.
 """
 
 import argparse
@@ -46,13 +47,14 @@ from typing import Callable
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test' / 'ros'))
 
-from benchmark_node_cpu import start_script  # noqa: E402
+from bench_node_cpu import start_script  # noqa: E402
+from riss_kfpci.io import bags  # noqa: E402
+from riss_kfpci.io.converters import header_stamp_ns  # noqa: E402
+from riss_kfpci.io.messages import build_message  # noqa: E402
 from ros_helpers import (Collector, diagnostic_status, diagnostic_values,  # noqa: E402
                          Processes, simulate_drive, START_NS, unique_domain_id)
-from riss_kfpci.io import bags  # noqa: E402
-from riss_kfpci.io import conversions as conv  # noqa: E402
 
 NS_PER_S = 1_000_000_000
 ODOMETRY_TOPIC = '/riss_kfpci/odometry'
@@ -98,7 +100,7 @@ class Source(Collector):
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import Odometry
 
-        from riss_kfpci.ros.runtime import reliable_qos
+        from riss_kfpci.ros.runtime import message_type, reliable_qos
 
         self.received_ns: dict[int, int] = {}
         self.reports: list[tuple[int, dict[str, str]]] = []  # (arrival ns, 'inputs' values)
@@ -108,7 +110,8 @@ class Source(Collector):
         publishers = {}
         for arrival_ns, sample in drive.records:
             (record,) = bags.sample_records([sample], topics)
-            msg = conv.build_message(record.spec, conv.ros_python_factory)
+            msg = build_message(record.spec,
+                                lambda msgtype, values: message_type(msgtype)(**values))
             publisher = publishers.get(record.topic)
             if publisher is None:
                 publisher = publishers[record.topic] = self.node.create_publisher(
@@ -120,7 +123,7 @@ class Source(Collector):
 
     def _store(self, topic: str):
         def odometry(msg) -> None:
-            self.received_ns[conv.header_stamp_ns(msg)] = time.time_ns()
+            self.received_ns[header_stamp_ns(msg)] = time.time_ns()
 
         def diagnostics(msg) -> None:
             values = diagnostic_values(diagnostic_status(msg, 'inputs'))
