@@ -238,6 +238,7 @@ def trainer_lateness_ms(duration_s: float = 10.0) -> tuple[np.ndarray, int]:
     epochs of turn-like rates) whenever it is free, and the number of models it delivered.
     """
     from riss_kfpci.core import training
+    from riss_kfpci.core.config import EngineConfig
 
     rng = np.random.default_rng(0)
     n = 1800
@@ -245,18 +246,19 @@ def trainer_lateness_ms(duration_s: float = 10.0) -> tuple[np.ndarray, int]:
     rates = np.convolve(bursts, np.ones(4) / 2.0, mode='same') * np.radians(10.0)
     targets = 0.001 * rates ** 2 + rng.normal(0.0, 1e-5, n)
     data = training.TrainingData(rates, targets, targets, np.full(n, 10.0), np.zeros(n))
-    trainer = training.BackgroundTrainer(training.TrainingSettings(min_epochs=200))
+    trainer = training.BackgroundTrainer(
+        training.settings_from_config(EngineConfig(pci_min_train_s=200.0)))
     versions = itertools.count(1)
     try:
         trainer.submit(data, next(versions))
-        while trainer.slot.take_newer(0) is None:  # the worker has started and trained once
+        while trainer.take_newer(0) is None:  # the worker has started and trained once
             time.sleep(0.01)
 
         def submit_when_free() -> None:
             if not trainer.busy:
                 trainer.submit(data, next(versions))
         lateness = wake_up_lateness_ms(submit_when_free, duration_s)
-        return lateness, trainer.slot.take_newer(0).version - 1
+        return lateness, trainer.take_newer(0).version - 1
     finally:
         trainer.close()
 
