@@ -24,8 +24,15 @@ import time
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test' / 'ros'))
 
 from riss_kfpci.ros.runtime import EXECUTORS  # noqa: E402
-from ros_helpers import (Processes, PYTHON, ros_environment, RosProcess,  # noqa: E402
-                         simulate_drive, unique_domain_id, write_drive_bag)
+from ros_helpers import (  # noqa: E402
+    Processes,
+    PYTHON,
+    ros_environment,
+    RosProcess,
+    simulate_drive,
+    unique_domain_id,
+    write_drive_bag,
+)
 
 INPUT_TOPICS = ('/imu/data', '/vehicle/speed', '/gps/fix', '/gps/vel')
 

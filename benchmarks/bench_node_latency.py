@@ -50,13 +50,21 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test' / 'ros'))
 
 from bench_node_cpu import start_script  # noqa: E402
+
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.io import bags  # noqa: E402
 from riss_kfpci.io.converters import header_stamp_ns  # noqa: E402
 from riss_kfpci.io.messages import build_message  # noqa: E402
-from ros_helpers import (Collector, diagnostic_status, diagnostic_values,  # noqa: E402
-                         Processes, simulate_drive, START_NS, unique_domain_id)
+from ros_helpers import (  # noqa: E402
+    Collector,
+    diagnostic_status,
+    diagnostic_values,
+    Processes,
+    simulate_drive,
+    START_NS,
+    unique_domain_id,
+)
 
-NS_PER_S = 1_000_000_000
 ODOMETRY_TOPIC = '/riss_kfpci/odometry'
 DIAGNOSTICS_PERIOD_S = 5.0
 

@@ -27,11 +27,10 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.typesys import get_typestore, Stores
 
-from common import KINGSTON_PARAMS, kingston_bag, kingston_config, load, machine_line, outages
+from common import kingston_bag, kingston_config, KINGSTON_PARAMS, load, machine_line, outages
 from riss_kfpci.cli import replay
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.io.bags import OUTPUT_FIX_TOPIC, OUTPUT_ODOMETRY_TOPIC
-
-NS_PER_S = 1_000_000_000
 
 
 def io_floor(bag: Path, out: Path) -> int:

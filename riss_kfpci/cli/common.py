@@ -10,6 +10,7 @@ import sys
 from typing import Callable, Iterable, Iterator, Sequence
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.core.samples import NavSolution, Sample
@@ -17,7 +18,6 @@ from riss_kfpci.io.bags import BagError, BagFormat
 from riss_kfpci.io.params import load_parameters
 
 _LOG = logging.getLogger('riss_kfpci')
-NS_PER_S = 1_000_000_000
 EXIT_ERROR = 2
 
 

@@ -23,12 +23,21 @@ from pathlib import Path
 import sys
 from typing import Sequence
 
-from riss_kfpci.cli.common import (check_bag_path, CliError, load_config, OnelineParser,
-                                   outage_spec, outage_windows, run_cli, run_method)
+from riss_kfpci.cli.common import (
+    check_bag_path,
+    CliError,
+    load_config,
+    OnelineParser,
+    outage_spec,
+    outage_windows,
+    run_cli,
+    run_method,
+)
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.samples import GnssVelocity, SpeedSample
 from riss_kfpci.io.bags import read_bag
-from riss_kfpci.io.metrics import ERROR_THRESHOLD_M, evaluate_method, NS_PER_S, track_from_poses
+from riss_kfpci.io.metrics import ERROR_THRESHOLD_M, evaluate_method, track_from_poses
 from riss_kfpci.io.outages import moving_fraction, place_outages, PlacementRule
 from riss_kfpci.io.report import EvaluationCase, method_label, text_report, write_report
 

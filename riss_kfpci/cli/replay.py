@@ -18,9 +18,17 @@ from pathlib import Path
 import sys
 from typing import Sequence
 
-from riss_kfpci.cli.common import (check_bag_path, CliError, load_config, OnelineParser,
-                                   outage_spec, outage_windows, parse_method, run_cli,
-                                   run_method)
+from riss_kfpci.cli.common import (
+    check_bag_path,
+    CliError,
+    load_config,
+    OnelineParser,
+    outage_spec,
+    outage_windows,
+    parse_method,
+    run_cli,
+    run_method,
+)
 from riss_kfpci.core.config import ErrorModelKind, Method
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.io.bags import read_bag, write_solutions

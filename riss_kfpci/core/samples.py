@@ -68,6 +68,10 @@ class ReferencePose:
 
 Sample = GyroSample | SpeedSample | GnssFix | GnssVelocity
 
+# The order of samples with equal stamps (that of core.constants.INPUT_ROLES): gyro, odometer,
+# fix, velocity; the offline replay and the node release samples in (stamp, rank) order.
+TIE_RANK: dict[type, int] = {GyroSample: 0, SpeedSample: 1, GnssFix: 2, GnssVelocity: 3}
+
 
 class NavMode(enum.Enum):
     """What drives the published solution."""

@@ -20,24 +20,45 @@ from typing import Iterable, Iterator, Sequence
 import numpy as np
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag1 import Writer as Writer1
-from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Writer2
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.typesys import get_typestore, Stores
 
+from riss_kfpci.core.constants import INPUT_ROLES
 from riss_kfpci.core.earth import LocalTangentPlane
-from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavSolution,
-                                     ReferencePose, Sample, SpeedSample)
+from riss_kfpci.core.samples import (
+    GnssFix,
+    GnssVelocity,
+    GyroSample,
+    NavSolution,
+    ReferencePose,
+    Sample,
+    SpeedSample,
+)
 from riss_kfpci.io.converters import input_converter, ReferenceHeading, UnsupportedMessageTypeError
-from riss_kfpci.io.messages import (build_message, fix_spec, gnss_velocity_spec, gyro_spec,
-                                    MessageSpec, reference_fix_spec, reference_odometry_spec,
-                                    rosbags_factory, speed_spec)
-from riss_kfpci.io.msgtypes import (NAV_SAT_FIX, normalize_msgtype, ODOMETRY, TWIST_STAMPED,
-                                    TWIST_WITH_COVARIANCE_STAMPED)
+from riss_kfpci.io.messages import (
+    build_message,
+    fix_spec,
+    gnss_velocity_spec,
+    gyro_spec,
+    MessageSpec,
+    reference_fix_spec,
+    reference_odometry_spec,
+    rosbags_factory,
+    speed_spec,
+)
+from riss_kfpci.io.msgtypes import (
+    NAV_SAT_FIX,
+    normalize_msgtype,
+    ODOMETRY,
+    TWIST_STAMPED,
+    TWIST_WITH_COVARIANCE_STAMPED,
+)
 from riss_kfpci.io.serializer import NonFiniteSolutionError, SolutionSerializer
 
 _LOG = logging.getLogger(__name__)
 
-INPUT_ROLES = ('imu', 'speed', 'gps_fix', 'gps_vel')
 REQUIRED_ROLES = ('imu', 'speed', 'gps_fix')
 OUTPUT_FIX_TOPIC = '/riss_kfpci/fix'
 OUTPUT_ODOMETRY_TOPIC = '/riss_kfpci/odometry'

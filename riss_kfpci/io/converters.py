@@ -15,10 +15,16 @@ import struct
 from typing import Callable, Mapping
 
 from riss_kfpci.core.frames import quaternion_to_yaw, yaw_to_azimuth
-from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, ReferencePose,
-                                     SpeedSample)
-from riss_kfpci.io.msgtypes import (COVARIANCE_TYPE_UNKNOWN, IMU, NAV_SAT_FIX, normalize_msgtype,
-                                    ODOMETRY, TWIST_STAMPED, TWIST_WITH_COVARIANCE_STAMPED)
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, ReferencePose, SpeedSample
+from riss_kfpci.io.msgtypes import (
+    COVARIANCE_TYPE_UNKNOWN,
+    IMU,
+    NAV_SAT_FIX,
+    normalize_msgtype,
+    ODOMETRY,
+    TWIST_STAMPED,
+    TWIST_WITH_COVARIANCE_STAMPED,
+)
 
 
 class ConversionError(ValueError):

@@ -19,13 +19,22 @@ import numpy as np
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.frames import azimuth_to_yaw, yaw_to_quaternion
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, ReferencePose, SpeedSample
-from riss_kfpci.io.converters import (ConversionError, INPUT_CONVERTERS,
-                                      UnsupportedMessageTypeError)
-from riss_kfpci.io.msgtypes import (BASE_FRAME, COVARIANCE_TYPE_APPROXIMATED,
-                                    COVARIANCE_TYPE_DIAGONAL_KNOWN, COVARIANCE_TYPE_UNKNOWN, IMU,
-                                    MAP_FRAME, NAV_SAT_FIX, normalize_msgtype, ODOMETRY,
-                                    SERVICE_GPS, STATUS_FIX, TWIST_STAMPED,
-                                    TWIST_WITH_COVARIANCE_STAMPED)
+from riss_kfpci.io.converters import ConversionError, INPUT_CONVERTERS, UnsupportedMessageTypeError
+from riss_kfpci.io.msgtypes import (
+    BASE_FRAME,
+    COVARIANCE_TYPE_APPROXIMATED,
+    COVARIANCE_TYPE_DIAGONAL_KNOWN,
+    COVARIANCE_TYPE_UNKNOWN,
+    IMU,
+    MAP_FRAME,
+    NAV_SAT_FIX,
+    normalize_msgtype,
+    ODOMETRY,
+    SERVICE_GPS,
+    STATUS_FIX,
+    TWIST_STAMPED,
+    TWIST_WITH_COVARIANCE_STAMPED,
+)
 
 UNESTIMATED_VARIANCE = 1.0e6  # variance of an axis the 2D solution does not estimate
 

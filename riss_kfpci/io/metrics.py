@@ -16,11 +16,11 @@ from typing import Sequence
 
 import numpy as np
 
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import horizontal_distance_m
 from riss_kfpci.core.frames import wrap_pi
 from riss_kfpci.core.gnss import OutageWindow
 
-NS_PER_S = 1_000_000_000
 ERROR_THRESHOLD_M = 5.0
 DEFAULT_MAX_GAP_S = 2.0
 

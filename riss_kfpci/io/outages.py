@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.gnss import OutageWindow
-from riss_kfpci.io.metrics import NS_PER_S
 
 
 @dataclass(frozen=True)

@@ -21,8 +21,8 @@ from typing import Any, Iterable, Mapping
 import yaml
 
 from riss_kfpci.core.config import ConfigError, EngineConfig
+from riss_kfpci.core.constants import NODE_NAME
 
-NODE_NAME = 'riss_kfpci_node'
 WILDCARD = '/**'
 
 # Parameters of the node (or of ROS itself) that are not EngineConfig fields.

@@ -16,10 +16,17 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 import numpy as np
 
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.gnss import OutageWindow
-from riss_kfpci.io.metrics import (improvement, interpolate_track, MethodEvaluation, NS_PER_S,
-                                   path_length_m, time_improvement, Track)
+from riss_kfpci.io.metrics import (
+    improvement,
+    interpolate_track,
+    MethodEvaluation,
+    path_length_m,
+    time_improvement,
+    Track,
+)
 
 METHOD_LABELS = {'dr': 'DR', 'kf': 'KF', 'kfpci': 'KF-PCI'}
 METHOD_COLOURS = {'dr': 'tab:orange', 'kf': 'tab:red', 'kfpci': 'tab:blue'}

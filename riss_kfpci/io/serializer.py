@@ -16,8 +16,13 @@ from riss_kfpci.core.frames import azimuth_to_yaw, yaw_to_quaternion
 from riss_kfpci.core.samples import NavSolution
 from riss_kfpci.io.converters import ConversionError
 from riss_kfpci.io.messages import body_velocity, UNESTIMATED_VARIANCE
-from riss_kfpci.io.msgtypes import (BASE_FRAME, COVARIANCE_TYPE_APPROXIMATED, MAP_FRAME,
-                                    SERVICE_GPS, STATUS_FIX)
+from riss_kfpci.io.msgtypes import (
+    BASE_FRAME,
+    COVARIANCE_TYPE_APPROXIMATED,
+    MAP_FRAME,
+    SERVICE_GPS,
+    STATUS_FIX,
+)
 
 DEFAULT_YAW_RATE_STD_RADPS = math.radians(0.5)  # ADI gyro bias bound after calibration
 

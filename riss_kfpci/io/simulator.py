@@ -39,8 +39,14 @@ import numpy as np
 
 from riss_kfpci.core.earth import EARTH_RATE_RADPS, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.frames import wrap_two_pi
-from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, ReferencePose, Sample,
-                                     SpeedSample)
+from riss_kfpci.core.samples import (
+    GnssFix,
+    GnssVelocity,
+    GyroSample,
+    ReferencePose,
+    Sample,
+    SpeedSample,
+)
 from riss_kfpci.io import bags
 from riss_kfpci.io.gyro_errors import DEG, gyro_error_components, GyroErrorComponents
 

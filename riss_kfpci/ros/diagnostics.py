@@ -17,15 +17,14 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 
 from riss_kfpci.core.config import EngineConfig, Method
+from riss_kfpci.core.constants import NODE_NAME, NS_PER_S
 from riss_kfpci.core.samples import NavMode
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_UNKNOWN
-from riss_kfpci.io.params import NODE_NAME
 from riss_kfpci.ros.parameters import PACKAGE
 
 if TYPE_CHECKING:
     from riss_kfpci.core.engine import EngineStatus
 
-NS_PER_S = 1_000_000_000
 RATE_MESSAGES = 50             # input rates are measured over this many recent messages
 PROBLEM_MEMORY_S = 10.0        # a node-level problem stays listed this long (stamp time)
 JUMP_BACK_NS = NS_PER_S        # an input stamp this far behind the latest restarts its rate

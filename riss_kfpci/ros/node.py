@@ -22,8 +22,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterException,
+)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
@@ -32,29 +35,38 @@ from std_srvs.srv import Trigger
 import yaml
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
+from riss_kfpci.core.constants import INPUT_ROLES, NODE_NAME, NS_PER_S
 from riss_kfpci.core.earth import LocalTangentPlane
+from riss_kfpci.core.ordering import StampOrderBuffer
 from riss_kfpci.core.samples import GyroSample, NavSolution
 from riss_kfpci.io.converters import ConversionError, imu_cdr_to_gyro, input_converter
 from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX, STATUS_FIX
-from riss_kfpci.io.params import NODE_NAME
 from riss_kfpci.io.serializer import NonFiniteSolutionError, SolutionSerializer
 from riss_kfpci.ros.diagnostics import fix_message_problems, NodeDiagnostics
-from riss_kfpci.ros.parameters import (all_parameters, build_parser, default_params_file,
-                                       GPS_VEL_MSG_TYPES, load_defaults, PACKAGE,
-                                       render_params_yaml, SPEED_MSG_TYPES)
-from riss_kfpci.ros.reorder import StampOrderBuffer
+from riss_kfpci.ros.parameters import (
+    all_parameters,
+    build_parser,
+    default_params_file,
+    GPS_VEL_MSG_TYPES,
+    load_defaults,
+    PACKAGE,
+    render_params_yaml,
+    SPEED_MSG_TYPES,
+)
 from riss_kfpci.ros.runtime import (
-    reliable_qos, ros_session, sensor_qos, spin_until_stopped, split_ros_args)
+    reliable_qos,
+    ros_session,
+    sensor_qos,
+    spin_until_stopped,
+    split_ros_args,
+)
 
 if TYPE_CHECKING:
     from riss_kfpci.core.engine import NavigationEngine
 
-NS_PER_S = 1_000_000_000
 OUTPUT_QUEUE_DEPTH = 1000
 REORDER_HOLD_LIMIT_S = 10.0    # inputs stamped further ahead of the gyro are not held back
 IDLE_FLUSH_PERIOD_S = 0.5      # held inputs are released after this long without gyro data
-
-INPUT_ROLES = ('imu', 'speed', 'gps_fix', 'gps_vel')
 
 
 class _RosLogHandler(logging.Handler):

@@ -20,13 +20,18 @@ from typing import Any, Sequence
 
 from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType)
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
-from riss_kfpci.io.msgtypes import (BASE_FRAME, MAP_FRAME, ODOMETRY, TWIST_STAMPED,
-                                    TWIST_WITH_COVARIANCE_STAMPED)
-from riss_kfpci.io.params import NODE_NAME, read_parameter_mapping
+from riss_kfpci.core.constants import NODE_NAME
+from riss_kfpci.io.msgtypes import (
+    BASE_FRAME,
+    MAP_FRAME,
+    ODOMETRY,
+    TWIST_STAMPED,
+    TWIST_WITH_COVARIANCE_STAMPED,
+)
+from riss_kfpci.io.params import read_parameter_mapping
 from riss_kfpci.ros.runtime import EXECUTORS
 
 PACKAGE = 'riss_kfpci'

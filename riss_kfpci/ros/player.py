@@ -25,11 +25,17 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 from rosgraph_msgs.msg import Clock
 
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.ros.runtime import (
-    message_type, MessageTypeError, reliable_qos, ros_session, split_ros_args, StopRequest)
+    message_type,
+    MessageTypeError,
+    reliable_qos,
+    ros_session,
+    split_ros_args,
+    StopRequest,
+)
 
 LOG = logging.getLogger('riss_kfpci_play')
-NS_PER_S = 1_000_000_000
 QUEUE_DEPTH = 10000
 MAX_SLEEP_S = 0.05
 DEFAULT_CLOCK_HZ = 40.0

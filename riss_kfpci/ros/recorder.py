@@ -20,8 +20,14 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
 
 from riss_kfpci.ros.runtime import (
-    message_type, MessageTypeError, reliable_qos, ros_session, sensor_qos, spin_until_stopped,
-    split_ros_args)
+    message_type,
+    MessageTypeError,
+    reliable_qos,
+    ros_session,
+    sensor_qos,
+    spin_until_stopped,
+    split_ros_args,
+)
 
 LOG = logging.getLogger('riss_kfpci_record')
 QUEUE_DEPTH = 1000

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.gnss import OutageWindow
@@ -25,7 +26,6 @@ from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, NavMode, 
 from riss_kfpci.io.outages import place_outages, PlacementRule
 from riss_kfpci.io.simulator import simulate_drive, SimulationConfig
 
-NS_PER_S = 1_000_000_000
 SEED = 7
 DURATION_S = 480.0
 OUTAGE_START_S = 300.0

@@ -6,14 +6,30 @@ import numpy as np
 import pytest
 
 from riss_kfpci.core.earth import LocalTangentPlane
-from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, NavMode, NavSolution,
-                                     ReferencePose, SpeedSample)
+from riss_kfpci.core.samples import (
+    GnssFix,
+    GnssVelocity,
+    GyroSample,
+    NavMode,
+    NavSolution,
+    ReferencePose,
+    SpeedSample,
+)
 from riss_kfpci.io import bags
 from riss_kfpci.io.converters import navsatfix_to_reference, odometry_to_heading
-from riss_kfpci.io.messages import (fix_spec, gyro_spec, reference_fix_spec,
-                                    reference_odometry_spec, speed_spec)
-from riss_kfpci.io.msgtypes import (NAV_SAT_FIX, ODOMETRY, TWIST_STAMPED,
-                                    TWIST_WITH_COVARIANCE_STAMPED)
+from riss_kfpci.io.messages import (
+    fix_spec,
+    gyro_spec,
+    reference_fix_spec,
+    reference_odometry_spec,
+    speed_spec,
+)
+from riss_kfpci.io.msgtypes import (
+    NAV_SAT_FIX,
+    ODOMETRY,
+    TWIST_STAMPED,
+    TWIST_WITH_COVARIANCE_STAMPED,
+)
 
 T0_NS = 1_214_244_928_000_000_000
 LAT0 = math.radians(44.2325)

@@ -7,17 +7,38 @@ import pytest
 
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, ReferencePose, SpeedSample
-from riss_kfpci.io.converters import (ConversionError, header_stamp_ns, imu_cdr_to_gyro,
-                                      imu_to_gyro, input_converter, navsatfix_to_fix,
-                                      navsatfix_to_reference, odometry_azimuth_rad,
-                                      odometry_to_heading, ReferenceHeading,
-                                      twist_stamped_to_gnss_velocity,
-                                      twist_with_covariance_to_gnss_velocity,
-                                      UnsupportedMessageTypeError)
-from riss_kfpci.io.messages import (body_velocity, fix_spec, gnss_velocity_spec, gyro_spec,
-                                    reference_fix_spec, reference_odometry_spec, speed_spec)
-from riss_kfpci.io.msgtypes import (COVARIANCE_TYPE_DIAGONAL_KNOWN, COVARIANCE_TYPE_UNKNOWN, IMU,
-                                    ODOMETRY, TWIST_STAMPED, TWIST_WITH_COVARIANCE_STAMPED)
+from riss_kfpci.io.converters import (
+    ConversionError,
+    header_stamp_ns,
+    imu_cdr_to_gyro,
+    imu_to_gyro,
+    input_converter,
+    navsatfix_to_fix,
+    navsatfix_to_reference,
+    odometry_azimuth_rad,
+    odometry_to_heading,
+    ReferenceHeading,
+    twist_stamped_to_gnss_velocity,
+    twist_with_covariance_to_gnss_velocity,
+    UnsupportedMessageTypeError,
+)
+from riss_kfpci.io.messages import (
+    body_velocity,
+    fix_spec,
+    gnss_velocity_spec,
+    gyro_spec,
+    reference_fix_spec,
+    reference_odometry_spec,
+    speed_spec,
+)
+from riss_kfpci.io.msgtypes import (
+    COVARIANCE_TYPE_DIAGONAL_KNOWN,
+    COVARIANCE_TYPE_UNKNOWN,
+    IMU,
+    ODOMETRY,
+    TWIST_STAMPED,
+    TWIST_WITH_COVARIANCE_STAMPED,
+)
 
 LAT0 = math.radians(44.2325)
 LON0 = math.radians(-76.4665)

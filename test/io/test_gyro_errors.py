@@ -5,8 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from riss_kfpci.io.gyro_errors import (AdiGyroSpec, apply_gyro_errors, DEG, ERROR_TERMS,
-                                       gyro_error_components, sample_intervals_s)
+from riss_kfpci.io.gyro_errors import (
+    AdiGyroSpec,
+    apply_gyro_errors,
+    DEG,
+    ERROR_TERMS,
+    gyro_error_components,
+    sample_intervals_s,
+)
 
 SPEC = AdiGyroSpec()
 DT_S = 0.1

@@ -8,9 +8,17 @@ from rosbags.typesys import get_typestore, Stores
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import GnssFix, ReferencePose
 from riss_kfpci.io.converters import ConversionError, header_stamp_ns
-from riss_kfpci.io.messages import (body_velocity, build_message, fix_spec, header_spec, imu_spec,
-                                    MessageSpec, reference_odometry_spec, rosbags_factory,
-                                    UNESTIMATED_VARIANCE)
+from riss_kfpci.io.messages import (
+    body_velocity,
+    build_message,
+    fix_spec,
+    header_spec,
+    imu_spec,
+    MessageSpec,
+    reference_odometry_spec,
+    rosbags_factory,
+    UNESTIMATED_VARIANCE,
+)
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_APPROXIMATED
 
 LAT0 = math.radians(44.2325)

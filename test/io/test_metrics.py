@@ -8,10 +8,21 @@ import pytest
 from riss_kfpci.core.earth import meridian_radius_m, normal_radius_m
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.samples import ReferencePose
-from riss_kfpci.io.metrics import (error_series, ErrorSeries, evaluate_method,
-                                   gnss_available_error, improvement, interpolate_track,
-                                   NS_PER_S, outage_result, path_length_m, summarize,
-                                   time_improvement, Track, track_from_poses)
+from riss_kfpci.io.metrics import (
+    error_series,
+    ErrorSeries,
+    evaluate_method,
+    gnss_available_error,
+    improvement,
+    interpolate_track,
+    NS_PER_S,
+    outage_result,
+    path_length_m,
+    summarize,
+    time_improvement,
+    Track,
+    track_from_poses,
+)
 
 LAT0 = math.radians(44.23)
 LON0 = math.radians(-76.49)

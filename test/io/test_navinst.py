@@ -9,8 +9,7 @@ import scipy.io
 
 from riss_kfpci.cli import import_navinst as cli
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
-from riss_kfpci.io import bags
-from riss_kfpci.io import navinst
+from riss_kfpci.io import bags, navinst
 from riss_kfpci.io.converters import odometry_azimuth_rad
 from riss_kfpci.io.gyro_errors import apply_gyro_errors
 

@@ -10,8 +10,16 @@ from riss_kfpci.core.earth import meridian_radius_m, normal_radius_m
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.io.metrics import evaluate_method, NS_PER_S, Track
 from riss_kfpci.io.outages import PlacementRule
-from riss_kfpci.io.report import (EvaluationCase, improvements, markdown_case, outage_table,
-                                  plot_azimuth, summary_table, text_report, write_report)
+from riss_kfpci.io.report import (
+    EvaluationCase,
+    improvements,
+    markdown_case,
+    outage_table,
+    plot_azimuth,
+    summary_table,
+    text_report,
+    write_report,
+)
 
 LAT0 = math.radians(44.23)
 LON0 = math.radians(-76.49)

@@ -12,8 +12,11 @@ from riss_kfpci.core.samples import NavMode, NavSolution
 from riss_kfpci.io.converters import odometry_azimuth_rad
 from riss_kfpci.io.messages import UNESTIMATED_VARIANCE
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_APPROXIMATED, NAV_SAT_FIX, ODOMETRY, STATUS_FIX
-from riss_kfpci.io.serializer import (DEFAULT_YAW_RATE_STD_RADPS, NonFiniteSolutionError,
-                                      SolutionSerializer)
+from riss_kfpci.io.serializer import (
+    DEFAULT_YAW_RATE_STD_RADPS,
+    NonFiniteSolutionError,
+    SolutionSerializer,
+)
 
 LAT0 = math.radians(44.2325)
 LON0 = math.radians(-76.4665)

@@ -8,8 +8,12 @@ import pytest
 
 from riss_kfpci.cli import simulate as cli
 from riss_kfpci.core import riss
-from riss_kfpci.core.earth import (EARTH_RATE_RADPS, LocalTangentPlane, meridian_radius_m,
-                                   normal_radius_m)
+from riss_kfpci.core.earth import (
+    EARTH_RATE_RADPS,
+    LocalTangentPlane,
+    meridian_radius_m,
+    normal_radius_m,
+)
 from riss_kfpci.core.samples import GnssFix, GyroSample
 from riss_kfpci.io import bags
 from riss_kfpci.io.gyro_errors import DEG

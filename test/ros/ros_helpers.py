@@ -19,15 +19,21 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import EARTH_RATE_RADPS, LocalTangentPlane
-from riss_kfpci.core.samples import (GnssFix, GnssVelocity, GyroSample, ReferencePose, Sample,
-                                     SpeedSample)
+from riss_kfpci.core.samples import (
+    GnssFix,
+    GnssVelocity,
+    GyroSample,
+    ReferencePose,
+    Sample,
+    SpeedSample,
+)
 from riss_kfpci.io import bags
 from riss_kfpci.io.messages import fix_spec, MessageSpec
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
-NS_PER_S = 1_000_000_000
 START_NS = 1_700_000_000 * NS_PER_S
 DATUM = LocalTangentPlane(math.radians(44.2312), math.radians(-76.4860), 90.0)
 _domain_counter = itertools.count()

@@ -9,12 +9,16 @@ import pytest
 from sensor_msgs.msg import NavSatFix
 
 from riss_kfpci.core.config import EngineConfig, Method
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.samples import NavMode
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_DIAGONAL_KNOWN
-from riss_kfpci.ros.diagnostics import (CallbackTimes, fix_message_problems, InputMonitor,
-                                        NodeDiagnostics)
+from riss_kfpci.ros.diagnostics import (
+    CallbackTimes,
+    fix_message_problems,
+    InputMonitor,
+    NodeDiagnostics,
+)
 
-NS_PER_S = 1_000_000_000
 T0_NS = 1_700_000_000 * NS_PER_S
 
 

@@ -18,8 +18,15 @@ from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.io import bags
 from riss_kfpci.io.converters import header_stamp_ns
-from ros_helpers import (all_floats, Collector, diagnostic_status, diagnostic_values,
-                         Processes, PROJECT_ROOT, unique_domain_id)
+from ros_helpers import (
+    all_floats,
+    Collector,
+    diagnostic_status,
+    diagnostic_values,
+    Processes,
+    PROJECT_ROOT,
+    unique_domain_id,
+)
 
 pytestmark = pytest.mark.ros
 

@@ -19,9 +19,21 @@ from riss_kfpci.core.earth import horizontal_distance_m
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
 from riss_kfpci.io.converters import header_stamp_ns
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_DIAGONAL_KNOWN, COVARIANCE_TYPE_UNKNOWN
-from ros_helpers import (all_floats, Collector, DATUM, diagnostic_status, diagnostic_values,
-                         Drive, fix_record, modify, offset_ns, Processes, simulate_drive,
-                         unique_domain_id, write_drive_bag)
+from ros_helpers import (
+    all_floats,
+    Collector,
+    DATUM,
+    diagnostic_status,
+    diagnostic_values,
+    Drive,
+    fix_record,
+    modify,
+    offset_ns,
+    Processes,
+    simulate_drive,
+    unique_domain_id,
+    write_drive_bag,
+)
 from test_node import INPUT_TOPICS, OUTPUTS, wait_for_node, wait_until_quiet
 
 pytestmark = pytest.mark.ros

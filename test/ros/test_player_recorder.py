@@ -9,6 +9,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
 
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.samples import GnssFix, GyroSample
 from riss_kfpci.io import bags
 from riss_kfpci.io.converters import navsatfix_to_fix
@@ -18,7 +19,6 @@ from riss_kfpci.ros import player, recorder
 
 pytestmark = pytest.mark.ros
 
-NS_PER_S = 1_000_000_000
 START_NS = 1_650_000_000 * NS_PER_S
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 PLAY_ARGS = ('--rate', '20', '--wait-for-subscribers', '1', '--start-delay', '0.5')

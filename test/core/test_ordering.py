@@ -2,8 +2,8 @@
 
 import random
 
-from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
-from riss_kfpci.ros.reorder import RANK, StampOrderBuffer
+from riss_kfpci.core.ordering import StampOrderBuffer
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample, TIE_RANK
 
 MS = 1_000_000
 
@@ -30,7 +30,7 @@ def buffer(delay_ms: int = 0) -> StampOrderBuffer:
 
 
 def offline_key(sample):
-    return sample.stamp_ns, RANK[type(sample)]
+    return sample.stamp_ns, TIE_RANK[type(sample)]
 
 
 def test_a_gyro_backlog_is_undone():

@@ -5,7 +5,7 @@ DDS delivers each topic in order, but the executor serves the subscriptions in i
 so a GPS fix can be taken before gyro samples stamped earlier (more so when the node is behind
 and the gyro queue holds a backlog), and under scheduling jitter a speed sample can arrive after
 a gyro sample stamped later. Samples are released in the order of the offline replay
-(``io.bags.read_bag``: by stamp, ties as gyro, speed, fix, velocity) once the gyro stream has
+(``io.bags.read_bag``: by stamp, ties in ``samples.TIE_RANK`` order) once the gyro stream has
 passed their stamp by ``delay_ns``. With no delay a gyro sample is processed at once and only
 samples stamped ahead of the gyro stream wait; a delay makes the order immune to arrival jitter
 up to that size, at the price of that much output latency.
@@ -14,9 +14,7 @@ up to that size, at the price of that much output latency.
 import heapq
 import itertools
 
-from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, Sample, SpeedSample
-
-RANK = {GyroSample: 0, SpeedSample: 1, GnssFix: 2, GnssVelocity: 3}
+from riss_kfpci.core.samples import GyroSample, Sample, TIE_RANK
 
 
 class StampOrderBuffer:
@@ -57,7 +55,7 @@ class StampOrderBuffer:
             return [sample]  # nothing to order against yet
         elif sample.stamp_ns - self.last_gyro_ns > self.hold_limit_ns:
             return self.flush() + [sample]  # everything held is stamped before it
-        heapq.heappush(self._held, (sample.stamp_ns, RANK[type(sample)], next(self._sequence),
+        heapq.heappush(self._held, (sample.stamp_ns, TIE_RANK[type(sample)], next(self._sequence),
                                     sample))
         if len(self._held) > self.max_held:
             return out + self.flush()
