@@ -34,7 +34,7 @@ def _node_parameter_names() -> frozenset[str]:
     return frozenset(set(node_section) - engine_keys) | {'use_sim_time'}
 
 
-NODE_PARAMETERS = _node_parameter_names()
+NODE_PARAMETER_NAMES = _node_parameter_names()
 
 
 @dataclass(frozen=True)
@@ -100,7 +100,7 @@ def read_parameter_mapping(path: str | Path, node_name: str = NODE_NAME) -> dict
     return _flatten(document)
 
 
-def load_parameters(path: str | Path, node_parameters: Iterable[str] = NODE_PARAMETERS,
+def load_parameters(path: str | Path, node_parameters: Iterable[str] = NODE_PARAMETER_NAMES,
                     node_name: str = NODE_NAME) -> Parameters:
     """Split a parameter file into an EngineConfig and the node parameters; unknown keys raise."""
     values = read_parameter_mapping(path, node_name)

@@ -1,15 +1,15 @@
 """
 The node's ``/diagnostics``: what the node sees of its inputs and itself, with the engine status.
 
-``NodeDiagnostics`` keeps a monitor per input (messages received, stamp rate), the problems the
-node names itself (each counted, and listed while recent in stamp time), and the IMU callback
-times; ``report`` joins them with ``NavigationEngine.status()`` into a DiagnosticArray of two
-statuses, navigation and inputs. A problem is an error in ``ERROR_PROBLEMS``, a note in
-``NOTE_PROBLEMS``, else a warning. ``fix_message_problems`` names what the engine cannot see in a
-NavSatFix.
+``NodeDiagnostics`` keeps a monitor per input (messages received, stamp rate) and the IMU
+callback times, and reports the problems the node names itself into the problem log it shares
+with the engine (``core.problems``: each counted, and listed while recent in stamp time);
+``report`` joins them with ``NavigationEngine.status()`` into a DiagnosticArray of two statuses,
+navigation and inputs, at the level of the worst problem's severity.
+``fix_message_problems`` names what the engine cannot see in a NavSatFix.
 """
 
-from collections import Counter, deque
+from collections import deque
 import math
 from typing import Any, Sequence, TYPE_CHECKING
 
@@ -18,6 +18,7 @@ import numpy as np
 
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NODE_NAME, NS_PER_S
+from riss_kfpci.core.problems import Problem, ProblemLog, Severity
 from riss_kfpci.core.samples import NavMode
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_UNKNOWN
 from riss_kfpci.ros.parameters import PACKAGE
@@ -26,14 +27,10 @@ if TYPE_CHECKING:
     from riss_kfpci.core.engine import EngineStatus
 
 RATE_MESSAGES = 50             # input rates are measured over this many recent messages
-PROBLEM_MEMORY_S = 10.0        # a node-level problem stays listed this long (stamp time)
 JUMP_BACK_NS = NS_PER_S        # an input stamp this far behind the latest restarts its rate
 IMU_SILENCE_S = 1.0            # no IMU message for this long (node clock): imu_topic_silent
 CALLBACK_TIMES_KEPT = 10000    # IMU callback times kept per diagnostics period (the newest)
 
-# Problems the node itself names (the engine names the others, see status().problems).
-ERROR_PROBLEMS = frozenset({'non_finite_solution', 'imu_topic_silent'})
-NOTE_PROBLEMS = frozenset({'unknown_fix_covariance'})
 
 
 class InputMonitor:
@@ -78,24 +75,20 @@ class CallbackTimes:
                 ('callback_time_max_ms', float(top)), ('callbacks_timed', count)]
 
 
-def fix_message_problems(msg) -> list[str]:
+def fix_message_problems(msg: Any) -> list[Problem]:
     """
     Name what the engine cannot see in a NavSatFix (its conversion makes these "unknown").
 
     A covariance that is zero, negative or non-finite (the engine falls back to the default
-    std), an unknown covariance (the same, but normal for some receivers: a note), and a
-    non-finite altitude.
+    std), or an unknown covariance (the same, but normal for some receivers: a note). The engine
+    names the rest (a non-finite altitude, an out-of-range covariance, ...).
     """
-    problems = []
     if int(msg.position_covariance_type) == COVARIANCE_TYPE_UNKNOWN:
-        problems.append('unknown_fix_covariance')
-    else:
-        east, north = float(msg.position_covariance[0]), float(msg.position_covariance[4])
-        if not (math.isfinite(east) and math.isfinite(north) and east > 0.0 and north > 0.0):
-            problems.append('bad_fix_covariance')
-    if not math.isfinite(msg.altitude):
-        problems.append('non_finite_fix_altitude')
-    return problems
+        return [Problem.UNKNOWN_FIX_COVARIANCE]
+    east, north = float(msg.position_covariance[0]), float(msg.position_covariance[4])
+    if not (math.isfinite(east) and math.isfinite(north) and east > 0.0 and north > 0.0):
+        return [Problem.FIX_COVARIANCE_DEFAULTED]
+    return []
 
 
 def _format(value: Any) -> str:
@@ -117,47 +110,39 @@ class NodeDiagnostics:
 
     :param roles: the input roles to monitor ('imu' and 'speed' among them).
     :param now_ns: node-clock time at the start (the IMU silence is measured from it).
+    :param problems: the problem log shared with the engine.
     """
 
-    def __init__(self, roles: Sequence[str], now_ns: int) -> None:
+    def __init__(self, roles: Sequence[str], now_ns: int, problems: ProblemLog) -> None:
         self.monitors = {role: InputMonitor() for role in roles}
         self.callback_times = CallbackTimes()
-        self._counts: Counter[str] = Counter()
-        self._problems: dict[str, int] = {}  # name -> stamp of its latest occurrence
+        self.problems = problems
         self._counts_at_report: dict[str, int] = {}
         self._imu_received_at_report = 0
         self._imu_seen_at_ns = now_ns
 
-    def problem(self, name: str, stamp_ns: int) -> None:
+    def problem(self, problem: Problem, stamp_ns: int) -> None:
         """Count a problem the node found in an input stamped ``stamp_ns``."""
-        self._counts[name] += 1
-        self._problems[name] = stamp_ns
-
-    def forget_problems(self) -> None:
-        """Stop listing the recent problems (after a reset); their counts stay."""
-        self._problems.clear()
+        self.problems.report(problem, stamp_ns)
 
     def _current_problems(self, status: 'EngineStatus', imu_silent_s: float,
-                          speed_timeout_s: float) -> list[str]:
+                          speed_timeout_s: float) -> set[str]:
         """
-        Engine problems plus the node's own, recent in stamp time.
+        The recent problems of the log (the engine's status lists them) and the inputs' state.
 
         :param imu_silent_s: node-clock time since the last report that saw new IMU messages.
         """
         problems = set(status.problems)
         imu, speed = self.monitors['imu'], self.monitors['speed']
         now_ns = imu.last_stamp_ns
-        for name, stamp_ns in self._problems.items():
-            if now_ns is None or abs(now_ns - stamp_ns) <= PROBLEM_MEMORY_S * NS_PER_S:
-                problems.add(name)
-        if now_ns is None:
-            return sorted(problems | {'no_imu_data_yet'})
+        if now_ns is None or imu.first_stamp_ns is None:
+            return problems | {Problem.NO_IMU_DATA_YET.value}
         speed_ns = speed.last_stamp_ns if speed.last_stamp_ns is not None else imu.first_stamp_ns
         if now_ns - speed_ns > speed_timeout_s * NS_PER_S:
-            problems.add('speed_topic_silent')
+            problems.add(Problem.SPEED_TOPIC_SILENT.value)
         if imu_silent_s > IMU_SILENCE_S:
-            problems.add('imu_topic_silent')
-        return sorted(problems)
+            problems.add(Problem.IMU_TOPIC_SILENT.value)
+        return problems
 
     def report(self, status: 'EngineStatus', now_ns: int, method: Method, config: EngineConfig,
                published: int) -> DiagnosticArray:
@@ -173,15 +158,15 @@ class NodeDiagnostics:
         if received != self._imu_received_at_report:
             self._imu_received_at_report, self._imu_seen_at_ns = received, now_ns
         imu_silent_s = (now_ns - self._imu_seen_at_ns) / NS_PER_S
-        counts = Counter(status.counts)
-        counts.update(self._counts)
+        counts = status.counts
         new_counts = sorted(k for k, v in counts.items() if v > self._counts_at_report.get(k, 0))
         self._counts_at_report = dict(counts)
-        problems = sorted(set(self._current_problems(status, imu_silent_s,
-                                                     config.speed_timeout_s)) | set(new_counts))
-        errors = [p for p in problems if p in ERROR_PROBLEMS]
-        notes = [p for p in problems if p in NOTE_PROBLEMS]
-        warnings = [p for p in problems if p not in ERROR_PROBLEMS and p not in NOTE_PROBLEMS]
+        problems = sorted(self._current_problems(status, imu_silent_s, config.speed_timeout_s)
+                          | set(new_counts))
+        severity = {name: Problem(name).severity for name in problems}
+        errors = [p for p in problems if severity[p] is Severity.ERROR]
+        notes = [p for p in problems if severity[p] is Severity.NOTE]
+        warnings = [p for p in problems if severity[p] is Severity.WARN]
         level = (DiagnosticStatus.ERROR if errors else
                  DiagnosticStatus.WARN if warnings or status.mode is NavMode.OUTAGE else
                  DiagnosticStatus.OK)

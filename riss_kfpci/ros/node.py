@@ -38,6 +38,7 @@ from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.constants import INPUT_ROLES, NODE_NAME, NS_PER_S
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.ordering import StampOrderBuffer
+from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.samples import GyroSample, NavSolution
 from riss_kfpci.io.converters import ConversionError, imu_cdr_to_gyro, input_converter
 from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX, STATUS_FIX
@@ -99,6 +100,7 @@ class NavigationNode(Node):
         values = self._declare_parameters(defaults or {})
         self._config = self._engine_config(values)
         self._method = Method(values['method'])
+        self._problems = ProblemLog()  # shared by every engine of the node and its diagnostics
         self._engine = self._make_engine(self._config, self._method)
         self._pending_engine: tuple['NavigationEngine', EngineConfig, Method] | None = None
         self._log_handler = _RosLogHandler(self)
@@ -114,7 +116,8 @@ class NavigationNode(Node):
                                values['datum_alt_m'])
         self._reorder_window_s = values['reorder_window_s']
         self._order = self._make_order_buffer()
-        self._diagnostics = NodeDiagnostics(INPUT_ROLES, self.get_clock().now().nanoseconds)
+        self._diagnostics = NodeDiagnostics(INPUT_ROLES, self.get_clock().now().nanoseconds,
+                                            self._problems)
         self._imu_received_at_flush = 0
         self._published = 0
         self._load_pci_model_at_start()
@@ -184,16 +187,15 @@ class NavigationNode(Node):
         names = {f.name for f in fields(EngineConfig)}
         return EngineConfig.from_mapping({k: v for k, v in values.items() if k in names})
 
-    @staticmethod
-    def _make_engine(config: EngineConfig, method: Method) -> 'NavigationEngine':
+    def _make_engine(self, config: EngineConfig, method: Method) -> 'NavigationEngine':
         # Imported here: scipy takes seconds to load, and --help should not wait for it.
         from riss_kfpci.core import training
         from riss_kfpci.core.engine import NavigationEngine
         try:
             if method is Method.KFPCI:
                 trainer = training.BackgroundTrainer(training.settings_from_config(config))
-                return NavigationEngine(config, method, trainer)
-            return NavigationEngine(config, method)
+                return NavigationEngine(config, method, trainer, self._problems)
+            return NavigationEngine(config, method, problems=self._problems)
         except (NotImplementedError, ValueError) as err:
             raise ConfigError(f'method {method.value}: {err}') from None
 
@@ -263,7 +265,7 @@ class NavigationNode(Node):
             sample = convert(msg)
             monitor.add(sample.stamp_ns)
             if role == 'imu' and monitor.rate_hz() > self._max_imu_rate_hz:
-                self._diagnostics.problem('imu_rate_high', sample.stamp_ns)
+                self._diagnostics.problem(Problem.IMU_RATE_HIGH, sample.stamp_ns)
             self._process(self._order.push(sample))
         return callback
 
@@ -341,7 +343,7 @@ class NavigationNode(Node):
         self._published += 1
 
     def _non_finite(self, stamp_ns: int, reason: str) -> None:
-        self._diagnostics.problem('non_finite_solution', stamp_ns)
+        self._diagnostics.problem(Problem.NON_FINITE_SOLUTION, stamp_ns)
         self.get_logger().error(f'not published: {reason}', throttle_duration_sec=5.0)
 
     # --------------------------------------------------------------------- diagnostics
@@ -358,7 +360,6 @@ class NavigationNode(Node):
     def _on_reset(self, _request, response):
         self._engine.reset()
         self._order.clear()
-        self._diagnostics.forget_problems()
         response.success = True
         response.message = 'engine reset: waiting for the next valid fix'
         self.get_logger().info(response.message)

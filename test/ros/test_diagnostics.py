@@ -10,6 +10,7 @@ from sensor_msgs.msg import NavSatFix
 
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
+from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.samples import NavMode
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_DIAGONAL_KNOWN
 from riss_kfpci.ros.diagnostics import (
@@ -23,7 +24,7 @@ T0_NS = 1_700_000_000 * NS_PER_S
 
 
 def engine_status(**changes) -> SimpleNamespace:
-    """What the report reads of ``NavigationEngine.status()``: GPS mode, no problems."""
+    """What the report reads of ``NavigationEngine.status()``: GPS mode, by default no problems."""
     values = dict(mode=NavMode.GNSS, initialized=True, heading_initialized=True,
                   time_since_gnss_s=0.1, distance_since_gnss_m=1.0, gyro_bias_radps=0.0,
                   odometer_scale=1.0, stationary=False, counts={}, problems=(),
@@ -36,7 +37,8 @@ class Drive:
     """Node diagnostics fed 10 Hz IMU and speed stamps; reports on a node clock."""
 
     def __init__(self) -> None:
-        self.diagnostics = NodeDiagnostics(('imu', 'speed'), now_ns=0)
+        self.problems = ProblemLog()  # shared with the engine, whose status lists it
+        self.diagnostics = NodeDiagnostics(('imu', 'speed'), 0, self.problems)
         self.stamp_ns = T0_NS
         self.clock_ns = 0
 
@@ -51,8 +53,11 @@ class Drive:
     def report(self, status: SimpleNamespace | None = None, silent_s: float = 0.0):
         """(navigation, inputs) statuses, after ``silent_s`` of node clock without input."""
         self.clock_ns += round(silent_s * NS_PER_S)
-        array = self.diagnostics.report(status or engine_status(), self.clock_ns, Method.KF,
-                                        EngineConfig(), published=7)
+        status = status or engine_status(
+            counts=self.problems.named_counts(),
+            problems=tuple(p.value for p in self.problems.recent(self.stamp_ns)))
+        array = self.diagnostics.report(status, self.clock_ns, Method.KF, EngineConfig(),
+                                        published=7)
         return tuple(array.status)
 
 
@@ -85,13 +90,13 @@ def test_callback_times_give_the_period_percentiles_then_start_again():
 
 def test_fix_message_problems_name_what_the_conversion_hides():
     msg = NavSatFix()
-    assert fix_message_problems(msg) == ['unknown_fix_covariance']
+    assert fix_message_problems(msg) == [Problem.UNKNOWN_FIX_COVARIANCE]
     msg.position_covariance_type = COVARIANCE_TYPE_DIAGONAL_KNOWN
-    assert fix_message_problems(msg) == ['bad_fix_covariance']  # zero variances
+    assert fix_message_problems(msg) == [Problem.FIX_COVARIANCE_DEFAULTED]  # zero variances
     msg.position_covariance[0] = msg.position_covariance[4] = 4.0
     assert fix_message_problems(msg) == []
     msg.altitude = math.inf
-    assert fix_message_problems(msg) == ['non_finite_fix_altitude']
+    assert fix_message_problems(msg) == []  # the engine names it (non_finite_altitude)
 
 
 def test_before_any_imu_message_the_report_warns():
@@ -105,7 +110,7 @@ def test_before_any_imu_message_the_report_warns():
 def test_a_node_problem_is_named_while_recent_in_stamp_time_and_counted_once():
     drive = Drive()
     drive.advance(2.0)
-    drive.diagnostics.problem('non_finite_solution', drive.stamp_ns)
+    drive.diagnostics.problem(Problem.NON_FINITE_SOLUTION, drive.stamp_ns)
     navigation, inputs = drive.report()
     assert navigation.level == DiagnosticStatus.ERROR
     assert navigation.message == 'gnss: non_finite_solution'
@@ -125,9 +130,9 @@ def test_a_node_problem_is_named_while_recent_in_stamp_time_and_counted_once():
 def test_forgotten_problems_keep_their_counts():
     drive = Drive()
     drive.advance(1.0)
-    drive.diagnostics.problem('imu_rate_high', drive.stamp_ns)
+    drive.diagnostics.problem(Problem.IMU_RATE_HIGH, drive.stamp_ns)
     drive.report()
-    drive.diagnostics.forget_problems()
+    drive.problems.forget_recent()  # what an engine reset does
     navigation, inputs = drive.report()
     assert navigation.message == 'gnss' and values(inputs)['count_imu_rate_high'] == '1'
 
@@ -135,7 +140,7 @@ def test_forgotten_problems_keep_their_counts():
 def test_a_note_neither_warns_nor_errs():
     drive = Drive()
     drive.advance(1.0)
-    drive.diagnostics.problem('unknown_fix_covariance', drive.stamp_ns)
+    drive.diagnostics.problem(Problem.UNKNOWN_FIX_COVARIANCE, drive.stamp_ns)
     drive.report()
     navigation, _ = drive.report()
     assert navigation.level == DiagnosticStatus.OK
@@ -153,10 +158,10 @@ def test_silent_inputs_and_an_outage_are_reported():
     navigation, _ = drive.report()
     assert navigation.message == 'gnss: speed_topic_silent'
     drive.advance(1.0)
-    navigation, inputs = drive.report(engine_status(mode=NavMode.OUTAGE, problems=('x',),
-                                                    counts={'non_monotonic': 2}))
+    navigation, inputs = drive.report(engine_status(
+        mode=NavMode.OUTAGE, problems=('gps_fix_rejected_by_gate',), counts={'stale_gnss': 2}))
     assert navigation.level == DiagnosticStatus.WARN
-    assert navigation.message == 'outage: non_monotonic, x'
+    assert navigation.message == 'outage: gps_fix_rejected_by_gate, stale_gnss'
     assert values(navigation)['method'] == 'kf'
     assert values(navigation)['solutions_published'] == '7'
     assert values(inputs)['received_imu'] == '55' and values(inputs)['rate_imu_hz'] == '10'

@@ -203,7 +203,7 @@ def test_the_node_keeps_running_and_recovers(faults_run):
 
 @pytest.mark.parametrize('problem, count', [
     ('non_finite_gyro', 6), ('non_finite_speed', 4), ('non_finite_fix', 2),
-    ('non_finite_velocity', 1), ('no_fix_status', 2), ('bad_fix_covariance', 3),
+    ('non_finite_velocity', 1), ('no_fix_status', 2), ('fix_covariance_defaulted', 3),
     ('gps_fix_rejected_by_gate', 2), ('duplicate_gyro', 5), ('out_of_order_gyro', 3),
     ('duplicate_speed', 1), ('out_of_order_speed', 1)])
 def test_diagnostics_name_each_problem(faults_run, problem, count):
@@ -270,5 +270,5 @@ def test_an_infinite_altitude_in_a_fix(tmp_path):
     run = run_node(tmp_path, drive, RELIABLE_INPUTS, ('--rate', '8'))
     assert_finite_outputs(run)
     assert run.exit_code == 0
-    assert run.named('non_finite_fix_altitude')
+    assert run.named('non_finite_altitude')
     assert run.output_offsets_s().max() > 24.0  # a 2D solution goes on without the altitude
