@@ -7,7 +7,6 @@ repository (``make bench`` builds it; ``kingston_bag`` imports it when missing),
 ``KINGSTON_BAG`` environment variable's path.
 """
 
-import math
 import os
 from pathlib import Path
 import platform
@@ -18,9 +17,8 @@ import time
 import numpy as np
 
 from riss_kfpci.core.config import EngineConfig
-from riss_kfpci.core.samples import GnssVelocity, SpeedSample
 from riss_kfpci.io.bags import BagData, read_bag
-from riss_kfpci.io.outages import place_outages, PlacementRule
+from riss_kfpci.io.outages import drive_profile, place_outages, PlacementRule
 from riss_kfpci.io.params import load_parameters
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -64,15 +62,12 @@ def kingston_config() -> EngineConfig:
 def outages(data: BagData, config: EngineConfig, count: int, duration_s: float = 60.0,
             seed: int = 0):
     """``count`` outage windows placed as riss_kfpci_evaluate places them."""
-    speeds = [s for s in data.samples if isinstance(s, SpeedSample)]
-    heading_ns = next((s.stamp_ns for s in data.samples if isinstance(s, GnssVelocity)
-                       and math.hypot(s.v_east_mps, s.v_north_mps)
-                       > config.heading_init_min_speed_mps), None)
+    profile = drive_profile(data.samples, config.heading_init_min_speed_mps)
     start_ns = max(data.start_ns, data.reference[0].stamp_ns)
     end_ns = min(data.end_ns, data.reference[-1].stamp_ns)
     rule = PlacementRule(duration_s=duration_s, count=count, seed=seed)
-    return place_outages([s.stamp_ns for s in speeds], [s.speed_mps for s in speeds],
-                         start_ns, end_ns, rule, heading_ns).windows
+    return place_outages(profile.speed_ns, profile.speed_mps, start_ns, end_ns, rule,
+                         profile.first_heading_ns).windows
 
 
 def load(path: Path) -> BagData:

@@ -35,10 +35,9 @@ from riss_kfpci.cli.common import (
 )
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
 from riss_kfpci.core.constants import NS_PER_S
-from riss_kfpci.core.samples import GnssVelocity, SpeedSample
 from riss_kfpci.io.bags import read_bag
 from riss_kfpci.io.metrics import ERROR_THRESHOLD_M, evaluate_method, track_from_poses
-from riss_kfpci.io.outages import moving_fraction, place_outages, PlacementRule
+from riss_kfpci.io.outages import drive_profile, moving_fraction, place_outages, PlacementRule
 from riss_kfpci.io.report import EvaluationCase, method_label, text_report, write_report
 
 _LOG = logging.getLogger('riss_kfpci')
@@ -85,15 +84,6 @@ def choose_methods(requested: Sequence[str] | None) -> list[Method]:
     return list(DEFAULT_METHODS)
 
 
-def first_heading_ns(samples, min_speed_mps: float) -> int | None:
-    """Stamp of the first GPS velocity faster than the heading-initialization speed."""
-    for sample in samples:
-        if isinstance(sample, GnssVelocity) and \
-                math.hypot(sample.v_east_mps, sample.v_north_mps) > min_speed_mps:
-            return sample.stamp_ns
-    return None
-
-
 def given_groups(specs: Sequence[tuple[float, float]]) -> dict[float, list[tuple[float, float]]]:
     """Group --outage (start_s, duration_s) specs by duration; CliError if a group overlaps."""
     groups = defaultdict(list)
@@ -109,9 +99,9 @@ def given_groups(specs: Sequence[tuple[float, float]]) -> dict[float, list[tuple
 
 def plan_cases(args, data, config: EngineConfig) -> list[dict]:
     """Outage sets: the given windows grouped by duration, or one placed set per duration."""
-    speeds = [s for s in data.samples if isinstance(s, SpeedSample)]
-    speed_ns, speed_mps = [s.stamp_ns for s in speeds], [s.speed_mps for s in speeds]
-    heading_ns = first_heading_ns(data.samples, config.heading_init_min_speed_mps)
+    profile = drive_profile(data.samples, config.heading_init_min_speed_mps)
+    speed_ns, speed_mps, heading_ns = (profile.speed_ns, profile.speed_mps,
+                                       profile.first_heading_ns)
     if args.outage:
         if args.durations is not None:
             _LOG.info('--outage given: --durations and --count are ignored')
@@ -131,7 +121,7 @@ def plan_cases(args, data, config: EngineConfig) -> list[dict]:
         return cases
     reference = data.reference
     start_ns = max(data.start_ns, reference[0].stamp_ns)
-    end_ns = min(data.samples[-1].stamp_ns, reference[-1].stamp_ns)
+    end_ns = min(data.end_ns, reference[-1].stamp_ns)
     cases = []
     for duration_s in args.durations or DEFAULT_DURATIONS_S:
         rule = PlacementRule(duration_s=duration_s, count=args.count, seed=args.seed)
@@ -177,10 +167,8 @@ def _parser() -> argparse.ArgumentParser:
 def _preamble(args, data, config: EngineConfig, methods: Sequence[Method]) -> list[str]:
     defaults = EngineConfig().to_mapping()
     changed = {k: v for k, v in config.to_mapping().items() if defaults[k] != v}
-    skipped = ', '.join(f'{k}: {v}' for k, v in sorted(getattr(data, 'skipped', {}).items()))
     return [f'- bag: `{args.bag}`',
-            f'- samples: {len(data.samples)}; reference points: {len(data.reference)}'
-            + (f'; skipped: {skipped}' if skipped else ''),
+            f'- samples: {len(data.samples)}; reference points: {len(data.reference)}',
             f'- methods: {", ".join(method_label(m.value) for m in methods)}',
             f'- error model: {config.error_model.value}; parameters: '
             f'{args.params if args.params else "defaults"}'

@@ -14,7 +14,11 @@ up to that size, at the price of that much output latency.
 import heapq
 import itertools
 
+from riss_kfpci.core.config import EngineConfig
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.samples import GyroSample, Sample, TIE_RANK
+
+HOLD_LIMIT_S = 10.0  # inputs stamped further ahead of the gyro are not held back
 
 
 class StampOrderBuffer:
@@ -38,6 +42,12 @@ class StampOrderBuffer:
         self.last_gyro_ns: int | None = None
         self._held: list[tuple[int, int, int, Sample]] = []
         self._sequence = itertools.count()
+
+    @classmethod
+    def for_inputs(cls, config: EngineConfig, delay_s: float = 0.0) -> 'StampOrderBuffer':
+        """The buffer in front of an engine (node and replay): ``delay_s`` behind the gyro."""
+        return cls(round(delay_s * NS_PER_S), round(HOLD_LIMIT_S * NS_PER_S),
+                   round(config.time_jump_back_s * NS_PER_S))
 
     def __len__(self) -> int:
         return len(self._held)

@@ -1,31 +1,36 @@
 """Offline replay: the engine fed straight from samples, deterministic, with simulated outages."""
 
-from typing import Callable, Iterable, Sequence
+from typing import Iterable, Sequence
 
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.gnss import drop_gnss_in_outages, OutageWindow
+from riss_kfpci.core.ordering import StampOrderBuffer
 from riss_kfpci.core.samples import NavSolution, Sample
 
 
 def run_offline(samples: Iterable[Sample], config: EngineConfig | None = None,
-                method: Method = Method.KF, outages: Sequence[OutageWindow] = (),
-                progress: Callable[[int], None] | None = None) -> list[NavSolution]:
+                method: Method = Method.KF, outages: Sequence[OutageWindow] = ()
+                ) -> list[NavSolution]:
     """
-    Run the engine over samples in the given (stamp) order, GPS withheld inside ``outages``.
+    Run the engine over samples as a node receives them, GPS withheld inside ``outages``.
 
-    :param progress: called with the number of samples consumed, every 10000 samples.
+    The samples go through the node's stamp-order buffer (no delay) to the engine, so a bag
+    read in its log order and the same messages over DDS give the same solutions.
     :return: one solution per gyro sample after initialization.
     """
+    config = config or EngineConfig()
     engine = NavigationEngine(config, method)
+    order = StampOrderBuffer.for_inputs(config)
     solutions = []
     try:
-        for count, sample in enumerate(drop_gnss_in_outages(samples, outages), start=1):
-            solution = engine.process(sample)
-            if solution is not None:
-                solutions.append(solution)
-            if progress is not None and count % 10000 == 0:
-                progress(count)
+        for sample in drop_gnss_in_outages(samples, outages):
+            for ordered in order.push(sample):
+                solution = engine.process(ordered)
+                if solution is not None:
+                    solutions.append(solution)
+        for ordered in order.flush():
+            engine.process(ordered)  # no gyro sample after them: no solution
     finally:
         engine.close()
     return solutions

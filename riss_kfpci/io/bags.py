@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields
 import enum
 import logging
 import math
+import operator
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
@@ -98,10 +99,9 @@ class BagData:
     """
     What ``read_bag`` found.
 
-    ``samples`` are sorted by stamp (ties: imu, speed, gps_fix, gps_vel order, then bag order).
-    ``skipped`` counts the dropped messages by reason ('non_finite', 'non_monotonic');
-    ``skipped_by_topic`` by topic and reason. ``topic_types`` and ``message_counts`` cover the
-    topics that were read.
+    ``samples`` are in the bag's (log time) order, none dropped; ``start_ns`` and ``end_ns`` are
+    their first and last stamp. ``topic_types`` and ``message_counts`` cover the topics that
+    were read.
     """
 
     path: Path
@@ -110,13 +110,11 @@ class BagData:
     start_ns: int
     topic_types: dict[str, str]
     message_counts: dict[str, int]
-    skipped: dict[str, int]
-    skipped_by_topic: dict[str, dict[str, int]]
 
     @property
     def end_ns(self) -> int:
         """Stamp of the last input sample."""
-        return self.samples[-1].stamp_ns
+        return max(sample.stamp_ns for sample in self.samples)
 
 
 @dataclass(frozen=True)
@@ -195,18 +193,11 @@ def iter_messages(path, topics: Sequence[str] | None = None
                    reader.deserialize(raw, connection.msgtype))
 
 
-def _sample_is_finite(sample) -> bool:
-    isfinite = math.isfinite
-    if isinstance(sample, GyroSample):
-        return isfinite(sample.rate_z_radps)
-    if isinstance(sample, SpeedSample):
-        return isfinite(sample.speed_mps)
-    if isinstance(sample, GnssVelocity):
-        return isfinite(sample.v_east_mps) and isfinite(sample.v_north_mps)
-    if isinstance(sample, ReferenceHeading):
-        return isfinite(sample.azimuth_rad)
-    # GnssFix, ReferencePose: altitude may be NaN (unknown), stds may be NaN (unknown)
-    return isfinite(sample.lat_rad) and isfinite(sample.lon_rad)
+def _reference_is_finite(reference: ReferencePose | ReferenceHeading) -> bool:
+    """A usable reference: a finite position (the altitude may be unknown), or azimuth."""
+    if isinstance(reference, ReferenceHeading):
+        return math.isfinite(reference.azimuth_rad)
+    return math.isfinite(reference.lat_rad) and math.isfinite(reference.lon_rad)
 
 
 def _merge_headings(fixes: list[ReferencePose],
@@ -231,8 +222,12 @@ def read_bag(path, topics: TopicNames = TopicNames()) -> BagData:
     """
     Read the input samples and reference track of a rosbag2 directory or ROS 1 bag.
 
-    The message type of each topic is taken from the bag. Raises BagError when the bag is
-    unreadable, a required topic (imu, speed, gps fix) is missing or has an unsupported type.
+    The input samples come in the bag's order (log time), as a node subscribed to the topics
+    would receive them, and none is dropped: the engine's input gate validates them as it does
+    the node's, and ``core.replay.run_offline`` puts them in stamp order as the node does. The
+    reference track (evaluation only) is kept where finite and in stamp order. The message type
+    of each topic is taken from the bag. Raises BagError when the bag is unreadable, a required
+    topic (imu, speed, gps fix) is missing or has an unsupported type.
     """
     with open_reader(path) as reader:
         available = bag_topics(reader)
@@ -250,42 +245,30 @@ def read_bag(path, topics: TopicNames = TopicNames()) -> BagData:
                     raise BagError(f'{Path(path)}: topic {topic}: {err}') from None
                 _LOG.warning('%s: ignoring topic %s: %s', Path(path), topic, err)
         connections = [c for c in reader.connections if c.topic in converters]
-        by_role = defaultdict(list)
-        last_ns: dict[str, int] = {}
-        skipped_by_topic: dict[str, Counter] = {topic: Counter() for topic in converters}
+        samples: list[Sample] = []
+        references: dict[str, list] = defaultdict(list)
         counts: Counter = Counter()
         try:
             for connection, _, raw in reader.messages(connections=connections):
                 role, convert = converters[connection.topic]
                 counts[connection.topic] += 1
                 item = convert(reader.deserialize(raw, connection.msgtype))
-                if not _sample_is_finite(item):
-                    skipped_by_topic[connection.topic]['non_finite'] += 1
-                    continue
-                if item.stamp_ns <= last_ns.get(connection.topic, -1 << 62):
-                    skipped_by_topic[connection.topic]['non_monotonic'] += 1
-                    continue
-                last_ns[connection.topic] = item.stamp_ns
-                by_role[role].append(item)
+                if role in INPUT_ROLES:
+                    samples.append(item)
+                elif _reference_is_finite(item):
+                    references[role].append(item)
         except Exception as err:  # a truncated or corrupt storage file
             raise BagError(f'cannot read bag {Path(path)}: {err}') from err
-    rank = {role: i for i, role in enumerate(INPUT_ROLES)}
-    keyed = [(s.stamp_ns, rank[role], i, s) for role in INPUT_ROLES
-             for i, s in enumerate(by_role[role])]
-    keyed.sort(key=lambda k: k[:3])
-    samples = [k[3] for k in keyed]
     if not samples:
-        raise BagError(f'{Path(path)}: no usable input samples')
-    reference = _merge_headings(by_role['reference_fix'], by_role['reference_odometry'])
-    skipped: Counter = Counter()
-    for counter in skipped_by_topic.values():
-        skipped.update(counter)
+        raise BagError(f'{Path(path)}: no input samples')
+    by_stamp = operator.attrgetter('stamp_ns')
+    reference = _merge_headings(sorted(references['reference_fix'], key=by_stamp),
+                                sorted(references['reference_odometry'], key=by_stamp))
     return BagData(
-        path=Path(path), samples=samples, reference=reference, start_ns=samples[0].stamp_ns,
+        path=Path(path), samples=samples, reference=reference,
+        start_ns=min(map(by_stamp, samples)),
         topic_types={topic: available[topic] for topic in converters},
-        message_counts={topic: counts[topic] for topic in converters},
-        skipped=dict(skipped),
-        skipped_by_topic={t: dict(c) for t, c in skipped_by_topic.items() if c})
+        message_counts={topic: counts[topic] for topic in converters})
 
 
 # ---------------------------------------------------------------------------------------------

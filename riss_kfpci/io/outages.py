@@ -8,11 +8,37 @@ heading, on a drive that moves for most of each window, spaced apart and spread 
 
 from dataclasses import dataclass
 import math
+from typing import Iterable
 
 import numpy as np
 
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.gnss import OutageWindow
+from riss_kfpci.core.samples import GnssVelocity, Sample, SpeedSample
+
+
+@dataclass(frozen=True, eq=False)
+class DriveProfile:
+    """What placement needs of a drive: its odometer speed, and when a heading can be had."""
+
+    speed_ns: np.ndarray            # the finite odometer readings, in stamp order
+    speed_mps: np.ndarray
+    first_heading_ns: int | None    # the first GPS velocity faster than the heading speed
+
+
+def drive_profile(samples: Iterable[Sample], heading_min_speed_mps: float) -> DriveProfile:
+    """The speed profile and first heading of input samples in any order."""
+    speeds, heading_ns = [], None
+    for sample in samples:
+        if isinstance(sample, SpeedSample) and math.isfinite(sample.speed_mps):
+            speeds.append((sample.stamp_ns, sample.speed_mps))
+        elif (isinstance(sample, GnssVelocity)
+              and math.hypot(sample.v_east_mps, sample.v_north_mps) > heading_min_speed_mps
+              and (heading_ns is None or sample.stamp_ns < heading_ns)):
+            heading_ns = sample.stamp_ns
+    speeds.sort()
+    return DriveProfile(np.array([ns for ns, _ in speeds], dtype=np.int64),
+                        np.array([mps for _, mps in speeds], dtype=float), heading_ns)
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ from std_srvs.srv import Trigger
 import yaml
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
-from riss_kfpci.core.constants import INPUT_ROLES, NODE_NAME, NS_PER_S
+from riss_kfpci.core.constants import INPUT_ROLES, NODE_NAME
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.ordering import StampOrderBuffer
 from riss_kfpci.core.problems import Problem, ProblemLog
@@ -66,7 +66,6 @@ if TYPE_CHECKING:
     from riss_kfpci.core.engine import NavigationEngine
 
 OUTPUT_QUEUE_DEPTH = 1000
-REORDER_HOLD_LIMIT_S = 10.0    # inputs stamped further ahead of the gyro are not held back
 IDLE_FLUSH_PERIOD_S = 0.5      # held inputs are released after this long without gyro data
 
 
@@ -200,9 +199,7 @@ class NavigationNode(Node):
             raise ConfigError(f'method {method.value}: {err}') from None
 
     def _make_order_buffer(self) -> StampOrderBuffer:
-        return StampOrderBuffer(round(self._reorder_window_s * NS_PER_S),
-                                round(REORDER_HOLD_LIMIT_S * NS_PER_S),
-                                round(self._config.time_jump_back_s * NS_PER_S))
+        return StampOrderBuffer.for_inputs(self._config, self._reorder_window_s)
 
     def _load_pci_model_at_start(self) -> None:
         if self._method is Method.KFPCI and self._pci_model_path and Path(

@@ -1,4 +1,4 @@
-"""Tests of bag reading and writing: round trips in three formats, errors, skipping, outputs."""
+"""Tests of bag reading and writing: round trips in three formats, errors, bad input, outputs."""
 
 import math
 
@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from riss_kfpci.core.earth import LocalTangentPlane
+from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.samples import (
     GnssFix,
     GnssVelocity,
@@ -14,6 +15,7 @@ from riss_kfpci.core.samples import (
     NavSolution,
     ReferencePose,
     SpeedSample,
+    TIE_RANK,
 )
 from riss_kfpci.io import bags
 from riss_kfpci.io.converters import navsatfix_to_reference, odometry_to_heading
@@ -42,6 +44,11 @@ def ns(t_s: float) -> int:
     return T0_NS + int(round(t_s * 1e9))
 
 
+def in_stamp_order(samples):
+    """What the stamp-order buffer makes of them: by stamp, ties in samples.TIE_RANK order."""
+    return sorted(samples, key=lambda s: (s.stamp_ns, TIE_RANK[type(s)]))
+
+
 def make_samples(duration_s: int = 5, seed: int = 1):
     rng = np.random.default_rng(seed)
     samples = [GyroSample(ns(0.1 * k), float(rng.normal(0.0, 0.1)))
@@ -51,7 +58,7 @@ def make_samples(duration_s: int = 5, seed: int = 1):
         samples.append(GnssFix(ns(k), LAT0 + rng.normal(0, 1e-5), LON0 + rng.normal(0, 1e-5),
                                74.0 + k, 0, 1.0 + 0.1 * k, 2.0 + 0.1 * k))
         samples.append(GnssVelocity(ns(k), float(rng.normal()), float(rng.normal()), 0.08))
-    return sorted(samples, key=lambda s: s.stamp_ns)
+    return in_stamp_order(samples)
 
 
 def make_references(duration_s: int = 5):
@@ -78,9 +85,8 @@ def test_round_trip_in_each_format(tmp_path, storage, name):
     assert counts == {'/imu/data': 50, '/vehicle/speed': 5, '/gps/fix': 5, '/gps/vel': 5,
                       '/reference/fix': 5, '/reference/odometry': 5}
     data = bags.read_bag(tmp_path / name)
-    assert_same_samples(data.samples, samples)
+    assert_same_samples(in_stamp_order(data.samples), samples)  # a storage may order ties
     assert data.start_ns == T0_NS and data.end_ns == ns(4.9)
-    assert data.skipped == {} and data.skipped_by_topic == {}
     assert data.topic_types['/vehicle/speed'] == TWIST_STAMPED
     assert data.message_counts['/imu/data'] == 50
     assert len(data.reference) == 5
@@ -158,30 +164,35 @@ def test_unreadable_paths_raise_bag_error(tmp_path, make_path):
         bags.read_bag(make_path(tmp_path))
 
 
-def test_non_finite_samples_are_skipped_and_counted(tmp_path):
+def test_non_finite_samples_reach_the_engine_which_names_them(tmp_path):
+    """As over DDS: the bag reader passes everything on, the engine's input gate rejects."""
     samples = make_samples()
     bad = [GyroSample(ns(0.05), math.nan), SpeedSample(ns(0.5), math.inf),
            GnssFix(ns(0.5), math.nan, LON0, 70.0), GnssVelocity(ns(0.5), 1.0, -math.inf),
            GyroSample(ns(0.15), -math.inf)]
     bags.write_samples_bag(tmp_path / 'b', samples + bad)
     data = bags.read_bag(tmp_path / 'b')
-    assert_same_samples(data.samples, samples)
-    assert data.skipped == {'non_finite': 5}
-    assert data.skipped_by_topic == {'/imu/data': {'non_finite': 2},
-                                     '/vehicle/speed': {'non_finite': 1},
-                                     '/gps/fix': {'non_finite': 1},
-                                     '/gps/vel': {'non_finite': 1}}
+    assert len(data.samples) == len(samples) + len(bad)
+    engine = NavigationEngine()
+    for sample in data.samples:
+        engine.process(sample)
+    counts = engine.status().counts
+    assert {name: counts.get(name) for name in ('non_finite_gyro', 'non_finite_speed',
+                                                'non_finite_fix', 'non_finite_velocity')} == {
+        'non_finite_gyro': 2, 'non_finite_speed': 1, 'non_finite_fix': 1,
+        'non_finite_velocity': 1}
 
 
 def test_unknown_altitude_is_kept(tmp_path):
     samples = make_samples()
-    samples[1] = GnssFix(samples[1].stamp_ns, LAT0, LON0, math.nan)
+    first = next(i for i, s in enumerate(samples) if isinstance(s, GnssFix))
+    samples[first] = GnssFix(samples[first].stamp_ns, LAT0, LON0, math.nan)
     bags.write_samples_bag(tmp_path / 'b', samples)
     fixes = [s for s in bags.read_bag(tmp_path / 'b').samples if isinstance(s, GnssFix)]
     assert len(fixes) == 5 and math.isnan(fixes[0].alt_m)
 
 
-def test_non_monotonic_stamps_are_skipped_per_topic(tmp_path):
+def test_non_monotonic_stamps_come_in_bag_order_and_the_engine_names_them(tmp_path):
     gyro_stamps_s = [0.0, 0.1, 0.2, 0.2, 0.15, 0.3]
     records = [bags.BagRecord('/imu/data', gyro_spec(GyroSample(ns(t), float(i))),
                               ns(0.01 * i))
@@ -193,19 +204,25 @@ def test_non_monotonic_stamps_are_skipped_per_topic(tmp_path):
     bags.write_records(tmp_path / 'b', sorted(records, key=lambda r: r.log_time_ns))
     data = bags.read_bag(tmp_path / 'b')
     gyro = [s for s in data.samples if isinstance(s, GyroSample)]
-    assert [s.rate_z_radps for s in gyro] == [0.0, 1.0, 2.0, 5.0]
-    assert data.skipped_by_topic == {'/imu/data': {'non_monotonic': 2}}
+    assert [s.rate_z_radps for s in gyro] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]
     assert data.message_counts['/imu/data'] == 6
+    engine = NavigationEngine()
+    for sample in data.samples:
+        engine.process(sample)
+    counts = engine.status().counts
+    assert (counts['duplicate_gyro'], counts['out_of_order_gyro']) == (1, 1)
 
 
-def test_samples_sorted_by_stamp_with_documented_tie_order(tmp_path):
+def test_samples_come_in_log_time_order(tmp_path):
+    """The order a subscriber gets them in (here each message logged 50 ms after its stamp)."""
     samples = make_samples()
-    reversed_records = list(bags.sample_records(samples))[::-1]
-    bags.write_records(tmp_path / 'b', sorted(reversed_records, key=lambda r: r.log_time_ns))
+    late_fixes = [bags.BagRecord(r.topic, r.spec, r.log_time_ns + (
+        50_000_000 if r.topic == '/gps/fix' else 0)) for r in bags.sample_records(samples)]
+    bags.write_records(tmp_path / 'b', sorted(late_fixes, key=lambda r: r.log_time_ns))
     data = bags.read_bag(tmp_path / 'b')
-    assert [s.stamp_ns for s in data.samples] == sorted(s.stamp_ns for s in samples)
-    order = [type(s) for s in data.samples if s.stamp_ns == ns(1.0)]
-    assert order == [GyroSample, SpeedSample, GnssFix, GnssVelocity]
+    at_1s = [type(s) for s in data.samples if s.stamp_ns == ns(1.0)]
+    assert at_1s == [GyroSample, SpeedSample, GnssVelocity, GnssFix]  # the fix came late
+    assert_same_samples(in_stamp_order(data.samples), samples)
 
 
 def test_reference_heading_merge_tolerance(tmp_path):

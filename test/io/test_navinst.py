@@ -44,7 +44,6 @@ def test_message_counts(imported):
                                 '/gps/vel': 3533, '/reference/fix': 3530,
                                 '/reference/odometry': 3530}
     assert summary.skipped_rows == dict.fromkeys(navinst.FILES, 0)
-    assert data.skipped == {}
     assert len(data.reference) == 3530
     assert all(math.isfinite(r.azimuth_rad) for r in data.reference)
     assert data.start_ns == summary.start_ns == 1_214_244_928 * 10 ** 9

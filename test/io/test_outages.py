@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.gnss import OutageWindow
-from riss_kfpci.io.metrics import NS_PER_S
-from riss_kfpci.io.outages import moving_fraction, place_outages, PlacementRule
+from riss_kfpci.core.samples import GnssVelocity, SpeedSample
+from riss_kfpci.io.outages import drive_profile, moving_fraction, place_outages, PlacementRule
 
 T0_NS = 1_000_000 * NS_PER_S  # a large epoch, as in real bags
 SPEED_MPS = 10.0
@@ -117,3 +118,11 @@ def test_moving_fraction_and_rule_validation():
         PlacementRule(duration_s=60.0, count=0)
     text = PlacementRule(duration_s=60.0, count=10, seed=7).describe()
     assert 'seed 7' in text and '120 s' in text and '50 %' in text and '60 s of GPS' in text
+
+
+def test_drive_profile_sorts_the_speeds_and_finds_the_first_heading():
+    samples = [SpeedSample(3, 4.0), GnssVelocity(5, 3.0, 4.0), SpeedSample(1, 2.0),
+               SpeedSample(2, float('nan')), GnssVelocity(4, 0.5, 0.5), GnssVelocity(9, 9.0, 0.0)]
+    profile = drive_profile(samples, heading_min_speed_mps=3.0)
+    assert profile.speed_ns.tolist() == [1, 3] and profile.speed_mps.tolist() == [2.0, 4.0]
+    assert profile.first_heading_ns == 5

@@ -164,7 +164,6 @@ def test_bag_round_trip(tmp_path, drive):
     assert counts == {'/imu/data': 6000, '/vehicle/speed': 601, '/gps/fix': 601,
                       '/gps/vel': 601, '/reference/fix': 601, '/reference/odometry': 601}
     data = bags.read_bag(tmp_path / 'sim')
-    assert data.skipped == {}
     assert [type(s) for s in data.samples] == [type(s) for s in drive.samples()]
     gyro = [s.rate_z_radps for s in data.samples if isinstance(s, GyroSample)]
     assert np.array_equal(gyro, drive.gyro_radps)
