@@ -6,7 +6,8 @@ import pytest
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.samples import GnssVelocity, SpeedSample
-from riss_kfpci.io.outages import drive_profile, moving_fraction, place_outages, PlacementRule
+from riss_kfpci.io import outages
+from riss_kfpci.io.outages import moving_fraction, place_outages, PlacementRule
 
 T0_NS = 1_000_000 * NS_PER_S  # a large epoch, as in real bags
 SPEED_MPS = 10.0
@@ -16,7 +17,7 @@ def window(start_s: float, duration_s: float) -> OutageWindow:
     return OutageWindow(T0_NS + int(start_s * NS_PER_S), int(duration_s * NS_PER_S))
 
 
-def drive_profile(total_s=4000, still_until_s=100, cycle_s=300, stop_s=60):
+def speed_profile(total_s=4000, still_until_s=100, cycle_s=300, stop_s=60):
     """1 Hz odometer: standing still, then 10 m/s with a stop of stop_s every cycle_s."""
     t = np.arange(total_s, dtype=float)
     moving = (t >= still_until_s) & (((t - still_until_s) % cycle_s) < cycle_s - stop_s)
@@ -30,7 +31,7 @@ def exact_moving_fraction(stamps_ns, speeds, w: OutageWindow) -> float:
 
 @pytest.mark.parametrize('seed', [0, 1, None])
 def test_placement_obeys_the_rule(seed):
-    stamps, speeds = drive_profile()
+    stamps, speeds = speed_profile()
     rule = PlacementRule(duration_s=120.0, count=10, seed=seed)
     placement = place_outages(stamps, speeds, int(stamps[0]), int(stamps[-1]), rule)
     assert placement.warning is None
@@ -52,7 +53,7 @@ def test_placement_obeys_the_rule(seed):
 
 
 def test_placement_differs_between_seeds_and_spreads_over_the_drive():
-    stamps, speeds = drive_profile()
+    stamps, speeds = speed_profile()
     starts = {}
     for seed in (0, 1):
         rule = PlacementRule(duration_s=60.0, count=10, seed=seed)
@@ -86,7 +87,7 @@ def test_placement_returns_the_maximum_that_fits_with_a_warning():
 
 
 def test_placement_waits_for_the_first_heading_and_skips_standstill():
-    stamps, speeds = drive_profile(total_s=3000)
+    stamps, speeds = speed_profile(total_s=3000)
     heading_ns = T0_NS + 500 * NS_PER_S
     rule = PlacementRule(duration_s=60.0, count=5, seed=0, min_moving_fraction=1.0)
     placement = place_outages(stamps, speeds, int(stamps[0]), int(stamps[-1]), rule, heading_ns)
@@ -107,7 +108,7 @@ def test_placement_without_motion_or_room_places_nothing():
 
 
 def test_moving_fraction_and_rule_validation():
-    stamps, speeds = drive_profile()
+    stamps, speeds = speed_profile()
     # Speed is interpolated linearly between the 1 Hz readings, sampled mid-second.
     assert moving_fraction(stamps, speeds, window(0.0, 99.0)) == 0.0
     assert moving_fraction(stamps, speeds, window(100.0, 100.0)) == 1.0
@@ -123,6 +124,6 @@ def test_moving_fraction_and_rule_validation():
 def test_drive_profile_sorts_the_speeds_and_finds_the_first_heading():
     samples = [SpeedSample(3, 4.0), GnssVelocity(5, 3.0, 4.0), SpeedSample(1, 2.0),
                SpeedSample(2, float('nan')), GnssVelocity(4, 0.5, 0.5), GnssVelocity(9, 9.0, 0.0)]
-    profile = drive_profile(samples, heading_min_speed_mps=3.0)
+    profile = outages.drive_profile(samples, heading_min_speed_mps=3.0)
     assert profile.speed_ns.tolist() == [1, 3] and profile.speed_mps.tolist() == [2.0, 4.0]
     assert profile.first_heading_ns == 5
