@@ -140,8 +140,9 @@ class Source(Collector):
 
     def wait_for_node(self, process, timeout_s: float = 60.0) -> None:
         """
-        Wait for the process's IMU subscription and odometry publisher (the relay publishes no
-        /diagnostics), then a second more.
+        Wait for the process's IMU subscription and odometry publisher, then a second more.
+
+        (The relay publishes no /diagnostics.)
         """
         deadline = time.monotonic() + timeout_s
         while (self._imu_publisher.get_subscription_count() == 0
@@ -242,8 +243,10 @@ def thread_fit_lateness_ms(switch_interval_s: float, duration_s: float = 10.0) -
 
 def trainer_lateness_ms(duration_s: float = 10.0) -> tuple[np.ndarray, int]:
     """
-    Wake-up lateness (ms) while the node's BackgroundTrainer trains on a full window (1800
-    epochs of turn-like rates) whenever it is free, and the number of models it delivered.
+    Wake-up lateness (ms) while the node's BackgroundTrainer trains whenever it is free.
+
+    It trains on a full window (1800 epochs of turn-like rates); also the number of models it
+    delivered.
     """
     from riss_kfpci.core import training
     from riss_kfpci.core.config import EngineConfig
@@ -273,8 +276,9 @@ def trainer_lateness_ms(duration_s: float = 10.0) -> tuple[np.ndarray, int]:
 
 def measure(ros: Processes, drive, start, warm_up_s: float, relay: bool):
     """
-    Latencies (ms) of one case, the unanswered count, the callback times (p50, p99, max ms per
-    period) and the process's output.
+    Latencies (ms) of one case, the unanswered count, the callback times and the output.
+
+    The callback times are p50, p99 and max ms per period.
     """
     process = start()
     source = Source(ros.domain_id, drive)

@@ -45,8 +45,8 @@ def kingston_results(tmp_path_factory):
         assert import_navinst.main([str(DATASET), str(bag), '--gyro-errors', gyro,
                                     '--seed', '0']) == 0
         report = work / f'report_{gyro}'
-        assert evaluate.main([str(bag), '--params', str(PARAMS / params), '--methods', 'kf', 'kfpci',
-                              '--report', str(report), '--no-plots', '-q']) == 0
+        assert evaluate.main([str(bag), '--params', str(PARAMS / params), '--methods', 'kf',
+                              'kfpci', '--report', str(report), '--no-plots', '-q']) == 0
         results[gyro] = json.loads((report / 'results.json').read_text())
     return results
 

@@ -1,6 +1,4 @@
-"""
-Packaging: entry points, data files and package.xml against the code; a real colcon build.
-"""
+"""Packaging: entry points, data files and package.xml against the code; a real colcon build."""
 
 import ast
 import os
@@ -82,7 +80,7 @@ def test_installed_data_files_exist():
 @pytest.mark.skipif(shutil.which('colcon', path=str(Path(sys.executable).parent)) is None
                     and not os.environ.get('CI'), reason='colcon is not installed')
 def test_colcon_build_installs_runnable_executables(tmp_path):
-    """colcon build in a fresh workspace; the executables ros2 run starts work with it sourced."""
+    """Colcon build in a fresh workspace; the executables ros2 run starts work with it sourced."""
     source = tmp_path / 'ws' / 'src' / 'riss_kfpci'
     files = subprocess.run(['git', 'ls-files'], cwd=ROOT, capture_output=True, text=True,
                            check=True).stdout.split()

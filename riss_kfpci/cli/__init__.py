@@ -1,3 +1,1 @@
-"""
-Command-line entry points.
-"""
+"""Command-line entry points."""

@@ -1,6 +1,4 @@
-"""
-Pieces shared by the command-line tools: one-line errors, outage specs, logging, progress.
-"""
+"""Pieces shared by the command-line tools: one-line errors, outage specs, logging, progress."""
 
 import argparse
 import logging
@@ -109,8 +107,8 @@ def check_bag_path(path: Path) -> None:
 
 
 
-def run_cli(prog: str, parser: argparse.ArgumentParser, action: Callable[[argparse.Namespace], int],
-            argv: Sequence[str] | None) -> int:
+def run_cli(prog: str, parser: argparse.ArgumentParser,
+            action: Callable[[argparse.Namespace], int], argv: Sequence[str] | None) -> int:
     """
     Parse, configure logging, run ``action``; errors become one line and exit status 2.
 

@@ -1,3 +1,1 @@
-"""
-Data in and out (no rclpy): message conversion, bags, importers, simulator, evaluation, reports.
-"""
+"""Data in and out (no rclpy): messages, bags, importers, simulator, evaluation, reports."""

@@ -27,7 +27,7 @@ WILDCARD = '/**'
 
 # Parameters of the node (or of ROS itself) that are not EngineConfig fields.
 def _node_parameter_names() -> frozenset[str]:
-    """The node's own parameters: the keys of the package's params.yaml that are not engine keys."""
+    """The node's own parameters: the keys of the package's params.yaml but the engine's."""
     defaults = Path(__file__).resolve().parents[1] / 'params.yaml'
     node_section = yaml.safe_load(defaults.read_text())[NODE_NAME]['ros__parameters']
     engine_keys = {f.name for f in fields(EngineConfig)}

@@ -76,8 +76,9 @@ def _diagonal_values(variances: tuple[float, ...]) -> list[float]:
 
 class SolutionSerializer:
     """
-    A solution's Odometry and NavSatFix as CDR bytes, for rclpy's ``Publisher.publish(bytes)``
-    and rosbag2 storage.
+    A solution's Odometry and NavSatFix as CDR bytes.
+
+    For rclpy's ``Publisher.publish(bytes)`` and rosbag2 storage.
 
     Odometry (REP-105): ENU pose around the datum in ``frame_id``, yaw =
     azimuth_to_yaw(azimuth), twist (forward and left speed, yaw rate counter-clockwise) in

@@ -1,3 +1,1 @@
-"""
-The only modules that import rclpy: the node (its parameters, its diagnostics), player, recorder.
-"""
+"""The only modules that import rclpy: the node (parameters, diagnostics), player, recorder."""

@@ -268,9 +268,10 @@ class NavigationNode(Node):
 
     def _imu_callback(self, convert: Callable) -> Callable:
         """
-        The IMU's sample callback on the serialized message, timed from entry to the solution
-        published. Plain CDR is read in place (``imu_cdr_to_gyro``); another encoding is
-        deserialized by rclpy and converted by ``convert``.
+        The IMU's sample callback on the serialized message, timed to the solution published.
+
+        Plain CDR is read in place (``imu_cdr_to_gyro``); another encoding is deserialized by
+        rclpy and converted by ``convert``.
         """
         def to_sample(data: bytes) -> GyroSample:
             try:

@@ -41,9 +41,10 @@ _domain_counter = itertools.count()
 
 def unique_domain_id() -> int:
     """
-    The ROS domain of one test: ``ROS_DOMAIN_ID`` when it is set (the machine's choice, e.g. to
-    keep CI runs apart), else one picked per test, distinct within a run and spread across
-    parallel runs.
+    The ROS domain of one test: ``ROS_DOMAIN_ID`` when it is set, else one of its own.
+
+    A set ``ROS_DOMAIN_ID`` is the machine's choice (e.g. to keep CI runs apart); one picked per
+    test is distinct within a run and spread across parallel runs.
     """
     chosen = os.environ.get('ROS_DOMAIN_ID', '').strip()
     if chosen:
