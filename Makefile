@@ -23,7 +23,7 @@ PIN := -c constraints.txt
 ROS_INSTALL := $(PY) -m pip install -q $(PIN) $(ROS_WHEELS)
 endif
 
-.PHONY: demo test test-fast venv clean kingston test-py312 bench constraints
+.PHONY: demo test test-fast lint venv clean kingston test-py312 bench constraints
 
 $(VENV)/.installed: setup.py package.xml constraints.txt
 	rm -rf $(VENV)
@@ -48,6 +48,12 @@ test: venv
 # Core, io and CLI tests without DDS (the ros marker) and without the slow ones: about a minute.
 test-fast: venv
 	$(PY) -m pytest -q -m "not ros and not slow"
+
+# ruff (pyflakes, pycodestyle, import order, pydocstyle, quotes) on everything, mypy on core and
+# io; settings in pyproject.toml.
+lint: venv
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 
 clean:
 	rm -rf $(VENV) out build install log *.egg-info
