@@ -177,7 +177,7 @@ class NavigationEngine:
     def _on_gyro(self, sample: GyroSample) -> NavSolution | None:
         cfg = self.config
         dt_s = self._gate.admit_gyro(sample)
-        if isinstance(dt_s, GyroAdmission):
+        if type(dt_s) is not float:
             if dt_s is GyroAdmission.JUMPED_BACK:
                 _LOG.warning('time jumped back by %.3f s: resetting the engine',
                              self._gate.jumped_back_s)
@@ -290,7 +290,7 @@ class NavigationEngine:
             self._apply_update(self._zero_rates.of_interval(*collected))
 
     def _propagate(self, stamp_ns: int, rate_radps: float, dt_s: float) -> None:
-        kf, odometer, stops = self._filter, self._gate.odometer, self._stops
+        kf, odometer, stops, outage = self._filter, self._gate.odometer, self._stops, self._outage
         odometer_mps = odometer.at(stamp_ns)
         speed_age_s = odometer.age_s(stamp_ns)
         if speed_age_s > self.config.speed_timeout_s:
@@ -304,10 +304,11 @@ class NavigationEngine:
             self._catch_up()  # F and Q differ while stopped: one kind per interval
         stops.stationary = stationary
         self._pci.gyro_step(compensated, dt_s)
-        if self._outage.active or (self._outage.wants_to_start() and kf.heading_initialized
-                                   and self.mode is NavMode.OUTAGE):
-            self._outage.step(kf.state(), rate_radps, odometer_mps, compensated, speed, dt_s,
-                              stationary)
+        if outage.secondary is not None or (outage.runs_mechanization_ii
+                                            and kf.heading_initialized
+                                            and self.mode is NavMode.OUTAGE):
+            outage.step(kf.state(), rate_radps, odometer_mps, compensated, speed, dt_s,
+                        stationary)
         self._distance_since_gnss_m += speed * dt_s
         if kf.mechanize(compensated, speed, dt_s, stationary, odometer.accel_mps2,
                         self._distance_since_gnss_m):
@@ -337,7 +338,7 @@ class NavigationEngine:
 
     def _solution(self) -> NavSolution | None:
         kf = self._filter
-        nav = self._outage.navigation(kf.nav) if kf.nav is not None else None
+        nav = self._outage.secondary or kf.nav  # mechanization II while it runs
         stamp_ns = self._gate.stamp_ns
         if nav is None or stamp_ns is None:
             return None

@@ -54,6 +54,16 @@ class StampOrderBuffer:
 
     def push(self, sample: Sample) -> list[Sample]:
         """Add a sample; return the samples to process now, in order."""
+        if not self._held and self.delay_ns == 0:
+            # Nothing held and no delay (the replay, the node's default): a sample that need
+            # not wait is released at once, without the heap.
+            stamp_ns, last = sample.stamp_ns, self.last_gyro_ns
+            if type(sample) is GyroSample:
+                if last is None or stamp_ns > last or stamp_ns < last - self.jump_back_ns:
+                    self.last_gyro_ns = stamp_ns
+                return [sample]
+            if last is None or stamp_ns <= last or stamp_ns - last > self.hold_limit_ns:
+                return [sample]
         out = []
         if isinstance(sample, GyroSample):
             last = self.last_gyro_ns

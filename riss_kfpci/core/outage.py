@@ -22,16 +22,13 @@ class OutageSolver:
     def __init__(self, method: Method, pci: PciComponent):
         self.method = method
         self.pci = pci
+        self.runs_mechanization_ii = method is not Method.KF  # dr and kfpci do, kf does not
         self.secondary: riss.RissState | None = None
 
     @property
     def active(self) -> bool:
         """True while mechanization II drives the solution."""
         return self.secondary is not None
-
-    def wants_to_start(self) -> bool:
-        """Whether this method runs a mechanization II (kf does not)."""
-        return self.method is not Method.KF
 
     def step(self, nav: riss.RissState, raw_rate_radps: float, raw_speed_mps: float,
              compensated_radps: float, speed_mps: float, dt_s: float, stationary: bool) -> None:
@@ -67,7 +64,3 @@ class OutageSolver:
         """GPS is back: the KF's own mechanization continues (its covariance describes it)."""
         self.secondary = None
         self.pci.end_outage()
-
-    def navigation(self, nav: riss.RissState) -> riss.RissState:
-        """The state the solution reports: mechanization II while active, else ``nav``."""
-        return self.secondary if self.secondary is not None else nav

@@ -113,7 +113,9 @@ class RissKalmanFilter:
         Before the heading is known the position is held at the last fix, and its std grows
         with the distance driven since (``distance_since_fix_m``).
         """
-        nav = self.state()
+        nav = self.nav
+        if nav is None:
+            raise ValueError('the filter has no position yet (no valid fix)')
         if not self.heading_initialized:
             if speed_mps > 0.0:
                 growth = self._init_fix_std_m + distance_since_fix_m

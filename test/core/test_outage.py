@@ -26,8 +26,7 @@ class FixedStepPci(NoPci):
 
 def test_kf_never_runs_a_second_mechanization():
     solver = OutageSolver(Method.KF, NoPci())
-    assert not solver.wants_to_start() and not solver.active
-    assert solver.navigation(NAV) is NAV
+    assert not solver.runs_mechanization_ii and not solver.active
 
 
 def test_dead_reckoning_uses_the_raw_sensors():
@@ -35,7 +34,7 @@ def test_dead_reckoning_uses_the_raw_sensors():
     solver.step(NAV, raw_rate_radps=0.05, raw_speed_mps=10.0, compensated_radps=0.0,
                 speed_mps=12.0, dt_s=0.1, stationary=False)
     assert solver.active
-    assert solver.navigation(NAV) == riss.step(NAV, 0.05, 10.0, 0.1)
+    assert solver.secondary == riss.step(NAV, 0.05, 10.0, 0.1)
 
 
 def test_kfpci_runs_the_compensated_sensors_with_the_pci_step():
@@ -43,7 +42,7 @@ def test_kfpci_runs_the_compensated_sensors_with_the_pci_step():
     solver = OutageSolver(Method.KFPCI, pci)
     solver.step(NAV, 0.05, 10.0, 0.0, 12.0, 0.1, False)
     expected = riss.step(NAV, 0.0, 12.0, 0.1)
-    assert solver.navigation(NAV).azimuth_rad == expected.azimuth_rad - 0.01
+    assert solver.secondary.azimuth_rad == expected.azimuth_rad - 0.01
     assert pci.outages == 1
     solver.step(NAV, 0.05, 10.0, 0.0, 12.0, 0.1, False)
     assert pci.outages == 1  # one start per outage
@@ -53,8 +52,8 @@ def test_feedback_moves_mechanization_ii_of_kfpci_only():
     for method, moved in ((Method.KFPCI, True), (Method.DR, False)):
         solver = OutageSolver(method, NoPci())
         solver.step(NAV, 0.0, 10.0, 0.0, 10.0, 0.1, False)
-        before = solver.navigation(NAV)
+        before = solver.secondary
         solver.on_feedback(1.0, 2.0, math.radians(1.0))
-        assert (solver.navigation(NAV) != before) is moved
+        assert (solver.secondary != before) is moved
         solver.end()
-        assert not solver.active and solver.navigation(NAV) is NAV
+        assert not solver.active and solver.secondary is None
