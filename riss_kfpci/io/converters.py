@@ -12,10 +12,17 @@ Azimuths come from orientations through ``core.frames`` only.
 from dataclasses import dataclass
 import math
 import struct
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
 from riss_kfpci.core.frames import quaternion_to_yaw, yaw_to_azimuth
-from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, ReferencePose, SpeedSample
+from riss_kfpci.core.samples import (
+    GnssFix,
+    GnssVelocity,
+    GyroSample,
+    ReferencePose,
+    Sample,
+    SpeedSample,
+)
 from riss_kfpci.io.msgtypes import (
     COVARIANCE_TYPE_UNKNOWN,
     IMU,
@@ -25,6 +32,9 @@ from riss_kfpci.io.msgtypes import (
     TWIST_STAMPED,
     TWIST_WITH_COVARIANCE_STAMPED,
 )
+
+# A rosbags or rclpy message: the converters read its fields by name, whatever its class.
+RosMessage = Any
 
 
 class ConversionError(ValueError):
@@ -43,12 +53,12 @@ class ReferenceHeading:
     azimuth_rad: float
 
 
-def stamp_to_ns(stamp) -> int:
+def stamp_to_ns(stamp: RosMessage) -> int:
     """builtin_interfaces/Time (sec, nanosec) -> int nanoseconds."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def header_stamp_ns(msg) -> int:
+def header_stamp_ns(msg: RosMessage) -> int:
     """Return the header stamp of a stamped message in int nanoseconds."""
     return stamp_to_ns(msg.header.stamp)
 
@@ -58,7 +68,7 @@ def _std_from_variance(variance: float) -> float:
     return math.sqrt(variance) if math.isfinite(variance) and variance > 0.0 else math.nan
 
 
-def imu_to_gyro(msg) -> GyroSample:
+def imu_to_gyro(msg: RosMessage) -> GyroSample:
     """sensor_msgs/Imu -> the vertical gyro rate (angular_velocity.z, rad/s, z up)."""
     return GyroSample(header_stamp_ns(msg), float(msg.angular_velocity.z))
 
@@ -94,22 +104,22 @@ def imu_cdr_to_gyro(data: bytes) -> GyroSample:
     return GyroSample(sec * 1_000_000_000 + nanosec, rate)
 
 
-def twist_stamped_to_speed(msg) -> SpeedSample:
+def twist_stamped_to_speed(msg: RosMessage) -> SpeedSample:
     """geometry_msgs/TwistStamped -> forward speed (twist.linear.x)."""
     return SpeedSample(header_stamp_ns(msg), float(msg.twist.linear.x))
 
 
-def twist_with_covariance_to_speed(msg) -> SpeedSample:
+def twist_with_covariance_to_speed(msg: RosMessage) -> SpeedSample:
     """geometry_msgs/TwistWithCovarianceStamped -> forward speed (twist.twist.linear.x)."""
     return SpeedSample(header_stamp_ns(msg), float(msg.twist.twist.linear.x))
 
 
-def odometry_to_speed(msg) -> SpeedSample:
+def odometry_to_speed(msg: RosMessage) -> SpeedSample:
     """nav_msgs/Odometry -> forward speed (twist.twist.linear.x, child frame)."""
     return SpeedSample(header_stamp_ns(msg), float(msg.twist.twist.linear.x))
 
 
-def navsatfix_to_fix(msg) -> GnssFix:
+def navsatfix_to_fix(msg: RosMessage) -> GnssFix:
     """
     sensor_msgs/NavSatFix -> GnssFix.
 
@@ -129,37 +139,40 @@ def navsatfix_to_fix(msg) -> GnssFix:
     )
 
 
-def twist_with_covariance_to_gnss_velocity(msg) -> GnssVelocity:
+def twist_with_covariance_to_gnss_velocity(msg: RosMessage) -> GnssVelocity:
     """Convert TwistWithCovarianceStamped (ENU, as ublox_gps); std from covariance[0]."""
     linear = msg.twist.twist.linear
     return GnssVelocity(header_stamp_ns(msg), float(linear.x), float(linear.y),
                         _std_from_variance(msg.twist.covariance[0]))
 
 
-def twist_stamped_to_gnss_velocity(msg) -> GnssVelocity:
+def twist_stamped_to_gnss_velocity(msg: RosMessage) -> GnssVelocity:
     """Convert TwistStamped (ENU, as nmea_navsat_driver) to GnssVelocity, std unknown."""
     linear = msg.twist.linear
     return GnssVelocity(header_stamp_ns(msg), float(linear.x), float(linear.y))
 
 
-def navsatfix_to_reference(msg) -> ReferencePose:
+def navsatfix_to_reference(msg: RosMessage) -> ReferencePose:
     """Convert a reference sensor_msgs/NavSatFix to ReferencePose (azimuth unknown)."""
     return ReferencePose(header_stamp_ns(msg), math.radians(float(msg.latitude)),
                          math.radians(float(msg.longitude)), float(msg.altitude))
 
 
-def odometry_azimuth_rad(msg) -> float:
+def odometry_azimuth_rad(msg: RosMessage) -> float:
     """Return the azimuth (clockwise from north) of an Odometry's orientation."""
     q = msg.pose.pose.orientation
     return yaw_to_azimuth(quaternion_to_yaw(float(q.x), float(q.y), float(q.z), float(q.w)))
 
 
-def odometry_to_heading(msg) -> ReferenceHeading:
+def odometry_to_heading(msg: RosMessage) -> ReferenceHeading:
     """Convert a reference nav_msgs/Odometry to its stamp and azimuth."""
     return ReferenceHeading(header_stamp_ns(msg), odometry_azimuth_rad(msg))
 
 
-INPUT_CONVERTERS: Mapping[str, Mapping[str, Callable]] = {
+Converted = Sample | ReferencePose | ReferenceHeading  # an input sample or a reference
+Converter = Callable[[RosMessage], Converted]
+
+INPUT_CONVERTERS: Mapping[str, Mapping[str, Converter]] = {
     'imu': {IMU: imu_to_gyro},
     'speed': {
         TWIST_STAMPED: twist_stamped_to_speed,
@@ -176,7 +189,7 @@ INPUT_CONVERTERS: Mapping[str, Mapping[str, Callable]] = {
 }
 
 
-def input_converter(role: str, msgtype: str) -> Callable:
+def input_converter(role: str, msgtype: str) -> Converter:
     """Return the converter for an input role ('imu', 'speed', ...) and message type."""
     if role not in INPUT_CONVERTERS:
         raise UnsupportedMessageTypeError(

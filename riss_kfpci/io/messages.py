@@ -12,9 +12,12 @@ and a large variance (``UNESTIMATED_VARIANCE``) on the axes a 2D solution does n
 
 from dataclasses import dataclass, field
 import math
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
+from rosbags.interfaces import Nodetype
+from rosbags.typesys.store import Typestore
 
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.frames import azimuth_to_yaw, yaw_to_quaternion
@@ -47,7 +50,9 @@ class MessageSpec:
     fields: Mapping[str, Any] = field(default_factory=dict)
 
 
-MessageFactory = Callable[[str, dict], Any]
+# (type name, field values) -> a message object of some library (rosbags, rclpy).
+MessageFactory = Callable[[str, dict[str, Any]], Any]
+Vector3 = Sequence[float] | np.ndarray  # (x, y, z)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -79,7 +84,7 @@ def _quaternion_from_azimuth(azimuth_rad: float) -> MessageSpec:
     return MessageSpec('geometry_msgs/msg/Quaternion', {'x': x, 'y': y, 'z': z, 'w': w})
 
 
-def _diagonal(variances) -> np.ndarray:
+def _diagonal(variances: ArrayLike) -> np.ndarray:
     return np.diag(np.asarray(variances, dtype=np.float64)).ravel()
 
 
@@ -90,7 +95,8 @@ def body_velocity(v_east_mps: float, v_north_mps: float,
     return v_east_mps * s + v_north_mps * c, -v_east_mps * c + v_north_mps * s
 
 
-def imu_spec(stamp_ns: int, angular_velocity_radps, linear_acceleration_mps2=None,
+def imu_spec(stamp_ns: int, angular_velocity_radps: Vector3,
+             linear_acceleration_mps2: Vector3 | None = None,
              frame_id: str = BASE_FRAME) -> MessageSpec:
     """
     sensor_msgs/Imu without orientation (orientation_covariance[0] = -1).
@@ -218,7 +224,8 @@ def _pose_with_covariance(east_m: float, north_m: float, up_m: float, azimuth_ra
                        {'pose': pose, 'covariance': covariance})
 
 
-def odometry_spec(stamp_ns: int, position_enu_m, azimuth_rad: float, twist_body,
+def odometry_spec(stamp_ns: int, position_enu_m: tuple[float, float, float], azimuth_rad: float,
+                  twist_body: tuple[float, float, float],
                   pose_covariance: np.ndarray, twist_covariance: np.ndarray,
                   frame_id: str = MAP_FRAME, child_frame_id: str = BASE_FRAME) -> MessageSpec:
     """
@@ -270,9 +277,9 @@ def reference_odometry_spec(reference: ReferencePose, datum: LocalTangentPlane,
 # Builders: MessageSpec -> message objects
 
 
-def build_message(spec: MessageSpec, factory: MessageFactory):
+def build_message(spec: MessageSpec, factory: MessageFactory) -> Any:
     """Build a message object from ``spec``, nested specs first, with ``factory``."""
-    def value_of(value):
+    def value_of(value: Any) -> Any:
         if isinstance(value, MessageSpec):
             return build_message(value, factory)
         if isinstance(value, list):
@@ -284,22 +291,22 @@ def build_message(spec: MessageSpec, factory: MessageFactory):
 _BASE_DEFAULTS = {'string': '', 'bool': False, 'float32': 0.0, 'float64': 0.0}
 
 
-def rosbags_factory(typestore) -> MessageFactory:
+def rosbags_factory(typestore: Typestore) -> MessageFactory:
     """
     Return a factory that builds rosbags typestore classes.
 
     Primitive fields missing from a spec (ROS 1 ``Header.seq``) get zero values, so one spec
     serves ROS 2 and ROS 1 typestores; a missing sub-message raises ConversionError.
     """
-    classes: dict[str, tuple[type, dict]] = {}
+    classes: dict[str, tuple[type, dict[str, Any]]] = {}
 
-    def make(msgtype: str, values: dict):
+    def make(msgtype: str, values: dict[str, Any]) -> Any:
         entry = classes.get(msgtype)
         if entry is None:
             _, fielddefs = typestore.fielddefs[msgtype]
-            defaults = {name: _BASE_DEFAULTS.get(detail[0], 0)
-                        for name, (node_type, detail) in fielddefs
-                        if getattr(node_type, 'name', '') == 'BASE'}
+            # A primitive field's description is (BASE, (type name, string bound)).
+            defaults = {name: _BASE_DEFAULTS.get(desc[1][0], 0)
+                        for name, desc in fielddefs if desc[0] == Nodetype.BASE}
             entry = classes[msgtype] = (typestore.types[msgtype], defaults)
         cls, defaults = entry
         try:
