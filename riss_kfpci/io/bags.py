@@ -8,7 +8,7 @@ per topic, and returns the samples sorted by header stamp. Writing: ``write_reco
 solution writers are built on it. MCAP output uses zstd chunk compression.
 """
 
-from collections import Counter, defaultdict
+from collections import Counter
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
 import enum
@@ -20,13 +20,13 @@ from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Connection
 from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.typesys import get_typestore, Stores
 
-from riss_kfpci.core.constants import INPUT_ROLES
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import (
     GnssFix,
@@ -37,7 +37,13 @@ from riss_kfpci.core.samples import (
     Sample,
     SpeedSample,
 )
-from riss_kfpci.io.converters import input_converter, ReferenceHeading, UnsupportedMessageTypeError
+from riss_kfpci.io.converters import (
+    Converter,
+    input_converter,
+    ReferenceHeading,
+    RosMessage,
+    UnsupportedMessageTypeError,
+)
 from riss_kfpci.io.messages import (
     build_message,
     fix_spec,
@@ -138,7 +144,7 @@ class SolutionWriteSummary:
 # Reading
 
 
-def _bag_location(path) -> tuple[Path, bool]:
+def _bag_location(path: Path | str) -> tuple[Path, bool]:
     """(path to hand to AnyReader, is_rosbag2) for a bag directory, its storage file or a .bag."""
     bag = Path(path)
     if not bag.exists():
@@ -154,7 +160,7 @@ def _bag_location(path) -> tuple[Path, bool]:
 
 
 @contextmanager
-def open_reader(path) -> Iterator[AnyReader]:
+def open_reader(path: Path | str) -> Iterator[AnyReader]:
     """Context manager yielding an open AnyReader; BagError when the bag is unreadable."""
     location, is_rosbag2 = _bag_location(path)
     typestore = get_typestore(Stores.ROS2_JAZZY) if is_rosbag2 else None
@@ -181,8 +187,8 @@ def _describe_topics(topic_types: dict[str, str]) -> str:
     return ', '.join(f'{topic} [{msgtype}]' for topic, msgtype in topic_types.items())
 
 
-def iter_messages(path, topics: Sequence[str] | None = None
-                  ) -> Iterator[tuple[str, str, int, object]]:
+def iter_messages(path: Path | str, topics: Sequence[str] | None = None
+                  ) -> Iterator[tuple[str, str, int, RosMessage]]:
     """Yield (topic, msgtype, log_time_ns, deserialized message) in log-time order."""
     with open_reader(path) as reader:
         connections = [c for c in reader.connections if topics is None or c.topic in topics]
@@ -218,7 +224,7 @@ def _merge_headings(fixes: list[ReferencePose],
     return merged
 
 
-def read_bag(path, topics: TopicNames = TopicNames()) -> BagData:
+def read_bag(path: Path | str, topics: TopicNames = TopicNames()) -> BagData:
     """
     Read the input samples and reference track of a rosbag2 directory or ROS 1 bag.
 
@@ -231,7 +237,7 @@ def read_bag(path, topics: TopicNames = TopicNames()) -> BagData:
     """
     with open_reader(path) as reader:
         available = bag_topics(reader)
-        converters = {}
+        converters: dict[str, Converter] = {}
         for role, topic in topics.items():
             if topic not in available:
                 if role in REQUIRED_ROLES:
@@ -239,31 +245,33 @@ def read_bag(path, topics: TopicNames = TopicNames()) -> BagData:
                                    f'{_describe_topics(available)}')
                 continue
             try:
-                converters[topic] = (role, input_converter(role, available[topic]))
+                converters[topic] = input_converter(role, available[topic])
             except UnsupportedMessageTypeError as err:
                 if role in REQUIRED_ROLES:
                     raise BagError(f'{Path(path)}: topic {topic}: {err}') from None
                 _LOG.warning('%s: ignoring topic %s: %s', Path(path), topic, err)
         connections = [c for c in reader.connections if c.topic in converters]
         samples: list[Sample] = []
-        references: dict[str, list] = defaultdict(list)
-        counts: Counter = Counter()
+        fixes: list[ReferencePose] = []
+        headings: list[ReferenceHeading] = []
+        counts: Counter[str] = Counter()
         try:
             for connection, _, raw in reader.messages(connections=connections):
-                role, convert = converters[connection.topic]
                 counts[connection.topic] += 1
-                item = convert(reader.deserialize(raw, connection.msgtype))
-                if role in INPUT_ROLES:
+                item = converters[connection.topic](reader.deserialize(raw, connection.msgtype))
+                if isinstance(item, ReferencePose):
+                    fixes.append(item)
+                elif isinstance(item, ReferenceHeading):
+                    headings.append(item)
+                else:
                     samples.append(item)
-                elif _reference_is_finite(item):
-                    references[role].append(item)
         except Exception as err:  # a truncated or corrupt storage file
             raise BagError(f'cannot read bag {Path(path)}: {err}') from err
     if not samples:
         raise BagError(f'{Path(path)}: no input samples')
     by_stamp = operator.attrgetter('stamp_ns')
-    reference = _merge_headings(sorted(references['reference_fix'], key=by_stamp),
-                                sorted(references['reference_odometry'], key=by_stamp))
+    reference = _merge_headings(sorted(filter(_reference_is_finite, fixes), key=by_stamp),
+                                sorted(filter(_reference_is_finite, headings), key=by_stamp))
     return BagData(
         path=Path(path), samples=samples, reference=reference,
         start_ns=min(map(by_stamp, samples)),
@@ -278,7 +286,7 @@ def read_bag(path, topics: TopicNames = TopicNames()) -> BagData:
 class _BagWriter:
     """Adds a connection per topic on first use and serializes specs for the bag's format."""
 
-    def __init__(self, out_path, storage: BagFormat):
+    def __init__(self, out_path: Path | str, storage: BagFormat) -> None:
         out = Path(out_path)
         if out.exists():
             raise BagError(f'{out} exists already; not overwriting')
@@ -287,21 +295,23 @@ class _BagWriter:
             raise BagError(f'{out}: a ROS 1 bag name must end in .bag')
         self.typestore = get_typestore(Stores.ROS1_NOETIC if self.is_ros1 else Stores.ROS2_JAZZY)
         self.factory = rosbags_factory(self.typestore)
+        self.writer: Writer1 | Writer2
         if self.is_ros1:
             self.writer = Writer1(out)
         else:
             plugin = StoragePlugin.MCAP if storage is BagFormat.MCAP else StoragePlugin.SQLITE3
-            self.writer = Writer2(out, version=9, storage_plugin=plugin)
-            if storage is BagFormat.MCAP:
-                self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        self.connections: dict[str, object] = {}
-        self.counts: Counter = Counter()
+            writer2 = Writer2(out, version=9, storage_plugin=plugin)
+            if storage is BagFormat.MCAP:  # rosbag2's set_compression (rosbag1's takes a format)
+                writer2.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+            self.writer = writer2
+        self.connections: dict[str, Connection] = {}
+        self.counts: Counter[str] = Counter()
 
     def __enter__(self) -> '_BagWriter':
         self.writer.open()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.writer.close()
 
     def write(self, record: BagRecord) -> None:
@@ -312,7 +322,8 @@ class _BagWriter:
                 else self.typestore.serialize_cdr(msg, msgtype))
         self.write_serialized(record.topic, msgtype, data, record.log_time_ns)
 
-    def write_serialized(self, topic: str, msgtype: str, data: bytes, log_time_ns: int) -> None:
+    def write_serialized(self, topic: str, msgtype: str, data: bytes | memoryview,
+                         log_time_ns: int) -> None:
         """Write a message already serialized for the bag's format."""
         connection = self.connections.get(topic)
         if connection is None:
@@ -324,7 +335,7 @@ class _BagWriter:
         self.counts[topic] += 1
 
 
-def write_records(out_path, records: Iterable[BagRecord],
+def write_records(out_path: Path | str, records: Iterable[BagRecord],
                   storage: BagFormat = BagFormat.MCAP) -> dict[str, int]:
     """Write records (in the given order) to a new bag; return the messages per topic."""
     with _BagWriter(out_path, storage) as writer:
@@ -377,7 +388,7 @@ def reference_records(references: Sequence[ReferencePose], topics: TopicNames = 
                             ref.stamp_ns)
 
 
-def write_samples_bag(out_path, samples: Iterable[Sample],
+def write_samples_bag(out_path: Path | str, samples: Iterable[Sample],
                       references: Sequence[ReferencePose] = (), *,
                       topics: TopicNames = TopicNames(),
                       storage: BagFormat = BagFormat.MCAP,
@@ -393,8 +404,8 @@ def write_samples_bag(out_path, samples: Iterable[Sample],
     return write_records(out_path, records, storage)
 
 
-def write_solutions(out_path, solutions: Iterable[NavSolution], datum: LocalTangentPlane, *,
-                    fix_topic: str = OUTPUT_FIX_TOPIC,
+def write_solutions(out_path: Path | str, solutions: Iterable[NavSolution],
+                    datum: LocalTangentPlane, *, fix_topic: str = OUTPUT_FIX_TOPIC,
                     odometry_topic: str = OUTPUT_ODOMETRY_TOPIC) -> SolutionWriteSummary:
     """
     Write solutions to a new MCAP rosbag2 as NavSatFix and Odometry stamped with their stamps.
