@@ -27,8 +27,10 @@ import heapq
 import logging
 import math
 from pathlib import Path
+from typing import Any, Iterator
 
 import numpy as np
+from numpy.typing import ArrayLike
 import scipy.io
 
 from riss_kfpci.core.earth import LocalTangentPlane
@@ -97,7 +99,7 @@ class ImportSummary:
     end_ns: int
 
 
-def gps_to_unix_ns(seconds_of_week, week: int = KINGSTON_GPS_WEEK,
+def gps_to_unix_ns(seconds_of_week: ArrayLike, week: int = KINGSTON_GPS_WEEK,
                    leap_s: int = GPS_UTC_LEAP_S_2008) -> np.ndarray:
     """GPS seconds of week -> UTC Unix time (int64 ns), rounded to the microsecond."""
     us = np.round(np.asarray(seconds_of_week, dtype=np.float64) * 1e6).astype(np.int64)
@@ -105,7 +107,7 @@ def gps_to_unix_ns(seconds_of_week, week: int = KINGSTON_GPS_WEEK,
     return (us + offset_s * 1_000_000) * 1000
 
 
-def _load(directory: Path, key: str) -> dict:
+def _load(directory: Path, key: str) -> dict[str, Any]:
     try:
         return scipy.io.loadmat(directory / FILES[key], squeeze_me=True,
                                 struct_as_record=False)
@@ -113,10 +115,10 @@ def _load(directory: Path, key: str) -> dict:
         raise NavinstError(f'cannot load {directory / FILES[key]}: {err}') from None
 
 
-def _columns(mat: dict, names: list[str], file: str) -> list[np.ndarray]:
+def _columns(mat: dict[str, Any], names: list[str], file: str) -> list[np.ndarray]:
     out = []
     for name in names:
-        obj = mat
+        obj: Any = mat  # the loadmat dict, then its nested structs
         for part in name.split('.'):
             try:
                 obj = obj[part] if isinstance(obj, dict) else getattr(obj, part)
@@ -128,7 +130,8 @@ def _columns(mat: dict, names: list[str], file: str) -> list[np.ndarray]:
     return out
 
 
-def _finite_rows(columns: list[np.ndarray], key: str, skipped: dict[str, int]):
+def _finite_rows(columns: list[np.ndarray], key: str,
+                 skipped: dict[str, int]) -> list[np.ndarray]:
     keep = np.all(np.isfinite(np.vstack(columns)), axis=0)
     skipped[key] = int(np.count_nonzero(~keep))
     if not keep.any():
@@ -136,7 +139,7 @@ def _finite_rows(columns: list[np.ndarray], key: str, skipped: dict[str, int]):
     return [c[keep] for c in columns]
 
 
-def load_navinst(directory) -> NavinstData:
+def load_navinst(directory: Path | str) -> NavinstData:
     """Load the five .mat files (see the module docstring); NavinstError names what is missing."""
     root = Path(directory)
     if not root.is_dir():
@@ -183,35 +186,36 @@ def reference_poses(data: NavinstData) -> list[ReferencePose]:
 
 
 def _imu_records(data: NavinstData, gyro_errors: str, seed: int, terms: tuple[str, ...],
-                 topic: str):
+                 topic: str) -> Iterator[bags.BagRecord]:
     rates = data.gyro_radps.copy()
     rates[:, 2] = apply_gyro_errors(data.imu_sow, rates[:, 2], gyro_errors, seed, terms)
     for stamp, w, f in zip(gps_to_unix_ns(data.imu_sow), rates, data.accel_mps2):
         yield bags.BagRecord(topic, imu_spec(int(stamp), w, f), int(stamp))
 
 
-def _speed_records(data: NavinstData, topic: str):
+def _speed_records(data: NavinstData, topic: str) -> Iterator[bags.BagRecord]:
     for stamp, v in zip(gps_to_unix_ns(data.speed_sow), data.speed_mps):
         yield bags.BagRecord(topic, speed_spec(SpeedSample(int(stamp), float(v))),
                              int(stamp))
 
 
-def _fix_records(data: NavinstData, topic: str):
+def _fix_records(data: NavinstData, topic: str) -> Iterator[bags.BagRecord]:
     for stamp, lat, lon, alt, std in zip(gps_to_unix_ns(data.gps_sow), data.gps_lat_deg,
                                          data.gps_lon_deg, data.gps_alt_m, data.gps_std_enu_m):
+        std_east, std_north, std_up = map(float, std)
         spec = navsatfix_spec(int(stamp), math.radians(lat), math.radians(lon), float(alt),
-                              STATUS_FIX, *map(float, std))
+                              STATUS_FIX, std_east, std_north, std_up)
         yield bags.BagRecord(topic, spec, int(stamp))
 
 
-def _velocity_records(data: NavinstData, topic: str):
+def _velocity_records(data: NavinstData, topic: str) -> Iterator[bags.BagRecord]:
     for stamp, (ve, vn) in zip(gps_to_unix_ns(data.vel_sow), data.vel_enu_mps):
         sample = GnssVelocity(int(stamp), float(ve), float(vn))
         yield bags.BagRecord(topic, gnss_velocity_spec(sample), int(stamp))
 
 
-def import_navinst(directory, out_path, gyro_errors: str = 'none', seed: int = 0,
-                   topics: bags.TopicNames = bags.TopicNames(),
+def import_navinst(directory: Path | str, out_path: Path | str, gyro_errors: str = 'none',
+                   seed: int = 0, topics: bags.TopicNames = bags.TopicNames(),
                    storage: bags.BagFormat = bags.BagFormat.MCAP,
                    gyro_error_terms: tuple[str, ...] = ERROR_TERMS) -> ImportSummary:
     """
