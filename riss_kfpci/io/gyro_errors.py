@@ -36,6 +36,7 @@ others keep the same realization.
 
 from dataclasses import dataclass, field
 import math
+from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -75,14 +76,14 @@ class GyroErrorComponents:
     bias_instability_radps: np.ndarray
     white_noise_radps: np.ndarray
     thermal_drift_radps: np.ndarray
-    parameters: dict = field(default_factory=dict)
+    parameters: dict[str, float] = field(default_factory=dict)
 
     @property
     def total_radps(self) -> np.ndarray:
         """Sum of all terms: measured minus true rate."""
         return self.sum_of(ERROR_TERMS)
 
-    def sum_of(self, terms) -> np.ndarray:
+    def sum_of(self, terms: Sequence[str]) -> np.ndarray:
         """Sum of the named terms (``ERROR_TERMS``), rad/s per sample."""
         _check_terms(terms)
         values = {'constant_bias': self.constant_bias_radps,
@@ -97,14 +98,14 @@ class GyroErrorComponents:
         return total
 
 
-def check_profile(profile: str, terms=ERROR_TERMS) -> None:
+def check_profile(profile: str, terms: Iterable[str] = ERROR_TERMS) -> None:
     """Raise ValueError naming an unknown profile or error term."""
     if profile not in PROFILES:
         raise ValueError(f'unknown gyro error profile {profile!r}; known: {", ".join(PROFILES)}')
     _check_terms(terms)
 
 
-def _check_terms(terms) -> None:
+def _check_terms(terms: Iterable[str]) -> None:
     unknown = set(terms) - set(ERROR_TERMS)
     if unknown:
         raise ValueError(f'unknown gyro error terms {sorted(unknown)}; '
@@ -168,7 +169,7 @@ def gyro_error_components(stamp_s: np.ndarray, rate_radps: np.ndarray, profile: 
 
 
 def apply_gyro_errors(stamp_s: np.ndarray, rate_radps: np.ndarray, profile: str,
-                      seed: int, terms=ERROR_TERMS) -> np.ndarray:
+                      seed: int, terms: Sequence[str] = ERROR_TERMS) -> np.ndarray:
     """Return the rates as the ``profile`` gyro would measure them, with these terms only."""
     components = gyro_error_components(stamp_s, rate_radps, profile, seed)
     return np.asarray(rate_radps, dtype=np.float64) + components.sum_of(terms)
