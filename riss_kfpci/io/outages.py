@@ -11,6 +11,7 @@ import math
 from typing import Iterable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.gnss import OutageWindow
@@ -70,7 +71,7 @@ class PlacementRule:
     min_spacing_s: float = 60.0
     step_s: float = 1.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0.0):
             raise ValueError(f'outage duration must be positive, got {self.duration_s}')
         if self.count < 1:
@@ -114,7 +115,7 @@ class OutagePlacement:
         return text
 
 
-def moving_fraction(speed_stamps_ns, speed_mps, window: OutageWindow,
+def moving_fraction(speed_stamps_ns: ArrayLike, speed_mps: ArrayLike, window: OutageWindow,
                     moving_speed_mps: float = 1.0, step_s: float = 1.0) -> float:
     """Fraction of the window in which the (linearly interpolated) speed exceeds the threshold."""
     stamps = np.asarray(speed_stamps_ns, dtype=np.int64)
@@ -128,7 +129,8 @@ def moving_fraction(speed_stamps_ns, speed_mps, window: OutageWindow,
     return float(np.mean(speed > moving_speed_mps))
 
 
-def _choose(candidates: np.ndarray, low: int, high: int, rng) -> int:
+def _choose(candidates: np.ndarray, low: int, high: int,
+            rng: np.random.Generator | None) -> int:
     in_slot = candidates[(candidates >= low) & (candidates < high)]
     if in_slot.size:
         if rng is None:
@@ -139,8 +141,8 @@ def _choose(candidates: np.ndarray, low: int, high: int, rng) -> int:
     return int(candidates[np.argmin(distance)])
 
 
-def place_outages(speed_stamps_ns, speed_mps, start_ns: int, end_ns: int, rule: PlacementRule,
-                  first_heading_ns: int | None = None) -> OutagePlacement:
+def place_outages(speed_stamps_ns: ArrayLike, speed_mps: ArrayLike, start_ns: int, end_ns: int,
+                  rule: PlacementRule, first_heading_ns: int | None = None) -> OutagePlacement:
     """
     Place outage windows in [start_ns, end_ns] by ``rule`` from the odometer speed.
 
@@ -154,7 +156,8 @@ def place_outages(speed_stamps_ns, speed_mps, start_ns: int, end_ns: int, rule: 
     order = np.argsort(stamps, kind='stable')
     stamps, speeds = stamps[order], speeds[order]
 
-    def empty(warning: str, first_motion=None, earliest=None) -> OutagePlacement:
+    def empty(warning: str, first_motion: int | None = None,
+              earliest: int | None = None) -> OutagePlacement:
         return OutagePlacement((), (), rule, first_motion, earliest, warning)
 
     moving = np.flatnonzero(speeds > rule.motion_speed_mps)
@@ -184,7 +187,7 @@ def place_outages(speed_stamps_ns, speed_mps, start_ns: int, end_ns: int, rule: 
         fit[k] = max(fit[k + 1], 1 + fit[k + jump] if admissible[k] else 0)
     count = min(rule.count, int(fit[0]))
     rng = None if rule.seed is None else np.random.default_rng(rule.seed)
-    chosen = []
+    chosen: list[int] = []
     minimum = 0
     for i in range(count):
         need = count - i
