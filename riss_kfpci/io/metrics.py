@@ -12,14 +12,16 @@ The outage windows are placed by ``io.outages``.
 
 from dataclasses import dataclass
 import math
-from typing import Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import horizontal_distance_m
 from riss_kfpci.core.frames import wrap_pi
 from riss_kfpci.core.gnss import OutageWindow
+from riss_kfpci.core.samples import NavSolution, ReferencePose
 
 ERROR_THRESHOLD_M = 5.0
 DEFAULT_MAX_GAP_S = 2.0
@@ -39,7 +41,7 @@ class Track:
     lon_rad: np.ndarray
     azimuth_rad: np.ndarray
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         stamps = np.asarray(self.stamps_ns, dtype=np.int64)
         arrays = [np.asarray(a, dtype=float)
                   for a in (self.lat_rad, self.lon_rad, self.azimuth_rad)]
@@ -59,14 +61,14 @@ class Track:
         return bool(np.any(np.isfinite(self.azimuth_rad)))
 
 
-def track_from_poses(poses: Sequence) -> Track:
+def track_from_poses(poses: Iterable[NavSolution | ReferencePose]) -> Track:
     """
-    Build a track from NavSolution or ReferencePose objects (duck-typed).
+    Build a track from NavSolution or ReferencePose objects.
 
     Poses with a non-finite position are left out; of poses with equal stamps the last is kept;
     the result is sorted by stamp.
     """
-    by_stamp = {}
+    by_stamp: dict[int, NavSolution | ReferencePose] = {}
     for pose in poses:
         if math.isfinite(pose.lat_rad) and math.isfinite(pose.lon_rad):
             by_stamp[int(pose.stamp_ns)] = pose
@@ -75,11 +77,11 @@ def track_from_poses(poses: Sequence) -> Track:
         stamps_ns=np.array([p.stamp_ns for p in ordered], dtype=np.int64),
         lat_rad=np.array([p.lat_rad for p in ordered], dtype=float),
         lon_rad=np.array([p.lon_rad for p in ordered], dtype=float),
-        azimuth_rad=np.array([getattr(p, 'azimuth_rad', math.nan) for p in ordered],
-                             dtype=float))
+        azimuth_rad=np.array([p.azimuth_rad for p in ordered], dtype=float))
 
 
-def _coverage(stamps_ns: np.ndarray, query_ns: np.ndarray, max_gap_s: float | None):
+def _coverage(stamps_ns: np.ndarray, query_ns: np.ndarray,
+              max_gap_s: float | None) -> np.ndarray:
     """Mask of query times inside the track's span (and not inside a gap longer than max)."""
     if stamps_ns.size == 0:
         return np.zeros(query_ns.shape, dtype=bool)
@@ -92,8 +94,8 @@ def _coverage(stamps_ns: np.ndarray, query_ns: np.ndarray, max_gap_s: float | No
     return inside & ((gap_ns <= max_gap_s * NS_PER_S) | exact)
 
 
-def interpolate_track(track: Track, query_ns, max_gap_s: float | None = DEFAULT_MAX_GAP_S
-                      ) -> Track:
+def interpolate_track(track: Track, query_ns: ArrayLike,
+                      max_gap_s: float | None = DEFAULT_MAX_GAP_S) -> Track:
     """
     Interpolate a track linearly to the query times (azimuth unwrapped, result in [-pi, pi)).
 
@@ -177,7 +179,8 @@ class OutageResult:
         return self.window.duration_ns / NS_PER_S
 
 
-def _time_to_threshold(stamps_ns, values, threshold_m, window: OutageWindow) -> float:
+def _time_to_threshold(stamps_ns: np.ndarray, values: np.ndarray, threshold_m: float,
+                       window: OutageWindow) -> float:
     reached = np.flatnonzero(values >= threshold_m)
     if reached.size == 0:
         return window.duration_ns / NS_PER_S
@@ -227,12 +230,12 @@ def gnss_available_error(series: ErrorSeries, windows: Sequence[OutageWindow]
                               float(np.percentile(errors, 95.0)))
 
 
-def _mean(values) -> float:
+def _mean(values: Iterable[float]) -> float:
     finite = [v for v in values if math.isfinite(v)]
     return float(np.mean(finite)) if finite else math.nan
 
 
-def _worst(values) -> float:
+def _worst(values: Iterable[float]) -> float:
     finite = [v for v in values if math.isfinite(v)]
     return float(max(finite)) if finite else math.nan
 
