@@ -10,8 +10,9 @@ from dataclasses import dataclass, field
 import json
 import math
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 import numpy as np
@@ -23,6 +24,7 @@ from riss_kfpci.io.metrics import (
     improvement,
     interpolate_track,
     MethodEvaluation,
+    OutageResult,
     path_length_m,
     time_improvement,
     Track,
@@ -103,13 +105,13 @@ def _pct(value: float) -> str:
     return f'{100.0 * value:.1f} %' if math.isfinite(value) else '-'
 
 
-def _time(result) -> str:
+def _time(result: OutageResult) -> str:
     if not math.isfinite(result.time_to_threshold_s):
         return '-'
     return f'{result.time_to_threshold_s:.0f}' + ('' if result.reached_threshold else '*')
 
 
-def _time_rms(result) -> str:
+def _time_rms(result: OutageResult) -> str:
     if not math.isfinite(result.time_to_threshold_rms_s):
         return '-'
     never = result.time_to_threshold_rms_s >= result.duration_s
@@ -294,7 +296,8 @@ def plot_errors(case: EvaluationCase, path: Path) -> Path:
     return _save(figure, path)
 
 
-def _bars(ax, case: EvaluationCase, values_of, ylabel: str, title: str):
+def _bars(ax: Axes, case: EvaluationCase, values_of: Callable[[OutageResult], float],
+          ylabel: str, title: str) -> None:
     numbers = np.arange(1, len(case.windows) + 1)
     width = 0.8 / max(1, len(case.methods))
     for index, m in enumerate(case.methods):
