@@ -143,7 +143,7 @@ class SimulatedDrive:
     ref_v_north_mps: np.ndarray
     gps_velocity_std_mps: float = 0.08
 
-    def stamp_ns(self, t_s) -> int:
+    def stamp_ns(self, t_s: float) -> int:
         """Convert simulated time (s) to a stamp (ns), rounded to the microsecond."""
         return self.start_ns + int(round(float(t_s) * 1e6)) * 1000
 
@@ -255,7 +255,8 @@ def _drive_profile(duration_s: float, cfg: SimulationConfig,
 # Truth and sensors
 
 
-def _integrate(speed: np.ndarray, rate: np.ndarray, azimuth0: float, cfg: SimulationConfig):
+def _integrate(speed: np.ndarray, rate: np.ndarray, azimuth0: float, cfg: SimulationConfig
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Midpoint integration of the 2D RISS equations; returns node arrays and gyro rates."""
     dt, h = cfg.truth_dt_s, cfg.alt_m
     n = speed.size
@@ -388,7 +389,7 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     return drive
 
 
-def write_drive_bag(out_path, drive: SimulatedDrive,
+def write_drive_bag(out_path: Path | str, drive: SimulatedDrive,
                     storage: bags.BagFormat = bags.BagFormat.MCAP) -> dict[str, int]:
     """Write a simulated drive's input topics and reference to a new bag; counts per topic."""
     return bags.write_samples_bag(Path(out_path), drive.samples(), drive.references(),
