@@ -22,15 +22,16 @@ def run_offline(samples: Iterable[Sample], config: EngineConfig | None = None,
     config = config or EngineConfig()
     engine = NavigationEngine(config, method)
     order = StampOrderBuffer.for_inputs(config)
-    solutions = []
+    solutions: list[NavSolution] = []
+    process, push, keep = engine.process, order.push, solutions.append  # the per-sample loop
     try:
         for sample in drop_gnss_in_outages(samples, outages):
-            for ordered in order.push(sample):
-                solution = engine.process(ordered)
+            for ordered in push(sample):
+                solution = process(ordered)
                 if solution is not None:
-                    solutions.append(solution)
+                    keep(solution)
         for ordered in order.flush():
-            engine.process(ordered)  # no gyro sample after them: no solution
+            process(ordered)  # no gyro sample after them: no solution
     finally:
         engine.close()
     return solutions

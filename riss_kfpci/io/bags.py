@@ -2,8 +2,9 @@
 Read input samples from rosbag2 (MCAP, sqlite3) and ROS 1 bags; write input and output bags.
 
 Reading: ``read_bag(path, topics)`` detects each topic's message type from the bag, converts with
-``converters.INPUT_CONVERTERS``, skips (and counts) non-finite values and non-increasing stamps
-per topic, and returns the samples sorted by header stamp. Writing: ``write_records`` writes
+``converters.INPUT_CONVERTERS`` and returns the input samples in the bag's (log time) order, none
+dropped, as a subscriber receives them: validation and stamp order are the engine's and the
+replay's, as in the node. Writing: ``write_records`` writes
 ``MessageSpec`` trees to any of the three formats (log time = header stamp); the sample and
 solution writers are built on it. MCAP output uses zstd chunk compression.
 """
