@@ -22,9 +22,10 @@ def build_parser() -> argparse.ArgumentParser:
         description='Convert the NavINST Kingston 2008-06-23 road test (.mat files) into a '
                     'rosbag2 (MCAP) with /imu/data, /vehicle/speed, /gps/fix, /gps/vel and the '
                     'reference track /reference/fix, /reference/odometry.',
-        epilog='DIR must hold: ' + ', '.join(FILES.values()) + '. The adi profile adds seeded '
-               'MEMS gyro errors (paper Table 2) to the vertical gyro; see '
-               'riss_kfpci/io/gyro_errors.py.')
+        epilog='DIR must hold: ' + ', '.join(FILES.values()) + '. A gyro error profile adds '
+               "seeded errors of a gyro grade to the vertical gyro (adi: the paper's Table 2 "
+               'MEMS gyro; tactical, mems, automotive), with the g-sensitivity on the '
+               "dataset's specific force; see riss_kfpci/io/gyro_errors.py.")
     parser.add_argument('directory', metavar='DIR', help='dataset directory')
     parser.add_argument('out_bag', metavar='OUT_BAG',
                         help='output bag directory (must not exist)')

@@ -39,6 +39,12 @@ def build_parser() -> argparse.ArgumentParser:
                         default=math.degrees(defaults.gyro_cubic_at_30dps_radps),
                         help='odd (cubic) rate nonlinearity: its error at 30 deg/s in deg/s '
                              '(default: %(default).2f)')
+    parser.add_argument('--obd-cutoff-kmh', type=float, default=0.0, metavar='KMH',
+                        help='the odometer reads 0 below this speed, as OBD-II does below a few '
+                             'km/h (default: %(default)g: no cut-off)')
+    parser.add_argument('--creep-probability', type=float, default=0.0, metavar='P',
+                        help='probability that the car creeps and turns slowly under the cut-off '
+                             'before a stop (default: %(default)g)')
     add_storage_argument(parser)
     return parser
 
@@ -54,7 +60,9 @@ def main(argv=None) -> int:
         drive = simulate_drive(args.seed, args.duration, SimulationConfig(
             gyro_profile=args.gyro_errors,
             gyro_quadratic_at_30dps_radps=math.radians(args.gyro_quadratic),
-            gyro_cubic_at_30dps_radps=math.radians(args.gyro_cubic)))
+            gyro_cubic_at_30dps_radps=math.radians(args.gyro_cubic),
+            odo_zero_below_mps=args.obd_cutoff_kmh / 3.6,
+            creep_probability=args.creep_probability))
         counts = write_drive_bag(args.out_bag, drive, BagFormat(args.storage))
     except (ValueError, BagError) as err:
         parser.exit(2, f'{parser.prog}: error: {err}\n')

@@ -1,13 +1,29 @@
 """
-Seeded MEMS gyro error profiles added to a vertical gyro rate series.
+Seeded gyro error profiles of several grades added to a vertical gyro rate series.
 
-Profile ``none`` adds nothing. Profile ``adi`` follows the paper's Table 2 ADI gyro after lab
+Profile ``none`` adds nothing. The others share one model (below) with the figures of their
+grade (``GYRO_SPECS``):
+
+- ``adi`` (the paper's low-cost case, its default figures described below);
+- ``tactical``: an HG1700-class gyro, bias and bias instability about 1 deg/h, ARW
+  0.125 deg/sqrt(h), scale factor 150 ppm, no temperature drift or g-sensitivity;
+- ``mems``: a consumer MEMS gyro, bias up to 0.5 deg/s, bias instability 0.03 deg/s
+  (108 deg/h) at 100 s, ARW 3 deg/sqrt(h), scale factor 0.5 %, nonlinearity 0.1 % FS,
+  temperature drift, and a g-sensitivity of up to 0.1 deg/s/g to the horizontal specific force;
+- ``automotive``: a vehicle yaw-rate sensor, bias 0.1-0.3 deg/s, scale factor up to 2 %, bias
+  instability 0.01 deg/s at 300 s, ARW 1.5 deg/sqrt(h), g-sensitivity up to 0.05 deg/s/g.
+
+``GyroSpec.engine_parameters`` gives the matching ``EngineConfig`` noise figures (what a
+hand-made profile of that sensor would set).
+
+Profile ``adi`` follows the paper's Table 2 ADI gyro after lab
 calibration (range +-150 deg/s, bias < 0.5 deg/s, bias instability 40 deg/h at 100 s, ARW
 3 deg/sqrt(h), scale factor 0.1 %, nonlinearity 0.1 %) plus a temperature-like drift. With
 omega the true rate (rad/s), t_k the stamps, t_0 = t_k[0] and dt_k = t_k - t_(k-1)
 (dt_0 = dt_1), the measured rate is
 
     omega_m = omega + b_0 + s * omega + k_nl * omega**2 + b_GM(t) + b_T(t) + n
+              + g_f f_fwd + g_l f_lat
 
 with
 
@@ -27,11 +43,15 @@ with
 - temperature-like drift that a first-order GM does not capture: a warm-up transient
   A_w exp(-(t - t_0) / tau_w), A_w = +-0.15 deg/s, tau_w = 600 s (mostly gone after 20 min),
   plus a slow sinusoid A_s sin(2 pi (t - t_0) / P + phase), A_s = 0.03 deg/s, P = 1800 s,
-  phase ~ U(0, 2 pi).
+  phase ~ U(0, 2 pi);
+- g-sensitivity: g_f, g_l ~ U(-1, 1) * bound times the forward and lateral specific force
+  f_fwd, f_lat (m/s^2; the caller gives them, zero if it does not), as low-cost MEMS gyros
+  respond to acceleration (``adi``: none).
 
-All draws come from ``numpy.random.default_rng(seed)`` in a fixed order: the same seed and stamps
-give the same errors. A subset of the terms (``ERROR_TERMS``) can be applied for ablations: the
-others keep the same realization.
+All draws come from ``numpy.random.default_rng(seed)`` in a fixed order (the g-sensitivity from
+``default_rng([seed, 1])``, so the other terms of a seed do not depend on it): the same seed and
+stamps give the same errors. A subset of the terms (``ERROR_TERMS``) can be applied for
+ablations: the others keep the same realization.
 """
 
 from dataclasses import dataclass, field
@@ -41,14 +61,14 @@ from typing import Iterable, Sequence
 import numpy as np
 
 DEG = math.pi / 180.0
-PROFILES = ('none', 'adi')
 ERROR_TERMS = ('constant_bias', 'scale_factor', 'nonlinearity', 'bias_instability',
-               'white_noise', 'thermal_drift')
+               'white_noise', 'thermal_drift', 'g_sensitivity')
+G_MPS2 = 9.80665
 
 
 @dataclass(frozen=True)
-class AdiGyroSpec:
-    """The ``adi`` profile's figures (SI units, radians)."""
+class GyroSpec:
+    """The figures of one gyro grade (SI units, radians); defaults are the ``adi`` profile's."""
 
     full_scale_radps: float = 150.0 * DEG
     bias_bound_radps: float = 0.5 * DEG
@@ -62,6 +82,39 @@ class AdiGyroSpec:
     warmup_time_constant_s: float = 600.0
     thermal_sine_amplitude_radps: float = 0.03 * DEG
     thermal_sine_period_s: float = 1800.0
+    g_sensitivity_radps_per_mps2: float = 0.0
+
+    def engine_parameters(self) -> dict[str, float]:
+        """
+        The EngineConfig gyro noise figures of this grade (the "true noise" configuration).
+
+        White noise density = ARW; the Gauss-Markov bias = the bias instability with its
+        correlation time; the initial bias uncertainty = the bias bound.
+        """
+        return {'gyro_noise_radps': self.arw_rad_per_sqrt_s,
+                'gyro_bias_std_radps': self.bias_instability_radps,
+                'gyro_bias_corr_time_s': self.bias_corr_time_s,
+                'gyro_bias_init_std_radps': self.bias_bound_radps}
+
+
+GYRO_SPECS = {
+    'adi': GyroSpec(),
+    'tactical': GyroSpec(bias_bound_radps=1.0 * DEG / 3600.0, scale_factor_bound=150e-6,
+                         nonlinearity_fraction=0.0, bias_instability_radps=1.0 * DEG / 3600.0,
+                         bias_corr_time_s=300.0, arw_rad_per_sqrt_s=0.125 * DEG / 60.0,
+                         warmup_amplitude_radps=0.0, thermal_sine_amplitude_radps=0.0),
+    'mems': GyroSpec(scale_factor_bound=0.005, bias_instability_radps=0.03 * DEG,
+                     warmup_amplitude_radps=0.1 * DEG,
+                     g_sensitivity_radps_per_mps2=0.1 * DEG / G_MPS2),
+    'automotive': GyroSpec(full_scale_radps=100.0 * DEG, bias_bound_radps=0.3 * DEG,
+                           bias_min_fraction=1.0 / 3.0, scale_factor_bound=0.02,
+                           nonlinearity_fraction=0.0005, bias_instability_radps=0.01 * DEG,
+                           bias_corr_time_s=300.0, arw_rad_per_sqrt_s=1.5 * DEG / 60.0,
+                           warmup_amplitude_radps=0.05 * DEG,
+                           thermal_sine_amplitude_radps=0.02 * DEG,
+                           g_sensitivity_radps_per_mps2=0.05 * DEG / G_MPS2),
+}
+PROFILES = ('none', *GYRO_SPECS)
 
 
 @dataclass(frozen=True)
@@ -76,6 +129,7 @@ class GyroErrorComponents:
     bias_instability_radps: np.ndarray
     white_noise_radps: np.ndarray
     thermal_drift_radps: np.ndarray
+    g_sensitivity_radps: np.ndarray
     parameters: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -91,7 +145,8 @@ class GyroErrorComponents:
                   'nonlinearity': self.nonlinear_error_radps,
                   'bias_instability': self.bias_instability_radps,
                   'white_noise': self.white_noise_radps,
-                  'thermal_drift': self.thermal_drift_radps}
+                  'thermal_drift': self.thermal_drift_radps,
+                  'g_sensitivity': self.g_sensitivity_radps}
         total = np.zeros_like(self.scale_error_radps)
         for term in terms:
             total = total + values[term]
@@ -136,8 +191,14 @@ def gauss_markov(dt_s: np.ndarray, sigma: float, tau_s: float,
 
 
 def gyro_error_components(stamp_s: np.ndarray, rate_radps: np.ndarray, profile: str, seed: int,
-                          spec: AdiGyroSpec = AdiGyroSpec()) -> GyroErrorComponents:
-    """Draw one realization of the error terms of ``profile`` for the given stamps and rates."""
+                          forward_accel_mps2: np.ndarray | None = None,
+                          lateral_accel_mps2: np.ndarray | None = None) -> GyroErrorComponents:
+    """
+    Draw one realization of the error terms of ``profile`` for the given stamps and rates.
+
+    :param forward_accel_mps2: the forward specific force at each stamp (g-sensitivity), or None.
+    :param lateral_accel_mps2: the lateral (left) specific force, or None.
+    """
     check_profile(profile)
     rate = np.asarray(rate_radps, dtype=np.float64)
     dt = sample_intervals_s(stamp_s)
@@ -145,7 +206,8 @@ def gyro_error_components(stamp_s: np.ndarray, rate_radps: np.ndarray, profile: 
         raise ValueError(f'{rate.size} rates for {dt.size} stamps')
     zeros = np.zeros_like(rate)
     if profile == 'none':
-        return GyroErrorComponents(0.0, 0.0, 0.0, zeros, zeros, zeros, zeros, zeros)
+        return GyroErrorComponents(0.0, 0.0, 0.0, zeros, zeros, zeros, zeros, zeros, zeros)
+    spec = GYRO_SPECS[profile]
     rng = np.random.default_rng(seed)
     bias = (rng.choice((-1.0, 1.0)) * rng.uniform(spec.bias_min_fraction, 1.0)
             * spec.bias_bound_radps)
@@ -159,17 +221,28 @@ def gyro_error_components(stamp_s: np.ndarray, rate_radps: np.ndarray, profile: 
     thermal = (warmup * np.exp(-elapsed / spec.warmup_time_constant_s)
                + spec.thermal_sine_amplitude_radps
                * np.sin(2.0 * math.pi * elapsed / spec.thermal_sine_period_s + phase))
+    g_forward, g_lateral = (np.random.default_rng([seed, 1]).uniform(-1.0, 1.0, 2)
+                            * spec.g_sensitivity_radps_per_mps2)
+    g_error = zeros.copy()
+    for coefficient, accel in ((g_forward, forward_accel_mps2), (g_lateral, lateral_accel_mps2)):
+        if accel is not None:
+            g_error += coefficient * np.asarray(accel, dtype=np.float64)
     return GyroErrorComponents(
         constant_bias_radps=float(bias), scale_factor=float(scale),
         nonlinearity_per_radps=float(nonlinearity),
         scale_error_radps=scale * rate, nonlinear_error_radps=nonlinearity * rate * rate,
         bias_instability_radps=instability, white_noise_radps=white,
-        thermal_drift_radps=thermal,
-        parameters={'warmup_amplitude_radps': float(warmup), 'thermal_phase_rad': float(phase)})
+        thermal_drift_radps=thermal, g_sensitivity_radps=g_error,
+        parameters={'warmup_amplitude_radps': float(warmup), 'thermal_phase_rad': float(phase),
+                    'g_forward_radps_per_mps2': float(g_forward),
+                    'g_lateral_radps_per_mps2': float(g_lateral)})
 
 
 def apply_gyro_errors(stamp_s: np.ndarray, rate_radps: np.ndarray, profile: str,
-                      seed: int, terms: Sequence[str] = ERROR_TERMS) -> np.ndarray:
+                      seed: int, terms: Sequence[str] = ERROR_TERMS,
+                      forward_accel_mps2: np.ndarray | None = None,
+                      lateral_accel_mps2: np.ndarray | None = None) -> np.ndarray:
     """Return the rates as the ``profile`` gyro would measure them, with these terms only."""
-    components = gyro_error_components(stamp_s, rate_radps, profile, seed)
+    components = gyro_error_components(stamp_s, rate_radps, profile, seed, forward_accel_mps2,
+                                       lateral_accel_mps2)
     return np.asarray(rate_radps, dtype=np.float64) + components.sum_of(terms)

@@ -188,7 +188,9 @@ def reference_poses(data: NavinstData) -> list[ReferencePose]:
 def _imu_records(data: NavinstData, gyro_errors: str, seed: int, terms: tuple[str, ...],
                  topic: str) -> Iterator[bags.BagRecord]:
     rates = data.gyro_radps.copy()
-    rates[:, 2] = apply_gyro_errors(data.imu_sow, rates[:, 2], gyro_errors, seed, terms)
+    # REP-103 body axes: x forward, y left (the g-sensitivity's specific forces).
+    rates[:, 2] = apply_gyro_errors(data.imu_sow, rates[:, 2], gyro_errors, seed, terms,
+                                    data.accel_mps2[:, 0], data.accel_mps2[:, 1])
     for stamp, w, f in zip(gps_to_unix_ns(data.imu_sow), rates, data.accel_mps2):
         yield bags.BagRecord(topic, imu_spec(int(stamp), w, f), int(stamp))
 

@@ -18,13 +18,21 @@ Sensors (each error source from its own seeded stream):
   thermal drift), plus a clearly nonlinear rate-dependent term beyond the spec,
   c2 w**2 + c3 w**3 with |c2| w**2 = 0.3 deg/s and |c3| w**3 = 0.15 deg/s at w = 30 deg/s
   (seeded signs): what a linear KF error model cannot represent;
-- odometer (OBD-II), 1 Hz: (1 + s_od) v(t - 0.2 s) quantized to 1 km/h, s_od ~ U(-1.2 %, -0.8 %);
+- odometer (OBD-II), 1 Hz: (1 + s_od) v(t - 0.2 s) quantized to 1 km/h, s_od ~ U(-1.2 %, -0.8 %),
+  reported as zero below ``odo_zero_below_mps`` (real OBD reads 0 below a few km/h; off by
+  default);
 - GPS position, 1 Hz: per axis a Gauss-Markov error (sigma 1.2 m, tau 30 s) plus 0.3 m white,
   and multipath jumps (Poisson, one per 120 s on average, lasting 2-8 s, 10-40 m in a random
   direction) during which the reported std rises only to 4 m; reported std 1.3 m otherwise,
   3 m vertical error and std;
 - GPS velocity, 1 Hz: truth plus 0.07 m/s white noise per axis, reported std 0.08 m/s;
 - reference, 1 Hz: the truth (position, azimuth, ENU velocity) at the GPS stamps.
+
+Optional (off by default, so the embedded bag's recipe is unchanged): creeping turns before a
+stop (``creep_probability``: the car rolls at 0.3-1 m/s, under the OBD cut-off, while turning at
+0.5-1.5 deg/s, as cars do before a stop line) from a stream of their own; and the gyro grade
+(``gyro_profile``: any of ``gyro_errors.PROFILES``, the g-sensitivity fed with the forward
+acceleration and the centripetal v r of the truth).
 
 Stamps: ``start_ns`` (2008-06-23 12:00:00 UTC) plus the simulated time; gyro at k * 0.1 s
 (k >= 1), odometer, GPS and reference at whole seconds from 0.
@@ -85,6 +93,11 @@ class SimulationConfig:
     odo_lag_s: float = 0.2
     odo_scale_error: tuple[float, float] = (-0.012, -0.008)
     odo_quantum_mps: float = KMH
+    odo_zero_below_mps: float = 0.0
+    creep_probability: float = 0.0
+    creep_speed_mps: tuple[float, float] = (0.3, 1.0)
+    creep_duration_s: tuple[float, float] = (5.0, 15.0)
+    creep_turn_rate_radps: tuple[float, float] = (0.5 * DEG, 1.5 * DEG)
     gps_gm_std_m: float = 1.2
     gps_gm_corr_time_s: float = 30.0
     gps_white_std_m: float = 0.3
@@ -218,12 +231,17 @@ class _Profile:
         rate = shape * (angle_rad / (shape.sum() * self.dt))  # exact total heading change
         self._append(np.full(x.size, self.v), rate)
 
+    def creep(self, rate_radps: float, duration_s: float) -> None:
+        """Roll on at the current speed while turning at ``rate_radps`` (smooth in and out)."""
+        x = self._steps(duration_s)
+        self._append(np.full(x.size, self.v), rate_radps * np.sin(math.pi * x) ** 2)
+
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         return np.concatenate(self.speed), np.concatenate(self.rate)
 
 
-def _drive_profile(duration_s: float, cfg: SimulationConfig,
-                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _drive_profile(duration_s: float, cfg: SimulationConfig, rng: np.random.Generator,
+                   rng_creep: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Per-interval speed (m/s) and heading rate (rad/s, CCW) covering ``duration_s``."""
     profile = _Profile(cfg.truth_dt_s)
     profile.hold(cfg.initial_stop_s)
@@ -238,6 +256,11 @@ def _drive_profile(duration_s: float, cfg: SimulationConfig,
             profile.turn(rng.choice((-1.0, 1.0)) * rng.uniform(20.0, 45.0) * DEG,
                          rng.uniform(40.0, 80.0))
         if rng.random() < cfg.stop_probability:
+            if rng_creep.random() < cfg.creep_probability:
+                profile.ramp(rng_creep.uniform(*cfg.creep_speed_mps), cfg.decel_mps2)
+                profile.creep(rng_creep.choice((-1.0, 1.0))
+                              * rng_creep.uniform(*cfg.creep_turn_rate_radps),
+                              rng_creep.uniform(*cfg.creep_duration_s))
             profile.ramp(0.0, cfg.decel_mps2)
             profile.hold(rng.uniform(*cfg.stop_duration_s))
         if rng.random() < cfg.turn_probability:
@@ -315,11 +338,12 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     cfg = config
     if duration_s < cfg.initial_stop_s + 10.0:
         raise ValueError(f'duration must exceed {cfg.initial_stop_s + 10.0} s')
-    streams = np.random.SeedSequence(seed).spawn(5)
+    streams = np.random.SeedSequence(seed).spawn(6)  # child i does not depend on the count
     rng_profile, rng_odo, rng_gps, rng_vel = (np.random.default_rng(s) for s in streams[:4])
     gyro_seed = int(streams[4].generate_state(1)[0])
+    rng_creep = np.random.default_rng(streams[5])
 
-    speed, rate = _drive_profile(duration_s, cfg, rng_profile)
+    speed, rate = _drive_profile(duration_s, cfg, rng_profile, rng_creep)
     azimuth0 = rng_profile.uniform(0.0, 2.0 * math.pi)
     lat, lon, azimuth, v_east, v_north, sensed = _integrate(speed, rate, azimuth0, cfg)
     n = speed.size
@@ -331,7 +355,14 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     n_gyro = n // per_sample
     gyro_t = (np.arange(n_gyro) + 1) * cfg.gyro_dt_s
     gyro_true = sensed[:n_gyro * per_sample].reshape(n_gyro, per_sample).mean(axis=1)
-    errors = gyro_error_components(gyro_t, gyro_true, cfg.gyro_profile, gyro_seed)
+    # The horizontal specific force over each gyro interval (g-sensitivity): forward dv/dt and
+    # the centripetal v r (to the left for a counter-clockwise turn).
+    forward = (np.diff(node_speed) / cfg.truth_dt_s)[:n_gyro * per_sample]
+    lateral = (speed * rate)[:n_gyro * per_sample]
+    errors = gyro_error_components(
+        gyro_t, gyro_true, cfg.gyro_profile, gyro_seed,
+        forward.reshape(n_gyro, per_sample).mean(axis=1),
+        lateral.reshape(n_gyro, per_sample).mean(axis=1))
     rng_nl = np.random.default_rng(gyro_seed + 1)
     ref_rate = 30.0 * DEG
     c2 = rng_nl.choice((-1.0, 1.0)) * cfg.gyro_quadratic_at_30dps_radps / ref_rate ** 2
@@ -345,6 +376,7 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     odo_scale = rng_odo.uniform(*cfg.odo_scale_error)
     lagged = np.interp(sec_t - cfg.odo_lag_s, truth_t, node_speed, left=0.0)
     odo = np.round((1.0 + odo_scale) * lagged / cfg.odo_quantum_mps) * cfg.odo_quantum_mps
+    odo[odo < cfg.odo_zero_below_mps] = 0.0
 
     # Truth at whole seconds (reference and GPS epochs).
     idx = np.round(sec_t / cfg.truth_dt_s).astype(int)

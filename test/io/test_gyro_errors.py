@@ -5,16 +5,17 @@ import math
 import numpy as np
 import pytest
 
+from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.io.gyro_errors import (
-    AdiGyroSpec,
     apply_gyro_errors,
     DEG,
     ERROR_TERMS,
     gyro_error_components,
+    GYRO_SPECS,
     sample_intervals_s,
 )
 
-SPEC = AdiGyroSpec()
+SPEC = GYRO_SPECS['adi']
 DT_S = 0.1
 
 
@@ -148,3 +149,42 @@ def test_bad_inputs_raise():
         apply_gyro_errors(t[::-1], np.zeros(10), 'adi', 0)
     with pytest.raises(ValueError, match='9 rates for 10 stamps'):
         apply_gyro_errors(t, np.zeros(9), 'adi', 0)
+
+
+@pytest.mark.parametrize('profile', ['tactical', 'mems', 'automotive'])
+def test_each_grade_has_its_bias_and_angle_random_walk(profile):
+    spec = GYRO_SPECS[profile]
+    t = np.arange(200_000) * DT_S
+    parts = gyro_error_components(t, np.zeros(t.size), profile, seed=4)
+    assert spec.bias_min_fraction * spec.bias_bound_radps <= abs(parts.constant_bias_radps)
+    assert abs(parts.constant_bias_radps) <= spec.bias_bound_radps
+    # white noise: Allan deviation N / sqrt(tau) at tau = 1 s
+    assert allan_deviation(parts.white_noise_radps, DT_S, 1.0) == pytest.approx(
+        spec.arw_rad_per_sqrt_s, rel=0.05)
+    assert np.std(parts.bias_instability_radps) == pytest.approx(spec.bias_instability_radps,
+                                                                 rel=0.3)
+
+
+def test_g_sensitivity_follows_the_specific_force_within_its_bound():
+    t = np.arange(1000) * DT_S
+    forward = np.sin(t)
+    lateral = np.cos(0.3 * t)
+    parts = gyro_error_components(t, np.zeros(t.size), 'mems', 6, forward, lateral)
+    g_forward = parts.parameters['g_forward_radps_per_mps2']
+    g_lateral = parts.parameters['g_lateral_radps_per_mps2']
+    bound = GYRO_SPECS['mems'].g_sensitivity_radps_per_mps2
+    assert 0.0 < max(abs(g_forward), abs(g_lateral)) <= bound
+    np.testing.assert_allclose(parts.g_sensitivity_radps,
+                               g_forward * forward + g_lateral * lateral)
+    same_seed_without = gyro_error_components(t, np.zeros(t.size), 'mems', 6)
+    assert np.all(same_seed_without.g_sensitivity_radps == 0.0)
+    np.testing.assert_array_equal(same_seed_without.white_noise_radps, parts.white_noise_radps)
+    assert np.all(gyro_error_components(t, np.zeros(t.size), 'adi', 6, forward,
+                                        lateral).g_sensitivity_radps == 0.0)
+
+
+def test_engine_parameters_are_the_grade_s_noise_figures():
+    for spec in GYRO_SPECS.values():
+        config = EngineConfig(**spec.engine_parameters())
+        assert config.gyro_noise_radps == spec.arw_rad_per_sqrt_s
+        assert config.gyro_bias_std_radps == spec.bias_instability_radps

@@ -114,7 +114,8 @@ def test_cli_adds_seeded_gyro_errors(tmp_path, imported):
     assert cli.main([str(DATASET), str(out), '--gyro-errors', 'adi', '--seed', '3']) == 0
     gyro = [s.rate_z_radps for s in bags.read_bag(out).samples if isinstance(s, GyroSample)]
     mat = load(navinst.FILES['imu'])
-    expected = apply_gyro_errors(mat['IMU_second'], mat['w'].z, 'adi', 3)
+    expected = apply_gyro_errors(mat['IMU_second'], mat['w'].z, 'adi', 3,
+                                 forward_accel_mps2=mat['f'].y, lateral_accel_mps2=-mat['f'].x)
     assert np.array_equal(gyro, expected)
     clean_gyro = [s.rate_z_radps for s in clean.samples if isinstance(s, GyroSample)]
     assert np.mean(np.array(gyro) - clean_gyro) != 0.0
@@ -146,7 +147,8 @@ def test_cli_help(capsys):
         cli.main(['--help'])
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
-    assert '--gyro-errors {none,adi}' in text and 'BESTGPSPOS.mat' in text
+    assert '--gyro-errors {none,adi,tactical,mems,automotive}' in text
+    assert 'BESTGPSPOS.mat' in text
 
 
 def test_message_fields_follow_the_topic_contract(imported):

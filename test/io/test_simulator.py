@@ -231,3 +231,29 @@ def _assert_same_samples(read, made) -> None:
                                            err_msg=f'{type(a).__name__}.{name} at {a.stamp_ns}')
             else:
                 assert value == expected, f'{type(a).__name__}.{name} at {a.stamp_ns}'
+
+
+def test_obd_cut_off_and_creeping_turns_under_it():
+    """Real OBD reads 0 below a few km/h; a car may creep and turn there before a stop."""
+    config = SimulationConfig(odo_zero_below_mps=5.0 / 3.6, creep_probability=1.0,
+                              gyro_profile='mems')
+    drive = simulate_drive(seed=3, duration_s=600.0, config=config)
+    assert np.all((drive.speed_mps == 0.0) | (drive.speed_mps >= 5.0 / 3.6))
+    truth_at_odo = np.interp(drive.speed_t_s, drive.truth_t_s, drive.truth_speed_mps)
+    rate = np.interp(drive.speed_t_s, drive.truth_t_s[:-1], drive.truth_yaw_rate_radps)
+    creeping = (drive.speed_mps == 0.0) & (truth_at_odo > 0.3) & (np.abs(rate) > math.radians(0.4))
+    assert np.count_nonzero(creeping) >= 10  # seconds of turning while the OBD reads zero
+    # the same seed without the options: the same drive until the first creep
+    plain = simulate_drive(seed=3, duration_s=600.0)
+    first_creep_s = drive.speed_t_s[np.flatnonzero(creeping)[0]]
+    before = drive.truth_t_s < first_creep_s - 20.0
+    np.testing.assert_array_equal(drive.truth_speed_mps[before], plain.truth_speed_mps[before])
+
+
+def test_g_sensitivity_of_a_mems_gyro_follows_the_turns():
+    drive = simulate_drive(seed=3, duration_s=300.0, config=SimulationConfig(gyro_profile='mems'))
+    g_error = drive.gyro_errors.g_sensitivity_radps
+    assert np.max(np.abs(g_error)) > 0.0
+    speed = np.interp(drive.gyro_t_s, drive.truth_t_s, drive.truth_speed_mps)
+    turning = np.abs(drive.gyro_true_radps) > math.radians(5.0)
+    assert np.std(g_error[turning]) > np.std(g_error[~turning & (speed > 5.0)])
