@@ -56,6 +56,9 @@ riss_kfpci_node:
     # consecutive gated fixes that agree with each other re-anchor the position (longer than a
     # multipath jump); range [2, 1000]
     gnss_reanchor_count: 10
+    # after an outage, this many consecutive fixes must agree with each other before they move the
+    # filter (1: the first is used at once); range [1, 60]
+    gnss_return_agreeing_fixes: 3
     # GPS measurements older than the filter time by more than this are dropped (s); range [0.0,
     # 5.0]
     gnss_max_latency_s: 0.5
@@ -70,14 +73,20 @@ riss_kfpci_node:
     # no odometer speed for this long: speed held at zero-order, diagnostic raised (s); range [0.1,
     # 60.0]
     speed_timeout_s: 3.0
-    # a gyro stamp this far behind the filter time resets the engine (bag loop) (s); range [0.01,
+    # a gyro stamp this far behind the filter time (a bag loop, a clock step) restarts the
+    # navigation from the next fixes; the sensor errors learned are kept (s); range [0.01,
     # 1000000.0]
     time_jump_back_s: 1.0
+    # a gyro stamp this far ahead of the filter time (a paused bag, a clock step) restarts the
+    # navigation from the next fixes; the sensor errors learned are kept (s); range [1.0,
+    # 1000000.0]
+    time_jump_forward_s: 10.0
     # gyro readings beyond this magnitude are rejected (rad/s); range [0.1, 100.0]
     max_gyro_rate_radps: 10.0
     # odometer readings beyond this are rejected (m/s); range [1.0, 300.0]
     max_speed_mps: 90.0
-    # a longer gap between gyro samples is not integrated across (s); range [0.01, 60.0]
+    # a longer gap between gyro samples is reported (gyro_gap) and the heading uncertainty grows
+    # with it (s); range [0.01, 60.0]
     max_gyro_gap_s: 1.0
     # PCI formulation: rate (project, gated) or paper (eqs. 11-13); one of: paper, rate
     pci_input: 'rate'

@@ -164,6 +164,9 @@ class EngineConfig:
     gnss_reanchor_count: int = param(
         10, 'consecutive gated fixes that agree with each other re-anchor the position '
         '(longer than a multipath jump)', 2, 1000)
+    gnss_return_agreeing_fixes: int = param(
+        3, 'after an outage, this many consecutive fixes must agree with each other before '
+        'they move the filter (1: the first is used at once)', 1, 60)
     gnss_max_latency_s: float = param(
         0.5, 'GPS measurements older than the filter time by more than this are dropped (s)',
         0.0, 5.0)
@@ -184,14 +187,19 @@ class EngineConfig:
         3.0, 'no odometer speed for this long: speed held at zero-order, diagnostic raised (s)',
         0.1, 60.0)
     time_jump_back_s: float = param(
-        1.0, 'a gyro stamp this far behind the filter time resets the engine (bag loop) (s)',
-        0.01, 1e6)
+        1.0, 'a gyro stamp this far behind the filter time (a bag loop, a clock step) restarts '
+        'the navigation from the next fixes; the sensor errors learned are kept (s)', 0.01, 1e6)
+    time_jump_forward_s: float = param(
+        10.0, 'a gyro stamp this far ahead of the filter time (a paused bag, a clock step) '
+        'restarts the navigation from the next fixes; the sensor errors learned are kept (s)',
+        1.0, 1e6)
     max_gyro_rate_radps: float = param(
         10.0, 'gyro readings beyond this magnitude are rejected (rad/s)', 0.1, 100.0)
     max_speed_mps: float = param(
         90.0, 'odometer readings beyond this are rejected (m/s)', 1.0, 300.0)
     max_gyro_gap_s: float = param(
-        1.0, 'a longer gap between gyro samples is not integrated across (s)', 0.01, 60.0)
+        1.0, 'a longer gap between gyro samples is reported (gyro_gap) and the heading '
+        'uncertainty grows with it (s)', 0.01, 60.0)
 
     # KF-PCI (method kfpci): training and the safety gate.
     pci_input: PciInput = param(

@@ -24,7 +24,7 @@ from riss_kfpci.core import kalman, training
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.error_model import IDX, make_error_model
-from riss_kfpci.core.gnss import GatedFixes
+from riss_kfpci.core.gnss import GatedFixes, ReturningFixes
 from riss_kfpci.core.inputs import GyroAdmission, InputGate, MAX_EXTRAPOLATION_S
 from riss_kfpci.core.kfpci import KfPci, NoPci, PciComponent
 from riss_kfpci.core.measurements import (
@@ -51,6 +51,7 @@ _LOG = logging.getLogger(__name__)
 
 GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
 STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odometer is silent
+RETURN_PROBATION_S = 30.0      # after an outage, gated fixes that agree re-anchor sooner
 
 
 @dataclass(frozen=True)
@@ -103,17 +104,46 @@ class NavigationEngine:
     # ----------------------------------------------------------------------------------- API
 
     def reset(self) -> None:
-        """Forget the navigation state; start over from the next samples (counts are kept)."""
+        """Forget everything but the counts; start over from the next samples."""
         self._gate = InputGate(self.config, self.problems)
         self._filter = RissKalmanFilter(self.config, self._model)
         self._stops = StopDetector(self.config)
-        self._gated_fixes = GatedFixes(self.config.gnss_reanchor_count)
-        self._outage.end()
         self._pci.reset()
+        self._start_navigation()
+
+    def _start_navigation(self) -> None:
+        """Wait for a fix and a heading again (the filter, clock and stops set up already)."""
+        self._gated_fixes = GatedFixes(self.config.gnss_reanchor_count)
+        self._returning = ReturningFixes(self.config.gnss_return_agreeing_fixes)
+        self._probation_until_ns: int | None = None  # after an outage: quick re-anchoring
+        self._probation_fix_std_m = 0.0  # the largest std of the fixes used in probation
+        self._outage.end()
         self._last_gnss_ns: int | None = None
+        self._last_fix_ns: int | None = None  # the newest usable fix, applied or not
         self._distance_since_gnss_m = 0.0
         self._compensated_rate = 0.0
         self.problems.forget_recent()
+
+    def _restart_navigation(self, sample: GyroSample, problem: Problem) -> None:
+        """
+        After a jump of the clock: the navigation starts again from the next fixes.
+
+        Position, heading and covariance can no longer be trusted; what was learned of the
+        sensors (gyro bias, odometer scale, the PCI model) still holds.
+        """
+        _LOG.warning('time jumped %s by %.3f s: the navigation restarts from the next fixes '
+                     '(sensor errors kept)',
+                     'forward' if problem is Problem.TIME_JUMP_FORWARD else 'back',
+                     abs(self._gate.jump_s))
+        learned = self._filter
+        self._filter = RissKalmanFilter(self.config, self._model)
+        self._filter.carry_sensor_errors(learned)
+        self._stops.restart()
+        self._pci.break_segment()
+        self._start_navigation()
+        self.problems.report(problem, sample.stamp_ns)
+        self._gate.restart_clock()
+        self._gate.admit_gyro(sample)  # the clock starts again here
 
     def process(self, sample: Sample) -> NavSolution | None:
         """Consume one sample; return the solution at gyro samples once initialized."""
@@ -179,11 +209,9 @@ class NavigationEngine:
         dt_s = self._gate.admit_gyro(sample)
         if type(dt_s) is not float:
             if dt_s is GyroAdmission.JUMPED_BACK:
-                _LOG.warning('time jumped back by %.3f s: resetting the engine',
-                             self._gate.jumped_back_s)
-                self.reset()
-                self.problems.report(Problem.TIME_JUMP_BACK, sample.stamp_ns)
-                self._gate.admit_gyro(sample)  # the clock starts again here
+                self._restart_navigation(sample, Problem.TIME_JUMP_BACK)
+            elif dt_s is GyroAdmission.JUMPED_FORWARD:
+                self._restart_navigation(sample, Problem.TIME_JUMP_FORWARD)
             elif dt_s is GyroAdmission.FIRST:
                 return self._solution()  # a fix may have come first
             return None
@@ -214,24 +242,73 @@ class NavigationEngine:
             fix = replace(fix, alt_m=kf.nav.alt_m if kf.nav is not None else 0.0)
         if kf.nav is None or not kf.heading_initialized:
             kf.initialize_position(fix, std_north, std_east)
+            self._last_fix_ns = fix.stamp_ns
             self._mark_gnss(fix.stamp_ns)
             return
         lag_s = self._gate.latency_s(fix.stamp_ns)
         if lag_s is None:
             return
-        result = self._update(self._positions.of_fix(kf.nav, fix, std_north, std_east, lag_s))
+        std_m = max(std_north, std_east)
+        measurement = self._positions.of_fix(kf.state(), fix, std_north, std_east, lag_s)
+        returning = (self._last_fix_ns is None
+                     or (fix.stamp_ns - self._last_fix_ns) / NS_PER_S > cfg.gnss_timeout_s
+                     or len(self._returning) > 0)
+        self._last_fix_ns = fix.stamp_ns
+        if returning and not self._fixes_agree(fix, measurement, std_m):
+            return
+        result = self._update(measurement)
         if not result.accepted:
             self.problems.report(Problem.GPS_FIX_REJECTED_BY_GATE, fix.stamp_ns)
-            if not self._gated_fixes.agree(result.innovation, max(std_north, std_east),
-                                           self._stops.stationary):
+            probation = (self._probation_until_ns is not None
+                         and fix.stamp_ns <= self._probation_until_ns)
+            count = (max(2, cfg.gnss_return_agreeing_fixes) if probation
+                     else cfg.gnss_reanchor_count)
+            if not self._gated_fixes.agree(result.innovation, std_m, self._stops.stationary,
+                                           count):
                 return
-            _LOG.warning('%d consecutive GPS fixes agree with each other but not with the '
-                         'filter: re-anchoring the position', len(self._gated_fixes))
             self.problems.report(Problem.GPS_REANCHOR, fix.stamp_ns)
-            kf.reanchor(fix, std_north, std_east)
+            if probation:  # the fixes that ended the outage were wrong, not the heading
+                _LOG.warning('%d consecutive GPS fixes after an outage agree with each other '
+                             'but not with the filter: moving the position to them',
+                             len(self._gated_fixes))
+                kf.move_position(fix, std_north, std_east)
+            else:
+                _LOG.warning('%d consecutive GPS fixes agree with each other but not with the '
+                             'filter: re-anchoring the position', len(self._gated_fixes))
+                kf.reanchor(fix, std_north, std_east)
         self._gated_fixes.clear()
         kf.set_altitude(fix.alt_m)
+        self._note_fix_std(fix.stamp_ns, std_m)
         self._mark_gnss(fix.stamp_ns)
+
+    def _fixes_agree(self, fix: GnssFix, measurement: Measurement, std_m: float) -> bool:
+        """After an outage: whether enough returning fixes agree to use this one."""
+        ready, dropped = self._returning.add(measurement.z, std_m)
+        for _ in range(dropped):
+            self.problems.report(Problem.GPS_FIX_INCONSISTENT, fix.stamp_ns)
+        if not ready:
+            self.problems.report(Problem.GPS_FIX_AWAITING_AGREEMENT, fix.stamp_ns)
+            return False
+        self._returning.clear()
+        self._probation_until_ns = fix.stamp_ns + round(RETURN_PROBATION_S * NS_PER_S)
+        return True
+
+    def _note_fix_std(self, stamp_ns: int, std_m: float) -> None:
+        """
+        After an outage, floor the published position std by what the fixes say of themselves.
+
+        Back from an outage the covariance is large, and the first fixes bring it down at once;
+        while they are on probation the filter must not claim to know the position better
+        than those fixes claim to (their errors are correlated over tens of seconds).
+        """
+        floor = self.config.gnss_position_std_floor_m
+        probation_ns = self._probation_until_ns
+        if probation_ns is not None and stamp_ns <= probation_ns:
+            self._probation_fix_std_m = max(self._probation_fix_std_m, std_m)
+            floor = max(floor, self._probation_fix_std_m)
+        else:
+            self._probation_fix_std_m = 0.0
+        self._filter.position_std_floor_m = floor
 
     def _on_velocity(self, velocity: GnssVelocity) -> None:
         cfg = self.config

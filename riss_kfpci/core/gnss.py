@@ -55,7 +55,7 @@ def fix_problem(fix: GnssFix) -> Problem | None:
         return Problem.NO_FIX_STATUS
     if not (math.isfinite(fix.lat_rad) and math.isfinite(fix.lon_rad)):
         return Problem.NON_FINITE_FIX
-    if abs(fix.lat_rad) > 0.5 * math.pi or abs(fix.lon_rad) > 2.0 * math.pi:
+    if abs(fix.lat_rad) > 0.5 * math.pi or abs(fix.lon_rad) > math.pi:
         return Problem.FIX_OUT_OF_RANGE
     for std in (fix.std_east_m, fix.std_north_m):
         if not math.isnan(std) and not (0.0 < std < 1.0e4):
@@ -74,35 +74,81 @@ def velocity_problem(velocity: GnssVelocity) -> Problem | None:
     return None
 
 
+def steps_agree(innovations: np.ndarray, std_m: float) -> bool:
+    """
+    Whether fix innovations (N, E rows, mechanization minus fix) form a smooth track.
+
+    Consecutive ones may differ by REANCHOR_AGREEMENT_M plus 2 sigma: the mechanization moves
+    with the car, so a steady offset (a drifted filter, or a receiver that jumped and stays)
+    gives small steps, a multipath jump or a scattering receiver a large one.
+    """
+    step_m = float(np.max(np.linalg.norm(np.diff(innovations, axis=0), axis=1)))
+    return step_m <= REANCHOR_AGREEMENT_M + 2.0 * std_m
+
+
 class GatedFixes:
     """
     Consecutive fixes rejected by the gate: whether they say the filter, not the GPS, is wrong.
 
     They do after ``count`` consecutive gated fixes that form a smooth track against the
-    filter (their innovations change little from fix to fix: the filter drifted away, or the
-    fixes share one offset), while moving: a stationary receiver repeats a frozen, possibly
-    wrong, fix, and a jumping receiver gives scattered innovations.
+    filter (``steps_agree``: the filter drifted away, or the fixes share one offset), while
+    moving: a stationary receiver repeats a frozen, possibly wrong, fix.
     """
 
-    def __init__(self, count: int):
-        self._recent: deque[np.ndarray] = deque(maxlen=count)
+    def __init__(self, max_count: int):
+        self._recent: deque[np.ndarray] = deque(maxlen=max_count)
         self._consecutive = 0
 
     def __len__(self) -> int:
         """The number of consecutive gated fixes."""
         return self._consecutive
 
-    def agree(self, innovation: np.ndarray, std_m: float, stationary: bool) -> bool:
+    def agree(self, innovation: np.ndarray, std_m: float, stationary: bool,
+              count: int) -> bool:
         """Add a gated fix's innovation (N, E); True when the last ``count`` agree."""
         self._recent.append(innovation)
         self._consecutive += 1
-        if len(self._recent) < (self._recent.maxlen or 0) or stationary:
+        if len(self._recent) < count or stationary:
             return False
-        recent = np.array(self._recent)
-        step_m = float(np.max(np.linalg.norm(np.diff(recent, axis=0), axis=1)))
-        return step_m <= REANCHOR_AGREEMENT_M + 2.0 * std_m
+        return steps_agree(np.array(self._recent)[-count:], std_m)
 
     def clear(self) -> None:
         """A fix passed the gate (or the filter was re-anchored)."""
         self._recent.clear()
         self._consecutive = 0
+
+
+class ReturningFixes:
+    """
+    After an outage, the returning fixes wait until ``count`` in a row agree with each other.
+
+    A multipath burst can be what GPS comes back with, and the large covariance of an outage
+    lets any fix in: one bad fix would move the filter far and shrink its covariance, and the
+    good fixes after it would be gated (a 17.7 m error with a 2.4 m std on the embedded drive).
+    So the first fixes are not used until ``count`` consecutive ones agree (``steps_agree`` of
+    their innovations against the mechanization, which moves with the car); a fix that breaks
+    the run drops the fixes before it, and the run starts again from it.
+    """
+
+    def __init__(self, count: int):
+        self.count = count
+        self._run: list[tuple[np.ndarray, float]] = []  # (innovation, std) of each fix
+
+    def __len__(self) -> int:
+        """The fixes waiting in the current run."""
+        return len(self._run)
+
+    def add(self, innovation: np.ndarray, std_m: float) -> tuple[bool, int]:
+        """Add a returning fix; (whether the run is complete, how many fixes it dropped)."""
+        dropped = 0
+        if self._run:
+            last, last_std_m = self._run[-1]
+            if not steps_agree(np.array([last, innovation]), max(std_m, last_std_m)):
+                dropped = len(self._run)
+                self._run.clear()
+        self._run.append((innovation, std_m))
+        return len(self._run) >= self.count, dropped
+
+    def clear(self) -> None:
+        """The run was used, or GPS is not returning any more."""
+        self._run.clear()

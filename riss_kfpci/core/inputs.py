@@ -61,7 +61,8 @@ class GyroAdmission(enum.Enum):
 
     FIRST = 'first'            # the first sample: the filter clock starts
     REJECTED = 'rejected'      # invalid, duplicate or out of order (reported)
-    JUMPED_BACK = 'jumped_back'  # far behind the filter time: the caller resets
+    JUMPED_BACK = 'jumped_back'  # far behind the filter time: the caller restarts
+    JUMPED_FORWARD = 'jumped_forward'  # far ahead of it: the caller restarts
 
 
 class InputGate:
@@ -75,7 +76,7 @@ class InputGate:
         self.config = config
         self.problems = problems
         self.stamp_ns: int | None = None  # filter time: the newest accepted gyro stamp
-        self.jumped_back_s = 0.0  # how far the last JUMPED_BACK sample was behind it
+        self.jump_s = 0.0  # how far the last JUMPED_* sample was ahead of the filter time
         self.odometer = OdometerSpeed(config.odo_lag_s)
 
     def admit_gyro(self, sample: GyroSample) -> float | GyroAdmission:
@@ -93,13 +94,20 @@ class InputGate:
         dt_s = (sample.stamp_ns - self.stamp_ns) / NS_PER_S
         if dt_s <= 0.0:
             if -dt_s > self.config.time_jump_back_s:
-                self.jumped_back_s = -dt_s
+                self.jump_s = dt_s
                 return GyroAdmission.JUMPED_BACK
             self.problems.report(Problem.DUPLICATE_GYRO if dt_s == 0.0
                                  else Problem.OUT_OF_ORDER_GYRO, sample.stamp_ns)
             return GyroAdmission.REJECTED
+        if dt_s > self.config.time_jump_forward_s:
+            self.jump_s = dt_s
+            return GyroAdmission.JUMPED_FORWARD
         self.stamp_ns = sample.stamp_ns
         return dt_s
+
+    def restart_clock(self) -> None:
+        """Forget the filter time (after a jump): the next gyro sample starts it again."""
+        self.stamp_ns = None
 
     def admit_speed(self, sample: SpeedSample) -> bool:
         """Take an odometer reading into ``odometer``; False (reported) when it is not usable."""

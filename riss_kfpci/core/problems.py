@@ -31,6 +31,7 @@ class Problem(enum.Enum):
     DUPLICATE_GYRO = 'duplicate_gyro'
     OUT_OF_ORDER_GYRO = 'out_of_order_gyro'
     TIME_JUMP_BACK = 'time_jump_back'
+    TIME_JUMP_FORWARD = 'time_jump_forward'
     GYRO_GAP = 'gyro_gap'
     # odometer
     NON_FINITE_SPEED = 'non_finite_speed'
@@ -46,6 +47,8 @@ class Problem(enum.Enum):
     NON_FINITE_ALTITUDE = 'non_finite_altitude'                  # the previous one is kept
     GPS_FIX_REJECTED_BY_GATE = 'gps_fix_rejected_by_gate'
     GPS_REANCHOR = 'gps_reanchor'
+    GPS_FIX_AWAITING_AGREEMENT = 'gps_fix_awaiting_agreement'  # after an outage (a note)
+    GPS_FIX_INCONSISTENT = 'gps_fix_inconsistent'  # dropped: the next fixes disagreed
     # GPS velocity
     NON_FINITE_VELOCITY = 'non_finite_velocity'
     VELOCITY_OUT_OF_RANGE = 'velocity_out_of_range'
@@ -71,6 +74,7 @@ class Problem(enum.Enum):
 
 _SEVERITY = {
     Problem.UNKNOWN_FIX_COVARIANCE: Severity.NOTE,
+    Problem.GPS_FIX_AWAITING_AGREEMENT: Severity.NOTE,
     Problem.IMU_TOPIC_SILENT: Severity.ERROR,
     Problem.NON_FINITE_SOLUTION: Severity.ERROR,
 }

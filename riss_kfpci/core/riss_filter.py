@@ -32,6 +32,7 @@ from riss_kfpci.core.samples import GnssFix, GnssVelocity
 _LOG = logging.getLogger(__name__)
 
 HEADING_INIT_EXTRA_STD_RAD = math.radians(2.0)
+MAX_PROPAGATION_STEP_S = 2.0  # longer intervals (gaps) are propagated in steps of at most this
 
 
 class RissKalmanFilter:
@@ -54,6 +55,7 @@ class RissKalmanFilter:
         self.gyro_bias_radps = 0.0
         self.odometer_scale_error = 0.0  # the speed used is odometer * (1 + this)
         self._init_fix_std_m = 0.0
+        self.position_std_floor_m = config.gnss_position_std_floor_m  # of the published std
         self._stds: tuple[float, float, float, float] | None = None  # published_stds, of P
         # Gyro time not yet propagated into P and, over it, the time integrals of
         # mechanization I's velocity, heading direction and odometer acceleration (E, N).
@@ -98,6 +100,23 @@ class RissKalmanFilter:
         self._init_fix_std_m = max(std_north_m, std_east_m)
         self.heading_initialized = False
         self._stds = None
+
+    def move_position(self, fix: GnssFix, std_north_m: float, std_east_m: float) -> None:
+        """Put the position at the fix with its covariance; heading and sensor errors kept."""
+        nav = self.state()
+        self.nav = nav._replace(lat_rad=fix.lat_rad, lon_rad=fix.lon_rad, alt_m=fix.alt_m)
+        for index in (State.NORTH, State.EAST):
+            self.P[index, :] = 0.0
+            self.P[:, index] = 0.0
+            self.x[index] = 0.0
+        self.P[State.NORTH, State.NORTH] = std_north_m ** 2
+        self.P[State.EAST, State.EAST] = std_east_m ** 2
+        self._stds = None
+
+    def carry_sensor_errors(self, other: 'RissKalmanFilter') -> None:
+        """Start from what another filter learned of the sensors (gyro bias, odometer scale)."""
+        self.gyro_bias_radps = other.gyro_bias_radps
+        self.odometer_scale_error = other.odometer_scale_error
 
     def set_altitude(self, alt_m: float) -> None:
         """Take the altitude of a fix (2D navigation: it only scales the Earth radii)."""
@@ -155,7 +174,10 @@ class RissKalmanFilter:
         point = LinearizationPoint.over_interval(
             nav.lat_rad, nav.alt_m, (v_east, v_north), (sin_a, cos_a),
             (accel_east, accel_north), stationary)
-        self.x = self._predictor.predict(self.x, self.P, point, dt_s)
+        # The series of CovariancePredictor is accurate for up to ~2 s: a gap goes in steps.
+        steps = max(1, math.ceil(dt_s / MAX_PROPAGATION_STEP_S))
+        for _ in range(steps):
+            self.x = self._predictor.predict(self.x, self.P, point, dt_s / steps)
         self._stds = None
         self._pending_dt_s = 0.0
         self._pending_sums = [0.0] * 6
@@ -214,9 +236,11 @@ class RissKalmanFilter:
         (east, north, velocity, azimuth) std of the solution's state, from P.
 
         Kept until P changes: P changes at the updates and once per ``covariance_interval_s``,
-        the solution at every gyro sample. The position std is floored by the GPS std floor:
-        the filter treats fixes as independent, but real GPS errors are correlated over tens
-        of seconds, so the KF's own std under GPS is too small by that much.
+        the solution at every gyro sample. The position std is floored by
+        ``position_std_floor_m`` (the engine keeps it at the std the recent fixes reported, at
+        least the configured floor): the filter treats fixes as independent, but real GPS
+        errors are correlated over tens of seconds, so the KF's own std under GPS is too small
+        by that much, and it cannot know the position better than the fixes say they are.
         """
         if self._stds is not None:
             return self._stds
@@ -231,7 +255,7 @@ class RissKalmanFilter:
         else:
             std_azimuth = config.init_azimuth_std_rad
             std_velocity = config.gnss_velocity_std_default_mps
-        floor = config.gnss_position_std_floor_m
+        floor = self.position_std_floor_m
         self._stds = (max(math.sqrt(max(P.item(IDX.EAST, IDX.EAST), 0.0)), floor),
                       max(math.sqrt(max(P.item(IDX.NORTH, IDX.NORTH), 0.0)), floor),
                       std_velocity, std_azimuth)

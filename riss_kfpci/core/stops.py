@@ -22,6 +22,10 @@ class StopDetector:
 
     def __init__(self, config: EngineConfig):
         self.config = config
+        self.restart()
+
+    def restart(self) -> None:
+        """Forget the stop in progress and the samples collected (a restart of navigation)."""
         self.stationary = False
         self._zero_speed_since_ns: int | None = None
         self._gnss_speed: tuple[int, float] | None = None  # (stamp, m/s) of the last velocity

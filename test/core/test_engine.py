@@ -12,6 +12,7 @@ and 462.8-468.0 s; the outage window [300, 360) s is 99 % moving at 8-15 m/s.
 import dataclasses
 import logging
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +24,8 @@ from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, NavMode, SpeedSample
+from riss_kfpci.io import bags
+from riss_kfpci.io.metrics import error_series, track_from_poses
 from riss_kfpci.io.outages import place_outages, PlacementRule
 from riss_kfpci.io.simulator import simulate_drive, SimulationConfig
 
@@ -33,6 +36,7 @@ OUTAGE_S = 60.0
 STOP_S = (196.06, 229.74)
 RECOVERED_S = OUTAGE_START_S + OUTAGE_S + 10.0
 JUMP_S = (150.0, 155.0)
+EMBEDDED_BAG = Path(__file__).resolve().parents[2] / 'bags' / 'sim_urban'
 NO_JUMPS = SimulationConfig(gps_jump_mean_interval_s=1e9)
 CLEAN_SENSORS = SimulationConfig(gyro_profile='none', gyro_quadratic_at_30dps_radps=0.0,
                                  gyro_cubic_at_30dps_radps=0.0, odo_lag_s=0.0,
@@ -207,9 +211,12 @@ def test_mode_switches_to_outage_after_the_timeout_and_back(kf):
     assert np.all(kf.modes[kf.between(init_s, switch_s + 1e-6)] == NavMode.GNSS)
     assert np.all(kf.modes[kf.between(switch_s + 0.05, OUTAGE_START_S + OUTAGE_S)]
                   == NavMode.OUTAGE)
-    # the gyro sample at 360 s comes before the fix with the same stamp
-    assert kf.modes[kf.t_s == OUTAGE_START_S + OUTAGE_S][0] is NavMode.OUTAGE
-    assert np.all(kf.modes[kf.t_s > OUTAGE_START_S + OUTAGE_S + 0.05] == NavMode.GNSS)
+    # back from the outage, the fixes are used once gnss_return_agreeing_fixes agree (the
+    # gyro sample at a fix's stamp comes before the fix)
+    back_s = OUTAGE_START_S + OUTAGE_S + config.gnss_return_agreeing_fixes - 1
+    assert np.all(kf.modes[kf.between(OUTAGE_START_S + OUTAGE_S, back_s + 1e-6)]
+                  == NavMode.OUTAGE)
+    assert np.all(kf.modes[kf.t_s > back_s + 0.05] == NavMode.GNSS)
 
 
 def test_error_in_a_60_s_outage_is_bounded(kf):
@@ -444,7 +451,11 @@ def test_bad_input_counts_name_each_problem(bad_input):
     assert counts['speed_timeout'] >= 10  # every gyro sample while the odometer is silent
     # the loop's first fix and velocity arrive before the gyro shows the jump: too old
     assert counts['stale_gnss'] == 2
-    assert set(counts) - set(expected) <= {'speed_timeout', 'stale_gnss'}, counts
+    # the fixes of 100 and 101 s are rejected: GPS is back from a 3 s gap at 102 s, and the
+    # next fixes wait until gnss_return_agreeing_fixes agree
+    assert counts['gps_fix_awaiting_agreement'] == EngineConfig().gnss_return_agreeing_fixes - 1
+    assert set(counts) - set(expected) <= {'speed_timeout', 'stale_gnss',
+                                           'gps_fix_awaiting_agreement'}, counts
 
 
 def test_status_problems_are_recent(bad_input):
@@ -508,9 +519,9 @@ def test_fixes_that_agree_with_each_other_but_not_the_filter_re_anchor_it(caplog
     assert np.all(run.modes[later] == NavMode.GNSS)
 
 
-def test_time_jump_back_resets_and_reinitializes(bad_input):
+def test_time_jump_back_restarts_the_navigation(bad_input):
     looped = bad_input.solutions[bad_input.loop_start:]
-    # the reset forgets the navigation state: it starts again from the next valid fix
+    # the restart forgets the navigation state: it starts again from the next valid fix
     assert bad_input.drive.stamp_ns(1.0) < looped[0].stamp_ns <= bad_input.drive.stamp_ns(1.1)
     assert looped[0].mode is NavMode.INITIALIZING
     assert looped[0].std_azimuth_rad == EngineConfig().init_azimuth_std_rad
@@ -520,6 +531,148 @@ def test_time_jump_back_resets_and_reinitializes(bad_input):
     status = bad_input.status
     assert status.initialized and status.heading_initialized
     assert status.stamp_ns == bad_input.drive.stamp_ns(60.0)
+
+
+def with_clock_step(samples, at_ns: int, step_ns: int) -> list:
+    """The samples with every stamp from ``at_ns`` on moved by ``step_ns`` (a clock step)."""
+    return [dataclasses.replace(s, stamp_ns=s.stamp_ns + step_ns) if s.stamp_ns >= at_ns else s
+            for s in samples]
+
+
+def test_a_forward_clock_step_restarts_the_navigation_and_keeps_the_sensor_errors(caplog):
+    """
+    All stamps jump 1 h ahead at 200 s (a paused bag, a sensor clock that steps).
+
+    Before: latitude up to 8.5e7 deg offline, a bias of -61,090 deg/h over DDS. Now the
+    navigation restarts from the next fixes (logged once), the gyro bias and odometer scale
+    learned before are kept, nothing absurd is output, and the solution is back on GPS within a
+    minute.
+    """
+    drive = simulate_drive(seed=SEED, duration_s=DURATION_S, config=NO_JUMPS)
+    step_ns, at_ns = 3600 * NS_PER_S, drive.stamp_ns(200.05)
+    engine = NavigationEngine()
+    solutions, before = [], None
+    with caplog.at_level(logging.WARNING, logger='riss_kfpci'):
+        for sample in with_clock_step(drive.samples(), at_ns, step_ns):
+            if before is None and sample.stamp_ns >= at_ns:
+                before = engine.status()
+            solution = engine.process(sample)
+            if solution is not None:
+                solutions.append(solution)
+    assert caplog.text.count('time jumped forward by 3600.1') == 1
+    status = engine.status()
+    assert status.counts['time_jump_forward'] == 1
+    assert status.gyro_bias_radps == pytest.approx(before.gyro_bias_radps, abs=math.radians(0.02))
+    assert status.odometer_scale == pytest.approx(before.odometer_scale, abs=0.005)
+    shifted = [s._replace(stamp_ns=s.stamp_ns - step_ns) if s.stamp_ns >= at_ns + step_ns else s
+               for s in solutions]
+    run = truth_errors(drive, shifted)
+    assert_all_finite(solutions)
+    assert np.max(run.horizontal_m) < 25.0  # no absurd position, before or after the step
+    back_on_gps = run.t_s[(run.t_s > 200.0) & (run.modes == NavMode.GNSS)][0]
+    assert back_on_gps < 260.0
+    assert np.max(run.horizontal_m[run.t_s > back_on_gps + 20.0]) < 4.0
+    assert np.max([s.std_east_m for s in solutions]) < 100.0
+
+
+def test_a_gyro_gap_below_the_jump_bound_keeps_the_covariance_bounded():
+    """8 s without gyro while driving: propagated in steps, the heading std grows, GPS goes on."""
+    drive = simulate_drive(seed=5, duration_s=200.0, config=NO_JUMPS)
+    samples = [s for s in drive.samples() if not (
+        isinstance(s, GyroSample) and drive.stamp_ns(120.0) < s.stamp_ns < drive.stamp_ns(128.0))]
+    engine = NavigationEngine()
+    run = truth_errors(drive, [s for s in map(engine.process, samples) if s is not None])
+    assert engine.status().counts.get('gyro_gap') == 1
+    assert 'time_jump_forward' not in engine.status().counts
+    after_gap = run.between(128.0, 131.0)
+    std_azimuth = np.array([s.std_azimuth_rad for s in run.solutions])[after_gap]
+    assert math.radians(5.0) < std_azimuth[0] < math.radians(60.0)
+    assert np.max(run.horizontal_m[run.between(140.0, 200.0)]) < 4.0
+
+
+def test_gps_back_inside_a_multipath_burst_does_not_capture_the_filter():
+    """
+    The embedded drive's 120 s outage at 417 s ends inside a multipath burst.
+
+    Fixes 20 m off with a reported std of 4 m at 537 and 538 s. Before: the first fix was
+    accepted against the outage's large covariance (the error jumped from 5.5 to 17.7 m with a
+    published std of 2.4 m) and the good fixes after it were gated for 10 s. Now the returning
+    fixes must agree with each other first: the burst's are dropped, the good ones used.
+    """
+    data = bags.read_bag(EMBEDDED_BAG)
+    window = OutageWindow(data.start_ns + 417 * NS_PER_S, 120 * NS_PER_S)
+    engine_solutions = run_offline(data.samples, EngineConfig(), Method.KF, [window])
+    reference = track_from_poses(data.reference)
+    errors = error_series(track_from_poses(engine_solutions), reference)
+    at_end = errors.select(window.end_ns, window.end_ns + 1)
+    after = errors.select(window.end_ns + 1, window.end_ns + 60 * NS_PER_S)
+    assert at_end.horizontal_m[0] > 5.0  # the outage's error when GPS comes back
+    assert np.max(after.horizontal_m) < 4.0
+    stds = {s.stamp_ns: max(s.std_east_m, s.std_north_m) for s in engine_solutions}
+    assert all(error < 3.0 * stds[stamp] for stamp, error in
+               zip(after.stamps_ns.tolist(), after.horizontal_m))
+
+
+def run_with_burst_at_outage_end(seed: int, burst_fixes: int) -> tuple[Run, float]:
+    """
+    A 60 s outage on a seeded drive, then ``burst_fixes`` fixes 15-30 m off (reported 4 m).
+
+    The outage starts at the first moving second after 200 s; the offset has a seeded
+    direction.
+
+    :return: the run and the outage's end (s).
+    """
+    drive = simulate_drive(seed=seed, duration_s=420.0, config=NO_JUMPS)
+    rng = np.random.default_rng(seed)
+    speed = np.interp(np.arange(420.0), drive.truth_t_s, drive.truth_speed_mps)
+    start_s = float(np.flatnonzero((speed > 5.0) & (np.arange(420.0) > 200.0))[0])
+    window = OutageWindow(drive.stamp_ns(start_s), 60 * NS_PER_S)
+    burst_s = start_s + 60.0 + np.arange(burst_fixes)
+    direction = rng.uniform(0.0, 2.0 * math.pi)
+    offset_m = rng.uniform(15.0, 30.0) * np.array([math.sin(direction), math.cos(direction)])
+    samples = []
+    for sample in drive.samples():
+        t_s = (sample.stamp_ns - drive.start_ns) / NS_PER_S
+        if isinstance(sample, GnssFix) and np.any(np.isclose(t_s, burst_s)):
+            north_scale = meridian_radius_m(sample.lat_rad) + 75.0
+            east_scale = (normal_radius_m(sample.lat_rad) + 75.0) * math.cos(sample.lat_rad)
+            sample = dataclasses.replace(
+                sample, lat_rad=sample.lat_rad + offset_m[1] / north_scale,
+                lon_rad=sample.lon_rad + offset_m[0] / east_scale, std_east_m=4.0,
+                std_north_m=4.0)
+        samples.append(sample)
+    return truth_errors(drive, run_offline(samples, EngineConfig(), Method.KF, [window])), \
+        start_s + 60.0
+
+
+@pytest.mark.parametrize('seed, burst_fixes', [(11, 1), (12, 2), (13, 1), (14, 2), (15, 2)])
+def test_seeded_multipath_bursts_at_outage_ends_do_not_capture_the_filter(seed, burst_fixes):
+    """
+    Bursts shorter than gnss_return_agreeing_fixes (3) are dropped: no jump after.
+
+    The error grows on for the few seconds the returning fixes wait (0.3 m measured), far
+    below the 15-30 m of the burst, then the good fixes bring it down.
+    """
+    run, end_s = run_with_burst_at_outage_end(seed, burst_fixes)
+    during = run.between(end_s - 60.0, end_s)
+    after = run.between(end_s, end_s + 30.0)
+    assert np.max(run.horizontal_m[after]) < np.max(run.horizontal_m[during]) + 2.0
+    assert np.max(run.horizontal_m[run.between(end_s + 10.0, end_s + 30.0)]) < 4.0
+
+
+@pytest.mark.parametrize('seed', [15, 16])
+def test_a_burst_as_long_as_the_agreement_run_is_covered_by_the_published_std(seed):
+    """
+    A 3-fix burst is used, but the published std covers it and the good fixes are not gated.
+
+    The three fixes 15-30 m off agree with each other; the published std stays at their
+    reported 4 m, so the error is within 3 sigma, and the error is back under 4 m within 5 s.
+    """
+    run, end_s = run_with_burst_at_outage_end(seed, 3)
+    after = run.between(end_s, end_s + 30.0)
+    std_m = np.maximum(run.std_east_m, run.std_north_m)
+    assert np.all(run.horizontal_m[after] < 3.0 * std_m[after])
+    assert np.max(run.horizontal_m[run.between(end_s + 8.0, end_s + 30.0)]) < 4.0
 
 
 def test_solution_stamps_increase_apart_from_the_loop(bad_input):

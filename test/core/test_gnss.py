@@ -13,6 +13,7 @@ from riss_kfpci.core.gnss import (
     GatedFixes,
     in_any_outage,
     OutageWindow,
+    ReturningFixes,
     STATUS_FIX,
     velocity_problem,
 )
@@ -127,19 +128,34 @@ def test_drop_gnss_in_outages_keeps_everything_else():
 
 
 def test_gated_fixes_agree_after_a_smooth_run_of_innovations():
-    fixes = GatedFixes(count=3)
-    assert not fixes.agree(np.array([20.0, 0.0]), 1.0, stationary=False)
-    assert not fixes.agree(np.array([20.5, 0.0]), 1.0, stationary=False)
-    assert fixes.agree(np.array([21.0, 0.5]), 1.0, stationary=False)
+    fixes = GatedFixes(max_count=10)
+    assert not fixes.agree(np.array([20.0, 0.0]), 1.0, stationary=False, count=3)
+    assert not fixes.agree(np.array([20.5, 0.0]), 1.0, stationary=False, count=3)
+    assert fixes.agree(np.array([21.0, 0.5]), 1.0, stationary=False, count=3)
     assert len(fixes) == 3
+    assert not fixes.agree(np.array([21.0, 0.5]), 1.0, stationary=False, count=5)
     fixes.clear()
     assert len(fixes) == 0
 
 
 def test_gated_fixes_that_scatter_or_repeat_at_a_stop_do_not_agree():
-    scattered = GatedFixes(count=3)
+    scattered = GatedFixes(max_count=3)
     for innovation in ([20.0, 0.0], [-15.0, 4.0], [30.0, -10.0]):
-        assert not scattered.agree(np.array(innovation), 1.0, stationary=False)
-    stopped = GatedFixes(count=2)
+        assert not scattered.agree(np.array(innovation), 1.0, stationary=False, count=3)
+    stopped = GatedFixes(max_count=2)
     for _ in range(4):
-        assert not stopped.agree(np.array([20.0, 0.0]), 1.0, stationary=True)
+        assert not stopped.agree(np.array([20.0, 0.0]), 1.0, stationary=True, count=2)
+
+
+def test_returning_fixes_wait_for_a_run_that_agrees():
+    returning = ReturningFixes(count=3)
+    burst = np.array([-25.0, 3.0])  # 20 m of multipath on a drift of 5 m
+    assert returning.add(burst, 4.0) == (False, 0)
+    assert returning.add(burst + 0.4, 4.0) == (False, 0)
+    drift = np.array([-5.0, 3.0])
+    assert returning.add(drift, 1.3) == (False, 2)  # the burst's two fixes are dropped
+    assert returning.add(drift + 0.3, 1.3) == (False, 0)
+    assert returning.add(drift + 0.5, 1.3) == (True, 0)
+    assert len(returning) == 3
+    returning.clear()
+    assert len(returning) == 0 and ReturningFixes(count=1).add(drift, 1.3) == (True, 0)
