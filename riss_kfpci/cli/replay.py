@@ -76,8 +76,8 @@ def _replay(args) -> int:
     first = solutions[0]
     datum = LocalTangentPlane(first.lat_rad, first.lon_rad, first.alt_m)
     written = write_solutions(args.output, solutions, datum)
-    _LOG.info('wrote %d solutions to %s (%d non-finite left out)', written.solutions_written,
-              args.output, written.skipped_non_finite)
+    _LOG.info('wrote %d solutions to %s (%d non-finite or implausible left out)',
+              written.solutions_written, args.output, written.skipped_invalid)
     return 0
 
 

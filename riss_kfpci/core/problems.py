@@ -65,6 +65,7 @@ class Problem(enum.Enum):
     SPEED_TOPIC_SILENT = 'speed_topic_silent'
     NO_IMU_DATA_YET = 'no_imu_data_yet'
     NON_FINITE_SOLUTION = 'non_finite_solution'
+    IMPLAUSIBLE_SOLUTION = 'implausible_solution'
 
     @property
     def severity(self) -> Severity:
@@ -77,6 +78,7 @@ _SEVERITY = {
     Problem.GPS_FIX_AWAITING_AGREEMENT: Severity.NOTE,
     Problem.IMU_TOPIC_SILENT: Severity.ERROR,
     Problem.NON_FINITE_SOLUTION: Severity.ERROR,
+    Problem.IMPLAUSIBLE_SOLUTION: Severity.ERROR,
 }
 
 

@@ -63,7 +63,7 @@ from riss_kfpci.io.msgtypes import (
     TWIST_STAMPED,
     TWIST_WITH_COVARIANCE_STAMPED,
 )
-from riss_kfpci.io.serializer import NonFiniteSolutionError, SolutionSerializer
+from riss_kfpci.io.serializer import InvalidSolutionError, SolutionSerializer
 
 _LOG = logging.getLogger(__name__)
 
@@ -138,7 +138,7 @@ class SolutionWriteSummary:
     """What ``write_solutions`` wrote."""
 
     solutions_written: int
-    skipped_non_finite: int
+    skipped_invalid: int  # non-finite or implausible solutions, not written
 
 
 # ---------------------------------------------------------------------------------------------
@@ -419,7 +419,7 @@ def write_solutions(out_path: Path | str, solutions: Iterable[NavSolution],
         for solution in solutions:
             try:
                 odometry, fix = serializer.serialize(solution, datum)
-            except NonFiniteSolutionError as err:
+            except InvalidSolutionError as err:
                 skipped += 1
                 _LOG.warning('not written: %s', err)
                 continue

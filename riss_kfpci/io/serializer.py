@@ -3,8 +3,9 @@ Solutions as the CDR bytes of their Odometry and NavSatFix, for the node and the
 
 Solutions, one per IMU sample, skip the message trees of ``io.messages`` and the message
 objects: ``SolutionSerializer`` writes the bytes that rclpy publishes (``Publisher.publish``
-takes them as they are) and rosbag2 stores. Nothing non-finite is written:
-``check_solution_finite`` and the serializer raise ``NonFiniteSolutionError`` instead.
+takes them as they are) and rosbag2 stores. Nothing non-finite or absurd is written:
+``check_solution`` and the serializer raise ``NonFiniteSolutionError`` or
+``ImplausibleSolutionError`` (both ``InvalidSolutionError``) instead.
 """
 
 import math
@@ -12,7 +13,7 @@ import operator
 import struct
 
 from riss_kfpci.core.earth import LocalTangentPlane
-from riss_kfpci.core.frames import azimuth_to_yaw, yaw_to_quaternion
+from riss_kfpci.core.frames import azimuth_to_yaw, wrap_pi, yaw_to_quaternion
 from riss_kfpci.core.samples import NavSolution
 from riss_kfpci.io.converters import ConversionError
 from riss_kfpci.io.messages import body_velocity, UNESTIMATED_VARIANCE
@@ -25,10 +26,23 @@ from riss_kfpci.io.msgtypes import (
 )
 
 DEFAULT_YAW_RATE_STD_RADPS = math.radians(0.5)  # ADI gyro bias bound after calibration
+# Beyond these a solution says nothing (a diverged filter): it is not published or written.
+MAX_POSITION_STD_M = 1.0e5
+MAX_SPEED_MPS = 300.0
+MAX_VELOCITY_STD_MPS = 1.0e3
+MAX_AZIMUTH_STD_RAD = 10.0
 
 
-class NonFiniteSolutionError(ConversionError):
-    """A navigation solution holds NaN or Inf: it must never be published or written."""
+class InvalidSolutionError(ConversionError):
+    """A navigation solution that must never be published or written."""
+
+
+class NonFiniteSolutionError(InvalidSolutionError):
+    """A navigation solution holds NaN or Inf."""
+
+
+class ImplausibleSolutionError(InvalidSolutionError):
+    """A navigation solution out of any plausible range (latitude, speed, covariance)."""
 
 
 _SOLUTION_FLOATS = ('lat_rad', 'lon_rad', 'alt_m', 'v_east_mps', 'v_north_mps', 'azimuth_rad',
@@ -37,13 +51,29 @@ _SOLUTION_FLOATS = ('lat_rad', 'lon_rad', 'alt_m', 'v_east_mps', 'v_north_mps', 
 _solution_floats = operator.attrgetter(*_SOLUTION_FLOATS)
 
 
-def check_solution_finite(solution: NavSolution) -> None:
-    """Raise NonFiniteSolutionError naming the fields of ``solution`` that are NaN or Inf."""
+def check_solution(solution: NavSolution) -> None:
+    """
+    Raise InvalidSolutionError for a solution that must not go out, naming why.
+
+    NonFiniteSolutionError names the fields that are NaN or Inf; ImplausibleSolutionError a
+    latitude beyond the poles, a speed no car drives, or a covariance that no longer
+    describes a position (MAX_* above).
+    """
     values = _solution_floats(solution)
     if not all(map(math.isfinite, values)):
         bad = [name for name, value in zip(_SOLUTION_FLOATS, values) if not math.isfinite(value)]
         raise NonFiniteSolutionError(
             f'solution at {solution.stamp_ns} ns has non-finite {", ".join(bad)}')
+    limits = ((abs(solution.lat_rad), 0.5 * math.pi, 'latitude'),
+              (math.hypot(solution.v_east_mps, solution.v_north_mps), MAX_SPEED_MPS, 'speed'),
+              (max(solution.std_east_m, solution.std_north_m), MAX_POSITION_STD_M,
+               'position std'),
+              (solution.std_velocity_mps, MAX_VELOCITY_STD_MPS, 'velocity std'),
+              (solution.std_azimuth_rad, MAX_AZIMUTH_STD_RAD, 'azimuth std'))
+    bad = [f'{name} {value:.6g}' for value, limit, name in limits if value > limit]
+    if bad:
+        raise ImplausibleSolutionError(
+            f'solution at {solution.stamp_ns} ns is implausible: {", ".join(bad)}')
 
 
 _CDR_ENCAPSULATION = b'\x00\x01\x00\x00'  # plain CDR, little endian
@@ -120,10 +150,12 @@ class SolutionSerializer:
         """
         (Odometry, NavSatFix) bytes of a solution.
 
-        :raises NonFiniteSolutionError: when the solution, or a value derived from it, is NaN
-            or Inf.
+        The NavSatFix longitude is wrapped to [-180, 180) deg.
+
+        :raises InvalidSolutionError: when the solution, or a value derived from it, is NaN
+            or Inf (NonFiniteSolutionError), or implausible (ImplausibleSolutionError).
         """
-        check_solution_finite(solution)
+        check_solution(solution)
         east, north, up = datum.point_to_enu(solution.lat_rad, solution.lon_rad, solution.alt_m)
         forward, left = body_velocity(solution.v_east_mps, solution.v_north_mps,
                                       solution.azimuth_rad)
@@ -150,6 +182,6 @@ class SolutionSerializer:
         _CDR_STAMP.pack_into(self._fix, at, sec, nanosec)
         _CDR_FIX_DOUBLES.pack_into(
             self._fix, self._fix_doubles_at, math.degrees(solution.lat_rad),
-            math.degrees(solution.lon_rad), solution.alt_m,
+            math.degrees(wrap_pi(solution.lon_rad)), solution.alt_m,
             *_diagonal_values((var_east, var_north, big)))
         return bytes(self._odometry), bytes(self._fix)

@@ -42,7 +42,11 @@ from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.samples import GyroSample, NavSolution
 from riss_kfpci.io.converters import ConversionError, imu_cdr_to_gyro, input_converter
 from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX, STATUS_FIX
-from riss_kfpci.io.serializer import NonFiniteSolutionError, SolutionSerializer
+from riss_kfpci.io.serializer import (
+    InvalidSolutionError,
+    NonFiniteSolutionError,
+    SolutionSerializer,
+)
 from riss_kfpci.ros.diagnostics import fix_message_problems, NodeDiagnostics
 from riss_kfpci.ros.parameters import (
     all_parameters,
@@ -333,16 +337,15 @@ class NavigationNode(Node):
     def _publish(self, solution: NavSolution) -> None:
         try:
             odometry, fix = self._serializer.serialize(solution, self._datum_for(solution))
-        except NonFiniteSolutionError as err:
-            self._non_finite(solution.stamp_ns, str(err))
+        except InvalidSolutionError as err:
+            self._diagnostics.problem(Problem.NON_FINITE_SOLUTION
+                                      if isinstance(err, NonFiniteSolutionError)
+                                      else Problem.IMPLAUSIBLE_SOLUTION, solution.stamp_ns)
+            self.get_logger().error(f'not published: {err}', throttle_duration_sec=5.0)
             return
         self._odometry_pub.publish(odometry)
         self._fix_pub.publish(fix)
         self._published += 1
-
-    def _non_finite(self, stamp_ns: int, reason: str) -> None:
-        self._diagnostics.problem(Problem.NON_FINITE_SOLUTION, stamp_ns)
-        self.get_logger().error(f'not published: {reason}', throttle_duration_sec=5.0)
 
     # --------------------------------------------------------------------- diagnostics
 

@@ -52,6 +52,7 @@ def test_a_good_fix_has_no_problem():
     ({'lon_rad': math.inf}, 'non_finite_fix'),
     ({'lat_rad': 1.6}, 'fix_out_of_range'),
     ({'lon_rad': -7.0}, 'fix_out_of_range'),
+    ({'lon_rad': math.radians(200.0)}, 'fix_out_of_range'),  # passed as < 2 pi before
     ({'std_east_m': 0.0}, 'fix_covariance_out_of_range'),
     ({'std_north_m': -1.0}, 'fix_covariance_out_of_range'),
     ({'std_north_m': 1e5}, 'fix_covariance_out_of_range'),

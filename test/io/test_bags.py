@@ -278,7 +278,7 @@ def test_solutions_round_trip(tmp_path):
     sols = solutions()
     datum = LocalTangentPlane(LAT0, LON0, 75.0)
     summary = bags.write_solutions(tmp_path / 'out', sols, datum)
-    assert summary == bags.SolutionWriteSummary(solutions_written=20, skipped_non_finite=0)
+    assert summary == bags.SolutionWriteSummary(solutions_written=20, skipped_invalid=0)
     fixes = [navsatfix_to_reference(m) for _, _, _, m in bags.iter_messages(
         tmp_path / 'out', ['/riss_kfpci/fix'])]
     headings = [odometry_to_heading(m) for _, _, _, m in bags.iter_messages(

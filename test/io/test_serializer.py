@@ -14,6 +14,7 @@ from riss_kfpci.io.messages import UNESTIMATED_VARIANCE
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_APPROXIMATED, NAV_SAT_FIX, ODOMETRY, STATUS_FIX
 from riss_kfpci.io.serializer import (
     DEFAULT_YAW_RATE_STD_RADPS,
+    ImplausibleSolutionError,
     NonFiniteSolutionError,
     SolutionSerializer,
 )
@@ -157,5 +158,26 @@ def test_serializer_refuses_non_finite_solutions():
     datum = LocalTangentPlane(LAT0, LON0)
     with pytest.raises(NonFiniteSolutionError, match='std_azimuth_rad'):
         serializer.serialize(solution(std_azimuth_rad=math.inf), datum)
+    with pytest.raises(ImplausibleSolutionError, match='position std'):
+        serializer.serialize(solution(std_north_m=1e200), datum)  # its square is inf
     with pytest.raises(NonFiniteSolutionError, match='non-finite output'):
-        serializer.serialize(solution(std_north_m=1e200), datum)
+        serializer.serialize(solution(alt_m=1e308), LocalTangentPlane(LAT0, LON0, -1e308))
+
+
+@pytest.mark.parametrize('changes, what', [
+    ({'lat_rad': 1.6}, 'latitude'),
+    ({'v_east_mps': 400.0}, 'speed'),
+    ({'std_north_m': 319e3}, 'position std'),  # the 319 km of a filter broken by a clock step
+    ({'std_velocity_mps': 2e3}, 'velocity std'),
+    ({'std_azimuth_rad': 20.0}, 'azimuth std'),
+])
+def test_implausible_solutions_are_refused_naming_what(changes, what):
+    with pytest.raises(ImplausibleSolutionError, match=what):
+        SolutionSerializer().serialize(solution(**changes), LocalTangentPlane(LAT0, LON0, 80.0))
+
+
+def test_the_fix_longitude_is_wrapped_to_180_degrees():
+    past_the_date_line = solution(lon_rad=math.radians(181.0))
+    _, fix = rclpy_messages(past_the_date_line, LocalTangentPlane(
+        past_the_date_line.lat_rad, past_the_date_line.lon_rad, 0.0))
+    assert fix.longitude == pytest.approx(-179.0)

@@ -15,6 +15,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
 
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import horizontal_distance_m
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
 from riss_kfpci.io.converters import header_stamp_ns
@@ -252,6 +253,39 @@ def test_a_jump_back_in_time_resets_once_and_goes_on(tmp_path):
     assert offsets[jump - 1] > 24.0 and offsets[jump:].max() > 24.0
     errors = run.errors_m()  # the second loop's outputs overwrite the first at equal stamps
     assert max(e for stamp, e in errors.items() if stamp > offset_ns(10.0)) < 3.0
+
+
+def test_a_forward_clock_step_restarts_once_and_is_back_on_gps(tmp_path):
+    """
+    Every header stamp from 25 s on is 1 h ahead (a sensor clock that steps), arrival goes on.
+
+    Before: the node integrated the hour (a gyro bias of -61,090 deg/h, a std of 319 km) and
+    stayed broken until ~/reset with only a WARN. Now: one restart of the navigation, logged
+    once, named in diagnostics, and the outputs are back on GPS within a minute.
+    """
+    step_ns = 3600 * NS_PER_S
+    drive = simulate_drive(60.0, seed=7, imu_hz=50.0)
+    stepped = Drive([(arrival, replace(s, stamp_ns=s.stamp_ns + step_ns)
+                      if s.stamp_ns >= offset_ns(25.0) else s)
+                     for arrival, s in drive.records], drive.truth)
+    run = run_node(tmp_path, stepped, RELIABLE_INPUTS, ('--rate', '8'))
+    assert_finite_outputs(run)
+    assert run.exit_code == 0
+    assert run.named('time_jump_forward')
+    assert run.node_output.count('time jumped forward') == 1
+    truth = {r.stamp_ns: r for r in drive.truth}
+    errors = {}
+    for fix in run.fixes:
+        stamp = header_stamp_ns(fix)
+        original = stamp - step_ns if stamp >= offset_ns(25.0) + step_ns else stamp
+        if original in truth:
+            errors[original] = float(horizontal_distance_m(
+                math.radians(fix.latitude), math.radians(fix.longitude),
+                truth[original].lat_rad, truth[original].lon_rad))
+    assert max(errors.values()) < 30.0  # nothing absurd, before or after the step
+    back = [e for stamp, e in errors.items() if stamp > offset_ns(45.0)]
+    assert back and max(back) < 3.0
+    assert max(max(m.pose.covariance[0], m.pose.covariance[7]) for m in run.odometry) < 1e4
 
 
 def test_a_1_khz_imu_burst_for_10_s(tmp_path):
