@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 import logging
 import math
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping
 
 from riss_kfpci.core import kalman, training
 from riss_kfpci.core.config import EngineConfig, Method
@@ -94,12 +94,15 @@ class NavigationEngine:
         self._positions = PositionMeasurements(config)
         self._velocities = VelocityMeasurements(config, self._model)
         self._zero_rates = ZeroRateMeasurements(config)
-        self._pci: PciComponent = NoPci()
-        if method is Method.KFPCI:
-            self._pci = KfPci(config, trainer or training.InlineTrainer(
-                training.settings_from_config(config)))
+        self._pci = self._make_pci(method, trainer)
         self._outage = OutageSolver(method, self._pci)
         self.reset()
+
+    def _make_pci(self, method: Method, trainer: training.Trainer | None) -> PciComponent:
+        if method is not Method.KFPCI:
+            return NoPci()
+        return KfPci(self.config, trainer or training.InlineTrainer(
+            training.settings_from_config(self.config)))
 
     # ----------------------------------------------------------------------------------- API
 
@@ -144,6 +147,43 @@ class NavigationEngine:
         self.problems.report(problem, sample.stamp_ns)
         self._gate.restart_clock()
         self._gate.admit_gyro(sample)  # the clock starts again here
+
+    def reconfigure(self, config: EngineConfig, method: Method | None = None,
+                    make_trainer: Callable[[training.TrainingSettings], training.Trainer]
+                    | None = None) -> None:
+        """
+        Take new parameters at runtime without losing the navigation state.
+
+        Position, heading, covariance (seeded again for a new error model form), the sensor
+        errors learned, the clock, a stop and an outage in progress carry over, so the
+        solution goes on at the next sample. A new method, or new ``pci_*`` parameters, start
+        the PCI training again, with a trainer from ``make_trainer`` (default: inline).
+        """
+        method = method or self.method
+        old, self.config = self.config, config
+        self._model = make_error_model(config)
+        self._positions = PositionMeasurements(config)
+        self._velocities = VelocityMeasurements(config, self._model)
+        self._zero_rates = ZeroRateMeasurements(config)
+        self._filter.reconfigure(config, self._model)
+        self._gate.reconfigure(config)
+        self._stops.config = config
+        if config.gnss_reanchor_count != old.gnss_reanchor_count:
+            self._gated_fixes = GatedFixes(config.gnss_reanchor_count)
+        self._returning.count = config.gnss_return_agreeing_fixes
+        pci_fields = [f for f in config.to_mapping() if f.startswith('pci_')]
+        if method is not self.method or any(getattr(config, f) != getattr(old, f)
+                                            for f in pci_fields):
+            self._pci.close()
+            settings = training.settings_from_config(config)
+            self._pci = self._make_pci(method, make_trainer(settings) if make_trainer else None)
+            secondary = self._outage.secondary if method is self.method else None
+            self._outage = OutageSolver(method, self._pci)
+            self._outage.secondary = secondary
+            self.method = method
+            _LOG.info('method %s: the PCI component starts again', method.value)
+        else:
+            self._pci.reconfigure(config)
 
     def process(self, sample: Sample) -> NavSolution | None:
         """Consume one sample; return the solution at gyro samples once initialized."""

@@ -79,6 +79,11 @@ class InputGate:
         self.jump_s = 0.0  # how far the last JUMPED_* sample was ahead of the filter time
         self.odometer = OdometerSpeed(config.odo_lag_s)
 
+    def reconfigure(self, config: EngineConfig) -> None:
+        """Take new parameters at runtime (the clock and the odometer reading kept)."""
+        self.config = config
+        self.odometer.lag_s = config.odo_lag_s
+
     def admit_gyro(self, sample: GyroSample) -> float | GyroAdmission:
         """The time step (s) since the previous gyro sample, or why there is none."""
         rate = sample.rate_z_radps

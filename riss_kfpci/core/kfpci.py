@@ -40,6 +40,7 @@ class PciComponent(Protocol):
 
     applied_correction_rad: float  # the correction of mechanization II in this outage
 
+    def reconfigure(self, config: EngineConfig) -> None: ...
     def reset(self) -> None: ...
     def gyro_step(self, compensated_radps: float, dt_s: float) -> None: ...
     def on_feedback(self, azimuth_rad: float) -> None: ...
@@ -62,6 +63,9 @@ class NoPci:
     """The PCI component of the methods without PCI (kf, dr): nothing to do."""
 
     applied_correction_rad = 0.0
+
+    def reconfigure(self, config: EngineConfig) -> None:
+        """No parameters to take."""
 
     def reset(self) -> None:
         """Nothing to forget."""
@@ -128,6 +132,10 @@ class KfPci:
         self._trainer = trainer
         self._model_version = 0  # never reset: a model trained before a reset stays older
         self.reset()
+
+    def reconfigure(self, config: EngineConfig) -> None:
+        """Take new parameters that are not the training's (those need a new component)."""
+        self.config = config
 
     def reset(self) -> None:
         """Forget the training data, the model and the epoch (the trainer stays)."""

@@ -113,6 +113,26 @@ class RissKalmanFilter:
         self.P[State.EAST, State.EAST] = std_east_m ** 2
         self._stds = None
 
+    def reconfigure(self, config: EngineConfig, model: ErrorModel) -> None:
+        """
+        Take new parameters at runtime, the navigation state kept.
+
+        A new error model form gives the error states other meanings: x is dropped and P is
+        seeded again from the position and azimuth variances it had (the rest from the priors).
+        """
+        if model.kind is not self.model.kind and self.heading_initialized:
+            P = self.P
+            self.P = model.initial_covariance(
+                P[State.NORTH, State.NORTH], P[State.EAST, State.EAST],
+                P[State.AZIMUTH, State.AZIMUTH], config.gnss_velocity_std_default_mps)
+            self.x[:] = 0.0
+        self.config = config
+        self.model = model
+        self._predictor = CovariancePredictor(model)
+        self.position_std_floor_m = max(self.position_std_floor_m,
+                                        config.gnss_position_std_floor_m)
+        self._stds = None
+
     def carry_sensor_errors(self, other: 'RissKalmanFilter') -> None:
         """Start from what another filter learned of the sensors (gyro bias, odometer scale)."""
         self.gyro_bias_radps = other.gyro_bias_radps

@@ -35,7 +35,7 @@ from std_srvs.srv import Trigger
 import yaml
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
-from riss_kfpci.core.constants import INPUT_ROLES, NODE_NAME
+from riss_kfpci.core.constants import INPUT_ROLES, NODE_NAME, NS_PER_S
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.ordering import StampOrderBuffer
 from riss_kfpci.core.problems import Problem, ProblemLog
@@ -105,7 +105,7 @@ class NavigationNode(Node):
         self._method = Method(values['method'])
         self._problems = ProblemLog()  # shared by every engine of the node and its diagnostics
         self._engine = self._make_engine(self._config, self._method)
-        self._pending_engine: tuple['NavigationEngine', EngineConfig, Method] | None = None
+        self._pending_change: tuple[EngineConfig, Method] | None = None  # validated, to apply
         self._log_handler = _RosLogHandler(self)
         logging.getLogger(PACKAGE).addHandler(self._log_handler)
         logging.getLogger(PACKAGE).setLevel(logging.INFO)
@@ -214,7 +214,7 @@ class NavigationNode(Node):
     # ----------------------------------------------------------------------- parameters
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        """Reject bad values with a reason; build the new engine if engine values change."""
+        """Reject bad values with a reason; keep engine changes for _apply_parameters."""
         changes = {p.name: p.value for p in parameters if p.name in self._specs}
         for name, value in changes.items():
             reason = self._specs[name].check(value)
@@ -226,12 +226,9 @@ class NavigationNode(Node):
         try:
             config = self._config.replace(**engine_changes)
             method = Method(changes.get('method', self._method.value))
-            engine = self._make_engine(config, method)
-        except ConfigError as err:
+        except (ConfigError, ValueError) as err:
             return SetParametersResult(successful=False, reason=str(err))
-        if self._pending_engine is not None:
-            self._pending_engine[0].close()
-        self._pending_engine = (engine, config, method)
+        self._pending_change = (config, method)
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
@@ -247,15 +244,15 @@ class NavigationNode(Node):
                 self.destroy_timer(self._diagnostics_timer)
                 self._diagnostics_timer = self.create_timer(parameter.value,
                                                             self._publish_diagnostics)
-        if self._pending_engine is not None:
-            engine, self._config, self._method = self._pending_engine
-            self._pending_engine = None
-            self._engine.close()
-            self._engine = engine
-            self._order = self._make_order_buffer()
-            self.get_logger().warning(
-                f'parameters changed: engine re-created (method {self._method.value}); '
-                'the filter restarts from the next valid fix')
+        if self._pending_change is not None:
+            config, method = self._pending_change
+            self._pending_change = None
+            from riss_kfpci.core import training  # scipy: loaded with the engine, not --help
+            self._engine.reconfigure(config, method, training.BackgroundTrainer)
+            self._config, self._method = config, method
+            self._order.jump_back_ns = round(config.time_jump_back_s * NS_PER_S)
+            self.get_logger().info(
+                f'parameters changed: the running filter takes them (method {method.value})')
 
     # -------------------------------------------------------------------------- inputs
 
@@ -391,9 +388,6 @@ class NavigationNode(Node):
 
     def destroy_node(self) -> None:
         """Stop the engine (and its PCI trainer process) and release the ROS entities."""
-        if self._pending_engine is not None:
-            self._pending_engine[0].close()
-            self._pending_engine = None
         self._engine.close()
         logging.getLogger(PACKAGE).removeHandler(self._log_handler)
         super().destroy_node()

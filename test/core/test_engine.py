@@ -21,7 +21,7 @@ from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.engine import NavigationEngine
-from riss_kfpci.core.gnss import OutageWindow
+from riss_kfpci.core.gnss import drop_gnss_in_outages, OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, NavMode, SpeedSample
 from riss_kfpci.io import bags
@@ -806,3 +806,38 @@ def test_kfpci_beats_the_kf_on_a_strongly_nonlinear_gyro():
     kf, kfpci = outage_maxima(runs[Method.KF]), outage_maxima(runs[Method.KFPCI])
     assert any(s.pci_correction_rad != 0.0 for s in runs[Method.KFPCI].solutions)
     assert kfpci.mean() <= 0.8 * kf.mean(), (kf.round(1), kfpci.round(1))
+
+
+@pytest.mark.parametrize('changes, method', [
+    ({'gyro_noise_radps': math.radians(0.1), 'gnss_gate_probability': 0.999}, None),
+    ({'error_model': 'paper'}, None),
+    ({}, Method.KFPCI),
+])
+def test_reconfiguring_mid_outage_keeps_the_solution_going(drive, changes, method):
+    """
+    New parameters in the middle of the 60 s outage: the solution goes on.
+
+    Before, the engine was re-created and the node published nothing for 20 s; now there is a
+    solution at every gyro sample, in outage mode, still near the truth.
+    """
+    config = EngineConfig()
+    engine = NavigationEngine(config)
+    window = outage_window(drive)
+    change_ns = drive.stamp_ns(OUTAGE_START_S + 20.0)
+    solutions = []
+    for sample in drop_gnss_in_outages(drive.samples(), [window]):
+        if sample.stamp_ns >= change_ns and engine.config is config:
+            engine.reconfigure(config.replace(**changes), method)
+        solution = engine.process(sample)
+        if solution is not None:
+            solutions.append(solution)
+    run = truth_errors(drive, solutions)
+    around = run.between(OUTAGE_START_S + 15.0, OUTAGE_START_S + 25.0)
+    assert np.count_nonzero(around) == 100  # every 10 Hz gyro sample has its solution
+    assert np.all(run.modes[around] == NavMode.OUTAGE)
+    in_outage = run.between(OUTAGE_START_S, OUTAGE_START_S + OUTAGE_S)
+    assert np.max(run.horizontal_m[in_outage]) < 10.0
+    if 'error_model' not in changes:  # the paper model drifts with GPS too (README)
+        assert np.max(run.horizontal_m[run.between(RECOVERED_S + 10.0, DURATION_S)]) < 4.0
+    if method is not None:
+        assert engine.status().pci_state.startswith('collecting')

@@ -12,6 +12,7 @@ from sensor_msgs.msg import NavSatFix
 import yaml
 
 from riss_kfpci.core.config import EngineConfig
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import horizontal_distance_m
 from riss_kfpci.core.frames import quaternion_to_yaw, wrap_pi
 from riss_kfpci.core.gnss import OutageWindow
@@ -25,7 +26,9 @@ from ros_helpers import (
     diagnostic_values,
     Processes,
     PROJECT_ROOT,
+    simulate_drive,
     unique_domain_id,
+    write_drive_bag,
 )
 
 pytestmark = pytest.mark.ros
@@ -286,9 +289,45 @@ def test_services_parameters_and_sigterm(ros, collect):
     collector.wait_for(lambda: any(navigation(a)['method'] == 'dr'
                                    for a in collector.get('/diagnostics')[seen:]), 10.0,
                        'diagnostics after the change')
-    assert 'engine re-created' in node.output()
+    assert 'the running filter takes them' in node.output()
     assert node.stop(signal.SIGTERM) == 0
     assert 'SIGTERM: shutting down' in node.output()
+
+
+def test_a_parameter_change_in_an_outage_keeps_the_outputs_going(ros, collect, tmp_path):
+    """
+    Engine parameters changed while GPS is out: the running filter takes them.
+
+    Before, the engine was re-created: 20 s without output in the middle of the outage while
+    the diagnostics said OK. Now the outputs go on at every IMU sample, still in outage mode.
+    """
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    drive = simulate_drive(60.0, seed=3, imu_hz=50.0)
+    bag = write_drive_bag(tmp_path / 'drive', drive)
+    node = ros.node(*DETERMINISTIC)
+    collector = collect(OUTPUTS)
+    wait_for_node(collector)
+    play = ros.play(bag, '--topics', *INPUT_TOPICS, '--wait-for-subscribers', '1', '--rate', '2',
+                    '--drop', '/gps/fix:20:30', '--drop', '/gps/vel:20:30')
+    collector.wait_for(lambda: any(navigation(a)['mode'] == 'outage'
+                                   for a in collector.get('/diagnostics')), 120.0, 'the outage')
+    client = collector.node.create_client(SetParameters, '/riss_kfpci_node/set_parameters')
+    assert client.wait_for_service(timeout_sec=10.0)
+    future = client.call_async(SetParameters.Request(parameters=[
+        Parameter('gyro_noise_radps', value=0.002).to_parameter_msg(),
+        Parameter('gnss_gate_probability', value=0.999).to_parameter_msg()]))
+    collector.wait_for(future.done, 10.0, 'set_parameters')
+    assert all(result.successful for result in future.result().results)
+    changed_ns = header_stamp_ns(collector.get('/riss_kfpci/fix')[-1])
+    assert play.wait(300.0) == 0, play.output()
+    wait_until_quiet(collector, '/riss_kfpci/fix')
+    stamps = np.array([header_stamp_ns(m) for m in collector.get('/riss_kfpci/fix')])
+    assert np.max(np.diff(stamps[stamps > changed_ns - 5 * NS_PER_S])) <= 0.05 * NS_PER_S
+    assert stamps.max() > changed_ns + 20 * NS_PER_S
+    assert 'the running filter takes them' in node.output()
+    assert node.stop(signal.SIGINT) == 0
 
 
 def test_params_file_sets_topics_and_values(ros, collect, tmp_path):
