@@ -64,7 +64,14 @@ riss_kfpci_node:
     gnss_max_latency_s: 0.5
     # odometer must read zero this long before the car counts as stopped (s); range [0.0, 60.0]
     stop_min_duration_s: 2.0
-    # compensated gyro rate above which the car is not stopped (rad/s); range [0.0, 1.0]
+    # the stop test looks at the gyro rate over this window: its mean and spread (s); range [0.1,
+    # 10.0]
+    stop_window_s: 1.0
+    # a window whose mean rate or spread lies beyond this many sigma of the at-rest noise and the
+    # bias uncertainty is not a stop; range [1.0, 10.0]
+    stop_test_sigmas: 3.0
+    # a window mean rate (bias compensated) above this is never a stop, whatever the bias
+    # uncertainty (rad/s); range [0.0, 1.0]
     stop_gyro_rate_max_radps: 0.03490658503988659
     # GPS speed above which the car is not stopped (m/s); range [0.0, 10.0]
     stop_gnss_speed_max_mps: 0.3

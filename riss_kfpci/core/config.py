@@ -174,8 +174,15 @@ class EngineConfig:
     # Stop detection (zero angular rate update, heading hold).
     stop_min_duration_s: float = param(
         2.0, 'odometer must read zero this long before the car counts as stopped (s)', 0.0, 60.0)
+    stop_window_s: float = param(
+        1.0, 'the stop test looks at the gyro rate over this window: its mean and spread (s)',
+        0.1, 10.0)
+    stop_test_sigmas: float = param(
+        3.0, 'a window whose mean rate or spread lies beyond this many sigma of the at-rest '
+        'noise and the bias uncertainty is not a stop', 1.0, 10.0)
     stop_gyro_rate_max_radps: float = param(
-        2.0 * DEG, 'compensated gyro rate above which the car is not stopped (rad/s)', 0.0, 1.0)
+        2.0 * DEG, 'a window mean rate (bias compensated) above this is never a stop, whatever '
+        'the bias uncertainty (rad/s)', 0.0, 1.0)
     stop_gnss_speed_max_mps: float = param(
         0.3, 'GPS speed above which the car is not stopped (m/s)', 0.0, 10.0)
     zaru_std_radps: float = param(

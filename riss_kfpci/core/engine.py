@@ -52,6 +52,7 @@ _LOG = logging.getLogger(__name__)
 GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
 STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odometer is silent
 RETURN_PROBATION_S = 30.0      # after an outage, gated fixes that agree re-anchor sooner
+MAX_ODOMETER_CUTOFF_MPS = 3.0  # no odometer reads zero above this (~11 km/h)
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,7 @@ class NavigationEngine:
         self._last_fix_ns: int | None = None  # the newest usable fix, applied or not
         self._distance_since_gnss_m = 0.0
         self._compensated_rate = 0.0
+        self._unseen_motion_s = 0.0  # the odometer has read zero without a stop this long
         self.problems.forget_recent()
 
     def _restart_navigation(self, sample: GyroSample, problem: Problem) -> None:
@@ -167,7 +169,7 @@ class NavigationEngine:
         self._zero_rates = ZeroRateMeasurements(config)
         self._filter.reconfigure(config, self._model)
         self._gate.reconfigure(config)
-        self._stops.config = config
+        self._stops.reconfigure(config)
         if config.gnss_reanchor_count != old.gnss_reanchor_count:
             self._gated_fixes = GatedFixes(config.gnss_reanchor_count)
         self._returning.count = config.gnss_return_agreeing_fixes
@@ -414,11 +416,15 @@ class NavigationEngine:
             self.problems.report(Problem.SPEED_TIMEOUT, stamp_ns)
         # Plain floats: the estimates fed back from x are numpy scalars, slow in scalar maths.
         speed = float(odometer_mps * (1.0 + kf.odometer_scale_error))
-        compensated = float(rate_radps - kf.gyro_bias_radps)
+        bias = kf.gyro_bias_radps
+        compensated = float(rate_radps - bias)
         self._compensated_rate = compensated
-        stationary = stops.test(stamp_ns, compensated, kf.state().lat_rad)
+        lat_rad = kf.state().lat_rad
+        stationary = stops.test(stamp_ns, rate_radps, bias, kf.gyro_bias_variance, lat_rad)
         if stationary != stops.stationary:
             self._catch_up()  # F and Q differ while stopped: one kind per interval
+            if not stationary:
+                self._end_stop()
         stops.stationary = stationary
         self._pci.gyro_step(compensated, dt_s)
         if outage.secondary is not None or (outage.runs_mechanization_ii
@@ -437,7 +443,41 @@ class NavigationEngine:
             self._catch_up()
             kf.add_variance((IDX.VEL_EAST, IDX.VEL_NORTH), STALE_SPEED_ACCEL_MPS2 ** 2 * dt_s)
         if stationary:
-            stops.collect(compensated, kf.state().lat_rad, dt_s)
+            stops.hold(stamp_ns, rate_radps, kf.gyro_bias_radps, lat_rad, dt_s)
+        if odometer.reads_zero and not stationary:
+            self._unseen_motion(dt_s)
+        else:
+            self._unseen_motion_s = 0.0
+
+    def _unseen_motion(self, dt_s: float) -> None:
+        """
+        The odometer reads zero but the stop test does not see a stop: the car may roll.
+
+        Real odometers (OBD-II) read zero below a cut-off of a few km/h, taken as their smallest
+        reading above zero. The distance rolled unseen lies between zero and the cut-off times
+        the time: its along-track std grows as half of that (the error is one-sided).
+        """
+        cutoff_mps = min(self._gate.odometer.lowest_moving_mps, MAX_ODOMETER_CUTOFF_MPS)
+        elapsed_s = self._unseen_motion_s
+        self._unseen_motion_s = total_s = elapsed_s + dt_s
+        if math.isfinite(cutoff_mps) and self._filter.heading_initialized:
+            half = 0.5 * cutoff_mps
+            self._filter.add_along_track_variance(half * half * (total_s * total_s
+                                                                 - elapsed_s * elapsed_s))
+
+    def _end_stop(self) -> None:
+        """
+        A stop ended: the heading its last window turned goes back to the mechanizations.
+
+        The stop test sees a creep or a turn only once the window's mean shows it; the samples
+        of that window were held back from the heading hold and the zero-rate update.
+        """
+        kf, stops = self._filter, self._stops
+        rotation_rad, time_s = stops.take_released(kf.gyro_bias_radps)
+        if time_s > 0.0:
+            kf.turn(rotation_rad, time_s)
+            self._outage.turn(rotation_rad)
+        stops.take_stop_record()
 
     def _mark_gnss(self, stamp_ns: int) -> None:
         # Back from an outage the KF's own mechanization continues: its covariance describes

@@ -32,9 +32,17 @@ class OdometerSpeed:
         self.last_stamp_ns: int | None = None
         self.last_mps = 0.0
         self.accel_mps2 = 0.0
+        self.lowest_moving_mps = math.inf  # the smallest reading above standstill so far
+
+    @property
+    def reads_zero(self) -> bool:
+        """The last reading was zero (a stop, or a speed under the odometer's cut-off)."""
+        return self.last_stamp_ns is not None and abs(self.last_mps) <= STANDSTILL_SPEED_MPS
 
     def add(self, stamp_ns: int, speed_mps: float) -> None:
         """Take a new reading (stamps increasing)."""
+        if abs(speed_mps) > STANDSTILL_SPEED_MPS:
+            self.lowest_moving_mps = min(self.lowest_moving_mps, abs(speed_mps))
         if self.last_stamp_ns is not None:
             dt_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S
             self.accel_mps2 = (speed_mps - self.last_mps) / dt_s if 0.0 < dt_s <= 2.0 else 0.0

@@ -51,6 +51,12 @@ class OutageSolver:
             self.secondary = self.secondary._replace(
                 azimuth_rad=wrap_two_pi(self.secondary.azimuth_rad - azimuth_step))
 
+    def turn(self, rotation_rad: float) -> None:
+        """Turn mechanization II by a compensated rotation it held back in a stop (z up)."""
+        if self.secondary is not None and self.method is not Method.DR:
+            self.secondary = self.secondary._replace(
+                azimuth_rad=wrap_two_pi(self.secondary.azimuth_rad - rotation_rad))
+
     def on_feedback(self, north_m: float, east_m: float, azimuth_rad: float) -> None:
         """
         Correct mechanization II of kfpci with an update inside the outage (a zero-rate one).

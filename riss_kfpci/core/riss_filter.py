@@ -25,7 +25,7 @@ from riss_kfpci.core.error_model import (
     N_STATES,
     State,
 )
-from riss_kfpci.core.frames import azimuth_from_velocity
+from riss_kfpci.core.frames import azimuth_from_velocity, wrap_two_pi
 from riss_kfpci.core.measurements import Measurement
 from riss_kfpci.core.samples import GnssFix, GnssVelocity
 
@@ -61,6 +61,7 @@ class RissKalmanFilter:
         # mechanization I's velocity, heading direction and odometer acceleration (E, N).
         self._pending_dt_s = 0.0
         self._pending_sums = [0.0] * 6
+        self._pending_position_variance = [0.0, 0.0, 0.0]  # (N N, N E, E E), m^2
 
     # ----------------------------------------------------------------------- initialization
 
@@ -198,10 +199,45 @@ class RissKalmanFilter:
         steps = max(1, math.ceil(dt_s / MAX_PROPAGATION_STEP_S))
         for _ in range(steps):
             self.x = self._predictor.predict(self.x, self.P, point, dt_s / steps)
+        pending = self._pending_position_variance
+        if pending[0] or pending[2]:
+            north, east = IDX.NORTH, IDX.EAST
+            self.P[north, north] += pending[0]
+            self.P[north, east] += pending[1]
+            self.P[east, north] += pending[1]
+            self.P[east, east] += pending[2]
+            self._pending_position_variance = [0.0, 0.0, 0.0]
         self._stds = None
         self._pending_dt_s = 0.0
         self._pending_sums = [0.0] * 6
         return True
+
+    def add_along_track_variance(self, variance_m2: float) -> None:
+        """Grow the position variance along the current azimuth at the next propagation."""
+        azimuth = self.state().azimuth_rad
+        north, east = math.cos(azimuth), math.sin(azimuth)
+        pending = self._pending_position_variance
+        pending[0] += variance_m2 * north * north
+        pending[1] += variance_m2 * north * east
+        pending[2] += variance_m2 * east * east
+
+    @property
+    def gyro_bias_variance(self) -> float:
+        """The variance of the gyro bias estimate ((rad/s)^2, as of the last propagation)."""
+        return self.P.item(IDX.GYRO, IDX.GYRO)
+
+    def turn(self, rotation_rad: float, time_s: float) -> None:
+        """
+        Turn the azimuth by a bias-compensated gyro rotation held back ``time_s`` (z up).
+
+        Its variance is what those samples' noise and the bias uncertainty give (propagate
+        first).
+        """
+        nav = self.state()
+        self.nav = nav._replace(azimuth_rad=wrap_two_pi(nav.azimuth_rad - rotation_rad))
+        variance = (self.config.gyro_noise_radps ** 2 * time_s
+                    + self.gyro_bias_variance * time_s ** 2)
+        self.add_variance((IDX.AZIMUTH,), variance)
 
     def add_variance(self, states: tuple[int, ...], variance: float) -> None:
         """Grow P's diagonal for what the model does not see (propagate first)."""

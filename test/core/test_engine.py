@@ -321,6 +321,79 @@ def test_stop_keeps_the_position(kf):
     assert max(speeds) == 0.0
 
 
+# ------------------------------------------------------------------- OBD speed and creeping
+
+CREEPING_OBD = SimulationConfig(gyro_profile='mems', odo_zero_below_mps=5.0 / 3.6,
+                                creep_probability=1.0, gps_jump_mean_interval_s=1e9)
+
+
+@pytest.fixture(scope='module')
+def creeping():
+    """
+    A MEMS gyro and an OBD odometer that reads 0 below 5 km/h, creeping before every stop.
+
+    The car creeps at 0.3-1 m/s and turns at 0.5-1.5 deg/s with the odometer at zero. Outages
+    of 60 s start 20 s before the creeps (one in each 90 s at most).
+    """
+    drive = simulate_drive(seed=11, duration_s=900.0, config=CREEPING_OBD)
+    t_s = drive.truth_t_s[:-1]
+    odometer = np.interp(t_s, drive.speed_t_s, drive.speed_mps)
+    creep = ((odometer == 0.0) & (drive.truth_speed_mps[:-1] > 0.2)
+             & (np.abs(drive.truth_yaw_rate_radps) > math.radians(0.3)))
+    windows, last_s = [], -math.inf
+    for start_s in t_s[np.flatnonzero(np.diff(creep.astype(int)) == 1) + 1]:
+        if start_s > 100.0 and start_s - 20.0 > last_s + 90.0:
+            last_s = start_s - 20.0
+            windows.append(OutageWindow(drive.stamp_ns(last_s), int(60 * NS_PER_S)))
+    return replay(drive, outages=windows), windows
+
+
+def test_a_creeping_turn_at_obd_zero_is_never_a_stop(creeping):
+    run, windows = creeping
+    assert len(windows) >= 5
+    index = np.minimum(np.round(run.t_s / 0.01).astype(int), run.drive.truth_t_s.size - 2)
+    turning = np.abs(run.drive.truth_yaw_rate_radps[index]) > math.radians(0.5)
+    stationary = np.array([s.stationary for s in run.solutions])
+    assert not np.any(stationary & turning)  # the odometer-only test: 420 such samples
+
+
+def test_true_stops_are_found_with_obd_speed(creeping):
+    run, _ = creeping
+    speed = run.drive.truth_speed_mps
+    index = np.round(run.t_s / 0.01).astype(int)
+    stopped_long = np.zeros(speed.size, dtype=bool)  # at rest for 3 s and more
+    at_rest = speed == 0.0
+    run_start = 0
+    for k in range(speed.size):
+        if not at_rest[k]:
+            run_start = k + 1
+        elif k - run_start >= 300:
+            stopped_long[k] = True
+    stationary = np.array([s.stationary for s in run.solutions])
+    inside = stopped_long[index] & (run.t_s > 31.0)
+    assert np.mean(stationary[inside]) > 0.9
+
+
+def test_outages_with_creeping_turns_stay_bounded(creeping):
+    """
+    The outage errors stay bounded and inside the published 3 sigma.
+
+    Measured: at most 12.4 m, mean of the maxima 7.9 m (the odometer-only test: 22.5, 9.7);
+    98.7 % of the outage epochs inside 3 sigma on both axes (the unseen rolling counted).
+    """
+    run, windows = creeping
+    maxima, inside_3_sigma = [], []
+    for window in windows:
+        start_s = (window.start_ns - run.drive.start_ns) / NS_PER_S
+        inside = run.between(start_s, start_s + window.duration_ns / NS_PER_S)
+        maxima.append(np.max(run.horizontal_m[inside]))
+        inside_3_sigma += list((np.abs(run.error_east_m[inside]) < 3.0 * run.std_east_m[inside])
+                               & (np.abs(run.error_north_m[inside])
+                                  < 3.0 * run.std_north_m[inside]))
+    assert max(maxima) < 16.0 and np.mean(maxima) < 9.0
+    assert np.mean(inside_3_sigma) > 0.95
+
+
 # ------------------------------------------------------------------------ sensor estimation
 
 
