@@ -27,6 +27,7 @@
   <exec_depend version_gte="3.6">python3-matplotlib</exec_depend>
   <exec_depend version_gte="6.0">python3-yaml</exec_depend>
   <exec_depend version_gte="0.10">python3-rosbags-pip</exec_depend>
+  <exec_depend version_gte="0.22">python3-zstandard</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -19,9 +19,10 @@ setup(
     ],
     # Minimums: what Ubuntu 24.04 (ROS 2 Jazzy) ships; constraints.txt pins the tested set.
     install_requires=['setuptools', 'numpy>=1.26', 'scipy>=1.11', 'rosbags>=0.10',
-                      'matplotlib>=3.6', 'pyyaml>=6.0'],
+                      'matplotlib>=3.6', 'pyyaml>=6.0', 'zstandard>=0.22'],
+    # mcap: the official MCAP reader checks the files written here (tests only).
     extras_require={'test': ['pytest>=7.4', 'colcon-common-extensions', 'ruff', 'mypy',
-                             'types-PyYAML']},
+                             'types-PyYAML', 'mcap>=1.1']},
     zip_safe=True,
     maintainer='riss_kfpci developers',
     maintainer_email='dev@riss-kfpci.invalid',

@@ -18,7 +18,7 @@ SCRIPTS = ('riss_kfpci_replay', 'riss_kfpci_evaluate', 'riss_kfpci_import_navins
 # Python distributions and the rosdep keys that provide them.
 PYTHON_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy',
                'matplotlib': 'python3-matplotlib', 'yaml': 'python3-yaml',
-               'rosbags': 'python3-rosbags-pip'}
+               'rosbags': 'python3-rosbags-pip', 'zstandard': 'python3-zstandard'}
 STDLIB = set(sys.stdlib_module_names)
 
 
