@@ -10,14 +10,14 @@ solution writers are built on it. MCAP output uses zstd chunk compression.
 """
 
 from collections import Counter
-from contextlib import contextmanager
+from contextlib import contextmanager, ExitStack, suppress
 from dataclasses import dataclass, fields
 import enum
 import logging
 import math
 import operator
-from pathlib import Path
-from typing import Iterable, Iterator, Sequence
+from pathlib import Path, PurePath
+from typing import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 from rosbags.highlevel import AnyReader
@@ -27,6 +27,7 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.typesys import get_typestore, Stores
+import yaml
 
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import (
@@ -38,13 +39,17 @@ from riss_kfpci.core.samples import (
     Sample,
     SpeedSample,
 )
+from riss_kfpci.io.atomic import atomic_path
 from riss_kfpci.io.converters import (
+    Converted,
     Converter,
+    imu_cdr_to_gyro,
     input_converter,
     ReferenceHeading,
     RosMessage,
     UnsupportedMessageTypeError,
 )
+from riss_kfpci.io.mcap_files import ChecksummedMcapStorage, McapDamageError, verify_mcap
 from riss_kfpci.io.messages import (
     build_message,
     fix_spec,
@@ -57,6 +62,7 @@ from riss_kfpci.io.messages import (
     speed_spec,
 )
 from riss_kfpci.io.msgtypes import (
+    IMU,
     NAV_SAT_FIX,
     normalize_msgtype,
     ODOMETRY,
@@ -160,10 +166,46 @@ def _bag_location(path: Path | str) -> tuple[Path, bool]:
                    f'.bag file')
 
 
-@contextmanager
-def open_reader(path: Path | str) -> Iterator[AnyReader]:
-    """Context manager yielding an open AnyReader; BagError when the bag is unreadable."""
+def storage_files(path: Path | str) -> list[Path]:
+    """The storage files of a bag: those metadata.yaml lists, or the file itself."""
     location, is_rosbag2 = _bag_location(path)
+    if not is_rosbag2:
+        return [location]
+    try:
+        metadata = yaml.safe_load((location / 'metadata.yaml').read_text(encoding='utf-8'))
+        names = metadata['rosbag2_bagfile_information']['relative_file_paths']
+        return [location / PurePath(str(name)).name for name in names]
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as err:
+        raise BagError(f'{location}: unreadable metadata.yaml ({err})') from None
+
+
+def verify_bag(path: Path | str) -> None:
+    """
+    Check the checksums and structure of a bag's MCAP files (those that carry checksums).
+
+    :raises BagError: a file is damaged or truncated, naming it.
+    """
+    for file in storage_files(path):
+        if file.suffix != '.mcap' or not file.is_file():
+            continue  # sqlite3 and ROS 1 storage have no checksums; rosbags reports the missing
+        try:
+            verify_mcap(file)
+        except McapDamageError as err:
+            raise BagError(f'damaged bag: {err}') from None
+        except OSError as err:
+            raise BagError(f'cannot read {file}: {err.strerror}') from None
+
+
+@contextmanager
+def open_reader(path: Path | str, verify: bool = True) -> Iterator[AnyReader]:
+    """
+    Context manager yielding an open AnyReader; BagError when the bag is unreadable.
+
+    :param verify: check the MCAP checksums first (``verify_bag``).
+    """
+    location, is_rosbag2 = _bag_location(path)
+    if verify:
+        verify_bag(location)
     typestore = get_typestore(Stores.ROS2_JAZZY) if is_rosbag2 else None
     try:
         reader = AnyReader([location], default_typestore=typestore)
@@ -225,67 +267,133 @@ def _merge_headings(fixes: list[ReferencePose],
     return merged
 
 
+def reference_track(fixes: Iterable[ReferencePose],
+                    headings: Iterable[ReferenceHeading]) -> list[ReferencePose]:
+    """The finite reference fixes in stamp order, with the reference odometry's azimuths."""
+    by_stamp = operator.attrgetter('stamp_ns')
+    return _merge_headings(sorted(filter(_reference_is_finite, fixes), key=by_stamp),
+                           sorted(filter(_reference_is_finite, headings), key=by_stamp))
+
+
+class InputBag:
+    """
+    The input topics of a bag, checked once and read on demand, one pass at a time.
+
+    Opening checks the bag (checksums, required topics and their types); every call of
+    ``items`` or ``samples`` reads it again from the start, so a long bag is streamed, never
+    held. Items come in the bag's (log time) order, none dropped, as a subscriber receives them:
+    validation and stamp order are the engine's and the replay's, as in the node. IMU messages
+    of a rosbag2 bag are read from their CDR bytes (stamp and yaw rate only).
+
+    :raises BagError: the bag is unreadable or damaged, or a required topic (imu, speed, gps
+        fix) is missing or has an unsupported type.
+    """
+
+    def __init__(self, path: Path | str, topics: TopicNames = TopicNames()) -> None:
+        self.path = Path(path)
+        self.topics = topics
+        self._converters: dict[str, Converter] = {}
+        self._raw_imu_topic: str | None = None
+        with open_reader(path) as reader:
+            available = bag_topics(reader)
+            for role, topic in topics.items():
+                if topic not in available:
+                    if role in REQUIRED_ROLES:
+                        raise BagError(f'{self.path}: no {role} topic {topic!r}; the bag has: '
+                                       f'{_describe_topics(available)}')
+                    continue
+                try:
+                    self._converters[topic] = input_converter(role, available[topic])
+                except UnsupportedMessageTypeError as err:
+                    if role in REQUIRED_ROLES:
+                        raise BagError(f'{self.path}: topic {topic}: {err}') from None
+                    _LOG.warning('%s: ignoring topic %s: %s', self.path, topic, err)
+            if reader.is2 and available.get(topics.imu) == IMU:
+                self._raw_imu_topic = topics.imu
+            self.topic_types = {topic: available[topic] for topic in self._converters}
+            self.message_counts = {topic: reader.topics[topic].msgcount
+                                   for topic in self._converters}
+
+    def items(self) -> Iterator[Converted]:
+        """One pass over the bag: input samples and reference items in log order."""
+        converters, raw_imu = self._converters, self._raw_imu_topic
+        with open_reader(self.path, verify=False) as reader:
+            connections = [c for c in reader.connections if c.topic in converters]
+            deserialize = reader.deserialize
+            try:
+                for connection, _, raw in reader.messages(connections=connections):
+                    topic = connection.topic
+                    if topic == raw_imu:
+                        yield imu_cdr_to_gyro(raw)
+                    else:
+                        yield converters[topic](deserialize(raw, connection.msgtype))
+            except (GeneratorExit, KeyboardInterrupt):
+                raise
+            except Exception as err:  # a truncated or corrupt storage file
+                raise BagError(f'cannot read bag {self.path}: {err}') from err
+
+    def samples(self) -> Iterator[Sample]:
+        """One pass over the input samples (no reference items)."""
+        for item in self.items():
+            if not isinstance(item, (ReferencePose, ReferenceHeading)):
+                yield item
+
+    def read(self, sample_sink: Callable[[Sample], object]) -> list[ReferencePose]:
+        """One pass: each input sample to ``sample_sink``; returns the reference track."""
+        fixes: list[ReferencePose] = []
+        headings: list[ReferenceHeading] = []
+        for item in self.items():
+            if isinstance(item, ReferencePose):
+                fixes.append(item)
+            elif isinstance(item, ReferenceHeading):
+                headings.append(item)
+            else:
+                sample_sink(item)
+        return reference_track(fixes, headings)
+
+
 def read_bag(path: Path | str, topics: TopicNames = TopicNames()) -> BagData:
     """
-    Read the input samples and reference track of a rosbag2 directory or ROS 1 bag.
+    Read the input samples and reference track of a rosbag2 directory or ROS 1 bag, all at once.
 
     The input samples come in the bag's order (log time), as a node subscribed to the topics
     would receive them, and none is dropped: the engine's input gate validates them as it does
     the node's, and ``core.replay.run_offline`` puts them in stamp order as the node does. The
-    reference track (evaluation only) is kept where finite and in stamp order. The message type
-    of each topic is taken from the bag. Raises BagError when the bag is unreadable, a required
-    topic (imu, speed, gps fix) is missing or has an unsupported type.
+    reference track (evaluation only) is kept where finite and in stamp order. For long bags,
+    stream with ``InputBag`` instead. Raises BagError as InputBag does, or when the bag holds no
+    input sample.
     """
-    with open_reader(path) as reader:
-        available = bag_topics(reader)
-        converters: dict[str, Converter] = {}
-        for role, topic in topics.items():
-            if topic not in available:
-                if role in REQUIRED_ROLES:
-                    raise BagError(f'{Path(path)}: no {role} topic {topic!r}; the bag has: '
-                                   f'{_describe_topics(available)}')
-                continue
-            try:
-                converters[topic] = input_converter(role, available[topic])
-            except UnsupportedMessageTypeError as err:
-                if role in REQUIRED_ROLES:
-                    raise BagError(f'{Path(path)}: topic {topic}: {err}') from None
-                _LOG.warning('%s: ignoring topic %s: %s', Path(path), topic, err)
-        connections = [c for c in reader.connections if c.topic in converters]
-        samples: list[Sample] = []
-        fixes: list[ReferencePose] = []
-        headings: list[ReferenceHeading] = []
-        counts: Counter[str] = Counter()
-        try:
-            for connection, _, raw in reader.messages(connections=connections):
-                counts[connection.topic] += 1
-                item = converters[connection.topic](reader.deserialize(raw, connection.msgtype))
-                if isinstance(item, ReferencePose):
-                    fixes.append(item)
-                elif isinstance(item, ReferenceHeading):
-                    headings.append(item)
-                else:
-                    samples.append(item)
-        except Exception as err:  # a truncated or corrupt storage file
-            raise BagError(f'cannot read bag {Path(path)}: {err}') from err
+    bag = InputBag(path, topics)
+    samples: list[Sample] = []
+    reference = bag.read(samples.append)
     if not samples:
         raise BagError(f'{Path(path)}: no input samples')
     by_stamp = operator.attrgetter('stamp_ns')
-    reference = _merge_headings(sorted(filter(_reference_is_finite, fixes), key=by_stamp),
-                                sorted(filter(_reference_is_finite, headings), key=by_stamp))
     return BagData(
         path=Path(path), samples=samples, reference=reference,
         start_ns=min(map(by_stamp, samples)),
-        topic_types={topic: available[topic] for topic in converters},
-        message_counts={topic: counts[topic] for topic in converters})
+        topic_types=dict(bag.topic_types), message_counts=dict(bag.message_counts))
 
 
 # ---------------------------------------------------------------------------------------------
 # Writing
 
 
+class _ChecksummedWriter(Writer2):
+    """The rosbags rosbag2 writer with MCAP files that carry checksums."""
+
+    STORAGE_PLUGINS = {**Writer2.STORAGE_PLUGINS, StoragePlugin.MCAP: ChecksummedMcapStorage}
+
+
 class _BagWriter:
-    """Adds a connection per topic on first use and serializes specs for the bag's format."""
+    """
+    Adds a connection per topic on first use and serializes specs for the bag's format.
+
+    The bag is written under a temporary name beside ``out_path`` and renamed to it when the
+    block ends without an error (``atomic.atomic_path``): an interrupted or failed write leaves
+    nothing that looks like a bag. OSError from the file system propagates (no space, not
+    writable).
+    """
 
     def __init__(self, out_path: Path | str, storage: BagFormat) -> None:
         out = Path(out_path)
@@ -294,26 +402,41 @@ class _BagWriter:
         self.is_ros1 = storage is BagFormat.ROS1
         if self.is_ros1 and out.suffix != '.bag':
             raise BagError(f'{out}: a ROS 1 bag name must end in .bag')
+        self.out = out
+        self.storage = storage
         self.typestore = get_typestore(Stores.ROS1_NOETIC if self.is_ros1 else Stores.ROS2_JAZZY)
         self.factory = rosbags_factory(self.typestore)
-        self.writer: Writer1 | Writer2
-        if self.is_ros1:
-            self.writer = Writer1(out)
-        else:
-            plugin = StoragePlugin.MCAP if storage is BagFormat.MCAP else StoragePlugin.SQLITE3
-            writer2 = Writer2(out, version=9, storage_plugin=plugin)
-            if storage is BagFormat.MCAP:  # rosbag2's set_compression (rosbag1's takes a format)
-                writer2.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-            self.writer = writer2
+        self.writer: Writer1 | Writer2 | None = None
+        self._stack = ExitStack()
         self.connections: dict[str, Connection] = {}
         self.counts: Counter[str] = Counter()
 
     def __enter__(self) -> '_BagWriter':
-        self.writer.open()
+        with ExitStack() as stack:
+            staging = stack.enter_context(atomic_path(self.out))
+            if self.is_ros1:
+                writer: Writer1 | Writer2 = Writer1(staging)
+            else:
+                plugin = (StoragePlugin.MCAP if self.storage is BagFormat.MCAP
+                          else StoragePlugin.SQLITE3)
+                writer2 = _ChecksummedWriter(staging, version=9, storage_plugin=plugin)
+                if self.storage is BagFormat.MCAP:  # rosbag2's set_compression
+                    writer2.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+                writer = writer2
+            writer.open()
+            self.writer = writer
+            self._stack = stack.pop_all()
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.writer.close()
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 traceback: object) -> None:
+        assert self.writer is not None
+        with self._stack:  # publishes the bag, or removes it when something raised
+            if exc_type is None:
+                self.writer.close()
+            else:
+                with suppress(Exception):
+                    self.writer.abort()
 
     def write(self, record: BagRecord) -> None:
         """Build, serialize and write the message of a record."""
@@ -326,6 +449,7 @@ class _BagWriter:
     def write_serialized(self, topic: str, msgtype: str, data: bytes | memoryview,
                          log_time_ns: int) -> None:
         """Write a message already serialized for the bag's format."""
+        assert self.writer is not None
         connection = self.connections.get(topic)
         if connection is None:
             connection = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
