@@ -80,6 +80,50 @@ def track_from_poses(poses: Iterable[NavSolution | ReferencePose]) -> Track:
         azimuth_rad=np.array([p.azimuth_rad for p in ordered], dtype=float))
 
 
+class ReferenceTimesTrack:
+    """
+    The part of a solution stream that evaluation at the reference times needs, kept streaming.
+
+    ``add`` takes the solutions as they come (one per gyro sample); only the two around each
+    reference time are kept (the last at or before it and the first after it), so memory grows
+    with the reference points, not the gyro rate, and ``track()`` interpolates to the reference
+    times exactly as the whole track of ``track_from_poses`` does. Non-finite positions are left
+    out; of equal stamps the last is kept; after a jump back in time the pointer restarts.
+
+    :param reference_ns: the reference stamps (any order).
+    """
+
+    def __init__(self, reference_ns: ArrayLike) -> None:
+        self._reference_ns = np.unique(np.asarray(reference_ns, dtype=np.int64))
+        self._next = 0                      # index of the first reference stamp after _last
+        self._last: NavSolution | None = None
+        self._kept: dict[int, NavSolution] = {}
+        self.count = 0
+
+    def add(self, solution: NavSolution) -> None:
+        """Take the next solution of the stream."""
+        if not (math.isfinite(solution.lat_rad) and math.isfinite(solution.lon_rad)):
+            return
+        self.count += 1
+        stamp_ns, last, reference = solution.stamp_ns, self._last, self._reference_ns
+        if last is None or stamp_ns < last.stamp_ns:
+            self._next = int(np.searchsorted(reference, stamp_ns, side='right'))
+            if self._next > 0 and reference[self._next - 1] == stamp_ns:
+                self._kept[stamp_ns] = solution
+        elif stamp_ns == last.stamp_ns:
+            if stamp_ns in self._kept:
+                self._kept[stamp_ns] = solution
+        elif self._next < reference.size and reference[self._next] <= stamp_ns:
+            self._kept[last.stamp_ns] = last
+            self._kept[stamp_ns] = solution
+            self._next = int(np.searchsorted(reference, stamp_ns, side='right'))
+        self._last = solution
+
+    def track(self) -> Track:
+        """The kept solutions as a Track."""
+        return track_from_poses(self._kept.values())
+
+
 def _coverage(stamps_ns: np.ndarray, query_ns: np.ndarray,
               max_gap_s: float | None) -> np.ndarray:
     """Mask of query times inside the track's span (and not inside a gap longer than max)."""
