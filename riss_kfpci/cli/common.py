@@ -1,33 +1,91 @@
-"""Pieces shared by the command-line tools: one-line errors, outage specs, logging, progress."""
+"""
+Pieces shared by the command-line tools: one-line errors, argument types, logging, progress.
+
+``run_cli`` turns every expected failure into one line on stderr and exit status 2: bad
+arguments, unreadable or damaged bags, file-system errors (a folder not writable, a full disk),
+and SIGINT / SIGTERM into 130 / 143 after the outputs in progress were removed (they are
+written under temporary names, ``io.atomic``).
+"""
 
 import argparse
+import errno
 import logging
 import math
 from pathlib import Path
+import signal
 import sys
-from typing import Callable, Iterable, Iterator, Sequence
+import threading
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.gnss import OutageWindow
-from riss_kfpci.core.replay import run_offline
-from riss_kfpci.core.samples import NavSolution, Sample
+from riss_kfpci.core.samples import Sample
 from riss_kfpci.io.bags import BagError, BagFormat
 from riss_kfpci.io.params import load_parameters
 
 _LOG = logging.getLogger('riss_kfpci')
 EXIT_ERROR = 2
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
 
 
 class CliError(Exception):
     """An error reported as one line on stderr with exit status 2."""
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that outputs in progress are cleaned up."""
+
+
 class OnelineParser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line on stderr (exit status 2)."""
+    """
+    An ArgumentParser whose errors are one line on stderr (exit status 2).
+
+    :param dash_values: options whose value may start with '-' (``--outage -5:60`` is then a
+        bad outage, not a missing value): the value is attached to the option before parsing.
+    """
+
+    def __init__(self, *args: Any, dash_values: Sequence[str] = (), **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.dash_values = frozenset(dash_values)
+
+    def parse_args(self, args: Sequence[str] | None = None,  # type: ignore[override]
+                   namespace: argparse.Namespace | None = None) -> argparse.Namespace:
+        argv = list(sys.argv[1:] if args is None else args)
+        joined: list[str] = []
+        for token in argv:
+            if joined and joined[-1] in self.dash_values and token.startswith('-') \
+                    and token not in self._option_string_actions:
+                joined[-1] = f'{joined[-1]}={token}'
+            else:
+                joined.append(token)
+        return super().parse_args(joined, namespace)
 
     def error(self, message: str):
         self.exit(EXIT_ERROR, f'{self.prog}: error: {message} (see --help)\n')
+
+
+def non_negative_int(text: str) -> int:
+    """Parse an integer >= 0 (argparse type; seeds)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f'expected an integer >= 0, got {text!r}')
+    return value
+
+
+def positive_float(text: str) -> float:
+    """Parse a finite number > 0 (argparse type)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f'expected a positive number, got {text!r}')
+    return value
 
 
 def outage_spec(text: str) -> tuple[float, float]:
@@ -84,20 +142,13 @@ def parse_method(value: str) -> Method:
         raise CliError(f'unknown method {value!r}; choose one of {choices}') from None
 
 
-def with_progress(samples: Sequence[Sample], label: str) -> Iterator[Sample]:
-    """Yield the samples, logging the share consumed every 10 %."""
-    total = len(samples)
+def with_progress(samples: Iterable[Sample], total: int, label: str) -> Iterator[Sample]:
+    """Yield the samples, logging the share consumed every 10 % of ``total`` (expected)."""
     step = max(1, total // 10)
     for count, sample in enumerate(samples, start=1):
         yield sample
         if count % step == 0 and count < total:
             _LOG.info('%s: %d %% of %d samples', label, 100 * count // total, total)
-
-
-def run_method(samples: Sequence[Sample], config: EngineConfig, method: Method,
-               outages: Sequence[OutageWindow], label: str) -> list[NavSolution]:
-    """run_offline with progress logging."""
-    return run_offline(with_progress(samples, label), config, method, outages)
 
 
 def check_bag_path(path: Path) -> None:
@@ -106,27 +157,62 @@ def check_bag_path(path: Path) -> None:
         raise CliError(f'bag not found: {path}')
 
 
+def check_output_path(path: Path, what: str = 'output') -> None:
+    """Raise CliError if ``path`` exists or its folder does not."""
+    if path.exists() or path.is_symlink():
+        raise CliError(f'{what} exists: {path} (remove it or choose another path)')
+    if not path.parent.is_dir():
+        raise CliError(f'{what} folder does not exist: {path.parent}')
+
+
+def describe_os_error(error: OSError) -> str:
+    """One line for a file-system error: what failed, on which path, and what to do."""
+    where = f': {error.filename}' if error.filename else ''
+    reason = error.strerror or str(error)
+    advice = {errno.ENOSPC: ' (free some space and run again; nothing was kept)',
+              errno.EDQUOT: ' (free some space and run again; nothing was kept)',
+              errno.EROFS: ' (choose a writable folder)',
+              errno.EACCES: ' (choose a writable folder)',
+              errno.EPERM: ' (choose a writable folder)'}.get(error.errno or 0, '')
+    return f'{reason}{where}{advice}'
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated()
+
 
 def run_cli(prog: str, parser: argparse.ArgumentParser,
             action: Callable[[argparse.Namespace], int], argv: Sequence[str] | None) -> int:
     """
     Parse, configure logging, run ``action``; errors become one line and exit status 2.
 
-    The parser needs a ``--quiet`` flag.
+    SIGTERM is raised as ``Terminated`` while ``action`` runs, so that it unwinds as SIGINT
+    does. The parser needs a ``--quiet`` flag.
     """
     try:
         args = parser.parse_args(argv)
     except SystemExit as exit_:  # --help, or a usage error already reported in one line
         return int(exit_.code or 0)
     configure_logging(args.quiet)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main_thread else None
     try:
         return action(args)
-    except (CliError, BagError) as error:
+    except (CliError, BagError, ConfigError) as error:
         print(f'{prog}: error: {error}', file=sys.stderr)
         return EXIT_ERROR
+    except OSError as error:
+        print(f'{prog}: error: {describe_os_error(error)}', file=sys.stderr)
+        return EXIT_ERROR
+    except Terminated:
+        print(f'{prog}: terminated; nothing was kept', file=sys.stderr)
+        return EXIT_SIGTERM
     except KeyboardInterrupt:
-        print(f'{prog}: interrupted', file=sys.stderr)
-        return 130
+        print(f'{prog}: interrupted; nothing was kept', file=sys.stderr)
+        return EXIT_SIGINT
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def add_storage_argument(parser: argparse.ArgumentParser) -> None:

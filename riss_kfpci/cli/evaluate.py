@@ -11,14 +11,18 @@ For each outage duration, ``count`` windows are placed by the rule of ``outages.
 (or the ``--outage`` windows are used, grouped by duration); each method runs once over the
 whole bag with all of that duration's windows (they are separated by GPS time), and its solution
 is compared with ``/reference/fix``. Prints the per-outage and summary tables; with ``--report``
-writes report.md, results.json and PNG plots into DIR. The bag is read once. Exit status 0 on
-success, 2 on any error (one line on stderr).
+writes report.md, results.json and PNG plots into DIR (a new or empty folder; written under a
+temporary name and renamed at the end, never over an existing report). The bag is streamed:
+one pass for the drive profile and the reference track, then one per run, keeping of each run
+only the solutions around the reference times, so memory does not grow with the bag's length
+or its gyro rate. Exit status 0 on success, 2 on any error (one line on stderr), 130 / 143 on
+SIGINT / SIGTERM.
 """
 
 import argparse
 from collections import defaultdict
+from dataclasses import dataclass
 import logging
-import math
 from pathlib import Path
 import sys
 from typing import Sequence
@@ -30,14 +34,30 @@ from riss_kfpci.cli.common import (
     OnelineParser,
     outage_spec,
     outage_windows,
+    positive_float,
     run_cli,
-    run_method,
+    with_progress,
 )
+from riss_kfpci.cli.runs import EngineRun, InputTally
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
 from riss_kfpci.core.constants import NS_PER_S
-from riss_kfpci.io.bags import read_bag
-from riss_kfpci.io.metrics import ERROR_THRESHOLD_M, evaluate_method, track_from_poses
-from riss_kfpci.io.outages import drive_profile, moving_fraction, place_outages, PlacementRule
+from riss_kfpci.core.samples import GnssVelocity, Sample, SpeedSample
+from riss_kfpci.io.atomic import atomic_path
+from riss_kfpci.io.bags import InputBag
+from riss_kfpci.io.metrics import (
+    ERROR_THRESHOLD_M,
+    evaluate_method,
+    ReferenceTimesTrack,
+    Track,
+    track_from_poses,
+)
+from riss_kfpci.io.outages import (
+    drive_profile,
+    DriveProfile,
+    moving_fraction,
+    place_outages,
+    PlacementRule,
+)
 from riss_kfpci.io.report import EvaluationCase, method_label, text_report, write_report
 
 _LOG = logging.getLogger('riss_kfpci')
@@ -53,17 +73,6 @@ def seed_arg(text: str) -> int | None:
         return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f'bad seed {text!r}: an integer or none') from None
-
-
-def positive_float(text: str) -> float:
-    """Parse a finite number > 0 (argparse type)."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f'expected a positive number of seconds, got {text!r}')
-    return value
 
 
 def positive_int(text: str) -> int:
@@ -97,9 +106,42 @@ def given_groups(specs: Sequence[tuple[float, float]]) -> dict[float, list[tuple
     return dict(sorted(groups.items()))
 
 
-def plan_cases(args, data, config: EngineConfig) -> list[dict]:
+@dataclass(frozen=True, eq=False)
+class BagSurvey:
+    """What one pass over the bag gives the evaluation: counts, stamps, profile, reference."""
+
+    tally: InputTally
+    profile: DriveProfile
+    reference: Track
+    reference_points: int
+
+    @property
+    def start_ns(self) -> int:
+        return self.tally.min_ns or 0
+
+    @property
+    def end_ns(self) -> int:
+        return self.tally.max_ns or 0
+
+
+def survey_bag(bag: InputBag, config: EngineConfig) -> BagSurvey:
+    """One pass: the input tally, the drive profile and the reference track (compact)."""
+    tally = InputTally()
+    for_profile: list[Sample] = []  # odometer and GPS velocity samples only
+
+    def take(sample: Sample) -> None:
+        tally.add(sample)
+        if isinstance(sample, (SpeedSample, GnssVelocity)):
+            for_profile.append(sample)
+
+    poses = bag.read(take)
+    profile = drive_profile(for_profile, config.heading_init_min_speed_mps)
+    return BagSurvey(tally, profile, track_from_poses(poses), len(poses))
+
+
+def plan_cases(args, data: BagSurvey) -> list[dict]:
     """Outage sets: the given windows grouped by duration, or one placed set per duration."""
-    profile = drive_profile(data.samples, config.heading_init_min_speed_mps)
+    profile = data.profile
     speed_ns, speed_mps, heading_ns = (profile.speed_ns, profile.speed_mps,
                                        profile.first_heading_ns)
     if args.outage:
@@ -119,9 +161,9 @@ def plan_cases(args, data, config: EngineConfig) -> list[dict]:
                           'fractions': tuple(moving_fraction(speed_ns, speed_mps, w)
                                              for w in windows)})
         return cases
-    reference = data.reference
-    start_ns = max(data.start_ns, reference[0].stamp_ns)
-    end_ns = min(data.end_ns, reference[-1].stamp_ns)
+    reference_ns = data.reference.stamps_ns
+    start_ns = max(data.start_ns, int(reference_ns[0]))
+    end_ns = min(data.end_ns, int(reference_ns[-1]))
     cases = []
     for duration_s in args.durations or DEFAULT_DURATIONS_S:
         rule = PlacementRule(duration_s=duration_s, count=args.count, seed=args.seed)
@@ -136,7 +178,7 @@ def plan_cases(args, data, config: EngineConfig) -> list[dict]:
 
 def _parser() -> argparse.ArgumentParser:
     parser = OnelineParser(
-        prog='riss_kfpci_evaluate',
+        prog='riss_kfpci_evaluate', dash_values=('--outage',),
         description='Per-outage RMS / max horizontal error, time to 5 m and improvement of '
                     "each method against /reference/fix (the paper's section 5).")
     parser.add_argument('bag', type=Path, help='input bag with /reference/fix')
@@ -149,7 +191,8 @@ def _parser() -> argparse.ArgumentParser:
                         help='use these windows (seconds after the first message) instead of '
                              'placing them; repeatable')
     parser.add_argument('--report', type=Path, default=None, metavar='DIR',
-                        help='write report.md, results.json and PNGs here')
+                        help='write report.md, results.json and PNGs into this new (or empty) '
+                             'folder')
     parser.add_argument('--no-plots', action='store_true',
                         help='with --report: write report.md and results.json only')
     parser.add_argument('--methods', nargs='+', choices=[m.value for m in Method], default=None,
@@ -164,11 +207,12 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _preamble(args, data, config: EngineConfig, methods: Sequence[Method]) -> list[str]:
+def _preamble(args, data: BagSurvey, config: EngineConfig, methods: Sequence[Method]
+              ) -> list[str]:
     defaults = EngineConfig().to_mapping()
     changed = {k: v for k, v in config.to_mapping().items() if defaults[k] != v}
     return [f'- bag: `{args.bag}`',
-            f'- samples: {len(data.samples)}; reference points: {len(data.reference)}',
+            f'- samples: {data.tally.total}; reference points: {data.reference_points}',
             f'- methods: {", ".join(method_label(m.value) for m in methods)}',
             f'- error model: {config.error_model.value}; parameters: '
             f'{args.params if args.params else "defaults"}'
@@ -177,28 +221,56 @@ def _preamble(args, data, config: EngineConfig, methods: Sequence[Method]) -> li
             f'1 - mean_max(B) / mean_max(A)']
 
 
+def _check_report_path(path: Path | None) -> None:
+    if path is None:
+        return
+    if path.is_symlink() or (path.exists() and not path.is_dir()):
+        raise CliError(f'report path exists and is not a folder: {path}')
+    if path.is_dir() and any(path.iterdir()):
+        raise CliError(f'report folder exists and is not empty: {path} (remove it or choose '
+                       f'another; a report is never overwritten)')
+    if not path.parent.is_dir():
+        raise CliError(f'the folder of the report does not exist: {path.parent}')
+
+
+def _run(bag: InputBag, data: BagSurvey, config: EngineConfig, method: Method, plan: dict,
+         first: bool) -> Track:
+    """One engine run over the bag; the solution track at the reference times."""
+    label = f'{plan["name"]} {method.value}'
+    run = EngineRun(config, method, plan['windows'], bag.topics)
+    track = ReferenceTimesTrack(data.reference.stamps_ns)
+    for solution in run.solutions(with_progress(bag.samples(), data.tally.total, label)):
+        track.add(solution)
+    if track.count == 0:
+        raise CliError(f'{label}: the engine produced no solution: {run.no_solution_reason()}')
+    if first:
+        run.log_outcome(label)
+    return track.track()
+
+
 def _evaluate(args) -> int:
     check_bag_path(args.bag)
-    if args.report is not None and args.report.exists() and not args.report.is_dir():
-        raise CliError(f'report path exists and is not a folder: {args.report}')
+    _check_report_path(args.report)
     given_groups(args.outage)
     config, _ = load_config(args.params, args.error_model)
     methods = choose_methods(args.methods)
-    data = read_bag(args.bag)
-    if not data.reference:
+    bag = InputBag(args.bag)
+    data = survey_bag(bag, config)
+    if not data.reference_points:
         raise CliError(f'{args.bag}: no reference track (/reference/fix) to evaluate against')
-    if not data.samples:
+    if not data.tally.total:
         raise CliError(f'{args.bag}: no input samples')
-    reference = track_from_poses(data.reference)
-    plans = plan_cases(args, data, config)
+    stamps = data.tally.stamp_problem()
+    if stamps:
+        raise CliError(f'{args.bag}: {stamps}')
+    reference = data.reference
+    plans = plan_cases(args, data)
     cases = []
     for plan in plans:
         evaluations = []
         for method in methods:
-            label = f'{plan["name"]} {method.value}'
-            solutions = run_method(data.samples, config, method, plan['windows'], label)
-            evaluation = evaluate_method(method.value, track_from_poses(solutions), reference,
-                                         plan['windows'])
+            track = _run(bag, data, config, method, plan, first=not cases and not evaluations)
+            evaluation = evaluate_method(method.value, track, reference, plan['windows'])
             for result in evaluation.outages:
                 if result.points == 0:
                     _LOG.warning('%s: outage %d has no reference time covered by the %s '
@@ -214,12 +286,13 @@ def _evaluate(args) -> int:
         metadata = {'bag': str(args.bag), 'methods': [m.value for m in methods],
                     'seed': args.seed, 'error_model': config.error_model.value,
                     'config': config.to_mapping(), 'bag_start_ns': data.start_ns,
-                    'samples': len(data.samples), 'reference_points': len(data.reference)}
-        files = write_report(args.report, cases, f'riss_kfpci evaluation: {args.bag.name}',
-                             _preamble(args, data, config, methods), metadata,
-                             plots=not args.no_plots)
-        _LOG.info('wrote %s, %s and %d plot(s)', files.markdown, files.results_json,
-                  len(files.images))
+                    'samples': data.tally.total, 'reference_points': data.reference_points}
+        with atomic_path(args.report, replace_empty_folder=True) as staging:
+            files = write_report(staging, cases, f'riss_kfpci evaluation: {args.bag.name}',
+                                 _preamble(args, data, config, methods), metadata,
+                                 plots=not args.no_plots)
+        _LOG.info('wrote %s, %s and %d plot(s) to %s', files.markdown.name,
+                  files.results_json.name, len(files.images), args.report)
     return 0
 
 

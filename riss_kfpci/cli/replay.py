@@ -9,17 +9,22 @@ riss_kfpci_replay: run the engine over a bag, optionally with simulated GPS outa
 Reads the bag's inputs, runs the engine in stamp order with GPS position and velocity withheld in
 every outage window (START_S: seconds after the bag's first message), and writes an MCAP bag with
 ``/riss_kfpci/fix`` and ``/riss_kfpci/odometry`` for every IMU sample once initialized (ENU datum:
-the first solution's position). Exit status 0 on success, 2 on any error (one line on stderr).
+the first solution's position). The bag is streamed: memory does not grow with its length. The
+output is written under a temporary name and renamed at the end, so a failed or interrupted run
+leaves none. Prints what the engine rejected, by reason. Exit status 0 on success, 2 on any error
+(one line on stderr), 130 / 143 on SIGINT / SIGTERM.
 """
 
 import argparse
+import itertools
 import logging
 from pathlib import Path
 import sys
-from typing import Sequence
+from typing import Iterator, Sequence
 
 from riss_kfpci.cli.common import (
     check_bag_path,
+    check_output_path,
     CliError,
     load_config,
     OnelineParser,
@@ -27,18 +32,20 @@ from riss_kfpci.cli.common import (
     outage_windows,
     parse_method,
     run_cli,
-    run_method,
+    with_progress,
 )
+from riss_kfpci.cli.runs import EngineRun
 from riss_kfpci.core.config import ErrorModelKind, Method
 from riss_kfpci.core.earth import LocalTangentPlane
-from riss_kfpci.io.bags import read_bag, write_solutions
+from riss_kfpci.core.samples import NavSolution
+from riss_kfpci.io.bags import InputBag, write_solutions
 
 _LOG = logging.getLogger('riss_kfpci')
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = OnelineParser(
-        prog='riss_kfpci_replay',
+        prog='riss_kfpci_replay', dash_values=('--outage',),
         description='Run the RISS/GPS engine over a bag and write the solution as an MCAP bag.')
     parser.add_argument('bag', type=Path, help='input bag (rosbag2 directory/MCAP or ROS 1)')
     parser.add_argument('--output', '-o', type=Path, required=True,
@@ -58,24 +65,37 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _checked(run: EngineRun, solutions: Iterator[NavSolution]) -> Iterator[NavSolution]:
+    """The solutions; at their end, CliError if the inputs make them meaningless."""
+    yield from solutions
+    problem = run.tally.stamp_problem()
+    if problem:
+        raise CliError(problem)
+
+
 def _replay(args) -> int:
     check_bag_path(args.bag)
-    if args.output.exists():
-        raise CliError(f'output exists: {args.output} (remove it or choose another path)')
-    if not args.output.parent.is_dir():
-        raise CliError(f'output folder does not exist: {args.output.parent}')
+    check_output_path(args.output)
     config, node = load_config(args.params, args.error_model)
     method = parse_method(args.method or str(node.get('method', Method.KF.value)))
-    data = read_bag(args.bag)
-    outages = outage_windows(args.outage, data.start_ns)
-    _LOG.info('%s: %d samples, method %s, error model %s, %d outage(s)', args.bag,
-              len(data.samples), method.value, config.error_model.value, len(outages))
-    solutions = run_method(data.samples, config, method, outages, f'replay {method.value}')
-    if not solutions:
-        raise CliError('the engine produced no solution (no valid GPS fix in the bag?)')
-    first = solutions[0]
+    bag = InputBag(args.bag)
+    outages = []
+    if args.outage:  # relative to the first stamp: one quick pass over the stamps
+        origin_ns = min((s.stamp_ns for s in bag.samples()), default=0)
+        outages = outage_windows(args.outage, origin_ns)
+    expected = sum(bag.message_counts.values())
+    _LOG.info('%s: %d input messages, method %s, error model %s, %d outage(s)', args.bag,
+              expected, method.value, config.error_model.value, len(outages))
+    run = EngineRun(config, method, outages, bag.topics)
+    solutions = run.solutions(with_progress(bag.samples(), expected, f'replay {method.value}'))
+    first = next(solutions, None)
+    if first is None:
+        run.log_outcome('replay')
+        raise CliError(f'the engine produced no solution: {run.no_solution_reason()}')
     datum = LocalTangentPlane(first.lat_rad, first.lon_rad, first.alt_m)
-    written = write_solutions(args.output, solutions, datum)
+    written = write_solutions(args.output, _checked(run, itertools.chain([first], solutions)),
+                              datum)
+    run.log_outcome('replay')
     _LOG.info('wrote %d solutions to %s (%d non-finite left out)', written.solutions_written,
               args.output, written.skipped_non_finite)
     return 0
