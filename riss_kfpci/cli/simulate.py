@@ -1,7 +1,8 @@
 """
 riss_kfpci_simulate: write a seeded synthetic urban drive (sensors and truth) to a bag.
 
-Example: ``riss_kfpci_simulate bags/sim_urban --seed 7 --duration 900``.
+Example: ``riss_kfpci_simulate bags/sim_urban --seed 7 --duration 900``. The bag is written
+under a temporary name and renamed at the end. Exit status 0, or 2 with one line on stderr.
 """
 
 import argparse
@@ -9,24 +10,35 @@ import logging
 import math
 from pathlib import Path
 import sys
+from typing import Sequence
 
-from riss_kfpci.cli.common import add_storage_argument
-from riss_kfpci.io.bags import BagError, BagFormat
+from riss_kfpci.cli.common import (
+    add_storage_argument,
+    check_output_path,
+    CliError,
+    non_negative_int,
+    OnelineParser,
+    positive_float,
+    run_cli,
+)
+from riss_kfpci.io.bags import BagFormat
 from riss_kfpci.io.gyro_errors import PROFILES
 from riss_kfpci.io.simulator import simulate_drive, SimulationConfig, write_drive_bag
 
 
 def build_parser() -> argparse.ArgumentParser:
     """Build the command-line interface."""
-    parser = argparse.ArgumentParser(
+    parser = OnelineParser(
         prog='riss_kfpci_simulate',
         description='Simulate a car drive in Kingston, ON (stops, turns, speed changes) with a '
                     '10 Hz MEMS gyro, 1 Hz OBD speed, 1 Hz GPS position/velocity and the truth '
                     'as /reference/fix and /reference/odometry; write it as a bag.',
         epilog='Sensor and error figures: riss_kfpci/io/simulator.py.')
-    parser.add_argument('out_bag', metavar='OUT_BAG', help='output bag (must not exist)')
-    parser.add_argument('--seed', type=int, default=7, help='random seed (default: %(default)s)')
-    parser.add_argument('--duration', type=float, default=600.0, metavar='S',
+    parser.add_argument('out_bag', metavar='OUT_BAG', type=Path,
+                        help='output bag (must not exist)')
+    parser.add_argument('--seed', type=non_negative_int, default=7,
+                        help='random seed, an integer >= 0 (default: %(default)s)')
+    parser.add_argument('--duration', type=positive_float, default=600.0, metavar='S',
                         help='drive duration in seconds (default: %(default)s)')
     parser.add_argument('--gyro-errors', choices=PROFILES, default='adi',
                         help='gyro error profile (default: %(default)s)')
@@ -46,16 +58,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help='probability that the car creeps and turns slowly under the cut-off '
                              'before a stop (default: %(default)g)')
     add_storage_argument(parser)
+    parser.add_argument('--quiet', '-q', action='store_true', help='log warnings only')
     return parser
 
 
-def main(argv=None) -> int:
-    """Run the simulator; exit code 2 with a message on bad input."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format='%(levelname)s %(name)s: %(message)s')
-    if Path(args.out_bag).exists():
-        parser.exit(2, f'{parser.prog}: error: {args.out_bag} exists already; not overwriting\n')
+def _simulate(args: argparse.Namespace) -> int:
+    check_output_path(args.out_bag)
     try:
         drive = simulate_drive(args.seed, args.duration, SimulationConfig(
             gyro_profile=args.gyro_errors,
@@ -63,11 +71,16 @@ def main(argv=None) -> int:
             gyro_cubic_at_30dps_radps=math.radians(args.gyro_cubic),
             odo_zero_below_mps=args.obd_cutoff_kmh / 3.6,
             creep_probability=args.creep_probability))
-        counts = write_drive_bag(args.out_bag, drive, BagFormat(args.storage))
-    except (ValueError, BagError) as err:
-        parser.exit(2, f'{parser.prog}: error: {err}\n')
-    logging.getLogger(parser.prog).info('%s: %s', args.out_bag, counts)
+    except ValueError as err:
+        raise CliError(str(err)) from None
+    counts = write_drive_bag(args.out_bag, drive, BagFormat(args.storage))
+    logging.getLogger('riss_kfpci').info('%s: %s', args.out_bag, counts)
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the simulator; exit status 2 with one line on bad input or a failed write."""
+    return run_cli('riss_kfpci_simulate', build_parser(), _simulate, argv)
 
 
 if __name__ == '__main__':

@@ -108,11 +108,14 @@ def gps_to_unix_ns(seconds_of_week: ArrayLike, week: int = KINGSTON_GPS_WEEK,
 
 
 def _load(directory: Path, key: str) -> dict[str, Any]:
+    path = directory / FILES[key]
     try:
-        return scipy.io.loadmat(directory / FILES[key], squeeze_me=True,
-                                struct_as_record=False)
-    except (OSError, ValueError) as err:
-        raise NavinstError(f'cannot load {directory / FILES[key]}: {err}') from None
+        return scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
+    except OSError as err:
+        raise NavinstError(f'cannot read {path}: {err.strerror or err}') from None
+    except Exception as err:  # scipy raises many unrelated types for a damaged .mat file
+        raise NavinstError(f'{path}: not a readable .mat file (damaged?): '
+                           f'{type(err).__name__}: {err}') from None
 
 
 def _columns(mat: dict[str, Any], names: list[str], file: str) -> list[np.ndarray]:

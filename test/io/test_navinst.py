@@ -124,9 +124,7 @@ def test_cli_adds_seeded_gyro_errors(tmp_path, imported):
 def test_cli_names_missing_files(tmp_path, capsys):
     (tmp_path / 'rover' / 'Mat').mkdir(parents=True)
     (tmp_path / navinst.FILES['imu']).write_bytes((DATASET / navinst.FILES['imu']).read_bytes())
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main([str(tmp_path), str(tmp_path / 'out')])
-    assert exit_info.value.code == 2
+    assert cli.main([str(tmp_path), str(tmp_path / 'out')]) == 2
     err = capsys.readouterr().err
     assert 'rover/Mat/BESTGPSPOS.mat' in err and 'OBDII_Speed' in err
     assert 'f_w_IMSseconds_dt.mat' not in err
@@ -136,16 +134,12 @@ def test_cli_names_missing_files(tmp_path, capsys):
 
 def test_cli_refuses_existing_output(tmp_path, capsys):
     (tmp_path / 'out').mkdir()
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main([str(DATASET), str(tmp_path / 'out')])
-    assert exit_info.value.code == 2
-    assert 'exists already' in capsys.readouterr().err
+    assert cli.main([str(DATASET), str(tmp_path / 'out')]) == 2
+    assert 'output exists' in capsys.readouterr().err
 
 
 def test_cli_help(capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main(['--help'])
-    assert exit_info.value.code == 0
+    assert cli.main(['--help']) == 0
     text = capsys.readouterr().out
     assert '--gyro-errors {none,adi,tactical,mems,automotive}' in text
     assert 'BESTGPSPOS.mat' in text

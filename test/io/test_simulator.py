@@ -179,12 +179,10 @@ def test_cli(tmp_path, capsys):
     data = bags.read_bag(out)
     assert sum(isinstance(s, GyroSample) for s in data.samples) == 600
     assert sum(isinstance(s, GnssFix) for s in data.samples) == 61
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main([str(out)])
-    assert exit_info.value.code == 2 and 'exists already' in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main([str(tmp_path / 'short'), '--duration', '5'])
-    assert exit_info.value.code == 2 and 'duration must exceed' in capsys.readouterr().err
+    assert cli.main([str(out)]) == 2
+    assert 'output exists' in capsys.readouterr().err
+    assert cli.main([str(tmp_path / 'short'), '--duration', '5']) == 2
+    assert 'duration must exceed' in capsys.readouterr().err
 
 
 def test_cli_rate_nonlinearity_options(tmp_path):
