@@ -10,12 +10,15 @@ Accepted forms::
         gyro_noise_radps: 0.001
 
 Nested mappings inside ``ros__parameters`` become dotted names, as in ROS. Entries for other
-nodes are ignored. A key that is neither an EngineConfig field nor a known node parameter is an
-error (ConfigError), so a misspelt parameter never passes silently.
+nodes are ignored. Numbers are read as the node reads them (rcl's yaml parser): besides YAML
+1.1's floats, an exponent without a dot (``1e-3``) and ``nan`` / ``inf`` are floats too. A key
+that is neither an EngineConfig field nor a known node parameter is an error (ConfigError), so a
+misspelt parameter never passes silently.
 """
 
 from dataclasses import dataclass, fields
 from pathlib import Path
+import re
 from typing import Any, Iterable, Mapping
 
 import yaml
@@ -24,6 +27,17 @@ from riss_kfpci.core.config import ConfigError, EngineConfig
 from riss_kfpci.core.constants import NODE_NAME
 
 WILDCARD = '/**'
+
+
+class ParameterLoader(yaml.SafeLoader):
+    """YAML 1.1 as PyYAML reads it, plus the floats that rcl's parser (strtod) also takes."""
+
+
+ParameterLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r'^(?:[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+'
+               r'|(?i:[-+]?(?:inf|infinity|nan)))$'),
+    list('-+0123456789.iInN'))
 
 # Parameters of the node (or of ROS itself) that are not EngineConfig fields.
 def _node_parameter_names() -> frozenset[str]:
@@ -88,7 +102,7 @@ def read_parameter_mapping(path: str | Path, node_name: str = NODE_NAME) -> dict
     except OSError as error:
         raise ConfigError(f'cannot read parameter file {source}: {error.strerror}') from None
     try:
-        document = yaml.safe_load(text)
+        document = yaml.load(text, Loader=ParameterLoader)  # a SafeLoader
     except yaml.YAMLError as error:
         raise ConfigError(f'{source}: not valid yaml ({error})') from None
     if document is None:
