@@ -57,6 +57,7 @@ from riss_kfpci.ros.parameters import (
 from riss_kfpci.ros.runtime import (
     reliable_qos,
     ros_session,
+    RosArgumentsError,
     sensor_qos,
     spin_until_stopped,
     split_ros_args,
@@ -398,7 +399,11 @@ class NavigationNode(Node):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``riss_kfpci_node``."""
-    own_args, ros_argv = split_ros_args(argv)
+    try:
+        own_args, ros_argv = split_ros_args(argv)
+    except RosArgumentsError as err:
+        sys.stderr.write(f'riss_kfpci_node: error: {err}\n')
+        return 2
     args = build_parser().parse_args(own_args)
     if args.dump_params:
         sys.stdout.write(render_params_yaml())

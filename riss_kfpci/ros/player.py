@@ -15,7 +15,7 @@ import logging
 from pathlib import Path
 import sys
 import time
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 from builtin_interfaces.msg import Time
 from rclpy.duration import Duration
@@ -26,11 +26,14 @@ from rosbags.typesys import get_typestore, Stores
 from rosgraph_msgs.msg import Clock
 
 from riss_kfpci.core.constants import NS_PER_S
+from riss_kfpci.io.bags import BagError, verify_bag
 from riss_kfpci.ros.runtime import (
+    EXIT_ERROR,
     message_type,
     MessageTypeError,
     reliable_qos,
     ros_session,
+    RosArgumentsError,
     split_ros_args,
     StopRequest,
 )
@@ -105,9 +108,17 @@ def _cdr_converter(reader: AnyReader, target, msgtype: str) -> Callable[[bytes],
 
 
 def open_bag(path: Path) -> AnyReader:
-    """Open a rosbag2 directory, an MCAP/db3 file or a ROS 1 ``.bag``, with a clear error."""
+    """
+    Open a rosbag2 directory, an MCAP/db3 file or a ROS 1 ``.bag``, with a clear error.
+
+    MCAP files are checked first (``io.bags.verify_bag``): a damaged bag is refused.
+    """
     if not path.exists():
         raise PlayerError(f'bag {str(path)!r} does not exist')
+    try:
+        verify_bag(path)
+    except BagError as err:
+        raise PlayerError(str(err)) from None
     try:
         reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY))
         reader.open()
@@ -141,6 +152,20 @@ def plan_topics(reader: AnyReader, topics: Sequence[str]) -> dict[str, TopicPlan
     if not plans:
         raise PlayerError('nothing to play: no playable topics selected')
     return plans
+
+
+def _read_messages(reader: AnyReader, connections: list) -> Iterator[tuple]:
+    """The reader's messages; PlayerError when the bag turns out damaged on the way."""
+    count = 0
+    try:
+        for message in reader.messages(connections=connections):
+            yield message
+            count += 1
+    except (GeneratorExit, KeyboardInterrupt):
+        raise
+    except Exception as err:  # zstd, checksum, truncation: rosbags raises several types
+        raise PlayerError(f'cannot read the bag after {count} messages (damaged?): '
+                          f'{type(err).__name__}: {err}') from None
 
 
 class BagPlayer:
@@ -207,7 +232,7 @@ class BagPlayer:
         bag_start_ns = self._reader.start_time
         self._first_ns = last_ns = None
         self._start_wall = time.monotonic()
-        for connection, stamp_ns, raw in self._reader.messages(connections=connections):
+        for connection, stamp_ns, raw in _read_messages(self._reader, connections):
             if stop.requested:
                 break
             if self._first_ns is None:
@@ -269,9 +294,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``riss_kfpci_play``."""
+    """Entry point of ``riss_kfpci_play``: exit status 0, or 2 with one line on an error."""
     logging.basicConfig(level=logging.INFO, format='[%(name)s] %(levelname)s: %(message)s')
-    own_args, ros_argv = split_ros_args(argv)
+    try:
+        own_args, ros_argv = split_ros_args(argv)
+    except RosArgumentsError as err:
+        sys.stderr.write(f'riss_kfpci_play: error: {err}\n')
+        return EXIT_ERROR
     parser = build_parser()
     args = parser.parse_args(own_args)
     if not args.rate > 0.0:
@@ -281,7 +310,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         reader = open_bag(args.bag)
     except PlayerError as err:
-        parser.exit(1, f'riss_kfpci_play: error: {err}\n')
+        parser.exit(EXIT_ERROR, f'riss_kfpci_play: error: {err}\n')
     try:
         plans = plan_topics(reader, args.topics)
         unknown_drops = sorted({w.topic for w in args.drop} - set(plans))
@@ -304,7 +333,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         LOG.info('played %d messages in %.2f s%s', sum(p.published for p in plans.values()),
                  wall_s, f' (stopped by {stop.signal_name})' if stop.requested else '')
     except PlayerError as err:
-        parser.exit(1, f'riss_kfpci_play: error: {err}\n')
+        parser.exit(EXIT_ERROR, f'riss_kfpci_play: error: {err}\n')
     finally:
         reader.close()
     return 0

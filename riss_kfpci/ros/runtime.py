@@ -3,10 +3,14 @@ Plumbing shared by the ROS 2 executables: ROS arguments, message types by name, 
 
 The executables install their own SIGINT/SIGTERM handlers (not rclpy's): a signal sets an event
 that the spin loops poll, so every process shuts down through its normal path and exits 0.
+Unparsable ROS arguments (an unknown one, a missing ``--params-file``) raise
+``RosArgumentsError`` with one line to print (exit status 2), not rcl's traceback.
 """
 
 from contextlib import contextmanager
 import importlib
+import os
+import re
 import signal
 import sys
 import threading
@@ -14,16 +18,52 @@ from typing import Iterator, Sequence
 
 import rclpy
 from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 SPIN_PERIOD_S = 0.1
+EXIT_ERROR = 2
+_RCL_ARGUMENT_ERRORS = (rclpy_implementation.UnknownROSArgsError,
+                        rclpy_implementation.RCLInvalidROSArgsError)
+_RCL_SOURCE_LOCATION = re.compile(r',? at [^,]*\.c:\d+')
 
 
 class MessageTypeError(LookupError):
     """A message type name cannot be resolved to an installed rclpy message class."""
+
+
+class RosArgumentsError(ValueError):
+    """The ROS arguments of a command line cannot be used (one line to print)."""
+
+
+def _ros_sections(full: Sequence[str]) -> list[list[str]]:
+    """The arguments of each ``--ros-args`` section (up to ``--`` or the next section)."""
+    sections: list[list[str]] = []
+    inside = False
+    for token in full[1:]:
+        if token == '--ros-args':
+            sections.append([])
+            inside = True
+        elif token == '--':
+            inside = False
+        elif inside:
+            sections[-1].append(token)
+    return sections
+
+
+def _check_params_files(full: Sequence[str]) -> None:
+    for section in _ros_sections(full):
+        for option, value in zip(section, section[1:] + ['']):
+            if option == '--params-file':
+                if not value:
+                    raise RosArgumentsError('--params-file needs a file name')
+                if not os.path.isfile(value):
+                    raise RosArgumentsError(f'params file not found: {value}')
+                if not os.access(value, os.R_OK):
+                    raise RosArgumentsError(f'params file not readable: {value}')
 
 
 def split_ros_args(argv: Sequence[str] | None = None) -> tuple[list[str], list[str]]:
@@ -32,9 +72,19 @@ def split_ros_args(argv: Sequence[str] | None = None) -> tuple[list[str], list[s
 
     :param argv: the command line without the program name; ``sys.argv[1:]`` when None.
     :returns: (arguments for argparse, the whole command line for ``rclpy.init``).
+    :raises RosArgumentsError: an unknown ROS argument, a missing or unparsable params file.
     """
     full = [sys.argv[0], *(sys.argv[1:] if argv is None else argv)]
-    return remove_ros_args(full)[1:], full
+    _check_params_files(full)
+    try:
+        own = remove_ros_args(full)[1:]
+    except rclpy_implementation.UnknownROSArgsError as err:  # its text: "['--a', '--b']"
+        unknown = ' '.join(re.findall(r"'([^']*)'", str(err))) or str(err)
+        raise RosArgumentsError(f'unknown ROS argument(s) after --ros-args: {unknown}') from None
+    except _RCL_ARGUMENT_ERRORS as err:
+        message = _RCL_SOURCE_LOCATION.sub('', str(err)).strip().replace('\n', ' ')
+        raise RosArgumentsError(f'bad ROS arguments: {message}') from None
+    return own, full
 
 
 def message_type(type_name: str) -> type:

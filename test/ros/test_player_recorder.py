@@ -144,14 +144,14 @@ def test_ros1_bag_is_published_in_ros2_form(ros, tmp_path):
 def test_player_errors_are_clear(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         player.main([str(tmp_path / 'missing_bag')])
-    assert exit_info.value.code == 1
+    assert exit_info.value.code == 2  # the README's promise (was 1)
     assert 'missing_bag' in capsys.readouterr().err
 
     write_mixed_bag(tmp_path / 'in')
     with pytest.raises(SystemExit) as exit_info:
         player.main([str(tmp_path / 'in'), '--topics', '/nope'])
     err = capsys.readouterr().err
-    assert exit_info.value.code == 1
+    assert exit_info.value.code == 2
     assert '/nope' in err and '/imu/data (sensor_msgs/msg/Imu)' in err
 
     for bad in (['--drop', '/gps/fix:1'], ['--drop', '/gps/fix:-1:2'], ['--rate', '0']):
@@ -162,7 +162,7 @@ def test_player_errors_are_clear(tmp_path, capsys):
 
     with pytest.raises(SystemExit) as exit_info:
         player.main([str(tmp_path / 'in'), '--drop', '/chatter:0:1', '--topics', '/imu/data'])
-    assert exit_info.value.code == 1
+    assert exit_info.value.code == 2
     assert '--drop topic(s) not played: /chatter' in capsys.readouterr().err
 
 
@@ -185,9 +185,7 @@ def test_help_texts(capsys):
 
 def test_recorder_refuses_an_existing_path(tmp_path, capsys):
     (tmp_path / 'out').mkdir()
-    with pytest.raises(SystemExit) as exit_info:
-        recorder.main([str(tmp_path / 'out'), '/imu/data'])
-    assert exit_info.value.code == 1
+    assert recorder.main([str(tmp_path / 'out'), '/imu/data']) == 2  # was 1
     assert 'exists already' in capsys.readouterr().err
 
 
