@@ -19,7 +19,8 @@ from typing import Iterator
 STAGING_SUFFIX = '.partial'
 
 
-def _fsync_path(path: Path) -> None:
+def fsync_path(path: Path) -> None:
+    """Flush one file (or a folder's entries) to disk."""
     descriptor = os.open(path, os.O_RDONLY)
     try:
         os.fsync(descriptor)
@@ -31,8 +32,8 @@ def fsync_tree(path: Path) -> None:
     """Flush a file, or every file and folder of a tree, to disk."""
     if path.is_dir():
         for entry in path.rglob('*'):
-            _fsync_path(entry)
-    _fsync_path(path)
+            fsync_path(entry)
+    fsync_path(path)
 
 
 def _occupied(target: Path, replace_empty_folder: bool) -> bool:
@@ -66,7 +67,7 @@ def atomic_path(target: Path | str, replace_empty_folder: bool = False) -> Itera
         if _occupied(target, replace_empty_folder):
             raise FileExistsError(f'{target} appeared while writing it; not overwriting')
         os.replace(inner, target)  # a folder replaces at most an empty folder
-        _fsync_path(target.parent)
+        fsync_path(target.parent)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
 
@@ -83,4 +84,4 @@ def replace_file(path: Path, data: bytes) -> None:
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
-    _fsync_path(path.parent)
+    fsync_path(path.parent)

@@ -16,7 +16,7 @@ decompresses it. Together every byte that can change what is read is covered.
 from dataclasses import dataclass
 from pathlib import Path
 import struct
-from typing import IO, Mapping
+from typing import IO, Mapping, NamedTuple
 import zlib
 
 from rosbags.interfaces import Connection, MessageDefinitionFormat
@@ -115,6 +115,46 @@ def _record(opcode: int, body: bytes) -> bytes:
     return _RECORD.pack(opcode, len(body)) + body
 
 
+class ChunkInfo(NamedTuple):
+    """Where a chunk and its message indexes lie in a file: what its chunk index says."""
+
+    start_ns: int
+    end_ns: int
+    offset: int                                  # of the chunk record
+    length: int                                  # of the chunk record
+    index_offsets: tuple[tuple[int, int], ...]   # (channel id, offset of its message index)
+    index_length: int                            # of the message index records after it
+    compression: str
+    compressed_size: int
+    uncompressed_size: int
+
+    def moved(self, shift: int) -> 'ChunkInfo':
+        """The same chunk ``shift`` bytes further into a file."""
+        return self._replace(offset=self.offset + shift, index_offsets=tuple(
+            (channel_id, offset + shift) for channel_id, offset in self.index_offsets))
+
+    def record(self) -> bytes:
+        """The ChunkIndex record."""
+        offsets = b''.join(_U16.pack(c) + _U64.pack(o) for c, o in self.index_offsets)
+        return _record(_OP_CHUNK_INDEX, (
+            _U64.pack(self.start_ns) + _U64.pack(self.end_ns) + _U64.pack(self.offset)
+            + _U64.pack(self.length) + _U32.pack(len(offsets)) + offsets
+            + _U64.pack(self.index_length) + _string(self.compression)
+            + _U64.pack(self.compressed_size) + _U64.pack(self.uncompressed_size)))
+
+
+@dataclass(frozen=True)
+class McapContents:
+    """What a finished McapFileWriter wrote: enough to copy its chunks into another file."""
+
+    path: Path
+    chunks: tuple[ChunkInfo, ...]
+    channel_counts: dict[int, int]
+    message_count: int
+    start_ns: int
+    end_ns: int
+
+
 class McapFileWriter:
     """
     One ros2-profile MCAP file with chunk, data-section and summary checksums.
@@ -122,7 +162,9 @@ class McapFileWriter:
     A lean writer for the messages of this package (a few struct packs per message; the
     official ``mcap`` writer costs about five times as much per message): schemas and channels
     are registered as they come and repeated in the summary with the chunk indexes and
-    statistics, as rosbags and ros2 bag read them. Raises OSError from the file system.
+    statistics, as rosbags and ros2 bag read them. ``copy_chunks`` appends the chunks of
+    another file written here as they are (the recorder merges its files so). Raises OSError
+    from the file system.
 
     :param compress: zstd chunk compression (else none).
     """
@@ -136,11 +178,11 @@ class McapFileWriter:
         self._schemas: dict[str, int] = {}
         self._schema_records: list[bytes] = []
         self._channel_records: list[bytes] = []
-        self._chunk_indexes: list[bytes] = []
-        self._channel_counts: dict[int, int] = {}
+        self._chunks: list[ChunkInfo] = []
+        self.channel_counts: dict[int, int] = {}
         self.message_count = 0
-        self._start_ns: int | None = None
-        self._end_ns = 0
+        self.start_ns: int | None = None
+        self.end_ns = 0
         self._new_chunk()
         self._emit(MAGIC + _record(_OP_HEADER, _string(PROFILE) + _string(LIBRARY)))
 
@@ -154,6 +196,10 @@ class McapFileWriter:
         self._chunk = bytearray()
         self._chunk_index: dict[int, list[int]] = {}  # channel -> [log time, offset, ...]
         self._chunk_start_ns = self._chunk_end_ns = -1
+
+    def _span(self, start_ns: int, end_ns: int) -> None:
+        self.start_ns = start_ns if self.start_ns is None else min(self.start_ns, start_ns)
+        self.end_ns = max(self.end_ns, end_ns)
 
     def add_schema(self, msgtype: str, encoding: str, definition: str) -> int:
         """Register a message type (``ros2msg`` or ``ros2idl``) once; its schema id."""
@@ -175,7 +221,7 @@ class McapFileWriter:
                          + _string(topic) + _string(serialization_format)
                          + _string_map({'offered_qos_profiles': offered_qos_profiles}))
         self._channel_records.append(record)
-        self._channel_counts[channel_id] = 0
+        self.channel_counts[channel_id] = 0
         self._chunk += record
         return channel_id
 
@@ -194,7 +240,7 @@ class McapFileWriter:
             self._chunk_start_ns = log_time_ns
         if log_time_ns > self._chunk_end_ns:
             self._chunk_end_ns = log_time_ns
-        self._channel_counts[channel_id] += 1
+        self.channel_counts[channel_id] += 1
         self.message_count += 1
         if len(chunk) >= CHUNK_SIZE_BYTES:
             self._close_chunk()
@@ -206,30 +252,49 @@ class McapFileWriter:
         raw = bytes(self._chunk)
         compression, data = ('zstd', self._compressor.compress(raw)) if self._compressor \
             else ('', raw)
-        start_ns, end_ns = self._chunk_start_ns, self._chunk_end_ns
         chunk_start = self._offset
-        body = (_CHUNK_HEAD.pack(start_ns, end_ns, len(raw), zlib.crc32(raw))
+        body = (_CHUNK_HEAD.pack(self._chunk_start_ns, self._chunk_end_ns, len(raw),
+                                 zlib.crc32(raw))
                 + _string(compression) + _U64.pack(len(data)))
         self._emit(_RECORD.pack(_OP_CHUNK, len(body) + len(data)) + body)
         self._emit(data)
         chunk_length = self._offset - chunk_start
-        offsets = b''
+        offsets = []
         for channel_id, entries in self._chunk_index.items():
-            offsets += _U16.pack(channel_id) + _U64.pack(self._offset)
+            offsets.append((channel_id, self._offset))
             pairs = struct.pack(f'<{len(entries)}Q', *entries)
             self._emit(_record(_OP_MESSAGE_INDEX,
                                _U16.pack(channel_id) + _U32.pack(len(pairs)) + pairs))
-        index_length = self._offset - chunk_start - chunk_length
-        self._chunk_indexes.append(_record(_OP_CHUNK_INDEX, (
-            _U64.pack(start_ns) + _U64.pack(end_ns) + _U64.pack(chunk_start)
-            + _U64.pack(chunk_length) + _U32.pack(len(offsets)) + offsets
-            + _U64.pack(index_length) + _string(compression) + _U64.pack(len(data))
-            + _U64.pack(len(raw)))))
-        self._start_ns = start_ns if self._start_ns is None else min(self._start_ns, start_ns)
-        self._end_ns = max(self._end_ns, end_ns)
+        self._chunks.append(ChunkInfo(
+            self._chunk_start_ns, self._chunk_end_ns, chunk_start, chunk_length,
+            tuple(offsets), self._offset - chunk_start - chunk_length, compression, len(data),
+            len(raw)))
+        self._span(self._chunk_start_ns, self._chunk_end_ns)
         self._new_chunk()
 
-    def finish(self, metadata: Mapping[str, str] | None = None) -> None:
+    def copy_chunks(self, source: McapContents) -> None:
+        """
+        Append the chunks (with their message indexes) of a file written here, byte for byte.
+
+        Its channels must be this file's (the same ids, registered here in the same order).
+        """
+        self._close_chunk()
+        with open(source.path, 'rb') as stream:
+            for chunk in source.chunks:
+                stream.seek(chunk.offset)
+                size = chunk.length + chunk.index_length
+                data = stream.read(size)
+                if len(data) != size:
+                    raise McapDamageError(f'{source.path}: truncated chunk')
+                self._chunks.append(chunk.moved(self._offset - chunk.offset))
+                self._emit(data)
+        for channel_id, count in source.channel_counts.items():
+            self.channel_counts[channel_id] = self.channel_counts.get(channel_id, 0) + count
+        self.message_count += source.message_count
+        if source.message_count:
+            self._span(source.start_ns, source.end_ns)
+
+    def finish(self, metadata: Mapping[str, str] | None = None) -> McapContents:
         """Write the last chunk, a ``rosbag2`` metadata record, the summary, footer; close."""
         try:
             self._close_chunk()
@@ -241,14 +306,14 @@ class McapFileWriter:
                     _U64.pack(self._offset) + _U64.pack(len(record)) + _string('rosbag2')))]))
                 self._emit(record)
             counts = b''.join(_U16.pack(c) + _U64.pack(n)
-                              for c, n in sorted(self._channel_counts.items()))
+                              for c, n in sorted(self.channel_counts.items()))
             groups.append((_OP_STATISTICS, [_record(_OP_STATISTICS, (
                 _U64.pack(self.message_count) + _U16.pack(len(self._schema_records))
                 + _U32.pack(len(self._channel_records)) + _U32.pack(0)
-                + _U32.pack(0 if metadata is None else 1) + _U32.pack(len(self._chunk_indexes))
-                + _U64.pack(self._start_ns or 0) + _U64.pack(self._end_ns)
+                + _U32.pack(0 if metadata is None else 1) + _U32.pack(len(self._chunks))
+                + _U64.pack(self.start_ns or 0) + _U64.pack(self.end_ns)
                 + _U32.pack(len(counts)) + counts))]))
-            groups.append((_OP_CHUNK_INDEX, self._chunk_indexes))
+            groups.append((_OP_CHUNK_INDEX, [chunk.record() for chunk in self._chunks]))
             self._emit(_record(_OP_DATA_END, _U32.pack(self._data_crc)))
             summary_start = self._offset
             summary = b''
@@ -266,6 +331,8 @@ class McapFileWriter:
             self._stream.flush()
         finally:
             self._stream.close()
+        return McapContents(self.path, tuple(self._chunks), dict(self.channel_counts),
+                            self.message_count, self.start_ns or 0, self.end_ns)
 
     def abort(self) -> None:
         """Close without a summary (the file is incomplete: remove it)."""
