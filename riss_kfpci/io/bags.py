@@ -17,6 +17,7 @@ import logging
 import math
 import operator
 from pathlib import Path, PurePath
+from types import TracebackType
 from typing import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
@@ -168,6 +169,9 @@ def _bag_location(path: Path | str) -> tuple[Path, bool]:
 
 def storage_files(path: Path | str) -> list[Path]:
     """The storage files of a bag: those metadata.yaml lists, or the file itself."""
+    bare = Path(path)
+    if bare.is_file() and not (bare.parent / 'metadata.yaml').exists():
+        return [bare]  # a storage file on its own (rosbags reads .mcap and .db3 files alone)
     location, is_rosbag2 = _bag_location(path)
     if not is_rosbag2:
         return [location]
@@ -429,14 +433,18 @@ class _BagWriter:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 traceback: object) -> None:
+                 traceback: TracebackType | None) -> None:
         assert self.writer is not None
-        with self._stack:  # publishes the bag, or removes it when something raised
+        try:
             if exc_type is None:
                 self.writer.close()
             else:
                 with suppress(Exception):
                     self.writer.abort()
+        except BaseException as error:  # closing failed (a full disk): remove the bag
+            self._stack.__exit__(type(error), error, error.__traceback__)
+            raise
+        self._stack.__exit__(exc_type, exc, traceback)  # publishes, or removes after an error
 
     def write(self, record: BagRecord) -> None:
         """Build, serialize and write the message of a record."""
