@@ -13,7 +13,6 @@ import os
 from pathlib import Path
 import shutil
 import subprocess
-import sys
 
 import pytest
 
@@ -73,6 +72,6 @@ def tmpfs_run(tmp_path):
 
 
 @pytest.fixture
-def python() -> str:
-    """This interpreter, for child processes."""
-    return sys.executable
+def child_env() -> dict[str, str]:
+    """The environment of a tool run as a child process: this tree first on the path."""
+    return child_environment()

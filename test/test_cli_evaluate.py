@@ -119,6 +119,7 @@ def tiny_bag_without_speed(path: Path) -> Path:
     (['{missing}'], 'bag not found'),
     (['{bag}', '--outage', '10-5'], 'bad outage'),
     (['{bag}', '--outage', '10:-5'], 'duration > 0'),
+    (['{bag}', '--outage', '-5:60'], "bad outage '-5:60': start must be >= 0"),
     (['{bag}', '--outage', '100:60', '--outage', '130:60'], 'outages overlap'),
     (['{bag}', '--durations', '0'], 'positive number'),
     (['{bag}', '--methods', 'ekf'], 'invalid choice'),
@@ -140,6 +141,7 @@ def test_evaluate_errors_are_one_line_with_status_2(bag, tmp_path, capsys, argv,
     (['{missing}', '--output', '{out}'], 'bag not found'),
     (['{bag}', '--output', '{bag}'], 'output exists'),
     (['{bag}', '--output', '{out}', '--outage', 'a:b'], 'bad outage'),
+    (['{bag}', '--output', '{out}', '--outage', '-5:60'], "bad outage '-5:60': start must be"),
     (['{bag}', '--output', '{out}', '--error-model', 'linear'], 'invalid choice'),
     (['{bag}'], 'required: --output'),
     (['{nospeed}', '--output', '{out}'], 'no speed topic'),
@@ -160,3 +162,13 @@ def test_console_error_has_no_traceback(tmp_path):
         cwd=Path(__file__).resolve().parents[1])
     assert result.returncode == 2
     assert result.stderr.strip() == f'riss_kfpci_replay: error: bag not found: {tmp_path}/missing'
+
+
+def test_replay_accepts_an_exponent_without_a_dot_in_a_params_file(bag, tmp_path, capsys):
+    """1e-3 is a float for the node (rcl): the offline tools take it too (was a string)."""
+    params = tmp_path / 'p.yaml'
+    params.write_text('gyro_noise_radps: 1e-3\nspeed_noise_mps: 2e-1\n')
+    code, _, stderr = run(replay, [bag, '--output', tmp_path / 'out', '--params', params, '-q'],
+                          capsys)
+    assert code == 0, stderr
+    assert len(solution_track(tmp_path / 'out')) > 3000

@@ -112,7 +112,9 @@ def _load(directory: Path, key: str) -> dict[str, Any]:
     try:
         return scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
     except OSError as err:
-        raise NavinstError(f'cannot read {path}: {err.strerror or err}') from None
+        if err.errno is not None:  # the file system's; scipy's own OSErrors have none
+            raise NavinstError(f'cannot read {path}: {err.strerror}') from None
+        raise NavinstError(f'{path}: not a readable .mat file (damaged?): {err}') from None
     except Exception as err:  # scipy raises many unrelated types for a damaged .mat file
         raise NavinstError(f'{path}: not a readable .mat file (damaged?): '
                            f'{type(err).__name__}: {err}') from None

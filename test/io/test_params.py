@@ -64,3 +64,11 @@ def test_empty_file_and_missing_file(tmp_path):
     assert load_parameters(write(tmp_path, '')).engine == EngineConfig()
     with pytest.raises(ConfigError, match='cannot read'):
         load_parameters(tmp_path / 'missing.yaml')
+
+
+@pytest.mark.parametrize('text, value', [('1e-3', 0.001), ('1E-3', 0.001), ('-2e+2', -200.0),
+                                         ('5e-4', 0.0005), ('1.0e-3', 0.001), ('.5', 0.5)])
+def test_floats_without_a_dot_are_read_as_the_node_reads_them(tmp_path, text, value):
+    """The node's parser (rcl, strtod) takes 1e-3 as a double; YAML 1.1 would give a string."""
+    path = write(tmp_path, f'riss_kfpci_node:\n  ros__parameters:\n    speed_noise_mps: {text}\n')
+    assert read_parameter_mapping(path) == {'speed_noise_mps': value}
