@@ -7,7 +7,7 @@ import pytest
 
 from riss_kfpci.core.earth import meridian_radius_m, normal_radius_m
 from riss_kfpci.core.gnss import OutageWindow
-from riss_kfpci.core.samples import ReferencePose
+from riss_kfpci.core.samples import NavMode, NavSolution, ReferencePose
 from riss_kfpci.io.metrics import (
     error_series,
     ErrorSeries,
@@ -18,6 +18,7 @@ from riss_kfpci.io.metrics import (
     NS_PER_S,
     outage_result,
     path_length_m,
+    ReferenceTimesTrack,
     summarize,
     time_improvement,
     Track,
@@ -201,3 +202,37 @@ def test_evaluate_method_numbers_outages_in_time_order_and_path_length():
 
 
 # Placement ---------------------------------------------------------------------------------
+
+
+def solution_stream(rng, count: int, gap_after: int) -> list[NavSolution]:
+    """100 Hz solutions of a wandering car, with one 3 s gap (longer than the 2 s max gap)."""
+    stamps = T0_NS + np.cumsum(rng.integers(8, 12, count)) * 1_000_000
+    stamps[gap_after:] += 3 * NS_PER_S
+    north = np.cumsum(rng.normal(0.0, 0.05, count))
+    azimuth = (np.cumsum(rng.normal(0.0, 0.02, count)) + 3.0) % (2 * math.pi)
+    return [NavSolution(int(t), LAT0 + n / NORTH_SCALE, LON0 + k * 0.1 / EAST_SCALE, 80.0, 0.0,
+                        0.0, float(a), 0.0, 1.0, 1.0, 0.1, 0.01, NavMode.GNSS)
+            for k, (t, n, a) in enumerate(zip(stamps, north, azimuth))]
+
+
+def test_reference_times_track_evaluates_exactly_as_the_whole_track():
+    rng = np.random.default_rng(11)
+    solutions = solution_stream(rng, 20000, 12000)
+    solutions[500] = solutions[500]._replace(lat_rad=math.nan)  # left out, as by the whole
+    solutions.insert(900, solutions[899]._replace(lon_rad=LON0))  # an equal stamp: the last
+    reference_s = np.arange(-3.0, 240.0, 1.0) + 0.5
+    reference = eastward_track(reference_s, azimuth_rad=np.full(reference_s.size, 3.0))
+    kept = ReferenceTimesTrack(reference.stamps_ns)
+    for solution in solutions:
+        kept.add(solution)
+    assert len(kept.track()) < 3 * len(reference)
+    windows = [OutageWindow(T0_NS + 20 * NS_PER_S, 30 * NS_PER_S),
+               OutageWindow(T0_NS + 110 * NS_PER_S, 30 * NS_PER_S)]
+    whole = evaluate_method('kf', track_from_poses(solutions), reference, windows)
+    part = evaluate_method('kf', kept.track(), reference, windows)
+    np.testing.assert_array_equal(part.errors.stamps_ns, whole.errors.stamps_ns)
+    np.testing.assert_array_equal(part.errors.horizontal_m, whole.errors.horizontal_m)
+    np.testing.assert_allclose(part.errors.azimuth_rad, whole.errors.azimuth_rad, atol=1e-12)
+    assert ([(o.points, o.max_m, o.rms_m) for o in part.outages]
+            == [(o.points, o.max_m, o.rms_m) for o in whole.outages])
+    assert whole.outages[0].points == 30 and 0 < whole.outages[1].points < 30  # the gap
