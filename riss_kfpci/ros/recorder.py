@@ -375,7 +375,7 @@ def _topic_names(names: Sequence[str]) -> list[str]:
         try:
             validate_full_topic_name(topic)
         except Exception as err:  # rclpy's InvalidTopicNameException and its kin
-            reason = str(err).splitlines()[0].rstrip(':')
+            reason = str(err).splitlines()[0].rstrip(':').removeprefix('Invalid topic name: ')
             raise RecordingError(f'invalid topic name {topic!r}: {reason}') from None
     return topics
 
