@@ -96,8 +96,8 @@ def _replay(args) -> int:
     written = write_solutions(args.output, _checked(run, itertools.chain([first], solutions)),
                               datum)
     run.log_outcome('replay')
-    _LOG.info('wrote %d solutions to %s (%d non-finite left out)', written.solutions_written,
-              args.output, written.skipped_non_finite)
+    _LOG.info('wrote %d solutions to %s (%d non-finite or implausible left out)',
+              written.solutions_written, args.output, written.skipped_invalid)
     return 0
 
 
