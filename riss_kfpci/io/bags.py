@@ -318,6 +318,12 @@ class InputBag:
             self.message_counts = {topic: reader.topics[topic].msgcount
                                    for topic in self._converters}
 
+    @property
+    def input_message_count(self) -> int:
+        """Messages on the input topics (metadata's count: what a pass yields as samples)."""
+        references = {self.topics.reference_fix, self.topics.reference_odometry}
+        return sum(n for topic, n in self.message_counts.items() if topic not in references)
+
     def items(self) -> Iterator[Converted]:
         """One pass over the bag: input samples and reference items in log order."""
         converters, raw_imu = self._converters, self._raw_imu_topic

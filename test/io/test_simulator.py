@@ -255,3 +255,10 @@ def test_g_sensitivity_of_a_mems_gyro_follows_the_turns():
     speed = np.interp(drive.gyro_t_s, drive.truth_t_s, drive.truth_speed_mps)
     turning = np.abs(drive.gyro_true_radps) > math.radians(5.0)
     assert np.std(g_error[turning]) > np.std(g_error[~turning & (speed > 5.0)])
+
+
+def test_cli_refuses_a_negative_seed_in_one_line(tmp_path, capsys):
+    assert cli.main([str(tmp_path / 'out'), '--seed', '-1']) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith('riss_kfpci_simulate: error: argument --seed: expected an integer')
+    assert not (tmp_path / 'out').exists()
