@@ -171,11 +171,16 @@ def test_import_bad_seed_is_one_line_and_leaves_nothing(dataset, tmp_path, child
     assert len(bags.read_bag(out).samples) > 6000
 
 
-def test_import_of_a_damaged_mat_file_is_one_line(tmp_path, child_env):
+@pytest.mark.parametrize('damage', ['tag', 'truncated'])
+def test_import_of_a_damaged_mat_file_is_one_line(tmp_path, child_env, damage):
     damaged = make_navinst_dataset(tmp_path / 'data', duration_s=100.0)
     path = damaged / navinst.FILES['gps_fix']
-    content = path.read_bytes()
-    path.write_bytes(content[:len(content) // 2])  # truncated
+    content = bytearray(path.read_bytes())
+    if damage == 'tag':
+        content[128:136] = b'\xff' * 8  # the first data element's tag (scipy: a TypeError)
+    else:
+        del content[len(content) // 2:]
+    path.write_bytes(content)
     result = subprocess.run(tool(IMPORT, damaged, tmp_path / 'out'), cwd=PROJECT_ROOT,
                             env=child_env, capture_output=True, text=True,
                             timeout=120)
