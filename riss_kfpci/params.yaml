@@ -41,6 +41,26 @@ riss_kfpci_node:
     init_azimuth_std_rad: 3.141592653589793
     # GPS and odometer speed above which the azimuth is taken from GPS velocity; range [0.1, 50.0]
     heading_init_min_speed_mps: 3.0
+    # the azimuth is taken from the track of the fixes once the vehicle has driven this far (with
+    # or without GPS velocity; any speed) (m); range [1.0, 1000.0]
+    heading_init_min_distance_m: 10.0
+    # the track gives the azimuth only once its std is below this (rad); range
+    # [0.0017453292519943296, 1.5707963267948966]
+    heading_init_max_std_rad: 0.08726646259971647
+    # without GPS velocity (none, or silent for gnss_timeout_s), a velocity from two fixes at least
+    # this far apart along the way (m); range [0.5, 1000.0]
+    fix_velocity_min_distance_m: 5.0
+    # the two fixes of a velocity from fixes are at most this far apart in time (s); range [0.1,
+    # 60.0]
+    fix_velocity_max_baseline_s: 5.0
+    # IMU roll in the vehicle frame (static transform base_link <- imu, deg); NaN (all three):
+    # unknown, learnt from gravity in linear_acceleration, else z up; range [-180.0, 180.0]
+    imu_mount_roll_deg: .nan
+    # IMU pitch in the vehicle frame (deg); NaN: see imu_mount_roll_deg; range [-90.0, 90.0]
+    imu_mount_pitch_deg: .nan
+    # IMU yaw in the vehicle frame (deg; does not change the yaw rate); NaN: see
+    # imu_mount_roll_deg; range [-180.0, 180.0]
+    imu_mount_yaw_deg: .nan
     # lower bound of the GPS position std (m); range [0.01, 1000.0]
     gnss_position_std_floor_m: 1.0
     # GPS position std when the receiver gives no covariance (m); range [0.01, 1000.0]

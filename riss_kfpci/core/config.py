@@ -45,10 +45,14 @@ class Method(enum.Enum):
 
 
 def param(default: Any, description: str, low: float | None = None,
-          high: float | None = None) -> Any:
-    """A dataclass field with its description and [low, high] range (None: unbounded)."""
-    return field(default=default,
-                 metadata={'description': description, 'range': (low, high)})
+          high: float | None = None, unset_nan: bool = False) -> Any:
+    """
+    A dataclass field with its description and [low, high] range (None: unbounded).
+
+    :param unset_nan: a float field that takes NaN for 'not set'.
+    """
+    return field(default=default, metadata={'description': description, 'range': (low, high),
+                                            'unset_nan': unset_nan})
 
 
 def coerce_value(f: Field, value: Any, error: type[Exception] = ValueError) -> Any:
@@ -78,6 +82,8 @@ def coerce_value(f: Field, value: Any, error: type[Exception] = ValueError) -> A
         number: int | float = int(value)
     else:
         number = float(value)
+        if math.isnan(number) and f.metadata.get('unset_nan'):
+            return math.nan  # the one NaN object: configs with it unset compare equal
         if not math.isfinite(number):
             raise error(f'{f.name}: must be finite, got {value!r}')
     low, high = f.metadata['range']
@@ -146,6 +152,30 @@ class EngineConfig:
     heading_init_min_speed_mps: float = param(
         3.0, 'GPS and odometer speed above which the azimuth is taken from GPS velocity',
         0.1, 50.0)
+    heading_init_min_distance_m: float = param(
+        10.0, 'the azimuth is taken from the track of the fixes once the vehicle has driven '
+        'this far (with or without GPS velocity; any speed) (m)', 1.0, 1000.0)
+    heading_init_max_std_rad: float = param(
+        5.0 * DEG, 'the track gives the azimuth only once its std is below this (rad)',
+        0.1 * DEG, 90.0 * DEG)
+    fix_velocity_min_distance_m: float = param(
+        5.0, 'without GPS velocity (none, or silent for gnss_timeout_s), a velocity from two '
+        'fixes at least this far apart along the way (m)', 0.5, 1000.0)
+    fix_velocity_max_baseline_s: float = param(
+        5.0, 'the two fixes of a velocity from fixes are at most this far apart in time (s)',
+        0.1, 60.0)
+
+    # IMU mount (core.mount): the yaw rate is the angular velocity about the vehicle's up.
+    imu_mount_roll_deg: float = param(
+        math.nan, 'IMU roll in the vehicle frame (static transform base_link <- imu, deg); '
+        'NaN (all three): unknown, learnt from gravity in linear_acceleration, else z up',
+        -180.0, 180.0, unset_nan=True)
+    imu_mount_pitch_deg: float = param(
+        math.nan, 'IMU pitch in the vehicle frame (deg); NaN: see imu_mount_roll_deg',
+        -90.0, 90.0, unset_nan=True)
+    imu_mount_yaw_deg: float = param(
+        math.nan, 'IMU yaw in the vehicle frame (deg; does not change the yaw rate); NaN: see '
+        'imu_mount_roll_deg', -180.0, 180.0, unset_nan=True)
 
     # GPS measurements.
     gnss_position_std_floor_m: float = param(
@@ -224,6 +254,16 @@ class EngineConfig:
 
     def __post_init__(self) -> None:
         validate_fields(self, ConfigError)
+
+    @property
+    def imu_mount_rpy_rad(self) -> tuple[float, float, float] | None:
+        """The mount parameters (roll, pitch, yaw; unset ones 0), or None when none is set."""
+        angles = (self.imu_mount_roll_deg, self.imu_mount_pitch_deg, self.imu_mount_yaw_deg)
+        if all(math.isnan(angle) for angle in angles):
+            return None
+        roll, pitch, yaw = (0.0 if math.isnan(angle) else math.radians(angle)
+                            for angle in angles)
+        return roll, pitch, yaw
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> 'EngineConfig':

@@ -25,7 +25,12 @@ from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.error_model import IDX, make_error_model
 from riss_kfpci.core.gnss import GatedFixes
-from riss_kfpci.core.inputs import GyroAdmission, InputGate, MAX_EXTRAPOLATION_S
+from riss_kfpci.core.inputs import (
+    GyroAdmission,
+    InputGate,
+    MAX_EXTRAPOLATION_S,
+    STANDSTILL_SPEED_MPS,
+)
 from riss_kfpci.core.kfpci import KfPci, NoPci, PciComponent
 from riss_kfpci.core.measurements import (
     Measurement,
@@ -33,6 +38,7 @@ from riss_kfpci.core.measurements import (
     VelocityMeasurements,
     ZeroRateMeasurements,
 )
+from riss_kfpci.core.mount import ImuMount, up_from_rpy, UpAxis
 from riss_kfpci.core.outage import OutageSolver
 from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.riss_filter import RissKalmanFilter
@@ -46,6 +52,7 @@ from riss_kfpci.core.samples import (
     SpeedSample,
 )
 from riss_kfpci.core.stops import StopDetector
+from riss_kfpci.core.track import FixVelocity, TrackHeading
 
 _LOG = logging.getLogger(__name__)
 
@@ -70,6 +77,8 @@ class EngineStatus:
     problems: tuple[str, ...] = ()
     pci_state: str = 'disabled'
     pci_score: float = math.nan
+    imu_mount: str = ''
+    gnss_velocity_source: str = 'none'  # 'topic', 'fixes' (no GPS velocity topic) or 'none'
 
 
 class NavigationEngine:
@@ -98,6 +107,8 @@ class NavigationEngine:
             self._pci = KfPci(config, trainer or training.InlineTrainer(
                 training.settings_from_config(config)))
         self._outage = OutageSolver(method, self._pci)
+        rpy = config.imu_mount_rpy_rad
+        self._mount = ImuMount(up_from_rpy(rpy[0], rpy[1]) if rpy is not None else None)
         self.reset()
 
     # ----------------------------------------------------------------------------------- API
@@ -108,6 +119,10 @@ class NavigationEngine:
         self._filter = RissKalmanFilter(self.config, self._model)
         self._stops = StopDetector(self.config)
         self._gated_fixes = GatedFixes(self.config.gnss_reanchor_count)
+        self._track = TrackHeading(self.config)
+        self._fix_velocity = FixVelocity(self.config)
+        self._last_velocity_ns: int | None = None  # of the last GPS velocity from its topic
+        self._velocity_from_fixes = False
         self._outage.end()
         self._pci.reset()
         self._last_gnss_ns: int | None = None
@@ -158,7 +173,16 @@ class NavigationEngine:
             problems=tuple(problem.value for problem in self.problems.recent(now_ns)),
             pci_state=self._pci.state(),
             pci_score=self._pci.score(),
+            imu_mount=self._mount.describe(),
+            gnss_velocity_source=('fixes' if self._velocity_from_fixes
+                                  else 'topic' if self._last_velocity_ns is not None
+                                  else 'none'),
         )
+
+    def set_imu_mount(self, up: UpAxis) -> None:
+        """Use a mount found by the shell (a TF lookup): the vehicle's up in the IMU frame."""
+        self._mount.set_known(up)
+        _LOG.info('IMU mount: %s', self._mount.describe())
 
     def save_pci_model(self, path: str | Path) -> None:
         """Save the current PCI model (ValueError if none was trained; OSError on I/O)."""
@@ -176,17 +200,22 @@ class NavigationEngine:
 
     def _on_gyro(self, sample: GyroSample) -> NavSolution | None:
         cfg = self.config
-        dt_s = self._gate.admit_gyro(sample)
+        mount = self._mount
+        rate_radps = mount.yaw_rate(sample)
+        dt_s = self._gate.admit_gyro(sample, rate_radps)
         if type(dt_s) is not float:
             if dt_s is GyroAdmission.JUMPED_BACK:
                 _LOG.warning('time jumped back by %.3f s: resetting the engine',
                              self._gate.jumped_back_s)
                 self.reset()
                 self.problems.report(Problem.TIME_JUMP_BACK, sample.stamp_ns)
-                self._gate.admit_gyro(sample)  # the clock starts again here
+                self._gate.admit_gyro(sample, rate_radps)  # the clock starts again here
             elif dt_s is GyroAdmission.FIRST:
                 return self._solution()  # a fix may have come first
             return None
+        if mount.detecting and mount.observe(sample, dt_s, self._at_rest(sample.stamp_ns)):
+            rate_radps = mount.yaw_rate(sample)
+            _LOG.info('IMU mount: %s', mount.describe())
         if self._filter.nav is None:
             return None
         if dt_s > cfg.max_gyro_gap_s:
@@ -196,7 +225,7 @@ class NavigationEngine:
             if self._filter.heading_initialized:
                 self._catch_up()
                 self._filter.add_variance((IDX.AZIMUTH,), (GAP_TURN_RATE_RADPS * dt_s) ** 2)
-        self._propagate(sample.stamp_ns, sample.rate_z_radps, dt_s)
+        self._propagate(sample.stamp_ns, rate_radps, dt_s)
         return self._solution()
 
     def _on_fix(self, fix: GnssFix) -> None:
@@ -215,6 +244,7 @@ class NavigationEngine:
         if kf.nav is None or not kf.heading_initialized:
             kf.initialize_position(fix, std_north, std_east)
             self._mark_gnss(fix.stamp_ns)
+            self._heading_from_track(fix, max(std_north, std_east))
             return
         lag_s = self._gate.latency_s(fix.stamp_ns)
         if lag_s is None:
@@ -232,11 +262,15 @@ class NavigationEngine:
         self._gated_fixes.clear()
         kf.set_altitude(fix.alt_m)
         self._mark_gnss(fix.stamp_ns)
+        self._velocity_from_fix(fix, max(std_north, std_east))
 
-    def _on_velocity(self, velocity: GnssVelocity) -> None:
+    def _on_velocity(self, velocity: GnssVelocity, from_fixes: bool = False) -> None:
         cfg = self.config
         if not self._gate.admit_velocity(velocity):
             return
+        if not from_fixes:
+            self._last_velocity_ns = velocity.stamp_ns
+            self._velocity_from_fixes = False
         gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
         self._stops.observe_gnss_speed(velocity.stamp_ns, gnss_speed)
         kf, odometer = self._filter, self._gate.odometer
@@ -245,10 +279,11 @@ class NavigationEngine:
         std = _std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
                               cfg.gnss_velocity_std_floor_mps)
         if not kf.heading_initialized:
-            if (gnss_speed >= cfg.heading_init_min_speed_mps
-                    and odometer.at(velocity.stamp_ns) >= cfg.heading_init_min_speed_mps):
-                kf.initialize_heading(velocity, gnss_speed, std)
-                self._pci.break_segment()
+            odometer_mps = odometer.at(velocity.stamp_ns)
+            if (not from_fixes and gnss_speed >= cfg.heading_init_min_speed_mps
+                    and abs(odometer_mps) >= cfg.heading_init_min_speed_mps):
+                kf.initialize_heading(velocity, gnss_speed, std, reversing=odometer_mps < 0.0)
+                self._heading_initialized()
             return
         if self._gate.latency_s(velocity.stamp_ns) is None:
             return
@@ -264,6 +299,42 @@ class NavigationEngine:
         if not self._outage.active:
             self._pci.close_gnss_epoch(velocity, gnss_speed, result.accepted, nav.azimuth_rad,
                                        azimuth_estimate, kf.nav.azimuth_rad, kf.gyro_bias_radps)
+
+    def _heading_from_track(self, fix: GnssFix, std_m: float) -> None:
+        """Before the heading: the fix to the track; the azimuth once the track gives it."""
+        track = self._track
+        track.add_fix(fix, std_m)
+        offset = track.offset()
+        if offset is None:
+            return
+        speed = self._gate.odometer.at(fix.stamp_ns)
+        self._filter.initialize_heading_from_track(
+            offset[0], offset[1], speed, self.config.gnss_velocity_std_default_mps)
+        self._heading_initialized()
+
+    def _heading_initialized(self) -> None:
+        self._track.clear()
+        self._fix_velocity.clear()
+        self._pci.break_segment()
+
+    def _velocity_from_fix(self, fix: GnssFix, std_m: float) -> None:
+        """Without GPS velocity (none, or silent for gnss_timeout_s): one from the fixes."""
+        kf = self._filter
+        velocity = self._fix_velocity.add(fix, std_m, kf.state().azimuth_rad)
+        last_ns = self._last_velocity_ns
+        if velocity is None or (last_ns is not None and (fix.stamp_ns - last_ns) / NS_PER_S
+                                <= self.config.gnss_timeout_s):
+            return
+        self._velocity_from_fixes = True
+        self._on_velocity(velocity, from_fixes=True)
+        kf.refresh_stds()
+
+    def _at_rest(self, stamp_ns: int) -> bool:
+        """Whether the odometer reads zero (recently): the IMU then senses gravity alone."""
+        odometer = self._gate.odometer
+        return (odometer.last_stamp_ns is not None
+                and abs(odometer.last_mps) <= STANDSTILL_SPEED_MPS
+                and odometer.age_s(stamp_ns) <= self.config.speed_timeout_s)
 
     # ---------------------------------------------------------------------------- the filter
 
@@ -309,11 +380,12 @@ class NavigationEngine:
                                             and self.mode is NavMode.OUTAGE):
             outage.step(kf.state(), rate_radps, odometer_mps, compensated, speed, dt_s,
                         stationary)
-        self._distance_since_gnss_m += speed * dt_s
+        self._distance_since_gnss_m += abs(speed) * dt_s
         if kf.mechanize(compensated, speed, dt_s, stationary, odometer.accel_mps2,
                         self._distance_since_gnss_m):
             self._catch_up()
         if not kf.heading_initialized:
+            self._track.advance(speed, kf.state().azimuth_rad, dt_s)
             return
         if speed_age_s > MAX_EXTRAPOLATION_S:
             # A silent odometer: the speed is held, the car may be speeding up or braking.

@@ -42,12 +42,16 @@ class OdometerSpeed:
         self.last_mps = speed_mps
 
     def at(self, stamp_ns: int) -> float:
-        """The speed at ``stamp_ns`` (m/s, >= 0), extrapolated at most MAX_EXTRAPOLATION_S."""
-        if self.last_stamp_ns is None or self.last_mps <= STANDSTILL_SPEED_MPS:
+        """The speed at ``stamp_ns`` (m/s, < 0 reversing), extrapolated, never through zero."""
+        last = self.last_mps
+        if self.last_stamp_ns is None or -STANDSTILL_SPEED_MPS <= last <= STANDSTILL_SPEED_MPS:
             return 0.0
         ahead_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S + self.lag_s
         ahead_s = min(max(ahead_s, 0.0), MAX_EXTRAPOLATION_S)
-        return max(self.last_mps + self.accel_mps2 * ahead_s, 0.0)
+        speed = last + self.accel_mps2 * ahead_s
+        if last > 0.0:
+            return max(speed, 0.0)
+        return min(speed, 0.0)
 
     def age_s(self, stamp_ns: int) -> float:
         """Seconds since the last reading (inf before the first)."""
@@ -78,9 +82,12 @@ class InputGate:
         self.jumped_back_s = 0.0  # how far the last JUMPED_BACK sample was behind it
         self.odometer = OdometerSpeed(config.odo_lag_s)
 
-    def admit_gyro(self, sample: GyroSample) -> float | GyroAdmission:
-        """The time step (s) since the previous gyro sample, or why there is none."""
-        rate = sample.rate_z_radps
+    def admit_gyro(self, sample: GyroSample, rate: float) -> float | GyroAdmission:
+        """
+        The time step (s) since the previous gyro sample, or why there is none.
+
+        :param rate: the sample's yaw rate (``core.mount``), the one the filter would use.
+        """
         if not math.isfinite(rate):
             self.problems.report(Problem.NON_FINITE_GYRO, sample.stamp_ns)
             return GyroAdmission.REJECTED
@@ -107,7 +114,7 @@ class InputGate:
         if not math.isfinite(speed):
             self.problems.report(Problem.NON_FINITE_SPEED, sample.stamp_ns)
             return False
-        if speed < -STANDSTILL_SPEED_MPS or speed > self.config.max_speed_mps:
+        if abs(speed) > self.config.max_speed_mps:
             self.problems.report(Problem.SPEED_OUT_OF_RANGE, sample.stamp_ns)
             return False
         last = self.odometer.last_stamp_ns
@@ -119,7 +126,7 @@ class InputGate:
                 self.problems.report(Problem.DUPLICATE_SPEED if sample.stamp_ns == last
                                      else Problem.OUT_OF_ORDER_SPEED, sample.stamp_ns)
                 return False
-        self.odometer.add(sample.stamp_ns, max(speed, 0.0))
+        self.odometer.add(sample.stamp_ns, speed)
         return True
 
     def admit_fix(self, fix: GnssFix) -> bool:

@@ -76,5 +76,8 @@ def corrected(state: RissState, north_m: float, east_m: float, azimuth_rad: floa
     east_scale = (normal_radius_m(state.lat_rad) + state.alt_m) * math.cos(state.lat_rad)
     azimuth = wrap_two_pi(state.azimuth_rad - azimuth_rad)
     speed = math.hypot(state.v_east_mps, state.v_north_mps)
+    if state.v_east_mps * math.sin(state.azimuth_rad) + state.v_north_mps * math.cos(
+            state.azimuth_rad) < 0.0:
+        speed = -speed  # reversing: the velocity points against the heading
     return RissState(state.lat_rad - north_m / north_scale, state.lon_rad - east_m / east_scale,
                      state.alt_m, azimuth, speed * math.sin(azimuth), speed * math.cos(azimuth))

@@ -25,7 +25,7 @@ from riss_kfpci.core.error_model import (
     N_STATES,
     State,
 )
-from riss_kfpci.core.frames import azimuth_from_velocity
+from riss_kfpci.core.frames import azimuth_from_velocity, wrap_two_pi
 from riss_kfpci.core.measurements import Measurement
 from riss_kfpci.core.samples import GnssFix, GnssVelocity
 
@@ -72,20 +72,41 @@ class RissKalmanFilter:
         self._stds = None
 
     def initialize_heading(self, velocity: GnssVelocity, gnss_speed_mps: float,
-                           std_mps: float) -> None:
-        """The azimuth from a GPS velocity (eq. 11); P re-seeded with the sensor priors."""
+                           std_mps: float, reversing: bool = False) -> None:
+        """
+        The azimuth from a GPS velocity (eq. 11); P re-seeded with the sensor priors.
+
+        :param reversing: the odometer says the vehicle backs up: the heading is opposite to
+            the course.
+        """
         azimuth = azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)
+        if reversing:
+            azimuth = wrap_two_pi(azimuth + math.pi)
+        self._initialize_azimuth(azimuth, (std_mps / gnss_speed_mps) ** 2,
+                                 velocity.v_east_mps, velocity.v_north_mps, std_mps,
+                                 'GPS velocity')
+
+    def initialize_heading_from_track(self, offset_rad: float, std_rad: float,
+                                      speed_mps: float, velocity_std_mps: float) -> None:
+        """The azimuth from the track of the fixes: the mechanization's plus ``offset_rad``."""
+        azimuth = wrap_two_pi(self.state().azimuth_rad + offset_rad)
+        self._initialize_azimuth(azimuth, std_rad ** 2, speed_mps * math.sin(azimuth),
+                                 speed_mps * math.cos(azimuth), velocity_std_mps,
+                                 'the track of the fixes')
+
+    def _initialize_azimuth(self, azimuth: float, variance_rad2: float, v_east_mps: float,
+                            v_north_mps: float, std_mps: float, source: str) -> None:
         nav = self.state()
-        self.nav = riss.RissState(nav.lat_rad, nav.lon_rad, nav.alt_m, azimuth,
-                                  velocity.v_east_mps, velocity.v_north_mps)
+        self.nav = riss.RissState(nav.lat_rad, nav.lon_rad, nav.alt_m, azimuth, v_east_mps,
+                                  v_north_mps)
         self.P = self.model.initial_covariance(
             self.P[State.NORTH, State.NORTH], self.P[State.EAST, State.EAST],
-            (std_mps / gnss_speed_mps) ** 2 + HEADING_INIT_EXTRA_STD_RAD ** 2, std_mps)
+            variance_rad2 + HEADING_INIT_EXTRA_STD_RAD ** 2, std_mps)
         self.x[:] = 0.0
         self.heading_initialized = True
         self._stds = None
-        _LOG.info('heading initialized from GPS velocity: azimuth %.1f deg',
-                  math.degrees(azimuth))
+        _LOG.info('heading initialized from %s: azimuth %.1f deg (std %.1f deg)', source,
+                  math.degrees(azimuth), math.degrees(math.sqrt(variance_rad2)))
 
     def reanchor(self, fix: GnssFix, std_north_m: float, std_east_m: float) -> None:
         """Re-initialize from the fix; the heading comes again from the next GPS velocity."""
@@ -117,7 +138,7 @@ class RissKalmanFilter:
         if nav is None:
             raise ValueError('the filter has no position yet (no valid fix)')
         if not self.heading_initialized:
-            if speed_mps > 0.0:
+            if speed_mps != 0.0:
                 growth = self._init_fix_std_m + distance_since_fix_m
                 north, east = IDX.NORTH, IDX.EAST
                 self.P[north, north] = self.P[east, east] = growth ** 2

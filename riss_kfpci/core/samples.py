@@ -13,15 +13,26 @@ from typing import NamedTuple
 
 @dataclass(frozen=True)
 class GyroSample:
-    """Vertical gyro reading: body z (up) angular rate, counter-clockwise positive (REP-103)."""
+    """
+    IMU reading: angular velocity (rad/s) and specific force (m/s^2) in the IMU frame.
+
+    The yaw rate is the angular velocity about the vehicle's up axis (``core.mount``): the z
+    rate for an IMU mounted z up (REP-145). The specific force (``linear_acceleration``) is NaN
+    when the IMU does not publish one; then the mount cannot be learnt from gravity.
+    """
 
     stamp_ns: int
     rate_z_radps: float
+    rate_x_radps: float = 0.0
+    rate_y_radps: float = 0.0
+    accel_x_mps2: float = math.nan
+    accel_y_mps2: float = math.nan
+    accel_z_mps2: float = math.nan
 
 
 @dataclass(frozen=True)
 class SpeedSample:
-    """Forward vehicle speed from the odometer (OBD-II)."""
+    """Forward vehicle speed from the odometer (OBD-II, wheel odometry); negative reversing."""
 
     stamp_ns: int
     speed_mps: float

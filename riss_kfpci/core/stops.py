@@ -30,8 +30,8 @@ class StopDetector:
         self._dt_squared_s2 = 0.0       # sum of dt^2
 
     def observe_odometer(self, stamp_ns: int, speed_mps: float) -> None:
-        """An accepted odometer reading (m/s, >= 0)."""
-        if speed_mps <= STANDSTILL_SPEED_MPS:
+        """An accepted odometer reading (m/s, negative reversing)."""
+        if abs(speed_mps) <= STANDSTILL_SPEED_MPS:
             if self._zero_speed_since_ns is None:
                 self._zero_speed_since_ns = stamp_ns
         else:

@@ -5,7 +5,7 @@ The converters read fields by name (``msg.header.stamp.sec``, ``msg.twist.linear
 rosbags-deserialized messages (ROS 2 and ROS 1) and rclpy messages share.
 ``INPUT_CONVERTERS`` maps each input role (the field names of ``bags.TopicNames``) and message
 type name to its converter; ``input_converter(role, msgtype)`` picks one. The node reads its IMU
-messages as CDR bytes: ``imu_cdr_to_gyro`` takes the two fields it needs straight from them.
+messages as CDR bytes: ``imu_cdr_to_gyro`` takes the fields it needs straight from them.
 Azimuths come from orientations through ``core.frames`` only.
 """
 
@@ -68,40 +68,78 @@ def _std_from_variance(variance: float) -> float:
     return math.sqrt(variance) if math.isfinite(variance) and variance > 0.0 else math.nan
 
 
+ACCEL_NOT_PROVIDED = -1.0  # linear_acceleration_covariance[0] of an IMU without one (Imu.msg)
+
+
+def _gyro_sample(stamp_ns: int, rate_x: float, rate_y: float, rate_z: float, accel_x: float,
+                 accel_y: float, accel_z: float, accel_covariance_0: float) -> GyroSample:
+    if accel_covariance_0 == ACCEL_NOT_PROVIDED or accel_x == accel_y == accel_z == 0.0:
+        return GyroSample(stamp_ns, rate_z, rate_x, rate_y)  # no specific force: NaN
+    return GyroSample(stamp_ns, rate_z, rate_x, rate_y, accel_x, accel_y, accel_z)
+
+
 def imu_to_gyro(msg: RosMessage) -> GyroSample:
-    """sensor_msgs/Imu -> the vertical gyro rate (angular_velocity.z, rad/s, z up)."""
-    return GyroSample(header_stamp_ns(msg), float(msg.angular_velocity.z))
+    """
+    sensor_msgs/Imu -> GyroSample: angular_velocity and linear_acceleration, IMU frame.
+
+    The specific force is NaN when not provided (covariance[0] = -1, or all zero).
+    """
+    rate, accel = msg.angular_velocity, msg.linear_acceleration
+    return _gyro_sample(header_stamp_ns(msg), float(rate.x), float(rate.y), float(rate.z),
+                        float(accel.x), float(accel.y), float(accel.z),
+                        float(msg.linear_acceleration_covariance[0]))
 
 
-# CDR encapsulation kind (first two bytes) -> (stamp + string length, float64) of that byte order.
-_CDR_READERS = {b'\x00\x01': (struct.Struct('<iII'), struct.Struct('<d')),  # CDR_LE
-                b'\x00\x00': (struct.Struct('>iII'), struct.Struct('>d'))}  # CDR_BE
-_IMU_DOUBLES_BEFORE_RATE_Z = 4 + 9 + 2  # orientation, its covariance, angular_velocity x, y
+def imu_frame_id(msg: RosMessage) -> str:
+    """The frame of an Imu message (the IMU's mount is base_link <- this frame)."""
+    return str(msg.header.frame_id)
+
+
+# CDR encapsulation kind (first two bytes) -> (stamp + string length, the float64 fields from
+# angular_velocity to linear_acceleration_covariance[0]) of that byte order.
+_CDR_READERS = {b'\x00\x01': (struct.Struct('<iII'), struct.Struct('<16d')),  # CDR_LE
+                b'\x00\x00': (struct.Struct('>iII'), struct.Struct('>16d'))}  # CDR_BE
+_IMU_DOUBLES_BEFORE_RATE = 4 + 9  # orientation and its covariance
 
 
 def imu_cdr_to_gyro(data: bytes) -> GyroSample:
     """
     Serialized sensor_msgs/Imu (CDR, as a raw subscription gives it) -> GyroSample.
 
-    Reads only the stamp and angular_velocity.z (rclpy's full deserialization of an Imu costs
-    about 45 us). Layout after the 4-byte encapsulation header: int32 sec, uint32 nanosec,
-    frame_id (uint32 length with the NUL, then the text), then float64 fields aligned to 8 from
-    the start of the body: orientation (4), orientation_covariance (9), angular_velocity (3)...
+    Reads the stamp, angular_velocity and linear_acceleration (with its covariance[0]) in one
+    unpack (rclpy's full deserialization of an Imu costs about 45 us). Layout after the 4-byte
+    encapsulation header: int32 sec, uint32 nanosec, frame_id (uint32 length with the NUL, then
+    the text), then float64 fields aligned to 8 from the start of the body: orientation (4),
+    orientation_covariance (9), angular_velocity (3), its covariance (9),
+    linear_acceleration (3), its covariance (9).
 
     :raises ConversionError: not plain CDR (another encapsulation) or too short.
     """
     readers = _CDR_READERS.get(bytes(data[:2]))
     if readers is None:
         raise ConversionError(f'Imu: CDR encapsulation {bytes(data[:2]).hex()} not supported')
-    head, double = readers
+    head, doubles = readers
     try:
         sec, nanosec, length = head.unpack_from(data, 4)
         body_offset = 12 + length
         body_offset += -body_offset % 8
-        (rate,) = double.unpack_from(data, 4 + body_offset + 8 * _IMU_DOUBLES_BEFORE_RATE_Z)
+        values = doubles.unpack_from(data, 4 + body_offset + 8 * _IMU_DOUBLES_BEFORE_RATE)
     except struct.error as err:
         raise ConversionError(f'Imu: {len(data)} bytes is too short ({err})') from None
-    return GyroSample(sec * 1_000_000_000 + nanosec, rate)
+    return _gyro_sample(sec * 1_000_000_000 + nanosec, values[0], values[1], values[2],
+                        values[12], values[13], values[14], values[15])
+
+
+def imu_cdr_frame_id(data: bytes) -> str:
+    """The header.frame_id of a serialized Imu (plain CDR); ConversionError if not readable."""
+    readers = _CDR_READERS.get(bytes(data[:2]))
+    if readers is None:
+        raise ConversionError(f'Imu: CDR encapsulation {bytes(data[:2]).hex()} not supported')
+    try:
+        _, _, length = readers[0].unpack_from(data, 4)
+    except struct.error as err:
+        raise ConversionError(f'Imu: {len(data)} bytes is too short ({err})') from None
+    return bytes(data[16:16 + max(length - 1, 0)]).decode('utf-8', 'replace')
 
 
 def twist_stamped_to_speed(msg: RosMessage) -> SpeedSample:

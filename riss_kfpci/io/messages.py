@@ -121,8 +121,11 @@ def imu_spec(stamp_ns: int, angular_velocity_radps: Vector3,
 
 
 def gyro_spec(sample: GyroSample, frame_id: str = BASE_FRAME) -> MessageSpec:
-    """Describe a GyroSample as sensor_msgs/Imu (only angular_velocity.z set)."""
-    return imu_spec(sample.stamp_ns, (0.0, 0.0, sample.rate_z_radps), None, frame_id)
+    """Describe a GyroSample as sensor_msgs/Imu (linear_acceleration where it has one)."""
+    accel = (sample.accel_x_mps2, sample.accel_y_mps2, sample.accel_z_mps2)
+    return imu_spec(sample.stamp_ns,
+                    (sample.rate_x_radps, sample.rate_y_radps, sample.rate_z_radps),
+                    accel if all(math.isfinite(a) for a in accel) else None, frame_id)
 
 
 def speed_spec(sample: SpeedSample, msgtype: str = TWIST_STAMPED,

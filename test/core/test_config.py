@@ -16,6 +16,8 @@ def test_defaults_are_within_their_ranges():
         if isinstance(value, enum.Enum):
             assert f.metadata['range'] == (None, None), f.name
             continue
+        if f.metadata['unset_nan'] and math.isnan(value):
+            continue  # not set
         low, high = f.metadata['range']
         assert low is None or value >= low, f.name
         assert high is None or value <= high, f.name

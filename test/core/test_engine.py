@@ -362,7 +362,7 @@ def bad_input_samples(drive):
     Return the drive's samples with every kind of bad input, then a loop back to the start.
 
     Injected (seconds of the drive): no-fix status before 20 s; NaN gyro x3 and a 20 rad/s gyro;
-    NaN and negative speed; NaN and bad-covariance fixes; NaN velocity; a duplicated and a
+    NaN and 500 m/s speed; NaN and bad-covariance fixes; NaN velocity; a duplicated and a
     swapped pair of gyro samples; a duplicated and a late speed sample; a 2 s gyro gap; a 5 s
     speed gap; a 100 m GPS jump for 5 fixes; then the first 60 s again.
     """
@@ -383,7 +383,7 @@ def bad_input_samples(drive):
             if t_s == 60.0:
                 sample = dataclasses.replace(sample, speed_mps=math.nan)
             elif t_s == 61.0:
-                sample = dataclasses.replace(sample, speed_mps=-5.0)
+                sample = dataclasses.replace(sample, speed_mps=500.0)
             elif 170.0 <= t_s < 175.0:
                 continue  # 5 s without odometer > speed_timeout_s
         elif isinstance(sample, GnssFix):

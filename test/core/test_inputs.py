@@ -17,14 +17,19 @@ def gate(**changes) -> InputGate:
     return InputGate(EngineConfig(**changes), ProblemLog())
 
 
+def gyro(stamp_ns: int, rate_radps: float) -> tuple[GyroSample, float]:
+    """A z-up sample and its yaw rate, as the engine hands them to the gate."""
+    return GyroSample(stamp_ns, rate_radps), rate_radps
+
+
 def test_gyro_time_steps_and_rejections():
     g = gate()
-    assert g.admit_gyro(GyroSample(T0, 0.1)) is GyroAdmission.FIRST
-    assert g.admit_gyro(GyroSample(T0 + NS // 10, 0.1)) == pytest.approx(0.1)
-    assert g.admit_gyro(GyroSample(T0 + NS // 10, 0.1)) is GyroAdmission.REJECTED
-    assert g.admit_gyro(GyroSample(T0 + NS // 20, 0.1)) is GyroAdmission.REJECTED
-    assert g.admit_gyro(GyroSample(T0 + NS, math.nan)) is GyroAdmission.REJECTED
-    assert g.admit_gyro(GyroSample(T0 + NS, 11.0)) is GyroAdmission.REJECTED
+    assert g.admit_gyro(*gyro(T0, 0.1)) is GyroAdmission.FIRST
+    assert g.admit_gyro(*gyro(T0 + NS // 10, 0.1)) == pytest.approx(0.1)
+    assert g.admit_gyro(*gyro(T0 + NS // 10, 0.1)) is GyroAdmission.REJECTED
+    assert g.admit_gyro(*gyro(T0 + NS // 20, 0.1)) is GyroAdmission.REJECTED
+    assert g.admit_gyro(*gyro(T0 + NS, math.nan)) is GyroAdmission.REJECTED
+    assert g.admit_gyro(*gyro(T0 + NS, 11.0)) is GyroAdmission.REJECTED
     assert g.stamp_ns == T0 + NS // 10  # only accepted samples move the filter time
     assert g.problems.named_counts() == {'duplicate_gyro': 1, 'out_of_order_gyro': 1,
                                          'non_finite_gyro': 1, 'gyro_out_of_range': 1}
@@ -32,9 +37,9 @@ def test_gyro_time_steps_and_rejections():
 
 def test_a_jump_back_beyond_the_bound_is_not_a_rejection():
     g = gate(time_jump_back_s=1.0)
-    g.admit_gyro(GyroSample(T0, 0.0))
-    assert g.admit_gyro(GyroSample(T0 - 2 * NS, 0.0)) is GyroAdmission.JUMPED_BACK
-    assert g.admit_gyro(GyroSample(T0 - NS // 2, 0.0)) is GyroAdmission.REJECTED
+    g.admit_gyro(*gyro(T0, 0.0))
+    assert g.admit_gyro(*gyro(T0 - 2 * NS, 0.0)) is GyroAdmission.JUMPED_BACK
+    assert g.admit_gyro(*gyro(T0 - NS // 2, 0.0)) is GyroAdmission.REJECTED
     assert g.problems.named_counts() == {'out_of_order_gyro': 1}
 
 
@@ -45,11 +50,21 @@ def test_speed_order_and_range():
     assert not g.admit_speed(SpeedSample(T0 - NS // 2, 6.0))
     assert not g.admit_speed(SpeedSample(T0 + NS, 51.0))
     assert not g.admit_speed(SpeedSample(T0 + NS, math.inf))
-    assert not g.admit_speed(SpeedSample(T0 + NS, -1.0))
-    assert g.admit_speed(SpeedSample(T0 + NS, -0.005))  # noise around zero reads zero
-    assert g.odometer.last_mps == 0.0
+    assert not g.admit_speed(SpeedSample(T0 + NS, -51.0))
+    assert g.admit_speed(SpeedSample(T0 + NS, -1.0))  # reversing
+    assert g.odometer.last_mps == -1.0 and g.odometer.at(T0 + NS) == -1.0
+    assert g.admit_speed(SpeedSample(T0 + 2 * NS, -0.005))  # noise around zero reads zero
+    assert g.odometer.at(T0 + 2 * NS) == 0.0
     assert g.problems.named_counts() == {'duplicate_speed': 1, 'out_of_order_speed': 1,
                                          'speed_out_of_range': 2, 'non_finite_speed': 1}
+
+
+def test_a_reversing_speed_is_extrapolated_but_not_through_zero():
+    g = gate()
+    g.admit_speed(SpeedSample(T0, -2.0))
+    g.admit_speed(SpeedSample(T0 + NS, -1.0))  # braking while reversing: +1 m/s^2
+    assert g.odometer.at(T0 + NS + NS // 2) == pytest.approx(-0.5)
+    assert g.odometer.at(T0 + 3 * NS // 2 + NS) == 0.0  # not forward
 
 
 def test_a_speed_loop_restarts_the_odometer():
@@ -63,7 +78,7 @@ def test_a_speed_loop_restarts_the_odometer():
 def test_gnss_latency():
     g = gate(gnss_max_latency_s=0.5, max_gyro_gap_s=1.0)
     assert g.latency_s(T0) == 0.0  # no gyro yet: nothing to be late against
-    g.admit_gyro(GyroSample(T0, 0.0))
+    g.admit_gyro(*gyro(T0, 0.0))
     assert g.latency_s(T0 - NS // 4) == pytest.approx(0.25)
     assert g.latency_s(T0 - NS) is None
     assert g.latency_s(T0 + NS) == pytest.approx(-1.0)

@@ -10,7 +10,9 @@ from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, Reference
 from riss_kfpci.io.converters import (
     ConversionError,
     header_stamp_ns,
+    imu_cdr_frame_id,
     imu_cdr_to_gyro,
+    imu_frame_id,
     imu_to_gyro,
     input_converter,
     navsatfix_to_fix,
@@ -125,10 +127,16 @@ def test_serialized_imu_gives_the_gyro_sample_of_the_message(build_rclpy, frame_
     msg.orientation_covariance[8] = 5.0
     data = serialize_message(msg)
     assert isinstance(msg, Imu)
-    assert imu_cdr_to_gyro(data) == imu_to_gyro(msg) == GyroSample(STAMP_NS, -0.123)
-    big_endian = b'\x00\x00\x00\x00' + struct.pack('>iII', 5, 6, 1) + bytes(4 + 8 * 15)
-    big_endian += struct.pack('>d', 0.5)
-    assert imu_cdr_to_gyro(big_endian) == GyroSample(5_000_000_006, 0.5)
+    assert imu_cdr_to_gyro(data) == imu_to_gyro(msg) == GyroSample(STAMP_NS, -0.123, 0.0, 7.0)
+    assert imu_cdr_frame_id(data) == imu_frame_id(msg) == frame_id
+    msg.linear_acceleration.y = 9.8  # a specific force: the covariance no longer says none
+    msg.linear_acceleration_covariance[0] = 0.01
+    with_force = GyroSample(STAMP_NS, -0.123, 0.0, 7.0, 0.0, 9.8, 0.0)
+    assert imu_cdr_to_gyro(serialize_message(msg)) == imu_to_gyro(msg) == with_force
+    big_endian = b'\x00\x00\x00\x00' + struct.pack('>iII', 5, 6, 1) + bytes(4 + 8 * 13)
+    big_endian += struct.pack('>3d', 0.1, 0.2, 0.5) + bytes(8 * 9)
+    big_endian += struct.pack('>4d', 1.0, 2.0, 9.0, 0.0) + bytes(8 * 8)
+    assert imu_cdr_to_gyro(big_endian) == GyroSample(5_000_000_006, 0.5, 0.1, 0.2, 1.0, 2.0, 9.0)
     with pytest.raises(ConversionError, match='0007'):
         imu_cdr_to_gyro(b'\x00\x07' + data[2:])  # XCDR2
     with pytest.raises(ConversionError, match='too short'):
