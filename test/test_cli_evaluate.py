@@ -122,13 +122,13 @@ def tiny_bag_without_speed(path: Path) -> Path:
     (['{bag}', '--outage', '100:60', '--outage', '130:60'], 'outages overlap'),
     (['{bag}', '--durations', '0'], 'positive number'),
     (['{bag}', '--methods', 'ekf'], 'invalid choice'),
-    (['{bag}', '--params', '{params}'], 'unknown parameter'),
+    (['{bag}', '--params', '{params}'], 'gyro_noise_radps: -1.0 outside'),
     (['{bag}', '--seed', 'x'], 'bad seed'),
     (['{nospeed}'], 'no speed topic'),
 ])
 def test_evaluate_errors_are_one_line_with_status_2(bag, tmp_path, capsys, argv, message):
     params = tmp_path / 'p.yaml'
-    params.write_text('not_a_parameter: 1\n')
+    params.write_text('not_a_parameter: 1\ngyro_noise_radps: -1.0\n')  # a warning, an error
     names = {'bag': bag, 'missing': tmp_path / 'missing', 'params': params,
              'nospeed': tiny_bag_without_speed(tmp_path / 'nospeed')}
     code, _, stderr = run(evaluate, [a.format(**names) for a in argv], capsys)

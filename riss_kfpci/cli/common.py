@@ -1,19 +1,20 @@
 """Pieces shared by the command-line tools: one-line errors, outage specs, logging, progress."""
 
 import argparse
+import dataclasses
 import logging
 import math
 from pathlib import Path
 import sys
-from typing import Callable, Iterable, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.core.samples import NavSolution, Sample
-from riss_kfpci.io.bags import BagError, BagFormat
-from riss_kfpci.io.params import load_parameters
+from riss_kfpci.io.bags import BagData, BagError, BagFormat, read_bag
+from riss_kfpci.io.params import input_msgtypes, input_topics, load_parameters
 
 _LOG = logging.getLogger('riss_kfpci')
 EXIT_ERROR = 2
@@ -73,6 +74,25 @@ def load_config(params: Path | None, error_model: str | None) -> tuple[EngineCon
     except ConfigError as error:
         raise CliError(str(error)) from None
     return config, node
+
+
+def read_inputs(bag: Path, node: Mapping[str, Any], reference_fix: str | None = None) -> BagData:
+    """
+    read_bag with the topic names and message types of the node parameters (--params).
+
+    :param reference_fix: the reference track's topic, if not /reference/fix.
+    """
+    try:
+        topics, msgtypes = input_topics(node), input_msgtypes(node)
+    except ConfigError as error:
+        raise CliError(str(error)) from None
+    if reference_fix is not None:
+        topics = dataclasses.replace(topics, reference_fix=reference_fix)
+    data = read_bag(bag, topics, msgtypes)
+    if topics.gps_vel not in data.topic_types:
+        _LOG.info('%s: no GPS velocity topic %s: heading and velocity from the fixes', bag,
+                  topics.gps_vel)
+    return data
 
 
 def parse_method(value: str) -> Method:

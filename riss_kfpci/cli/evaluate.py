@@ -30,12 +30,13 @@ from riss_kfpci.cli.common import (
     OnelineParser,
     outage_spec,
     outage_windows,
+    read_inputs,
     run_cli,
     run_method,
 )
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
 from riss_kfpci.core.constants import NS_PER_S
-from riss_kfpci.io.bags import read_bag
+from riss_kfpci.core.track import MAX_TRACK_LENGTHS
 from riss_kfpci.io.metrics import ERROR_THRESHOLD_M, evaluate_method, track_from_poses
 from riss_kfpci.io.outages import drive_profile, moving_fraction, place_outages, PlacementRule
 from riss_kfpci.io.report import EvaluationCase, method_label, text_report, write_report
@@ -99,7 +100,8 @@ def given_groups(specs: Sequence[tuple[float, float]]) -> dict[float, list[tuple
 
 def plan_cases(args, data, config: EngineConfig) -> list[dict]:
     """Outage sets: the given windows grouped by duration, or one placed set per duration."""
-    profile = drive_profile(data.samples, config.heading_init_min_speed_mps)
+    profile = drive_profile(data.samples, config.heading_init_min_speed_mps,
+                            MAX_TRACK_LENGTHS * config.heading_init_min_distance_m)
     speed_ns, speed_mps, heading_ns = (profile.speed_ns, profile.speed_mps,
                                        profile.first_heading_ns)
     if args.outage:
@@ -155,7 +157,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--methods', nargs='+', choices=[m.value for m in Method], default=None,
                         help='methods to compare (default: dr kf kfpci)')
     parser.add_argument('--params', type=Path, default=None,
-                        help='yaml parameters (flat EngineConfig keys or the ROS 2 form)')
+                        help="yaml parameters (flat or the ROS 2 form): the engine's, and the "
+                             "node's topic names and message types")
+    parser.add_argument('--reference-topic', default=None, metavar='TOPIC',
+                        help='NavSatFix reference track (default /reference/fix); a bag '
+                             'without ground truth can name its own GPS fixes: then only the '
+                             'errors inside outages (at withheld fixes) say something')
     parser.add_argument('--error-model', choices=[k.value for k in ErrorModelKind],
                         default=None, help='override the KF error model')
     parser.add_argument('--seed', type=seed_arg, default=0,
@@ -182,11 +189,12 @@ def _evaluate(args) -> int:
     if args.report is not None and args.report.exists() and not args.report.is_dir():
         raise CliError(f'report path exists and is not a folder: {args.report}')
     given_groups(args.outage)
-    config, _ = load_config(args.params, args.error_model)
+    config, node = load_config(args.params, args.error_model)
     methods = choose_methods(args.methods)
-    data = read_bag(args.bag)
+    data = read_inputs(args.bag, node, args.reference_topic)
     if not data.reference:
-        raise CliError(f'{args.bag}: no reference track (/reference/fix) to evaluate against')
+        topic = args.reference_topic or '/reference/fix'
+        raise CliError(f'{args.bag}: no reference track ({topic}) to evaluate against')
     if not data.samples:
         raise CliError(f'{args.bag}: no input samples')
     reference = track_from_poses(data.reference)

@@ -26,12 +26,13 @@ from riss_kfpci.cli.common import (
     outage_spec,
     outage_windows,
     parse_method,
+    read_inputs,
     run_cli,
     run_method,
 )
 from riss_kfpci.core.config import ErrorModelKind, Method
 from riss_kfpci.core.earth import LocalTangentPlane
-from riss_kfpci.io.bags import read_bag, write_solutions
+from riss_kfpci.io.bags import write_solutions
 
 _LOG = logging.getLogger('riss_kfpci')
 
@@ -51,7 +52,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="solution during outages (default: the params file's method, else "
                              'kf)')
     parser.add_argument('--params', type=Path, default=None,
-                        help='yaml parameters (flat EngineConfig keys or the ROS 2 form)')
+                        help="yaml parameters (flat or the ROS 2 form): the engine's, and the "
+                             "node's topic names and message types")
     parser.add_argument('--error-model', choices=[k.value for k in ErrorModelKind],
                         default=None, help='override the KF error model')
     parser.add_argument('--quiet', '-q', action='store_true', help='log warnings only')
@@ -66,7 +68,7 @@ def _replay(args) -> int:
         raise CliError(f'output folder does not exist: {args.output.parent}')
     config, node = load_config(args.params, args.error_model)
     method = parse_method(args.method or str(node.get('method', Method.KF.value)))
-    data = read_bag(args.bag)
+    data = read_inputs(args.bag, node)
     outages = outage_windows(args.outage, data.start_ns)
     _LOG.info('%s: %d samples, method %s, error model %s, %d outage(s)', args.bag,
               len(data.samples), method.value, config.error_model.value, len(outages))

@@ -17,7 +17,7 @@ import logging
 import math
 import operator
 from pathlib import Path
-from typing import Iterable, Iterator, Sequence
+from typing import Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 from rosbags.highlevel import AnyReader
@@ -225,7 +225,8 @@ def _merge_headings(fixes: list[ReferencePose],
     return merged
 
 
-def read_bag(path: Path | str, topics: TopicNames = TopicNames()) -> BagData:
+def read_bag(path: Path | str, topics: TopicNames = TopicNames(),
+             msgtypes: Mapping[str, str] | None = None) -> BagData:
     """
     Read the input samples and reference track of a rosbag2 directory or ROS 1 bag.
 
@@ -233,20 +234,25 @@ def read_bag(path: Path | str, topics: TopicNames = TopicNames()) -> BagData:
     would receive them, and none is dropped: the engine's input gate validates them as it does
     the node's, and ``core.replay.run_offline`` puts them in stamp order as the node does. The
     reference track (evaluation only) is kept where finite and in stamp order. The message type
-    of each topic is taken from the bag. Raises BagError when the bag is unreadable, a required
-    topic (imu, speed, gps fix) is missing or has an unsupported type.
+    of each topic is taken from the bag; ``msgtypes`` (role -> type, as the node's parameters
+    name them) must match it. Raises BagError when the bag is unreadable, a required topic (imu,
+    speed, gps fix) is missing or has an unsupported type, or a type differs from ``msgtypes``.
     """
     with open_reader(path) as reader:
         available = bag_topics(reader)
-        converters: dict[str, Converter] = {}
+        converters: dict[str, list[Converter]] = {}  # a topic may serve two roles
         for role, topic in topics.items():
             if topic not in available:
                 if role in REQUIRED_ROLES:
                     raise BagError(f'{Path(path)}: no {role} topic {topic!r}; the bag has: '
                                    f'{_describe_topics(available)}')
                 continue
+            expected = (msgtypes or {}).get(role)
+            if expected is not None and available[topic] != expected:
+                raise BagError(f'{Path(path)}: topic {topic} is {available[topic]}, the '
+                               f'parameters say {expected}')
             try:
-                converters[topic] = input_converter(role, available[topic])
+                converters.setdefault(topic, []).append(input_converter(role, available[topic]))
             except UnsupportedMessageTypeError as err:
                 if role in REQUIRED_ROLES:
                     raise BagError(f'{Path(path)}: topic {topic}: {err}') from None
@@ -259,13 +265,15 @@ def read_bag(path: Path | str, topics: TopicNames = TopicNames()) -> BagData:
         try:
             for connection, _, raw in reader.messages(connections=connections):
                 counts[connection.topic] += 1
-                item = converters[connection.topic](reader.deserialize(raw, connection.msgtype))
-                if isinstance(item, ReferencePose):
-                    fixes.append(item)
-                elif isinstance(item, ReferenceHeading):
-                    headings.append(item)
-                else:
-                    samples.append(item)
+                msg = reader.deserialize(raw, connection.msgtype)
+                for convert in converters[connection.topic]:
+                    item = convert(msg)
+                    if isinstance(item, ReferencePose):
+                        fixes.append(item)
+                    elif isinstance(item, ReferenceHeading):
+                        headings.append(item)
+                    else:
+                        samples.append(item)
         except Exception as err:  # a truncated or corrupt storage file
             raise BagError(f'cannot read bag {Path(path)}: {err}') from err
     if not samples:

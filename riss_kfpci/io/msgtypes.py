@@ -12,6 +12,13 @@ ODOMETRY = 'nav_msgs/msg/Odometry'
 TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'
 TWIST_WITH_COVARIANCE_STAMPED = 'geometry_msgs/msg/TwistWithCovarianceStamped'
 
+# The node's speed_msg_type and gps_vel_msg_type parameters: short name -> type.
+SPEED_MSG_TYPES = {'TwistStamped': TWIST_STAMPED,
+                   'TwistWithCovarianceStamped': TWIST_WITH_COVARIANCE_STAMPED,
+                   'Odometry': ODOMETRY}
+GPS_VEL_MSG_TYPES = {'TwistWithCovarianceStamped': TWIST_WITH_COVARIANCE_STAMPED,
+                     'TwistStamped': TWIST_STAMPED}
+
 # sensor_msgs/NavSatFix and NavSatStatus constants.
 COVARIANCE_TYPE_UNKNOWN = 0
 COVARIANCE_TYPE_APPROXIMATED = 1

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike
 
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.gnss import OutageWindow
-from riss_kfpci.core.samples import GnssVelocity, Sample, SpeedSample
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, Sample, SpeedSample
 
 
 @dataclass(frozen=True, eq=False)
@@ -27,9 +27,16 @@ class DriveProfile:
     first_heading_ns: int | None    # the first GPS velocity faster than the heading speed
 
 
-def drive_profile(samples: Iterable[Sample], heading_min_speed_mps: float) -> DriveProfile:
-    """The speed profile and first heading of input samples in any order."""
-    speeds, heading_ns = [], None
+def drive_profile(samples: Iterable[Sample], heading_min_speed_mps: float,
+                  heading_track_m: float | None = None) -> DriveProfile:
+    """
+    The speed profile and first heading of input samples in any order.
+
+    The first heading: the first GPS velocity faster than ``heading_min_speed_mps``; without
+    GPS velocity, once the odometer has driven ``heading_track_m`` after the first fix (the
+    track of the fixes gives it; None: unknown).
+    """
+    speeds, heading_ns, first_fix_ns = [], None, None
     for sample in samples:
         if isinstance(sample, SpeedSample) and math.isfinite(sample.speed_mps):
             speeds.append((sample.stamp_ns, sample.speed_mps))
@@ -37,9 +44,21 @@ def drive_profile(samples: Iterable[Sample], heading_min_speed_mps: float) -> Dr
               and math.hypot(sample.v_east_mps, sample.v_north_mps) > heading_min_speed_mps
               and (heading_ns is None or sample.stamp_ns < heading_ns)):
             heading_ns = sample.stamp_ns
+        elif isinstance(sample, GnssFix) and (first_fix_ns is None
+                                              or sample.stamp_ns < first_fix_ns):
+            first_fix_ns = sample.stamp_ns
     speeds.sort()
-    return DriveProfile(np.array([ns for ns, _ in speeds], dtype=np.int64),
-                        np.array([mps for _, mps in speeds], dtype=float), heading_ns)
+    speed_ns = np.array([ns for ns, _ in speeds], dtype=np.int64)
+    speed_mps = np.array([mps for _, mps in speeds], dtype=float)
+    if heading_ns is None and heading_track_m is not None and first_fix_ns is not None \
+            and len(speeds) > 1:
+        driven_m = np.concatenate(([0.0], np.cumsum(
+            np.abs(speed_mps[:-1]) * np.diff(speed_ns) / NS_PER_S)))
+        after = (speed_ns >= first_fix_ns) & (driven_m - np.interp(
+            first_fix_ns, speed_ns, driven_m) >= heading_track_m)
+        if after.any():
+            heading_ns = int(speed_ns[np.argmax(after)])
+    return DriveProfile(speed_ns, speed_mps, heading_ns)
 
 
 @dataclass(frozen=True)

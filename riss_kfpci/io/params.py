@@ -10,31 +10,61 @@ Accepted forms::
         gyro_noise_radps: 0.001
 
 Nested mappings inside ``ros__parameters`` become dotted names, as in ROS. Entries for other
-nodes are ignored. A key that is neither an EngineConfig field nor a known node parameter is an
-error (ConfigError), so a misspelt parameter never passes silently.
+nodes are ignored. A key that is neither an EngineConfig field nor a known node parameter is
+left out with a warning naming the closest known key (``unknown_key_warning``), in the tools as
+in the node, so a misspelt parameter never passes silently.
+
+The node's topic names and message types are parameters too: ``input_topics`` gives the tools
+(replay, evaluate, play, record) the same names and types as the node from the same file.
 """
 
 from dataclasses import dataclass, fields
+import difflib
+import logging
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Mapping, TYPE_CHECKING
 
 import yaml
 
 from riss_kfpci.core.config import ConfigError, EngineConfig
 from riss_kfpci.core.constants import NODE_NAME
+from riss_kfpci.io.msgtypes import GPS_VEL_MSG_TYPES, SPEED_MSG_TYPES
 
+if TYPE_CHECKING:
+    from riss_kfpci.io.bags import TopicNames
+
+_LOG = logging.getLogger(__name__)
 WILDCARD = '/**'
+# The node parameter naming each input role's topic, and its message type where it has one.
+TOPIC_PARAMETERS = {'imu': 'imu_topic', 'speed': 'speed_topic', 'gps_fix': 'gps_fix_topic',
+                    'gps_vel': 'gps_vel_topic'}
+MSG_TYPE_PARAMETERS = {'speed': ('speed_msg_type', SPEED_MSG_TYPES),
+                       'gps_vel': ('gps_vel_msg_type', GPS_VEL_MSG_TYPES)}
 
-# Parameters of the node (or of ROS itself) that are not EngineConfig fields.
-def _node_parameter_names() -> frozenset[str]:
-    """The node's own parameters: the keys of the package's params.yaml but the engine's."""
+def _node_defaults() -> dict[str, Any]:
+    """The node's own parameters and defaults: the package's params.yaml but the engine's."""
     defaults = Path(__file__).resolve().parents[1] / 'params.yaml'
     node_section = yaml.safe_load(defaults.read_text())[NODE_NAME]['ros__parameters']
     engine_keys = {f.name for f in fields(EngineConfig)}
-    return frozenset(set(node_section) - engine_keys) | {'use_sim_time'}
+    return {k: v for k, v in node_section.items() if k not in engine_keys}
 
 
-NODE_PARAMETER_NAMES = _node_parameter_names()
+NODE_DEFAULTS = _node_defaults()
+# Parameters of the node (or of ROS itself) that are not EngineConfig fields.
+NODE_PARAMETER_NAMES = frozenset(NODE_DEFAULTS) | {'use_sim_time'}
+
+
+def closest_key(key: str, known: Iterable[str]) -> str | None:
+    """The known key most like ``key`` (a misspelling), or None when none is close."""
+    matches = difflib.get_close_matches(key, list(known), n=1, cutoff=0.6)
+    return matches[0] if matches else None
+
+
+def unknown_key_warning(key: str, known: Iterable[str], source: str) -> str:
+    """'source: unknown parameter key (ignored); did you mean closest?'."""
+    closest = closest_key(key, known)
+    hint = f'; did you mean {closest}?' if closest else ''
+    return f'{source}: unknown parameter {key} (ignored){hint}'
 
 
 @dataclass(frozen=True)
@@ -102,18 +132,51 @@ def read_parameter_mapping(path: str | Path, node_name: str = NODE_NAME) -> dict
 
 def load_parameters(path: str | Path, node_parameters: Iterable[str] = NODE_PARAMETER_NAMES,
                     node_name: str = NODE_NAME) -> Parameters:
-    """Split a parameter file into an EngineConfig and the node parameters; unknown keys raise."""
+    """
+    Split a parameter file into an EngineConfig and the node parameters.
+
+    Unknown keys are left out with a warning naming the closest known key; a bad value raises
+    ConfigError.
+    """
     values = read_parameter_mapping(path, node_name)
     engine_keys = {f.name for f in fields(EngineConfig)}
     node_keys = set(node_parameters)
-    unknown = sorted(set(values) - engine_keys - node_keys)
-    if unknown:
-        raise ConfigError(f'{path}: unknown parameter(s): {", ".join(unknown)}; engine '
-                          f'parameters: {", ".join(sorted(engine_keys))}; node parameters: '
-                          f'{", ".join(sorted(node_keys))}')
+    for key in sorted(set(values) - engine_keys - node_keys):
+        _LOG.warning(unknown_key_warning(key, engine_keys | node_keys, str(path)))
+        del values[key]
     try:
         engine = EngineConfig.from_mapping({k: v for k, v in values.items() if k in engine_keys})
     except ConfigError as error:
         raise ConfigError(f'{path}: {error}') from None
     return Parameters(engine=engine,
                       node={k: v for k, v in values.items() if k not in engine_keys})
+
+
+def input_topics(node: Mapping[str, Any]) -> 'TopicNames':
+    """
+    The node's input topics named by the node parameters (the defaults where not given).
+
+    A bag holds absolute names: a relative parameter ('imu/data') names '/imu/data' there, as
+    it does for a node in the root namespace.
+    """
+    from riss_kfpci.io.bags import TopicNames  # rosbags: not for the node's --help
+    names = {role: _absolute(str(node.get(key, NODE_DEFAULTS[key])))
+             for role, key in TOPIC_PARAMETERS.items()}
+    return TopicNames(**names)
+
+
+def input_msgtypes(node: Mapping[str, Any]) -> dict[str, str]:
+    """Role -> message type of the inputs whose type the node parameters name (ConfigError)."""
+    msgtypes = {}
+    for role, (key, choices) in MSG_TYPE_PARAMETERS.items():
+        if key not in node:
+            continue
+        name = str(node[key])
+        if name not in choices:
+            raise ConfigError(f'{key}: {name!r} is not one of {", ".join(choices)}')
+        msgtypes[role] = choices[name]
+    return msgtypes
+
+
+def _absolute(topic: str) -> str:
+    return topic if topic.startswith('/') else f'/{topic.lstrip("~/")}'

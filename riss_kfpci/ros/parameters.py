@@ -12,6 +12,7 @@ import argparse
 from dataclasses import dataclass, fields
 import enum
 import importlib.resources
+import logging
 import math
 from pathlib import Path
 import sys
@@ -22,7 +23,7 @@ from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
-from riss_kfpci.core.config import ConfigError, EngineConfig, Method
+from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NODE_NAME
 from riss_kfpci.io.msgtypes import (
     BASE_FRAME,
@@ -31,23 +32,23 @@ from riss_kfpci.io.msgtypes import (
     TWIST_STAMPED,
     TWIST_WITH_COVARIANCE_STAMPED,
 )
-from riss_kfpci.io.params import read_parameter_mapping
+from riss_kfpci.io.msgtypes import GPS_VEL_MSG_TYPES as GPS_VEL_TYPE_NAMES
+from riss_kfpci.io.msgtypes import SPEED_MSG_TYPES as SPEED_TYPE_NAMES
+from riss_kfpci.io.params import read_parameter_mapping, unknown_key_warning
 from riss_kfpci.ros.runtime import EXECUTORS
 
+_LOG = logging.getLogger(__name__)
 PACKAGE = 'riss_kfpci'
 UNSET = ''
 
-SPEED_MSG_TYPES = {
-    'TwistStamped': (TwistStamped, TWIST_STAMPED),
-    'TwistWithCovarianceStamped': (TwistWithCovarianceStamped,
-                                   TWIST_WITH_COVARIANCE_STAMPED),
-    'Odometry': (Odometry, ODOMETRY),
-}
-GPS_VEL_MSG_TYPES = {
-    'TwistWithCovarianceStamped': (TwistWithCovarianceStamped,
-                                   TWIST_WITH_COVARIANCE_STAMPED),
-    'TwistStamped': (TwistStamped, TWIST_STAMPED),
-}
+# The speed_msg_type and gps_vel_msg_type choices (io.msgtypes): (rclpy class, type name).
+_CLASSES = {TWIST_STAMPED: TwistStamped,
+            TWIST_WITH_COVARIANCE_STAMPED: TwistWithCovarianceStamped,
+            ODOMETRY: Odometry}
+SPEED_MSG_TYPES = {name: (_CLASSES[msgtype], msgtype)
+                   for name, msgtype in SPEED_TYPE_NAMES.items()}
+GPS_VEL_MSG_TYPES = {name: (_CLASSES[msgtype], msgtype)
+                     for name, msgtype in GPS_VEL_TYPE_NAMES.items()}
 
 
 @dataclass(frozen=True)
@@ -284,8 +285,8 @@ def load_defaults(path: Path | None) -> dict[str, Any]:
         return {}
     known = {spec.name for spec in all_parameters()} | {'use_sim_time'}
     values = read_parameter_mapping(path, NODE_NAME)
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ConfigError(f'{path}: unknown parameter(s): {", ".join(unknown)}')
+    for key in sorted(set(values) - known):
+        _LOG.warning(unknown_key_warning(key, known, str(path)))
+        del values[key]
     values.pop('use_sim_time', None)
     return values

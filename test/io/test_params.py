@@ -1,9 +1,17 @@
 """Tests of the yaml parameter loader (flat and ROS 2 forms)."""
 
+import logging
+
 import pytest
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, ErrorModelKind
-from riss_kfpci.io.params import load_parameters, read_parameter_mapping
+from riss_kfpci.io.bags import TopicNames
+from riss_kfpci.io.params import (
+    input_msgtypes,
+    input_topics,
+    load_parameters,
+    read_parameter_mapping,
+)
 
 
 def write(tmp_path, text: str):
@@ -40,14 +48,40 @@ def test_ros_form_merges_wildcard_then_node_and_ignores_other_nodes(tmp_path):
 def test_nested_ros_parameters_become_dotted_names(tmp_path):
     path = write(tmp_path, 'riss_kfpci_node:\n  ros__parameters:\n    topics: {imu: /a}\n')
     assert read_parameter_mapping(path) == {'topics.imu': '/a'}
-    with pytest.raises(ConfigError, match='unknown parameter.*topics.imu'):
-        load_parameters(path)
+    assert load_parameters(path).node == {}  # unknown: left out with a warning
     loaded = load_parameters(path, node_parameters={'topics.imu'})
     assert loaded.node == {'topics.imu': '/a'}
 
 
+def test_unknown_keys_warn_naming_the_closest_known_key(tmp_path, caplog):
+    """A typo is left out with a warning that names the key meant; the rest is used."""
+    path = write(tmp_path, 'riss_kfpci_node:\n  ros__parameters:\n    gyro_nois_radps: 0.1\n'
+                           '    imu_topci: /imu/data_raw\n    speed_noise_mps: 0.3\n'
+                           '    zzz_qqq: 1\n')
+    with caplog.at_level(logging.WARNING, logger='riss_kfpci'):
+        loaded = load_parameters(path)
+    assert loaded.engine == EngineConfig(speed_noise_mps=0.3) and loaded.node == {}
+    lines = [r.getMessage() for r in caplog.records]
+    assert any('gyro_nois_radps (ignored); did you mean gyro_noise_radps?' in line
+               for line in lines)
+    assert any('imu_topci (ignored); did you mean imu_topic?' in line for line in lines)
+    assert any(line.endswith('unknown parameter zzz_qqq (ignored)') for line in lines)
+
+
+def test_the_node_topics_and_types_are_the_tools_too(tmp_path):
+    """Relative names resolve to the root namespace in a bag; types by their short names."""
+    loaded = load_parameters(write(tmp_path, 'imu_topic: imu/data_raw\nspeed_topic: /odom\n'
+                                             'speed_msg_type: Odometry\ngps_fix_topic: fix\n'))
+    topics = input_topics(loaded.node)
+    assert (topics.imu, topics.speed, topics.gps_fix, topics.gps_vel) == (
+        '/imu/data_raw', '/odom', '/fix', '/gps/vel')
+    assert input_msgtypes(loaded.node) == {'speed': 'nav_msgs/msg/Odometry'}
+    assert input_topics({}) == TopicNames()
+    with pytest.raises(ConfigError, match='gps_vel_msg_type'):
+        input_msgtypes({'gps_vel_msg_type': 'Odometry'})
+
+
 @pytest.mark.parametrize('text, message', [
-    ('gyro_nois_radps: 0.1\n', 'unknown parameter.*gyro_nois_radps'),
     ('gyro_noise_radps: -1.0\n', 'gyro_noise_radps.*outside'),
     ('error_model: linear\n', 'error_model.*not one of'),
     ('- 1\n- 2\n', 'mapping at the top level'),
