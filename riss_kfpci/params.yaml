@@ -131,28 +131,38 @@ riss_kfpci_node:
     # what drives the solution in GPS outages: kf (KF prediction), kfpci (PCI azimuth correction,
     # paper Fig. 4) or dr (raw dead reckoning); one of: dr, kf, kfpci
     method: 'kf'
-    # sensor_msgs/Imu input (angular_velocity.z); read-only after start
-    imu_topic: '/imu/data'
-    # forward speed input (linear.x, m/s); read-only after start
-    speed_topic: '/vehicle/speed'
+    # sensor_msgs/Imu input (angular_velocity about the vehicle up, see imu_mount_roll_deg;
+    # linear_acceleration tells the mount); relative names follow the namespace; read-only after
+    # start
+    imu_topic: 'imu/data'
+    # forward speed input (linear.x, m/s; negative reversing); read-only after start
+    speed_topic: 'vehicle/speed'
     # message type of speed_topic; one of: TwistStamped, TwistWithCovarianceStamped, Odometry;
     # read-only after start
     speed_msg_type: 'TwistStamped'
     # sensor_msgs/NavSatFix GPS position input; read-only after start
-    gps_fix_topic: '/gps/fix'
-    # GPS velocity input (linear.x east, .y north); read-only after start
-    gps_vel_topic: '/gps/vel'
+    gps_fix_topic: 'gps/fix'
+    # GPS velocity input (linear.x east, .y north); optional: without it (or while it is silent)
+    # heading and velocity come from the fixes; read-only after start
+    gps_vel_topic: 'gps/vel'
     # message type of gps_vel_topic; one of: TwistWithCovarianceStamped, TwistStamped; read-only
     # after start
     gps_vel_msg_type: 'TwistWithCovarianceStamped'
     # nav_msgs/Odometry output (local ENU around the datum); read-only after start
-    odometry_topic: '/riss_kfpci/odometry'
+    odometry_topic: 'riss_kfpci/odometry'
     # sensor_msgs/NavSatFix output; read-only after start
-    fix_topic: '/riss_kfpci/fix'
+    fix_topic: 'riss_kfpci/fix'
     # frame of the odometry pose (REP-105 map)
     frame_id: 'map'
-    # vehicle frame: odometry child frame and NavSatFix frame
+    # vehicle frame: odometry child frame and NavSatFix frame; the IMU mount is looked up in TF as
+    # child_frame_id <- the IMU frame
     child_frame_id: 'base_link'
+    # broadcast the solution on /tf: frame_id -> child_frame_id, or frame_id -> odom_frame_id when
+    # that is set (needs tf2_ros: a ROS install)
+    publish_tf: false
+    # odometry frame of a stack whose wheel odometry publishes odom -> child_frame_id: publish_tf
+    # then gives map -> odom; empty: map -> base_link
+    odom_frame_id: ''
     # latitude of the ENU datum (deg); NaN: the first solution (first valid fix); range [-90.0,
     # 90.0]; read-only after start
     datum_lat_deg: .nan

@@ -78,6 +78,7 @@ class EngineStatus:
     pci_state: str = 'disabled'
     pci_score: float = math.nan
     imu_mount: str = ''
+    imu_mount_source: str = 'assumed'   # core.mount.MountSource value
     gnss_velocity_source: str = 'none'  # 'topic', 'fixes' (no GPS velocity topic) or 'none'
 
 
@@ -174,6 +175,7 @@ class NavigationEngine:
             pci_state=self._pci.state(),
             pci_score=self._pci.score(),
             imu_mount=self._mount.describe(),
+            imu_mount_source=self._mount.source.value,
             gnss_velocity_source=('fixes' if self._velocity_from_fixes
                                   else 'topic' if self._last_velocity_ns is not None
                                   else 'none'),

@@ -99,9 +99,17 @@ def _format(value: Any) -> str:
 
 def _status(level: bytes, name: str, message: str,
             values: Sequence[tuple[str, Any]]) -> DiagnosticStatus:
-    return DiagnosticStatus(level=level, name=f'{NODE_NAME}: {name}', message=message,
-                            hardware_id=PACKAGE,
+    return DiagnosticStatus(level=level, name=name, message=message, hardware_id=PACKAGE,
                             values=[KeyValue(key=k, value=_format(v)) for k, v in values])
+
+
+def initializing_message(status: 'EngineStatus', config: EngineConfig) -> str:
+    """What the filter waits for while it has no heading (the navigation status's message)."""
+    if not status.initialized:
+        return 'initializing: no valid GPS fix yet'
+    return (f'initializing: heading unknown until the vehicle drives '
+            f'{config.heading_init_min_distance_m:g} m or more with GPS (or moves at '
+            f'{config.heading_init_min_speed_mps:g} m/s with GPS velocity)')
 
 
 class NodeDiagnostics:
@@ -111,9 +119,13 @@ class NodeDiagnostics:
     :param roles: the input roles to monitor ('imu' and 'speed' among them).
     :param now_ns: node-clock time at the start (the IMU silence is measured from it).
     :param problems: the problem log shared with the engine.
+    :param node_name: the node's fully qualified name: the statuses are named after it, so two
+        instances can be told apart.
     """
 
-    def __init__(self, roles: Sequence[str], now_ns: int, problems: ProblemLog) -> None:
+    def __init__(self, roles: Sequence[str], now_ns: int, problems: ProblemLog,
+                 node_name: str = NODE_NAME) -> None:
+        self.node_name = node_name.lstrip('/')
         self.monitors = {role: InputMonitor() for role in roles}
         self.callback_times = CallbackTimes()
         self.problems = problems
@@ -168,9 +180,10 @@ class NodeDiagnostics:
         notes = [p for p in problems if severity[p] is Severity.NOTE]
         warnings = [p for p in problems if severity[p] is Severity.WARN]
         level = (DiagnosticStatus.ERROR if errors else
-                 DiagnosticStatus.WARN if warnings or status.mode is NavMode.OUTAGE else
+                 DiagnosticStatus.WARN if warnings or status.mode is not NavMode.GNSS else
                  DiagnosticStatus.OK)
-        summary = status.mode.value
+        summary = (initializing_message(status, config) if status.mode is NavMode.INITIALIZING
+                   else status.mode.value)
         if errors or warnings:
             summary += ': ' + ', '.join(errors + warnings)
         if notes:
@@ -185,6 +198,8 @@ class NodeDiagnostics:
             ('gyro_bias_deg_per_h', math.degrees(status.gyro_bias_radps) * 3600.0),
             ('odometer_scale', status.odometer_scale), ('stationary', status.stationary),
             ('pci_state', status.pci_state), ('pci_score', status.pci_score),
+            ('imu_mount', status.imu_mount),
+            ('gnss_velocity_source', status.gnss_velocity_source),
             ('solutions_published', published),
             ('problems', ', '.join(problems) or 'none'),
         ]
@@ -196,8 +211,9 @@ class NodeDiagnostics:
         inputs += self.callback_times.report()
         array = DiagnosticArray()
         array.status = [
-            _status(level, 'navigation', summary, navigation),
-            _status(DiagnosticStatus.WARN if new_counts else DiagnosticStatus.OK, 'inputs',
+            _status(level, f'{self.node_name}: navigation', summary, navigation),
+            _status(DiagnosticStatus.WARN if new_counts else DiagnosticStatus.OK,
+                    f'{self.node_name}: inputs',
                     ('rejected or dropped since the last report: ' + ', '.join(new_counts)
                      if new_counts else 'ok'), inputs),
         ]

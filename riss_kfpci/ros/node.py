@@ -37,16 +37,25 @@ import yaml
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.constants import INPUT_ROLES, NODE_NAME
 from riss_kfpci.core.earth import LocalTangentPlane
+from riss_kfpci.core.frames import azimuth_to_yaw
+from riss_kfpci.core.mount import up_from_quaternion, UpAxis
 from riss_kfpci.core.ordering import StampOrderBuffer
 from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.samples import GyroSample, NavSolution
-from riss_kfpci.io.converters import ConversionError, imu_cdr_to_gyro, input_converter
+from riss_kfpci.io.converters import (
+    ConversionError,
+    imu_cdr_frame_id,
+    imu_cdr_to_gyro,
+    input_converter,
+)
 from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX, STATUS_FIX
+from riss_kfpci.io.params import unknown_key_warning
 from riss_kfpci.io.serializer import NonFiniteSolutionError, SolutionSerializer
-from riss_kfpci.ros.diagnostics import fix_message_problems, NodeDiagnostics
+from riss_kfpci.ros.diagnostics import fix_message_problems, initializing_message, NodeDiagnostics
 from riss_kfpci.ros.parameters import (
     all_parameters,
     build_parser,
+    check_frames,
     default_params_file,
     GPS_VEL_MSG_TYPES,
     load_defaults,
@@ -61,12 +70,17 @@ from riss_kfpci.ros.runtime import (
     spin_until_stopped,
     split_ros_args,
 )
+from riss_kfpci.ros.tf import tf2_ros_available, TfBridge
 
 if TYPE_CHECKING:
     from riss_kfpci.core.engine import NavigationEngine
 
 OUTPUT_QUEUE_DEPTH = 1000
 IDLE_FLUSH_PERIOD_S = 0.5      # held inputs are released after this long without gyro data
+MOUNT_LOOKUP_PERIOD_S = 1.0    # the IMU mount is looked up in TF this often ...
+MOUNT_LOOKUP_TRIES = 30        # ... this many times (static transforms may come late)
+MOUNT_CHECK_IMU_MESSAGES = 200  # the IMU messages after which an unknown mount is warned of
+HEADING_LOG_PERIOD_S = 10.0    # the 'heading unknown' line is repeated this often
 
 
 class _RosLogHandler(logging.Handler):
@@ -106,8 +120,15 @@ class NavigationNode(Node):
         logging.getLogger(PACKAGE).addHandler(self._log_handler)
         logging.getLogger(PACKAGE).setLevel(logging.INFO)
         self._frames = {'frame_id': values['frame_id'],
-                        'child_frame_id': values['child_frame_id']}
-        self._serializer = SolutionSerializer(**self._frames)
+                        'child_frame_id': values['child_frame_id'],
+                        'odom_frame_id': values['odom_frame_id']}
+        self._serializer = SolutionSerializer(values['frame_id'], values['child_frame_id'])
+        self._imu_frame: str | None = None  # of the first IMU message
+        self._imu_up: UpAxis | None = None  # the IMU mount from TF, given to every engine
+        self._mount_lookups = 0
+        self._mount_warned = False
+        self._tf = self._make_tf(values)
+        self._publish_tf = values['publish_tf'] and self._tf is not None
         self._max_imu_rate_hz = values['max_imu_rate_hz']
         self._pci_model_path = values['pci_model_path']
         self._datum: LocalTangentPlane | None = None
@@ -116,7 +137,7 @@ class NavigationNode(Node):
         self._reorder_window_s = values['reorder_window_s']
         self._order = self._make_order_buffer()
         self._diagnostics = NodeDiagnostics(INPUT_ROLES, self.get_clock().now().nanoseconds,
-                                            self._problems)
+                                            self._problems, self.get_fully_qualified_name())
         self._imu_received_at_flush = 0
         self._published = 0
         self._load_pci_model_at_start()
@@ -135,9 +156,25 @@ class NavigationNode(Node):
                 raise ConfigError(f'parameter {spec.name}: {err}') from None
         values = {name: self.get_parameter(name).value for name in self._specs}
         problems = [p for p in (self._specs[n].check(v) for n, v in values.items()) if p]
+        problems += [p for p in (check_frames(values),) if p]
         if problems:
             raise ConfigError('; '.join(problems))
+        # rclpy keeps what --params-file and -p gave for this node, declared or not.
+        given = set(getattr(self, '_parameter_overrides', {}))
+        for name in sorted(given - set(self._specs) - {'use_sim_time'}):
+            if not name.startswith('qos_overrides.'):
+                self.get_logger().warning(unknown_key_warning(name, self._specs, 'parameters'))
         return values
+
+    def _make_tf(self, values: dict[str, Any]) -> TfBridge | None:
+        """The TF bridge where tf2_ros exists (for publish_tf and the IMU mount)."""
+        if not tf2_ros_available():
+            if values['publish_tf']:
+                self.get_logger().warning(
+                    'publish_tf is set but tf2_ros is not importable (the PyPI wheels have '
+                    'none): no TF is published; the solution is on the odometry topic')
+            return None
+        return TfBridge(self)
 
     def _create_interfaces(self, values: dict[str, Any]) -> None:
         """Subscriptions, publishers, the diagnostics timer and the services."""
@@ -175,9 +212,13 @@ class NavigationNode(Node):
             self.create_service(Trigger, '~/save_pci_model', self._on_save),
             self.create_service(Trigger, '~/load_pci_model', self._on_load),
         ]
+        resolved = ', '.join(f'{role} {sub.topic_name}'
+                             for (role, *_), sub in zip(inputs, self._inputs))
         self.get_logger().info(
             f'method {self._method.value}, error model {self._config.error_model.value}; '
-            f'inputs {", ".join(topic for *_, topic in inputs)}')
+            f'inputs: {resolved}; outputs: {self._odometry_pub.topic_name}, '
+            f'{self._fix_pub.topic_name}, /diagnostics'
+            + (', /tf' if self._tf is not None and values['publish_tf'] else ''))
 
     # ---------------------------------------------------------------------------- engine
 
@@ -193,10 +234,15 @@ class NavigationNode(Node):
         try:
             if method is Method.KFPCI:
                 trainer = training.BackgroundTrainer(training.settings_from_config(config))
-                return NavigationEngine(config, method, trainer, self._problems)
-            return NavigationEngine(config, method, problems=self._problems)
+                engine = NavigationEngine(config, method, trainer, self._problems)
+            else:
+                engine = NavigationEngine(config, method, problems=self._problems)
         except (NotImplementedError, ValueError) as err:
             raise ConfigError(f'method {method.value}: {err}') from None
+        imu_up = getattr(self, '_imu_up', None)
+        if imu_up is not None and config.imu_mount_rpy_rad is None:
+            engine.set_imu_mount(imu_up)
+        return engine
 
     def _make_order_buffer(self) -> StampOrderBuffer:
         return StampOrderBuffer.for_inputs(self._config, self._reorder_window_s)
@@ -216,6 +262,9 @@ class NavigationNode(Node):
             reason = self._specs[name].check(value)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
+        reason = check_frames({**self._frames, **changes})
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
         engine_changes = {k: v for k, v in changes.items() if self._specs[k].engine}
         if not engine_changes and 'method' not in changes:
             return SetParametersResult(successful=True)
@@ -234,7 +283,10 @@ class NavigationNode(Node):
         for parameter in parameters:
             if parameter.name in self._frames:
                 self._frames[parameter.name] = parameter.value
-                self._serializer = SolutionSerializer(**self._frames)
+                self._serializer = SolutionSerializer(self._frames['frame_id'],
+                                                      self._frames['child_frame_id'])
+            elif parameter.name == 'publish_tf':
+                self._publish_tf = parameter.value and self._tf is not None
             elif parameter.name == 'max_imu_rate_hz':
                 self._max_imu_rate_hz = parameter.value
             elif parameter.name == 'pci_model_path':
@@ -274,6 +326,8 @@ class NavigationNode(Node):
         rclpy and converted by ``convert``.
         """
         def to_sample(data: bytes) -> GyroSample:
+            if self._imu_frame is None:
+                self._on_imu_frame(data)
             try:
                 return imu_cdr_to_gyro(data)
             except ConversionError:
@@ -287,6 +341,49 @@ class NavigationNode(Node):
             process(data)
             times.add(time.perf_counter() - start_s)
         return callback
+
+    def _on_imu_frame(self, data: bytes) -> None:
+        """The first IMU message: its frame, and the mount from TF where there is one."""
+        try:
+            self._imu_frame = imu_cdr_frame_id(data)
+        except ConversionError:
+            self._imu_frame = deserialize_message(data, Imu).header.frame_id
+        if self._config.imu_mount_rpy_rad is not None:
+            return  # the mount parameters say it
+        if self._tf is not None and self._imu_frame not in ('', self._frames['child_frame_id']):
+            self._mount_timer = self.create_timer(MOUNT_LOOKUP_PERIOD_S, self._look_up_mount)
+
+    def _look_up_mount(self) -> None:
+        """Try TF for child_frame_id <- the IMU frame; give up after MOUNT_LOOKUP_TRIES."""
+        assert self._tf is not None and self._imu_frame is not None
+        self._mount_lookups += 1
+        found = self._tf.lookup(self._frames['child_frame_id'], self._imu_frame)
+        if found is None and self._mount_lookups < MOUNT_LOOKUP_TRIES:
+            return
+        self.destroy_timer(self._mount_timer)
+        if found is None:
+            self.get_logger().warning(
+                f'no TF {self._frames["child_frame_id"]} <- {self._imu_frame} after '
+                f'{MOUNT_LOOKUP_TRIES} tries: the IMU mount comes from gravity, if at all')
+            return
+        self._imu_up = up_from_quaternion(*found[1])
+        self._engine.set_imu_mount(self._imu_up)
+        self.get_logger().info(f'IMU mount from TF: up = {self._imu_up.describe()} in '
+                               f'{self._imu_frame}')
+
+    def _check_mount(self, status) -> None:
+        """Warn once when the IMU frame is not the vehicle's and nothing tells the mount."""
+        frame = self._imu_frame
+        if (self._mount_warned or frame is None or frame in ('', self._frames['child_frame_id'])
+                or status.imu_mount_source != 'assumed'
+                or self._diagnostics.monitors['imu'].received < MOUNT_CHECK_IMU_MESSAGES):
+            return
+        self._mount_warned = True
+        self.get_logger().warning(
+            f"the IMU's frame is {frame!r}, not {self._frames['child_frame_id']!r}, and its "
+            'mount is not known (no imu_mount_*_deg parameters, no TF'
+            + ('' if self._tf is not None else ': tf2_ros not importable')
+            + ', no linear_acceleration): assuming it is mounted z up')
 
     def _process(self, samples: list) -> None:
         for sample in samples:
@@ -331,14 +428,27 @@ class NavigationNode(Node):
         return self._datum
 
     def _publish(self, solution: NavSolution) -> None:
+        datum = self._datum_for(solution)
         try:
-            odometry, fix = self._serializer.serialize(solution, self._datum_for(solution))
+            odometry, fix = self._serializer.serialize(solution, datum)
         except NonFiniteSolutionError as err:
             self._non_finite(solution.stamp_ns, str(err))
             return
         self._odometry_pub.publish(odometry)
         self._fix_pub.publish(fix)
         self._published += 1
+        if self._publish_tf:
+            self._publish_tf_pose(solution, datum)
+
+    def _publish_tf_pose(self, solution: NavSolution, datum: LocalTangentPlane) -> None:
+        assert self._tf is not None
+        east, north, up = datum.point_to_enu(solution.lat_rad, solution.lon_rad, solution.alt_m)
+        if not self._tf.send_pose(solution.stamp_ns, self._frames, east, north, up,
+                                  azimuth_to_yaw(solution.azimuth_rad)):
+            self.get_logger().warning(
+                f'publish_tf: no TF {self._frames["odom_frame_id"]} <- '
+                f'{self._frames["child_frame_id"]} yet: map -> odom waits for it',
+                throttle_duration_sec=10.0)
 
     def _non_finite(self, stamp_ns: int, reason: str) -> None:
         self._diagnostics.problem(Problem.NON_FINITE_SOLUTION, stamp_ns)
@@ -348,8 +458,13 @@ class NavigationNode(Node):
 
     def _publish_diagnostics(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
-        array = self._diagnostics.report(self._engine.status(), now_ns, self._method,
-                                         self._config, self._published)
+        status = self._engine.status()
+        array = self._diagnostics.report(status, now_ns, self._method, self._config,
+                                         self._published)
+        self._check_mount(status)
+        if status.initialized and not status.heading_initialized:
+            self.get_logger().warning(initializing_message(status, self._config),
+                                      throttle_duration_sec=HEADING_LOG_PERIOD_S)
         array.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(array)
 

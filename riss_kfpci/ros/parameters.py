@@ -90,6 +90,8 @@ class ParameterSpec:
             return f'{self.name}: {value!r} is not one of {", ".join(self.choices)}'
         if isinstance(self.default, str) and self.name.endswith('_topic') and not value:
             return f'{self.name}: a topic name must not be empty'
+        if self.name in ('frame_id', 'child_frame_id') and not value:
+            return f'{self.name}: a frame name must not be empty'
         low, high = self.value_range
         if isinstance(value, float) and not math.isnan(value) and (
                 (low is not None and value < low) or (high is not None and value > high)):
@@ -112,26 +114,36 @@ NODE_PARAMETERS = (
                   'what drives the solution in GPS outages: kf (KF prediction), kfpci (PCI '
                   'azimuth correction, paper Fig. 4) or dr (raw dead reckoning)',
                   choices=tuple(m.value for m in Method)),
-    ParameterSpec('imu_topic', '/imu/data', 'sensor_msgs/Imu input (angular_velocity.z)',
-                  read_only=True),
-    ParameterSpec('speed_topic', '/vehicle/speed', 'forward speed input (linear.x, m/s)',
-                  read_only=True),
+    ParameterSpec('imu_topic', 'imu/data',
+                  'sensor_msgs/Imu input (angular_velocity about the vehicle up, see '
+                  'imu_mount_roll_deg; linear_acceleration tells the mount); relative names '
+                  'follow the namespace', read_only=True),
+    ParameterSpec('speed_topic', 'vehicle/speed',
+                  'forward speed input (linear.x, m/s; negative reversing)', read_only=True),
     ParameterSpec('speed_msg_type', 'TwistStamped', 'message type of speed_topic',
                   choices=tuple(SPEED_MSG_TYPES), read_only=True),
-    ParameterSpec('gps_fix_topic', '/gps/fix', 'sensor_msgs/NavSatFix GPS position input',
+    ParameterSpec('gps_fix_topic', 'gps/fix', 'sensor_msgs/NavSatFix GPS position input',
                   read_only=True),
-    ParameterSpec('gps_vel_topic', '/gps/vel', 'GPS velocity input (linear.x east, .y north)',
-                  read_only=True),
+    ParameterSpec('gps_vel_topic', 'gps/vel',
+                  'GPS velocity input (linear.x east, .y north); optional: without it (or while '
+                  'it is silent) heading and velocity come from the fixes', read_only=True),
     ParameterSpec('gps_vel_msg_type', 'TwistWithCovarianceStamped',
                   'message type of gps_vel_topic', choices=tuple(GPS_VEL_MSG_TYPES),
                   read_only=True),
-    ParameterSpec('odometry_topic', '/riss_kfpci/odometry',
+    ParameterSpec('odometry_topic', 'riss_kfpci/odometry',
                   'nav_msgs/Odometry output (local ENU around the datum)', read_only=True),
-    ParameterSpec('fix_topic', '/riss_kfpci/fix', 'sensor_msgs/NavSatFix output',
+    ParameterSpec('fix_topic', 'riss_kfpci/fix', 'sensor_msgs/NavSatFix output',
                   read_only=True),
     ParameterSpec('frame_id', MAP_FRAME, 'frame of the odometry pose (REP-105 map)'),
     ParameterSpec('child_frame_id', BASE_FRAME,
-                  'vehicle frame: odometry child frame and NavSatFix frame'),
+                  'vehicle frame: odometry child frame and NavSatFix frame; the IMU mount is '
+                  'looked up in TF as child_frame_id <- the IMU frame'),
+    ParameterSpec('publish_tf', False,
+                  'broadcast the solution on /tf: frame_id -> child_frame_id, or frame_id -> '
+                  'odom_frame_id when that is set (needs tf2_ros: a ROS install)'),
+    ParameterSpec('odom_frame_id', UNSET,
+                  'odometry frame of a stack whose wheel odometry publishes odom -> '
+                  'child_frame_id: publish_tf then gives map -> odom; empty: map -> base_link'),
     ParameterSpec('datum_lat_deg', math.nan,
                   'latitude of the ENU datum (deg); NaN: the first solution (first valid fix)',
                   value_range=(-90.0, 90.0), read_only=True),
@@ -245,14 +257,17 @@ def build_parser() -> argparse.ArgumentParser:
     parameter_lines = '\n'.join(parameter_lines)
     default_file = default_params_file()
     epilog = f"""\
-topics (defaults; set by the *_topic parameters):
-  in   /imu/data              sensor_msgs/Imu (angular_velocity.z, rad/s, z up)
-  in   /vehicle/speed         geometry_msgs/TwistStamped (or speed_msg_type)
-  in   /gps/fix               sensor_msgs/NavSatFix (valid when status >= STATUS_FIX)
-  in   /gps/vel               geometry_msgs/TwistWithCovarianceStamped (or gps_vel_msg_type)
-  out  /riss_kfpci/odometry   nav_msgs/Odometry (frame_id map, child base_link, ENU)
-  out  /riss_kfpci/fix        sensor_msgs/NavSatFix of the fused solution
+topics (defaults, relative to the node's namespace; set by the *_topic parameters):
+  in   imu/data               sensor_msgs/Imu (angular velocity about the vehicle's up: the
+                              mount from imu_mount_*_deg, TF or gravity; else z up)
+  in   vehicle/speed          geometry_msgs/TwistStamped (or speed_msg_type), < 0 reversing
+  in   gps/fix                sensor_msgs/NavSatFix (valid when status >= STATUS_FIX)
+  in   gps/vel                geometry_msgs/TwistWithCovarianceStamped (or gps_vel_msg_type);
+                              optional (heading and velocity from the fixes without it)
+  out  riss_kfpci/odometry    nav_msgs/Odometry (frame_id map, child base_link, ENU)
+  out  riss_kfpci/fix         sensor_msgs/NavSatFix of the fused solution
   out  /diagnostics           diagnostic_msgs/DiagnosticArray every diagnostics_period_s
+  out  /tf                    with publish_tf (tf2_ros): map -> base_link (or map -> odom)
 services:
   ~/reset                     std_srvs/Trigger: restart the filter
   ~/save_pci_model            std_srvs/Trigger: save the PCI model to pci_model_path
@@ -262,7 +277,8 @@ parameters (name, default, description):
 default parameter file: {default_file or '(not found)'}
 examples:
   riss_kfpci_node --ros-args --params-file my_params.yaml -p method:=kfpci
-  riss_kfpci_node --ros-args -p use_sim_time:=true -r /imu/data:=/vehicle/imu
+  riss_kfpci_node --ros-args -p use_sim_time:=true -r imu/data:=/vehicle/imu
+  riss_kfpci_node --ros-args -r __ns:=/car1     (topics under /car1)
 """
     parser = argparse.ArgumentParser(
         prog='riss_kfpci_node', formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -290,3 +306,14 @@ def load_defaults(path: Path | None) -> dict[str, Any]:
         del values[key]
     values.pop('use_sim_time', None)
     return values
+
+
+def check_frames(values: dict[str, Any]) -> str | None:
+    """Why the frame parameters do not go together (the pose's frame is its child's)."""
+    frames = [values[name] for name in ('frame_id', 'child_frame_id', 'odom_frame_id')
+              if values.get(name)]
+    if len(set(frames)) != len(frames):
+        return (f'frame_id ({values["frame_id"]!r}), child_frame_id '
+                f'({values["child_frame_id"]!r}) and odom_frame_id '
+                f'({values.get("odom_frame_id", "")!r}) must differ')
+    return None

@@ -28,7 +28,8 @@ def engine_status(**changes) -> SimpleNamespace:
     values = dict(mode=NavMode.GNSS, initialized=True, heading_initialized=True,
                   time_since_gnss_s=0.1, distance_since_gnss_m=1.0, gyro_bias_radps=0.0,
                   odometer_scale=1.0, stationary=False, counts={}, problems=(),
-                  pci_state='disabled', pci_score=math.nan)
+                  pci_state='disabled', pci_score=math.nan, imu_mount='up = +z (assumed)',
+                  imu_mount_source='assumed', gnss_velocity_source='topic')
     values.update(changes)
     return SimpleNamespace(**values)
 
@@ -165,3 +166,25 @@ def test_silent_inputs_and_an_outage_are_reported():
     assert values(navigation)['method'] == 'kf'
     assert values(navigation)['solutions_published'] == '7'
     assert values(inputs)['received_imu'] == '55' and values(inputs)['rate_imu_hz'] == '10'
+
+
+def test_initializing_is_a_warning_that_says_what_the_filter_waits_for():
+    drive = Drive()
+    drive.advance(1.0)
+    navigation, _ = drive.report(engine_status(mode=NavMode.INITIALIZING, initialized=False,
+                                               heading_initialized=False))
+    assert navigation.level == DiagnosticStatus.WARN
+    assert navigation.message == 'initializing: no valid GPS fix yet'
+    navigation, _ = drive.report(engine_status(
+        mode=NavMode.INITIALIZING, heading_initialized=False, imu_mount='up = +y (gravity)'))
+    assert navigation.level == DiagnosticStatus.WARN
+    assert navigation.message.startswith('initializing: heading unknown until the vehicle '
+                                         'drives 10 m')
+    assert values(navigation)['imu_mount'] == 'up = +y (gravity)'
+
+
+def test_the_statuses_are_named_after_the_node():
+    diagnostics = NodeDiagnostics(('imu', 'speed'), 0, ProblemLog(), '/car1/riss_kfpci_node')
+    array = diagnostics.report(engine_status(), 0, Method.KF, EngineConfig(), 0)
+    assert [s.name for s in array.status] == ['car1/riss_kfpci_node: navigation',
+                                              'car1/riss_kfpci_node: inputs']

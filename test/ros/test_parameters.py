@@ -21,8 +21,8 @@ def test_help_lists_topics_services_and_parameters(capsys):
         node.main(['--help'])
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
-    for text in ('/imu/data', '/vehicle/speed', '/gps/fix', '/gps/vel', '/riss_kfpci/odometry',
-                 '/riss_kfpci/fix', '/diagnostics', '~/reset', '~/save_pci_model',
+    for text in (' imu/data', ' vehicle/speed', ' gps/fix', ' gps/vel', ' riss_kfpci/odometry',
+                 ' riss_kfpci/fix', '/diagnostics', '/tf', '~/reset', '~/save_pci_model',
                  '~/load_pci_model', '--params-file', 'speed_msg_type', 'datum_lat_deg'):
         assert text in out
     for spec in parameters.all_parameters():
@@ -79,3 +79,25 @@ def test_help_does_not_load_the_engine():
     result = subprocess.run([sys.executable, '-c', script], cwd=PROJECT_ROOT, capture_output=True,
                             text=True, timeout=60, check=True)
     assert result.stdout.splitlines()[-1] == '[]'
+
+
+def test_frames_must_be_named_and_differ():
+    specs = {spec.name: spec for spec in parameters.all_parameters()}
+    assert 'must not be empty' in specs['frame_id'].check('')
+    assert 'must not be empty' in specs['child_frame_id'].check('')
+    assert specs['odom_frame_id'].check('') is None  # unset: map -> base_link
+    assert parameters.check_frames({'frame_id': 'map', 'child_frame_id': 'base_link',
+                                    'odom_frame_id': ''}) is None
+    for frames in ({'frame_id': 'base_link', 'child_frame_id': 'base_link'},
+                   {'frame_id': 'map', 'child_frame_id': 'base_link',
+                    'odom_frame_id': 'map'}):
+        assert 'must differ' in parameters.check_frames(frames)
+
+
+def test_unknown_keys_of_the_default_file_warn_with_the_closest(tmp_path, caplog):
+    path = tmp_path / 'p.yaml'
+    path.write_text('riss_kfpci_node:\n  ros__parameters:\n    speed_msg_typ: Odometry\n'
+                    '    method: dr\n')
+    with caplog.at_level('WARNING', logger='riss_kfpci'):
+        assert parameters.load_defaults(path) == {'method': 'dr'}
+    assert 'did you mean speed_msg_type?' in caplog.text
