@@ -14,6 +14,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml', f'{PACKAGE}/params.yaml']),
+        (f'share/{PACKAGE}/params', glob(f'{PACKAGE}/params/*.yaml')),
+        (f'share/{PACKAGE}/launch', glob('launch/*.launch.py')),
         (f'share/{PACKAGE}/bags', glob('bags/*.md')),
         (f'share/{PACKAGE}/bags/sim_urban', glob('bags/sim_urban/*')),
     ],

@@ -1,6 +1,7 @@
 """Packaging: entry points, data files and package.xml against the code; a real colcon build."""
 
 import ast
+import importlib.util
 import os
 from pathlib import Path
 import re
@@ -64,7 +65,40 @@ def test_package_xml_declares_nothing_unused():
     # Run-time only: message packages loaded by name, and the default-rosbag typestore.
     runtime_only = {'sensor_msgs', 'nav_msgs', 'geometry_msgs', 'std_msgs', 'std_srvs',
                     'diagnostic_msgs', 'rosgraph_msgs', 'builtin_interfaces'}
+    runtime_only |= launch_file_imports()  # the launch file is installed, not a module
     assert exec_depends() - used <= runtime_only
+
+
+def launch_file_imports() -> set[str]:
+    tree = ast.parse((ROOT / 'launch' / 'riss_kfpci.launch.py').read_text())
+    return {node.module.split('.')[0] for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and node.module}
+
+
+def test_the_launch_file_starts_the_node_with_the_typical_stack_parameters():
+    """Parsed (no launch on the pip route; the next test runs it where launch_ros exists)."""
+    text = (ROOT / 'launch' / 'riss_kfpci.launch.py').read_text()
+    tree = ast.parse(text)
+    assert any(isinstance(n, ast.FunctionDef) and n.name == 'generate_launch_description'
+               for n in tree.body)
+    assert "executable='riss_kfpci_node'" in text and "'typical_stack.yaml'" in text
+    assert launch_file_imports() <= exec_depends()
+    assert "glob('launch/*.launch.py')" in (ROOT / 'setup.py').read_text()
+    typical = PACKAGE / 'params' / 'typical_stack.yaml'
+    from riss_kfpci.io.params import load_parameters
+    loaded = load_parameters(typical)  # every key known: a typo would only warn
+    assert set(loaded.node) <= set(load_parameters(PACKAGE / 'params.yaml').node)
+    assert loaded.node['speed_msg_type'] == 'Odometry' and loaded.node['publish_tf'] is True
+
+
+@pytest.mark.skipif(importlib.util.find_spec('launch_ros') is None,
+                    reason='launch_ros is not installed (the PyPI wheels have none)')
+def test_the_launch_file_builds_its_description():
+    spec = importlib.util.spec_from_file_location('launch_file', ROOT / 'launch' /
+                                                  'riss_kfpci.launch.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.generate_launch_description().entities
 
 
 def test_installed_data_files_exist():
@@ -96,6 +130,8 @@ def test_colcon_build_installs_runnable_executables(tmp_path):
     assert {p.name for p in lib.iterdir()} >= set(SCRIPTS)
     share = tmp_path / 'ws' / 'install' / 'riss_kfpci' / 'share' / 'riss_kfpci'
     assert (share / 'params.yaml').is_file() and (share / 'package.xml').is_file()
+    assert (share / 'params' / 'typical_stack.yaml').is_file()
+    assert (share / 'launch' / 'riss_kfpci.launch.py').is_file()
     out_bag = tmp_path / 'out'
     script = (f'source install/setup.bash && {lib}/riss_kfpci_replay --help >/dev/null && '
               f'{lib}/riss_kfpci_node --help >/dev/null && '
