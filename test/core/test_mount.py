@@ -15,18 +15,9 @@ from riss_kfpci.core.mount import (
     Z_UP,
 )
 from riss_kfpci.core.samples import GyroSample
+from riss_kfpci.io.foreign import mount_rotation
 
 G = 9.80665
-
-
-def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll): IMU frame -> vehicle frame."""
-    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch),
-                              math.sin(pitch), math.cos(yaw), math.sin(yaw))
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx
 
 
 def imu_sample(rotation: np.ndarray, yaw_rate: float, force=(0.0, 0.0, G),
@@ -43,7 +34,7 @@ def imu_sample(rotation: np.ndarray, yaw_rate: float, force=(0.0, 0.0, G),
 def test_the_mount_angles_give_the_yaw_rate_of_the_vehicle(rpy_deg):
     roll, pitch, yaw = (math.radians(a) for a in rpy_deg)
     mount = ImuMount(up_from_rpy(roll, pitch))
-    rotation = rotation_rpy(roll, pitch, yaw)
+    rotation = mount_rotation(roll, pitch, yaw)
     assert mount.source is MountSource.PARAMETER and not mount.detecting
     assert mount.yaw_rate(imu_sample(rotation, 0.3)) == pytest.approx(0.3, abs=1e-12)
     assert np.allclose(mount.up, rotation[2])  # the third row of R
@@ -76,7 +67,7 @@ def test_a_quaternion_gives_the_same_up_as_the_angles():
                                      (7, -8, 40)])
 def test_gravity_at_rest_gives_the_up_axis(rpy_deg):
     """Two seconds at rest settle the up direction; the yaw rate is then the vehicle's."""
-    rotation = rotation_rpy(*(math.radians(a) for a in rpy_deg))
+    rotation = mount_rotation(*(math.radians(a) for a in rpy_deg))
     mount = ImuMount()
     assert mount.detecting and mount.source is MountSource.ASSUMED
     dt_s = 0.01
@@ -90,7 +81,7 @@ def test_gravity_at_rest_gives_the_up_axis(rpy_deg):
 
 def test_in_motion_the_mean_specific_force_gives_the_up_axis_and_snaps_to_an_axis():
     """A vehicle that never stops: its accelerations average out; 1 deg off an axis snaps."""
-    rotation = rotation_rpy(math.radians(90.0), math.radians(1.0), 0.0)
+    rotation = mount_rotation(math.radians(90.0), math.radians(1.0), 0.0)
     mount = ImuMount()
     rng = np.random.default_rng(3)
     for i in range(2000):
