@@ -9,8 +9,8 @@ the IMU's angular velocity. u comes from, in this order of precedence:
   base_link <- imu, R = Rz(yaw) Ry(pitch) Rx(roll) as in ROS), u = R^T e_z, the third row of
   R; yaw about the vertical does not change it;
 - gravity: at rest the specific force is f = -g, i.e. +9.8 m/s^2 along up (REP-145), so
-  u = mean(f) / |mean(f)| over samples at rest, or over all samples while the vehicle has not
-  stopped yet (its accelerations average out against gravity);
+  u = mean(f) / |mean(f)| over samples at rest (once at rest for a second), or over all
+  samples while the vehicle has not stopped yet (its accelerations average out against gravity);
 - else the IMU's z axis (REP-145: the IMU is mounted z up).
 
 A detected u within ``AXIS_SNAP_RAD`` of an IMU axis is taken as that axis: the at-rest mean
@@ -27,6 +27,7 @@ AXIS_SNAP_RAD = math.radians(2.0)
 MIN_GRAVITY_MPS2 = 5.0       # a mean specific force below this says nothing about gravity
 MAX_GRAVITY_MPS2 = 15.0
 REST_DETECTION_S = 2.0       # this much IMU time at rest fixes the up direction
+MIN_REST_S = 1.0             # the at-rest mean is used from this much time at rest on
 MOVING_DETECTION_S = 60.0    # as does this much time in motion when the vehicle never stops
 REESTIMATE_EVERY = 16        # samples between estimates while detecting
 GIVE_UP_SAMPLES = 100        # samples without a specific force: the IMU publishes none
@@ -99,9 +100,9 @@ class ImuMount:
         self.up = known or Z_UP
         self.source = MountSource.PARAMETER if known is not None else MountSource.ASSUMED
         self._set_rate(self.up)
-        self._sum_all = [0.0, 0.0, 0.0]
+        self._sum_moving = [0.0, 0.0, 0.0]
         self._sum_rest = [0.0, 0.0, 0.0]
-        self._time_all_s = 0.0
+        self._time_moving_s = 0.0
         self._time_rest_s = 0.0
         self._since_estimate = 0
         self._without_force = 0
@@ -131,27 +132,28 @@ class ImuMount:
             if self._without_force >= GIVE_UP_SAMPLES and self.source is MountSource.ASSUMED:
                 self.detecting = False  # no linear_acceleration published: z up assumed
             return False
-        sums = self._sum_rest if at_rest else self._sum_all
+        sums = self._sum_rest if at_rest else self._sum_moving
         sums[0] += ax * dt_s
         sums[1] += ay * dt_s
         sums[2] += az * dt_s
         if at_rest:
             self._time_rest_s += dt_s
         else:
-            self._time_all_s += dt_s
+            self._time_moving_s += dt_s
         self._since_estimate += 1
         settled = (self._time_rest_s >= REST_DETECTION_S
-                   or self._time_all_s >= MOVING_DETECTION_S)
+                   or self._time_moving_s >= MOVING_DETECTION_S)
         if self._since_estimate < REESTIMATE_EVERY and not settled:
             return False
         self._since_estimate = 0
         return self._estimate(settled)
 
     def _estimate(self, settled: bool) -> bool:
-        if self._time_rest_s > 0.0:
+        if self._time_rest_s >= MIN_REST_S:
             total, time_s = self._sum_rest, self._time_rest_s
-        else:
-            total, time_s = self._sum_all, self._time_all_s
+        else:  # a moment at rest (an odometer reading zero as the car sets off) is not rest
+            total = [a + b for a, b in zip(self._sum_moving, self._sum_rest)]
+            time_s = self._time_moving_s + self._time_rest_s
         mean = [component / time_s for component in total]
         norm = math.sqrt(mean[0] ** 2 + mean[1] ** 2 + mean[2] ** 2)
         if not MIN_GRAVITY_MPS2 <= norm <= MAX_GRAVITY_MPS2:
