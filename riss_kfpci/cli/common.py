@@ -12,7 +12,7 @@ from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
-from riss_kfpci.core.samples import NavSolution, Sample
+from riss_kfpci.core.samples import NavMode, NavSolution, Sample
 from riss_kfpci.io.bags import BagData, BagError, BagFormat, read_bag
 from riss_kfpci.io.params import input_msgtypes, input_topics, load_parameters
 
@@ -116,8 +116,14 @@ def with_progress(samples: Sequence[Sample], label: str) -> Iterator[Sample]:
 
 def run_method(samples: Sequence[Sample], config: EngineConfig, method: Method,
                outages: Sequence[OutageWindow], label: str) -> list[NavSolution]:
-    """run_offline with progress logging."""
-    return run_offline(with_progress(samples, label), config, method, outages)
+    """run_offline with progress logging; a warning when the heading never became known."""
+    solutions = run_offline(with_progress(samples, label), config, method, outages)
+    if solutions and not any(s.mode is not NavMode.INITIALIZING for s in solutions):
+        _LOG.warning('%s: the heading was never initialized (the vehicle never drove %g m with '
+                     'GPS, nor at %g m/s with GPS velocity): the solution holds the fixes',
+                     label, config.heading_init_min_distance_m,
+                     config.heading_init_min_speed_mps)
+    return solutions
 
 
 def check_bag_path(path: Path) -> None:

@@ -178,5 +178,14 @@ def input_msgtypes(node: Mapping[str, Any]) -> dict[str, str]:
     return msgtypes
 
 
+def node_topics(node: Mapping[str, Any]) -> tuple[list[str], list[str]]:
+    """(inputs, outputs): the node's topic names in the root namespace, as a bag holds them."""
+    inputs = [_absolute(str(node.get(key, NODE_DEFAULTS[key])))
+              for key in TOPIC_PARAMETERS.values()]
+    outputs = [_absolute(str(node.get(key, NODE_DEFAULTS[key])))
+               for key in ('odometry_topic', 'fix_topic')] + ['/diagnostics']
+    return inputs, outputs
+
+
 def _absolute(topic: str) -> str:
     return topic if topic.startswith('/') else f'/{topic.lstrip("~/")}'

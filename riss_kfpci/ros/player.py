@@ -25,7 +25,9 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 from rosgraph_msgs.msg import Clock
 
+from riss_kfpci.core.config import ConfigError
 from riss_kfpci.core.constants import NS_PER_S
+from riss_kfpci.io.params import load_parameters, node_topics
 from riss_kfpci.ros.runtime import (
     message_type,
     MessageTypeError,
@@ -114,6 +116,20 @@ def open_bag(path: Path) -> AnyReader:
     except Exception as err:  # rosbags raises several unrelated types for unreadable bags
         raise PlayerError(f'cannot read bag {str(path)!r}: {err}') from None
     return reader
+
+
+def params_topics(params: Path | None, reader: AnyReader) -> list[str]:
+    """The bag's topics that a node parameter file names as inputs, and /reference/*."""
+    if params is None:
+        return []
+    try:
+        inputs, _ = node_topics(load_parameters(params).node)
+    except ConfigError as err:
+        raise PlayerError(str(err)) from None
+    selected = [t for t in reader.topics if t in inputs or t.startswith('/reference/')]
+    if not selected:
+        raise PlayerError(f'the bag has none of the inputs {", ".join(inputs)} of {params}')
+    return selected
 
 
 def plan_topics(reader: AnyReader, topics: Sequence[str]) -> dict[str, TopicPlan]:
@@ -251,6 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
                         f'ticks per second (default {DEFAULT_CLOCK_HZ:g} when given)')
     parser.add_argument('--topics', nargs='+', default=[], metavar='TOPIC',
                         help='play only these topics (default: all)')
+    parser.add_argument('--params', type=Path, default=None, metavar='FILE',
+                        help="the node's parameter file: without --topics, play the inputs it "
+                             'names (and /reference/*) that the bag has')
     parser.add_argument('--drop', type=parse_drop, action='append', default=[],
                         metavar='TOPIC:START_S:DURATION_S',
                         help='leave out messages of TOPIC from START_S for DURATION_S seconds '
@@ -283,7 +302,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PlayerError as err:
         parser.exit(1, f'riss_kfpci_play: error: {err}\n')
     try:
-        plans = plan_topics(reader, args.topics)
+        topics = args.topics or params_topics(args.params, reader)
+        plans = plan_topics(reader, topics)
         unknown_drops = sorted({w.topic for w in args.drop} - set(plans))
         if unknown_drops:
             raise PlayerError(f'--drop topic(s) not played: {", ".join(unknown_drops)}')

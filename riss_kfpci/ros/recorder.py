@@ -19,6 +19,8 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
 
+from riss_kfpci.core.config import ConfigError
+from riss_kfpci.io.params import load_parameters, node_topics
 from riss_kfpci.ros.runtime import (
     message_type,
     MessageTypeError,
@@ -98,7 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog='example: riss_kfpci_record out_bag /riss_kfpci/odometry /diagnostics '
                '--duration 60')
     parser.add_argument('out_bag', type=Path, help='output bag directory (must not exist)')
-    parser.add_argument('topics', nargs='+', metavar='TOPIC', help='topics to record')
+    parser.add_argument('topics', nargs='*', metavar='TOPIC', help='topics to record')
+    parser.add_argument('--params', type=Path, default=None, metavar='FILE',
+                        help="the node's parameter file: record its inputs and outputs too")
     parser.add_argument('--duration', type=float, default=None, metavar='S',
                         help='stop after S wall-clock seconds (default: until stopped)')
     return parser
@@ -116,6 +120,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.exit(1, f'riss_kfpci_record: error: {str(args.out_bag)!r} exists already; '
                        'refusing to overwrite it\n')
     topics = [t if t.startswith('/') else f'/{t}' for t in args.topics]
+    if args.params is not None:
+        try:
+            inputs, outputs = node_topics(load_parameters(args.params).node)
+        except ConfigError as err:
+            parser.exit(1, f'riss_kfpci_record: error: {err}\n')
+        topics = list(dict.fromkeys(topics + inputs + outputs))
+    if not topics:
+        parser.error('name the topics to record, or --params')
     writer = Writer(args.out_bag, version=9, storage_plugin=StoragePlugin.MCAP)
     writer.open()
     try:

@@ -112,6 +112,22 @@ def test_drop_windows_and_topic_selection(ros, tmp_path):
     assert '/imu/data: published 125, dropped 25' in play.output()
 
 
+def test_play_and_record_take_the_topics_of_the_node_parameters(ros, tmp_path):
+    """--params: the player plays the inputs the file names, the recorder records them."""
+    written = write_mixed_bag(tmp_path / 'in')
+    params = tmp_path / 'node.yaml'
+    params.write_text('riss_kfpci_node:\n  ros__parameters:\n    gps_fix_topic: gps/fix\n'
+                      '    imu_topic: /imu/data\n')
+    recorded, play, rec = play_and_record(ros, tmp_path / 'in', tmp_path / 'out',
+                                          ['--params', str(params)], *PLAY_ARGS, '--params',
+                                          str(params))
+    for topic in ('/imu/data', '/gps/fix'):
+        assert ([raw for t, _, raw, _ in recorded if t == topic]
+                == [raw for t, _, raw in written if t == topic])
+    assert not [r for r in recorded if r[0] == '/chatter']  # not an input: not played
+    assert '/riss_kfpci/odometry: never published' in rec.output()
+
+
 def test_clock_follows_the_bag_time(ros, tmp_path):
     write_mixed_bag(tmp_path / 'in')
     recorded, _, _ = play_and_record(ros, tmp_path / 'in', tmp_path / 'out',
