@@ -35,7 +35,7 @@ from std_srvs.srv import Trigger
 import yaml
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
-from riss_kfpci.core.constants import INPUT_ROLES, NODE_NAME
+from riss_kfpci.core.constants import INPUT_ROLES, NODE_NAME, NS_PER_S
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.frames import azimuth_to_yaw
 from riss_kfpci.core.mount import up_from_quaternion, UpAxis
@@ -50,7 +50,11 @@ from riss_kfpci.io.converters import (
 )
 from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX, STATUS_FIX
 from riss_kfpci.io.params import unknown_key_warning
-from riss_kfpci.io.serializer import NonFiniteSolutionError, SolutionSerializer
+from riss_kfpci.io.serializer import (
+    InvalidSolutionError,
+    NonFiniteSolutionError,
+    SolutionSerializer,
+)
 from riss_kfpci.ros.diagnostics import fix_message_problems, initializing_message, NodeDiagnostics
 from riss_kfpci.ros.parameters import (
     all_parameters,
@@ -115,7 +119,7 @@ class NavigationNode(Node):
         self._method = Method(values['method'])
         self._problems = ProblemLog()  # shared by every engine of the node and its diagnostics
         self._engine = self._make_engine(self._config, self._method)
-        self._pending_engine: tuple['NavigationEngine', EngineConfig, Method] | None = None
+        self._pending_change: tuple[EngineConfig, Method] | None = None  # validated, to apply
         self._log_handler = _RosLogHandler(self)
         logging.getLogger(PACKAGE).addHandler(self._log_handler)
         logging.getLogger(PACKAGE).setLevel(logging.INFO)
@@ -256,7 +260,7 @@ class NavigationNode(Node):
     # ----------------------------------------------------------------------- parameters
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        """Reject bad values with a reason; build the new engine if engine values change."""
+        """Reject bad values with a reason; keep engine changes for _apply_parameters."""
         changes = {p.name: p.value for p in parameters if p.name in self._specs}
         for name, value in changes.items():
             reason = self._specs[name].check(value)
@@ -271,12 +275,9 @@ class NavigationNode(Node):
         try:
             config = self._config.replace(**engine_changes)
             method = Method(changes.get('method', self._method.value))
-            engine = self._make_engine(config, method)
-        except ConfigError as err:
+        except (ConfigError, ValueError) as err:
             return SetParametersResult(successful=False, reason=str(err))
-        if self._pending_engine is not None:
-            self._pending_engine[0].close()
-        self._pending_engine = (engine, config, method)
+        self._pending_change = (config, method)
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
@@ -295,15 +296,15 @@ class NavigationNode(Node):
                 self.destroy_timer(self._diagnostics_timer)
                 self._diagnostics_timer = self.create_timer(parameter.value,
                                                             self._publish_diagnostics)
-        if self._pending_engine is not None:
-            engine, self._config, self._method = self._pending_engine
-            self._pending_engine = None
-            self._engine.close()
-            self._engine = engine
-            self._order = self._make_order_buffer()
-            self.get_logger().warning(
-                f'parameters changed: engine re-created (method {self._method.value}); '
-                'the filter restarts from the next valid fix')
+        if self._pending_change is not None:
+            config, method = self._pending_change
+            self._pending_change = None
+            from riss_kfpci.core import training  # scipy: loaded with the engine, not --help
+            self._engine.reconfigure(config, method, training.BackgroundTrainer)
+            self._config, self._method = config, method
+            self._order.jump_back_ns = round(config.time_jump_back_s * NS_PER_S)
+            self.get_logger().info(
+                f'parameters changed: the running filter takes them (method {method.value})')
 
     # -------------------------------------------------------------------------- inputs
 
@@ -431,8 +432,11 @@ class NavigationNode(Node):
         datum = self._datum_for(solution)
         try:
             odometry, fix = self._serializer.serialize(solution, datum)
-        except NonFiniteSolutionError as err:
-            self._non_finite(solution.stamp_ns, str(err))
+        except InvalidSolutionError as err:
+            self._diagnostics.problem(Problem.NON_FINITE_SOLUTION
+                                      if isinstance(err, NonFiniteSolutionError)
+                                      else Problem.IMPLAUSIBLE_SOLUTION, solution.stamp_ns)
+            self.get_logger().error(f'not published: {err}', throttle_duration_sec=5.0)
             return
         self._odometry_pub.publish(odometry)
         self._fix_pub.publish(fix)
@@ -449,10 +453,6 @@ class NavigationNode(Node):
                 f'publish_tf: no TF {self._frames["odom_frame_id"]} <- '
                 f'{self._frames["child_frame_id"]} yet: map -> odom waits for it',
                 throttle_duration_sec=10.0)
-
-    def _non_finite(self, stamp_ns: int, reason: str) -> None:
-        self._diagnostics.problem(Problem.NON_FINITE_SOLUTION, stamp_ns)
-        self.get_logger().error(f'not published: {reason}', throttle_duration_sec=5.0)
 
     # --------------------------------------------------------------------- diagnostics
 
@@ -503,9 +503,6 @@ class NavigationNode(Node):
 
     def destroy_node(self) -> None:
         """Stop the engine (and its PCI trainer process) and release the ROS entities."""
-        if self._pending_engine is not None:
-            self._pending_engine[0].close()
-            self._pending_engine = None
         self._engine.close()
         logging.getLogger(PACKAGE).removeHandler(self._log_handler)
         super().destroy_node()
