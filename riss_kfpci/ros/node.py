@@ -77,7 +77,7 @@ from riss_kfpci.ros.runtime import (
 from riss_kfpci.ros.tf import tf2_ros_available, TfBridge
 
 if TYPE_CHECKING:
-    from riss_kfpci.core.engine import NavigationEngine
+    from riss_kfpci.core.engine import EngineStatus, NavigationEngine
 
 OUTPUT_QUEUE_DEPTH = 1000
 IDLE_FLUSH_PERIOD_S = 0.5      # held inputs are released after this long without gyro data
@@ -130,6 +130,7 @@ class NavigationNode(Node):
         self._imu_frame: str | None = None  # of the first IMU message
         self._imu_up: UpAxis | None = None  # the IMU mount from TF, given to every engine
         self._mount_lookups = 0
+        self._mount_timer = None  # looks the IMU mount up in TF until found
         self._mount_warned = False
         self._tf = self._make_tf(values)
         self._publish_tf = values['publish_tf'] and self._tf is not None
@@ -372,7 +373,7 @@ class NavigationNode(Node):
         self.get_logger().info(f'IMU mount from TF: up = {self._imu_up.describe()} in '
                                f'{self._imu_frame}')
 
-    def _check_mount(self, status) -> None:
+    def _check_mount(self, status: 'EngineStatus') -> None:
         """Warn once when the IMU frame is not the vehicle's and nothing tells the mount."""
         frame = self._imu_frame
         if (self._mount_warned or frame is None or frame in ('', self._frames['child_frame_id'])
