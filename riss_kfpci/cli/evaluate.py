@@ -32,6 +32,7 @@ from riss_kfpci.cli.common import (
     CliError,
     load_config,
     OnelineParser,
+    open_inputs,
     outage_spec,
     outage_windows,
     positive_float,
@@ -41,7 +42,8 @@ from riss_kfpci.cli.common import (
 from riss_kfpci.cli.runs import EngineRun, InputTally
 from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
 from riss_kfpci.core.constants import NS_PER_S
-from riss_kfpci.core.samples import GnssVelocity, Sample, SpeedSample
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, Sample, SpeedSample
+from riss_kfpci.core.track import MAX_TRACK_LENGTHS
 from riss_kfpci.io.atomic import atomic_path
 from riss_kfpci.io.bags import InputBag
 from riss_kfpci.io.metrics import (
@@ -127,15 +129,16 @@ class BagSurvey:
 def survey_bag(bag: InputBag, config: EngineConfig) -> BagSurvey:
     """One pass: the input tally, the drive profile and the reference track (compact)."""
     tally = InputTally()
-    for_profile: list[Sample] = []  # odometer and GPS velocity samples only
+    for_profile: list[Sample] = []  # odometer, GPS velocity and fix samples only
 
     def take(sample: Sample) -> None:
         tally.add(sample)
-        if isinstance(sample, (SpeedSample, GnssVelocity)):
+        if isinstance(sample, (SpeedSample, GnssVelocity, GnssFix)):
             for_profile.append(sample)
 
     poses = bag.read(take)
-    profile = drive_profile(for_profile, config.heading_init_min_speed_mps)
+    profile = drive_profile(for_profile, config.heading_init_min_speed_mps,
+                            MAX_TRACK_LENGTHS * config.heading_init_min_distance_m)
     return BagSurvey(tally, profile, track_from_poses(poses), len(poses))
 
 
@@ -198,7 +201,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--methods', nargs='+', choices=[m.value for m in Method], default=None,
                         help='methods to compare (default: dr kf kfpci)')
     parser.add_argument('--params', type=Path, default=None,
-                        help='yaml parameters (flat EngineConfig keys or the ROS 2 form)')
+                        help="yaml parameters (flat or the ROS 2 form): the engine's, and the "
+                             "node's topic names and message types")
+    parser.add_argument('--reference-topic', default=None, metavar='TOPIC',
+                        help='NavSatFix reference track (default /reference/fix); a bag '
+                             'without ground truth can name its own GPS fixes: then only the '
+                             'errors inside outages (at withheld fixes) say something')
     parser.add_argument('--error-model', choices=[k.value for k in ErrorModelKind],
                         default=None, help='override the KF error model')
     parser.add_argument('--seed', type=seed_arg, default=0,
@@ -252,12 +260,13 @@ def _evaluate(args) -> int:
     check_bag_path(args.bag)
     _check_report_path(args.report)
     given_groups(args.outage)
-    config, _ = load_config(args.params, args.error_model)
+    config, node = load_config(args.params, args.error_model)
     methods = choose_methods(args.methods)
-    bag = InputBag(args.bag)
+    bag = open_inputs(args.bag, node, args.reference_topic)
     data = survey_bag(bag, config)
     if not data.reference_points:
-        raise CliError(f'{args.bag}: no reference track (/reference/fix) to evaluate against')
+        topic = args.reference_topic or '/reference/fix'
+        raise CliError(f'{args.bag}: no reference track ({topic}) to evaluate against')
     if not data.tally.total:
         raise CliError(f'{args.bag}: no input samples')
     stamps = data.tally.stamp_problem()

@@ -28,6 +28,7 @@ from riss_kfpci.cli.common import (
     CliError,
     load_config,
     OnelineParser,
+    open_inputs,
     outage_spec,
     outage_windows,
     parse_method,
@@ -38,7 +39,7 @@ from riss_kfpci.cli.runs import EngineRun
 from riss_kfpci.core.config import ErrorModelKind, Method
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import NavSolution
-from riss_kfpci.io.bags import InputBag, write_solutions
+from riss_kfpci.io.bags import write_solutions
 
 _LOG = logging.getLogger('riss_kfpci')
 
@@ -58,7 +59,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="solution during outages (default: the params file's method, else "
                              'kf)')
     parser.add_argument('--params', type=Path, default=None,
-                        help='yaml parameters (flat EngineConfig keys or the ROS 2 form)')
+                        help="yaml parameters (flat or the ROS 2 form): the engine's, and the "
+                             "node's topic names and message types")
     parser.add_argument('--error-model', choices=[k.value for k in ErrorModelKind],
                         default=None, help='override the KF error model')
     parser.add_argument('--quiet', '-q', action='store_true', help='log warnings only')
@@ -78,7 +80,7 @@ def _replay(args) -> int:
     check_output_path(args.output)
     config, node = load_config(args.params, args.error_model)
     method = parse_method(args.method or str(node.get('method', Method.KF.value)))
-    bag = InputBag(args.bag)
+    bag = open_inputs(args.bag, node)
     outages = []
     if args.outage:  # relative to the first stamp: one quick pass over the stamps
         origin_ns = min((s.stamp_ns for s in bag.samples()), default=0)

@@ -23,6 +23,7 @@ from riss_kfpci.core.samples import (
     GnssFix,
     GnssVelocity,
     GyroSample,
+    NavMode,
     NavSolution,
     Sample,
     SpeedSample,
@@ -115,11 +116,18 @@ class EngineRun:
         self.topics = topics
         self.tally = InputTally(self.outages)
         self.problems = ProblemLog()
+        self.solution_count = 0
+        self.heading_known = False  # whether any solution left the initializing mode
 
     def solutions(self, samples: Iterable[Sample]) -> Iterator[NavSolution]:
         """The engine's solutions over the samples, streamed."""
-        return iter_offline(self.tally.counted(samples), self.config, self.method,
-                            self.outages, self.problems)
+        initializing = NavMode.INITIALIZING
+        for solution in iter_offline(self.tally.counted(samples), self.config, self.method,
+                                     self.outages, self.problems):
+            self.solution_count += 1
+            if not self.heading_known and solution.mode is not initializing:
+                self.heading_known = True
+            yield solution
 
     def _topic(self, role: str) -> str:
         return getattr(self.topics, role)
@@ -197,3 +205,8 @@ class EngineRun:
                      label, line)
         for sentence in self.wholesale_rejections():
             _LOG.warning('%s: WARNING: %s', label, sentence)
+        if self.solution_count and not self.heading_known:
+            _LOG.warning('%s: the heading was never initialized (the vehicle never drove %g m '
+                         'with GPS, nor at %g m/s with GPS velocity): the solution holds the '
+                         'fixes', label, self.config.heading_init_min_distance_m,
+                         self.config.heading_init_min_speed_mps)

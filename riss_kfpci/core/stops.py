@@ -165,7 +165,7 @@ class StopDetector:
         self.rest_noise.prior_density = config.gyro_noise_radps
 
     def observe_odometer(self, stamp_ns: int, speed_mps: float) -> None:
-        """An accepted odometer reading (m/s)."""
+        """An accepted odometer reading (m/s, negative reversing)."""
         if abs(speed_mps) <= STANDSTILL_SPEED_MPS:
             if self._zero_speed_since_ns is None:
                 self._zero_speed_since_ns = stamp_ns

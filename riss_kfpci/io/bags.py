@@ -18,7 +18,7 @@ import math
 import operator
 from pathlib import Path, PurePath
 from types import TracebackType
-from typing import Callable, Iterable, Iterator, Sequence
+from typing import Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 from rosbags.highlevel import AnyReader
@@ -293,10 +293,11 @@ class InputBag:
         fix) is missing or has an unsupported type.
     """
 
-    def __init__(self, path: Path | str, topics: TopicNames = TopicNames()) -> None:
+    def __init__(self, path: Path | str, topics: TopicNames = TopicNames(),
+                 msgtypes: Mapping[str, str] | None = None) -> None:
         self.path = Path(path)
         self.topics = topics
-        self._converters: dict[str, Converter] = {}
+        self._converters: dict[str, list[Converter]] = {}  # a topic may serve two roles
         self._raw_imu_topic: str | None = None
         with open_reader(path) as reader:
             available = bag_topics(reader)
@@ -306,8 +307,13 @@ class InputBag:
                         raise BagError(f'{self.path}: no {role} topic {topic!r}; the bag has: '
                                        f'{_describe_topics(available)}')
                     continue
+                expected = (msgtypes or {}).get(role)
+                if expected is not None and available[topic] != expected:
+                    raise BagError(f'{self.path}: topic {topic} is {available[topic]}, the '
+                                   f'parameters say {expected}')
                 try:
-                    self._converters[topic] = input_converter(role, available[topic])
+                    self._converters.setdefault(topic, []).append(
+                        input_converter(role, available[topic]))
                 except UnsupportedMessageTypeError as err:
                     if role in REQUIRED_ROLES:
                         raise BagError(f'{self.path}: topic {topic}: {err}') from None
@@ -335,8 +341,10 @@ class InputBag:
                     topic = connection.topic
                     if topic == raw_imu:
                         yield imu_cdr_to_gyro(raw)
-                    else:
-                        yield converters[topic](deserialize(raw, connection.msgtype))
+                        continue
+                    msg = deserialize(raw, connection.msgtype)
+                    for convert in converters[topic]:
+                        yield convert(msg)
             except (GeneratorExit, KeyboardInterrupt):
                 raise
             except Exception as err:  # a truncated or corrupt storage file
@@ -362,7 +370,8 @@ class InputBag:
         return reference_track(fixes, headings)
 
 
-def read_bag(path: Path | str, topics: TopicNames = TopicNames()) -> BagData:
+def read_bag(path: Path | str, topics: TopicNames = TopicNames(),
+             msgtypes: Mapping[str, str] | None = None) -> BagData:
     """
     Read the input samples and reference track of a rosbag2 directory or ROS 1 bag, all at once.
 
@@ -371,9 +380,10 @@ def read_bag(path: Path | str, topics: TopicNames = TopicNames()) -> BagData:
     the node's, and ``core.replay.run_offline`` puts them in stamp order as the node does. The
     reference track (evaluation only) is kept where finite and in stamp order. For long bags,
     stream with ``InputBag`` instead. Raises BagError as InputBag does, or when the bag holds no
-    input sample.
+    input sample. ``msgtypes`` (role -> type, as the node's parameters name them) must match the
+    bag's types.
     """
-    bag = InputBag(path, topics)
+    bag = InputBag(path, topics, msgtypes)
     samples: list[Sample] = []
     reference = bag.read(samples.append)
     if not samples:

@@ -34,8 +34,10 @@ from rclpy.validate_full_topic_name import validate_full_topic_name
 from rosbags.typesys import get_typestore, Stores
 import yaml
 
+from riss_kfpci.core.config import ConfigError
 from riss_kfpci.io.atomic import fsync_path, replace_file
 from riss_kfpci.io.mcap_files import McapContents, McapFileWriter
+from riss_kfpci.io.params import load_parameters, node_topics
 from riss_kfpci.ros.runtime import (
     EXIT_ERROR,
     message_type,
@@ -356,7 +358,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog='example: riss_kfpci_record out_bag /riss_kfpci/odometry /diagnostics '
                '--duration 60')
     parser.add_argument('out_bag', type=Path, help='output bag directory (must not exist)')
-    parser.add_argument('topics', nargs='+', metavar='TOPIC', help='topics to record')
+    parser.add_argument('topics', nargs='*', metavar='TOPIC', help='topics to record')
+    parser.add_argument('--params', type=Path, default=None, metavar='FILE',
+                        help="the node's parameter file: record its inputs and outputs too")
     parser.add_argument('--duration', type=_positive, default=None, metavar='S',
                         help='stop after S wall-clock seconds (default: until stopped)')
     parser.add_argument('--flush-period', type=_positive, default=FLUSH_PERIOD_S, metavar='S',
@@ -405,8 +409,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(own_args)
     try:
         topics = _topic_names(args.topics)
-    except RecordingError as err:
+        if args.params is not None:
+            inputs, outputs = node_topics(load_parameters(args.params).node)
+            topics = list(dict.fromkeys(topics + _topic_names(inputs + outputs)))
+    except (RecordingError, ConfigError) as err:
         return _error(str(err))
+    if not topics:
+        return _error('name the topics to record, or --params')
     if args.out_bag.exists():
         return _error(f'{str(args.out_bag)!r} exists already; refusing to overwrite it')
     if not args.out_bag.parent.is_dir():
