@@ -8,7 +8,8 @@ For each gyro grade (its own nonlinearity only, not the simulator's extra one th
 structure to learn) a seeded simulated drive with real OBD behaviour (zero below a cut-off,
 1 km/h steps, 1 Hz, a lag, creeping turns at reported zero) is run with the KF under three
 parameter sets: the shipped defaults (no params file), the simulator's true noise figures
-(``GyroSpec.engine_parameters`` and the true odometer lag), and the params that
+(``GyroSpec.engine_parameters`` and the true odometer lag; no online self-calibration), the
+defaults without online self-calibration (``prior``), and the params that
 ``riss_kfpci_calibrate`` writes for that drive. Outages are placed as riss_kfpci_evaluate places
 them (60 s and 120 s, seed 0). Printed per grade and parameter set: the mean and worst of the
 per-outage max horizontal error and the fraction of outage epochs whose error lies inside the
@@ -114,9 +115,11 @@ def run_case(job):
         samples, reference = sim_drive.samples(), sim_drive.references()
     if label == 'defaults':
         config = EngineConfig()
+    elif label == 'prior':
+        config = EngineConfig(self_calibration=False)
     elif label == 'true':
         config = (true_config(name.rsplit('_', 1)[0], sim) if sim is not None
-                  else load_parameters(PROFILES[name]).engine)
+                  else load_parameters(PROFILES[name]).engine).replace(self_calibration=False)
     else:
         config = load_parameters(Path(params_path)).engine
     count = 10 if sim is None else OUTAGE_COUNT
@@ -131,7 +134,10 @@ def main(argv=None) -> int:
     parser.add_argument('--kingston', nargs='*', default=[], choices=list(KINGSTON),
                         help='also the Kingston bags of out/ (true: the hand-made profile)')
     parser.add_argument('--sets', nargs='+', default=['defaults', 'true'],
-                        choices=['defaults', 'true', 'calibrated'])
+                        choices=['defaults', 'prior', 'true', 'calibrated'],
+                        help='defaults: no params file; prior: the defaults without online '
+                             'self-calibration; true: the true figures (Kingston: the hand-made '
+                             'profile), no self-calibration; calibrated: riss_kfpci_calibrate')
     args = parser.parse_args(argv)
     print(machine_line())
     jobs = []

@@ -61,6 +61,9 @@ riss_kfpci_node:
     # IMU yaw in the vehicle frame (deg; does not change the yaw rate); NaN: see
     # imu_mount_roll_deg; range [-180.0, 180.0]
     imu_mount_yaw_deg: .nan
+    # learn the odometer lag, the gyro noise (from stops) and the GPS noise scale (from the
+    # innovations) while driving, the values above as the prior
+    self_calibration: true
     # lower bound of the GPS position std (m); range [0.01, 1000.0]
     gnss_position_std_floor_m: 1.0
     # GPS position std when the receiver gives no covariance (m); range [0.01, 1000.0]
@@ -207,3 +210,6 @@ riss_kfpci_node:
     # file for ~/save_pci_model and ~/load_pci_model (loaded at start-up when it exists and method
     # is kfpci)
     pci_model_path: ''
+    # file of the engine's self-calibration (JSON: odometer lag, gyro noise, GPS noise scales):
+    # loaded at start-up when it exists, saved at shutdown, so a restart does not learn from zero
+    calibration_path: ''

@@ -177,6 +177,11 @@ class EngineConfig:
         math.nan, 'IMU yaw in the vehicle frame (deg; does not change the yaw rate); NaN: see '
         'imu_mount_roll_deg', -180.0, 180.0, unset_nan=True)
 
+    # Online self-calibration (core.calibration).
+    self_calibration: bool = param(
+        True, 'learn the odometer lag, the gyro noise (from stops) and the GPS noise scale '
+        '(from the innovations) while driving, the values above as the prior')
+
     # GPS measurements.
     gnss_position_std_floor_m: float = param(
         1.0, 'lower bound of the GPS position std (m)', 0.01, 1000.0)

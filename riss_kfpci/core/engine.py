@@ -15,12 +15,15 @@ Problems go to one ``ProblemLog``, shared with the node when it passes its own.
 """
 
 from dataclasses import dataclass, field, replace
+import json
 import logging
 import math
+import os
 from pathlib import Path
 from typing import Callable, Mapping
 
 from riss_kfpci.core import kalman, training
+from riss_kfpci.core.calibration import LearnedValues, OnlineCalibration
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.error_model import IDX, make_error_model
@@ -60,6 +63,7 @@ GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
 STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odometer is silent
 RETURN_PROBATION_S = 30.0      # after an outage, gated fixes that agree re-anchor sooner
 MAX_ODOMETER_CUTOFF_MPS = 3.0  # no odometer reads zero above this (~11 km/h)
+CALIBRATION_PERIOD_S = 10.0    # GPS time between the self-calibration's decisions
 
 
 @dataclass(frozen=True)
@@ -82,6 +86,8 @@ class EngineStatus:
     imu_mount: str = ''
     imu_mount_source: str = 'assumed'   # core.mount.MountSource value
     gnss_velocity_source: str = 'none'  # 'topic', 'fixes' (no GPS velocity topic) or 'none'
+    stop_decisions: Mapping[str, int] = field(default_factory=dict)  # stops.StopCounts
+    learned: LearnedValues = LearnedValues()
 
 
 class NavigationEngine:
@@ -99,6 +105,9 @@ class NavigationEngine:
     def __init__(self, config: EngineConfig | None = None, method: Method = Method.KF,
                  trainer: training.Trainer | None = None, problems: ProblemLog | None = None):
         self.config = config = config or EngineConfig()
+        self.prior_config = config  # the user's; self.config holds what was learned on top
+        self.calibration = OnlineCalibration()
+        self._next_calibration_ns: int | None = None
         self.method = method
         self.problems = problems if problems is not None else ProblemLog()
         self._model = make_error_model(config)
@@ -119,10 +128,15 @@ class NavigationEngine:
     # ----------------------------------------------------------------------------------- API
 
     def reset(self) -> None:
-        """Forget everything but the counts; start over from the next samples."""
+        """
+        Forget the navigation; start over from the next samples.
+
+        The counts and the self-calibration's values are kept; the at-rest noise is learned
+        again from the user's prior.
+        """
         self._gate = InputGate(self.config, self.problems)
         self._filter = RissKalmanFilter(self.config, self._model)
-        self._stops = StopDetector(self.config)
+        self._stops = StopDetector(self.prior_config)
         self._pci.reset()
         self._start_navigation()
 
@@ -176,6 +190,14 @@ class NavigationEngine:
         solution goes on at the next sample. A new method, or new ``pci_*`` parameters, start
         the PCI training again, with a trainer from ``make_trainer`` (default: inline).
         """
+        self.prior_config = config
+        if config.self_calibration:
+            config = self.calibration.effective(config)
+        self._configure(config, method, make_trainer)
+
+    def _configure(self, config: EngineConfig, method: Method | None = None,
+                   make_trainer: Callable[[training.TrainingSettings], training.Trainer]
+                   | None = None) -> None:
         method = method or self.method
         old, self.config = self.config, config
         self._model = make_error_model(config)
@@ -212,6 +234,8 @@ class NavigationEngine:
         if isinstance(sample, SpeedSample):
             if self._gate.admit_speed(sample):
                 self._stops.observe_odometer(sample.stamp_ns, self._gate.odometer.last_mps)
+                self.calibration.lag.observe_odometer(sample.stamp_ns / NS_PER_S,
+                                                      sample.speed_mps)
         elif isinstance(sample, GnssFix):
             self._on_fix(sample)
             self._filter.refresh_stds()
@@ -253,6 +277,8 @@ class NavigationEngine:
             gnss_velocity_source=('fixes' if self._velocity_from_fixes
                                   else 'topic' if self._last_velocity_ns is not None
                                   else 'none'),
+            stop_decisions=vars(self._stops.counts),
+            learned=self.calibration.learned(),
         )
 
     def set_imu_mount(self, up: UpAxis) -> None:
@@ -267,6 +293,34 @@ class NavigationEngine:
     def load_pci_model(self, path: str | Path) -> None:
         """Load a saved PCI model and use it from the next outage on (ValueError, OSError)."""
         self._pci.load_model(path)
+
+    def save_calibration(self, path: str | Path) -> None:
+        """Save what the self-calibration learned (JSON; written whole or not at all; OSError)."""
+        state = {**self.calibration.state(), 'rest_noise_radps': self._stops.rest_noise.density,
+                 'rest_noise_blocks': self._stops.rest_noise.blocks}
+        target = Path(path)
+        staging = target.with_name(f'.{target.name}.partial')
+        staging.write_text(json.dumps(state, indent=1) + '\n', encoding='utf-8')
+        os.replace(staging, target)
+
+    def load_calibration(self, path: str | Path) -> None:
+        """Take a saved calibration and use it at once (ValueError if not one; OSError)."""
+        try:
+            state = json.loads(Path(path).read_text(encoding='utf-8'))
+        except json.JSONDecodeError as error:
+            raise ValueError(f'{path}: not a calibration file ({error})') from None
+        try:
+            self.calibration.restore(state)
+            density, blocks = state.get('rest_noise_radps'), state.get('rest_noise_blocks', 0)
+            if density is not None:
+                if not (isinstance(density, (int, float)) and 0.0 < density < 1.0
+                        and isinstance(blocks, int) and blocks >= 0):
+                    raise ValueError(f'rest noise {density!r} ({blocks!r} windows)')
+                self._stops.rest_noise.restore(float(density), blocks)
+        except ValueError as error:
+            raise ValueError(f'{path}: {error}') from None
+        if self.prior_config.self_calibration:
+            self._configure(self.calibration.effective(self.prior_config))
 
     def close(self) -> None:
         """Stop and join the background trainer, if any."""
@@ -324,6 +378,8 @@ class NavigationEngine:
         lag_s = self._gate.latency_s(fix.stamp_ns)
         if lag_s is None:
             return
+        inflation = math.sqrt(self.calibration.position_scale)
+        std_north, std_east = std_north * inflation, std_east * inflation
         std_m = max(std_north, std_east)
         measurement = self._positions.of_fix(kf.state(), fix, std_north, std_east, lag_s)
         returning = (self._last_fix_ns is None
@@ -333,7 +389,9 @@ class NavigationEngine:
         if returning and not self._fixes_agree(fix, measurement, std_m):
             return
         result = self._update(measurement)
-        if not result.accepted:
+        if result.accepted:
+            self.calibration.position_nis.observe(result.nis, 2)
+        else:
             self.problems.report(Problem.GPS_FIX_REJECTED_BY_GATE, fix.stamp_ns)
             probation = (self._probation_until_ns is not None
                          and fix.stamp_ns <= self._probation_until_ns)
@@ -391,10 +449,11 @@ class NavigationEngine:
         cfg = self.config
         if not self._gate.admit_velocity(velocity):
             return
+        gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
         if not from_fixes:
             self._last_velocity_ns = velocity.stamp_ns
             self._velocity_from_fixes = False
-        gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
+            self.calibration.lag.observe_gnss_speed(velocity.stamp_ns / NS_PER_S, gnss_speed)
         self._stops.observe_gnss_speed(velocity.stamp_ns, gnss_speed)
         kf, odometer = self._filter, self._gate.odometer
         if kf.nav is None:
@@ -413,10 +472,12 @@ class NavigationEngine:
         kf.nav = nav = self._pci.correct_with_gnss(kf.nav, self._outage.active)
         speed = odometer.at(velocity.stamp_ns) * (1.0 + kf.odometer_scale_error)
         point = kf.point(speed, odometer.accel_mps2, self._stops.stationary)
+        std *= math.sqrt(self.calibration.velocity_scale)
         result = self._update(self._velocities.of_velocity(nav, velocity, speed, point, std))
         azimuth_estimate = 0.0
         if result.accepted:
             azimuth_estimate = float(result.x[IDX.AZIMUTH])
+            self.calibration.velocity_nis.observe(result.nis, 2)
         else:
             self.problems.report(Problem.GPS_VELOCITY_REJECTED_BY_GATE, velocity.stamp_ns)
         if not self._outage.active:
@@ -561,6 +622,25 @@ class NavigationEngine:
         self._outage.end()
         self._last_gnss_ns = stamp_ns
         self._distance_since_gnss_m = 0.0
+        if self.config.self_calibration:
+            self._calibrate(stamp_ns)
+
+    def _calibrate(self, stamp_ns: int) -> None:
+        """Every CALIBRATION_PERIOD_S of GPS time: take what the calibration learned."""
+        if self._next_calibration_ns is not None and stamp_ns < self._next_calibration_ns:
+            return
+        self._next_calibration_ns = stamp_ns + round(CALIBRATION_PERIOD_S * NS_PER_S)
+        calibration, rest = self.calibration, self._stops.rest_noise
+        calibration.observe_rest_noise(rest.density, rest.blocks)
+        learned = calibration.decide(self.config, self.prior_config)
+        if learned is not None:
+            changed = ', '.join(f'{name} {getattr(self.config, name):.6g} -> '
+                                f'{getattr(learned, name):.6g}'
+                                for name in ('odo_lag_s', 'gyro_noise_radps')
+                                if getattr(learned, name) != getattr(self.config, name))
+            _LOG.info('self-calibration: %s', changed)
+            self._catch_up()
+            self._configure(learned)
 
     def _time_since_gnss_s(self) -> float:
         if self._last_gnss_ns is None or self._gate.stamp_ns is None:

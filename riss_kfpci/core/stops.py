@@ -160,9 +160,8 @@ class StopDetector:
         self._stop_confirmed = True     # and whether GPS saw every one of them stopped
 
     def reconfigure(self, config: EngineConfig) -> None:
-        """Take new parameters (what was learned kept)."""
+        """Take new parameters (what was learned kept, the at-rest noise's prior too)."""
         self.config = config
-        self.rest_noise.prior_density = config.gyro_noise_radps
 
     def observe_odometer(self, stamp_ns: int, speed_mps: float) -> None:
         """An accepted odometer reading (m/s, negative reversing)."""

@@ -209,6 +209,21 @@ class NodeDiagnostics:
                    for role, monitor in self.monitors.items()]
         inputs += [(f'count_{name}', count) for name, count in sorted(counts.items())]
         inputs += self.callback_times.report()
+        learned = status.learned
+        decisions = status.stop_decisions
+        calibration = [
+            ('self_calibration', config.self_calibration),
+            ('odometer_lag_s', learned.odo_lag_s if learned.odo_lag_s is not None
+             else 'learning'), ('odometer_lag_epochs', learned.lag_epochs),
+            ('odo_lag_s_in_use', config.odo_lag_s),
+            ('rest_noise_deg_per_sqrt_h', math.degrees(learned.rest_noise_radps) * 60.0),
+            ('rest_noise_windows', learned.rest_noise_blocks),
+            ('gyro_noise_deg_per_sqrt_h_in_use', math.degrees(config.gyro_noise_radps) * 60.0),
+            ('gnss_position_nis_per_dim', learned.gnss_position_nis),
+            ('gnss_velocity_nis_per_dim', learned.gnss_velocity_nis),
+            ('gnss_position_variance_scale', learned.gnss_position_variance_scale),
+            ('gnss_velocity_variance_scale', learned.gnss_velocity_variance_scale),
+        ] + [(f'stop_{name}', count) for name, count in decisions.items()]
         array = DiagnosticArray()
         array.status = [
             _status(level, f'{self.node_name}: navigation', summary, navigation),
@@ -216,5 +231,19 @@ class NodeDiagnostics:
                     f'{self.node_name}: inputs',
                     ('rejected or dropped since the last report: ' + ', '.join(new_counts)
                      if new_counts else 'ok'), inputs),
+            _status(DiagnosticStatus.OK, f'{self.node_name}: calibration',
+                    _calibration_summary(status, config), calibration),
         ]
         return array
+
+
+def _calibration_summary(status: 'EngineStatus', config: EngineConfig) -> str:
+    """One line: the stop decisions and the learned values in use."""
+    decisions = status.stop_decisions
+    vetoed = sum(v for k, v in decisions.items() if k != 'stopped')
+    line = (f'stopped {decisions.get("stopped", 0)} gyro samples, odometer zero but moving '
+            f'{vetoed}; odometer lag {config.odo_lag_s:.2f} s, gyro noise '
+            f'{math.degrees(config.gyro_noise_radps) * 60.0:.2f} deg/sqrt(h)')
+    if not config.self_calibration:
+        line += ' (self-calibration off)'
+    return line

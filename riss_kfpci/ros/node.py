@@ -137,6 +137,7 @@ class NavigationNode(Node):
         self._publish_tf = values['publish_tf'] and self._tf is not None
         self._max_imu_rate_hz = values['max_imu_rate_hz']
         self._pci_model_path = values['pci_model_path']
+        self._calibration_path = values['calibration_path']
         self._datum: LocalTangentPlane | None = None
         self._datum_setting = (values['datum_lat_deg'], values['datum_lon_deg'],
                                values['datum_alt_m'])
@@ -147,6 +148,7 @@ class NavigationNode(Node):
         self._imu_received_at_flush = 0
         self._published = 0
         self._load_pci_model_at_start()
+        self._load_calibration_at_start()
         self._create_interfaces(values)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -259,6 +261,30 @@ class NavigationNode(Node):
             ok, message = self._pci_model_io('load_pci_model')
             (self.get_logger().info if ok else self.get_logger().warning)(message)
 
+    def _load_calibration_at_start(self) -> None:
+        path = self._calibration_path
+        if not path or not Path(path).is_file():
+            return
+        try:
+            self._engine.load_calibration(path)
+        except (OSError, ValueError) as err:
+            self.get_logger().warning(f'self-calibration not loaded: {err}')
+            return
+        learned = self._engine.status().learned
+        self.get_logger().info(f'self-calibration loaded from {path}: odometer lag '
+                               f'{learned.odo_lag_s}, gyro noise {learned.gyro_noise_radps}')
+
+    def _save_calibration(self) -> None:
+        path = self._calibration_path
+        if not path:
+            return
+        try:
+            self._engine.save_calibration(path)
+        except OSError as err:
+            self.get_logger().warning(f'self-calibration not saved to {path}: {err}')
+            return
+        self.get_logger().info(f'self-calibration saved to {path}')
+
     # ----------------------------------------------------------------------- parameters
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
@@ -294,6 +320,8 @@ class NavigationNode(Node):
                 self._max_imu_rate_hz = parameter.value
             elif parameter.name == 'pci_model_path':
                 self._pci_model_path = parameter.value
+            elif parameter.name == 'calibration_path':
+                self._calibration_path = parameter.value
             elif parameter.name == 'diagnostics_period_s':
                 self.destroy_timer(self._diagnostics_timer)
                 self._diagnostics_timer = self.create_timer(parameter.value,
@@ -461,7 +489,7 @@ class NavigationNode(Node):
     def _publish_diagnostics(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
         status = self._engine.status()
-        array = self._diagnostics.report(status, now_ns, self._method, self._config,
+        array = self._diagnostics.report(status, now_ns, self._method, self._engine.config,
                                          self._published)
         self._check_mount(status)
         if status.initialized and not status.heading_initialized:
@@ -504,7 +532,8 @@ class NavigationNode(Node):
     # ------------------------------------------------------------------------ shutdown
 
     def destroy_node(self) -> None:
-        """Stop the engine (and its PCI trainer process) and release the ROS entities."""
+        """Save the self-calibration, stop the engine (and its PCI trainer), release ROS."""
+        self._save_calibration()
         self._engine.close()
         logging.getLogger(PACKAGE).removeHandler(self._log_handler)
         super().destroy_node()

@@ -173,6 +173,10 @@ NODE_PARAMETERS = (
     ParameterSpec('pci_model_path', UNSET,
                   'file for ~/save_pci_model and ~/load_pci_model (loaded at start-up when it '
                   'exists and method is kfpci)'),
+    ParameterSpec('calibration_path', UNSET,
+                  "file of the engine's self-calibration (JSON: odometer lag, gyro noise, GPS "
+                  'noise scales): loaded at start-up when it exists, saved at shutdown, so a '
+                  'restart does not learn from zero'),
 )
 
 

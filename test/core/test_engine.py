@@ -899,7 +899,7 @@ def test_reconfiguring_mid_outage_keeps_the_solution_going(drive, changes, metho
     change_ns = drive.stamp_ns(OUTAGE_START_S + 20.0)
     solutions = []
     for sample in drop_gnss_in_outages(drive.samples(), [window]):
-        if sample.stamp_ns >= change_ns and engine.config is config:
+        if sample.stamp_ns >= change_ns and engine.prior_config is config:
             engine.reconfigure(config.replace(**changes), method)
         solution = engine.process(sample)
         if solution is not None:

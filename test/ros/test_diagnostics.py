@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import NavSatFix
 
-from riss_kfpci.core.config import EngineConfig, Method
+from riss_kfpci.core.calibration import LearnedValues
+from riss_kfpci.core.config import DEG, EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.samples import NavMode
@@ -29,7 +30,11 @@ def engine_status(**changes) -> SimpleNamespace:
                   time_since_gnss_s=0.1, distance_since_gnss_m=1.0, gyro_bias_radps=0.0,
                   odometer_scale=1.0, stationary=False, counts={}, problems=(),
                   pci_state='disabled', pci_score=math.nan, imu_mount='up = +z (assumed)',
-                  imu_mount_source='assumed', gnss_velocity_source='topic')
+                  imu_mount_source='assumed', gnss_velocity_source='topic',
+                  stop_decisions={'stopped': 40, 'gyro_mean': 3, 'gyro_spread': 2,
+                                  'gnss_speed': 1},
+                  learned=LearnedValues(odo_lag_s=0.21, lag_epochs=150,
+                                        rest_noise_radps=0.004 * DEG, rest_noise_blocks=35))
     values.update(changes)
     return SimpleNamespace(**values)
 
@@ -59,7 +64,8 @@ class Drive:
             problems=tuple(p.value for p in self.problems.recent(self.stamp_ns)))
         array = self.diagnostics.report(status, self.clock_ns, Method.KF, EngineConfig(),
                                         published=7)
-        return tuple(array.status)
+        navigation, inputs, self.calibration = array.status
+        return navigation, inputs
 
 
 def values(status) -> dict[str, str]:
@@ -187,4 +193,20 @@ def test_the_statuses_are_named_after_the_node():
     diagnostics = NodeDiagnostics(('imu', 'speed'), 0, ProblemLog(), '/car1/riss_kfpci_node')
     array = diagnostics.report(engine_status(), 0, Method.KF, EngineConfig(), 0)
     assert [s.name for s in array.status] == ['car1/riss_kfpci_node: navigation',
-                                              'car1/riss_kfpci_node: inputs']
+                                              'car1/riss_kfpci_node: inputs',
+                                              'car1/riss_kfpci_node: calibration']
+
+
+def test_the_calibration_status_shows_stop_decisions_and_learned_values():
+    drive = Drive()
+    drive.advance(1.0)
+    drive.report()
+    calibration = drive.calibration
+    assert calibration.level == DiagnosticStatus.OK
+    assert calibration.message.startswith('stopped 40 gyro samples, odometer zero but moving 6')
+    shown = values(calibration)
+    assert shown['odometer_lag_s'] == '0.21' and shown['odometer_lag_epochs'] == '150'
+    assert float(shown['rest_noise_deg_per_sqrt_h']) == pytest.approx(0.24)
+    assert shown['stop_gyro_mean'] == '3' and shown['stop_gnss_speed'] == '1'
+    drive.report(engine_status(learned=LearnedValues()))
+    assert values(drive.calibration)['odometer_lag_s'] == 'learning'

@@ -1,0 +1,276 @@
+"""
+Online self-calibration: sensor figures the data tells, learned while driving, bounded and slow.
+
+The configured values are a prior; what is learned replaces them only once enough is seen, and
+only in the direction that keeps the filter honest:
+
+- ``OdometerLag``: the odometer's latency against the GPS speed (least squares over a grid of
+  lags), once enough epochs where the speed changes were seen; the odometer scale itself is a
+  state of the filter.
+- ``gyro_noise``: the white noise density at rest (``stops.RestNoise``, from GPS-confirmed
+  stops) times ``DRIVING_NOISE_FACTOR`` (vibration and the unmodelled errors of driving), kept
+  within [prior / 10, 10 prior].
+- ``InnovationScale``: the mean normalized innovation squared per dimension (NIS / m) of the
+  accepted GPS position and velocity updates. Above 1 the receiver claims too much: its std is
+  scaled up by sqrt(mean) (at most ``MAX_GNSS_NOISE_SCALE``). Below 1 nothing changes: GPS errors
+  are correlated over tens of seconds, and a filter that believed the fixes more than the
+  receiver says would be overconfident.
+"""
+
+from collections import deque
+from dataclasses import dataclass
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from riss_kfpci.core.config import EngineConfig
+
+LAG_STEP_S = 0.05
+LAG_GRID_S = np.round(np.arange(-1.0, 1.0 + 1e-9, LAG_STEP_S), 10)
+LAG_WINDOW_S = 4.0              # odometer readings kept (covers the grid around an epoch)
+LAG_MAX_PENDING = 100           # GPS epochs waiting for the odometer to reach past them
+LAG_MIN_SPEED_MPS = 2.0         # epochs at lower speeds say little (OBD quantization, cut-off)
+LAG_MIN_ACCEL_MPS2 = 0.3        # only a speed that changes shows the lag
+LAG_MIN_EPOCHS = 100            # accelerating epochs before the lag is used
+LAG_MEMORY_EPOCHS = 3000        # older epochs fade (forgetting factor 1 - 1/memory)
+LAG_MIN_SSE_GAIN = 0.02         # the best lag must cut SSE(prior lag) by this fraction
+LAG_UPDATE_S = 0.05             # a learned lag this far from the one in use replaces it
+
+DRIVING_NOISE_FACTOR = 2.0      # the gyro noise while driving over its density at rest
+NOISE_MIN_BLOCKS = 30           # confirmed stop windows before the rest noise is used
+NOISE_BOUND_FACTOR = 10.0       # learned noise within [prior / this, prior * this]
+NOISE_UPDATE_FRACTION = 0.1     # a learned noise this far (relative) replaces the one in use
+
+NIS_MEMORY_UPDATES = 300        # the innovation statistics' time constant (accepted updates)
+NIS_MIN_UPDATES = 100           # updates before the scale is used
+MAX_GNSS_NOISE_SCALE = 4.0      # of the variance (a std at most twice the receiver's)
+NIS_UPDATE_FRACTION = 0.1       # a scale this far (relative) from the one in use replaces it
+CALIBRATION_FILE_VERSION = 1
+
+
+class OdometerLag:
+    """
+    The odometer's lag against the GPS speed, by least squares over a grid of lags.
+
+    An odometer that lags by L reports at t + L the speed of t: at each GPS velocity epoch t
+    at speed, x(L) = the odometer readings interpolated at t + L (once they reach past
+    t + max L) and y = the GPS speed; with each lag's least-squares scale s(L) = Sxy / Sxx the
+    residual is SSE(L) = Syy - Sxy^2 / Sxx. Its minimum, refined by a parabola through the
+    neighbours, is the lag (``odo_lag_s``; the engine extrapolates the readings that far).
+    """
+
+    def __init__(self) -> None:
+        n = LAG_GRID_S.size
+        self._sxx = np.zeros(n)
+        self._sxy = np.zeros(n)
+        self._syy = 0.0
+        self._readings: deque[tuple[float, float]] = deque()  # (s, |m/s|), the last few s
+        self._pending: deque[tuple[float, float]] = deque()   # GPS epochs waiting: (s, m/s)
+        self.epochs = 0  # epochs used while the speed changed (where a lag shows)
+
+    def observe_odometer(self, time_s: float, speed_mps: float) -> None:
+        """An odometer reading (time in s on any fixed origin; stamps increasing)."""
+        readings = self._readings
+        readings.append((time_s, abs(speed_mps)))
+        while readings[0][0] < time_s - LAG_WINDOW_S:
+            readings.popleft()
+        latest = LAG_GRID_S[-1]
+        while self._pending and self._pending[0][0] + latest <= time_s:
+            self._use(*self._pending.popleft())
+
+    def observe_gnss_speed(self, time_s: float, speed_mps: float) -> None:
+        """A GPS velocity epoch's horizontal speed."""
+        if speed_mps >= LAG_MIN_SPEED_MPS:
+            self._pending.append((time_s, speed_mps))
+            if len(self._pending) > LAG_MAX_PENDING:
+                self._pending.popleft()
+
+    def _use(self, time_s: float, gnss_mps: float) -> None:
+        times = np.fromiter((t for t, _ in self._readings), float, len(self._readings))
+        if times.size < 2 or times[0] > time_s + LAG_GRID_S[0]:
+            return
+        speeds = np.fromiter((v for _, v in self._readings), float, len(self._readings))
+        predicted = np.interp(time_s + LAG_GRID_S, times, speeds)
+        if predicted.min() < LAG_MIN_SPEED_MPS:
+            return
+        keep = 1.0 - 1.0 / LAG_MEMORY_EPOCHS
+        self._sxx = keep * self._sxx + predicted * predicted
+        self._sxy = keep * self._sxy + predicted * gnss_mps
+        self._syy = keep * self._syy + gnss_mps * gnss_mps
+        step_s = float(LAG_GRID_S[-1] - LAG_GRID_S[0])
+        if abs(predicted[-1] - predicted[0]) >= LAG_MIN_ACCEL_MPS2 * step_s:
+            self.epochs += 1
+
+    def sse(self) -> np.ndarray:
+        """SSE(L) over ``LAG_GRID_S`` with each lag's least-squares scale."""
+        safe = np.where(self._sxx > 0.0, self._sxx, 1.0)
+        return self._syy - np.where(self._sxx > 0.0, self._sxy ** 2 / safe, 0.0)
+
+    def estimate_s(self, prior_s: float) -> float | None:
+        """The lag (s), or None until enough is seen or when it does not beat the prior."""
+        if self.epochs < LAG_MIN_EPOCHS:
+            return None
+        sse = self.sse()
+        best = int(np.argmin(sse))
+        lag = float(LAG_GRID_S[best])
+        if 0 < best < sse.size - 1:  # a parabola through the minimum and its neighbours
+            left, mid, right = (float(v) for v in sse[best - 1:best + 2])
+            curvature = left - 2.0 * mid + right
+            if curvature > 0.0:
+                lag += 0.5 * LAG_STEP_S * (left - right) / curvature
+        prior_sse = float(np.interp(prior_s, LAG_GRID_S, sse))
+        if not prior_sse > 0.0 or float(sse[best]) > (1.0 - LAG_MIN_SSE_GAIN) * prior_sse:
+            return None
+        return lag
+
+
+class InnovationScale:
+    """Mean NIS per dimension of accepted updates (an exponential mean) and the R scale."""
+
+    def __init__(self) -> None:
+        self.mean = 1.0
+        self.updates = 0
+
+    def observe(self, nis: float, dimension: int) -> None:
+        """One accepted update's NIS (of the scaled R) and the measurement's dimension."""
+        self.updates += 1
+        weight = 1.0 / min(self.updates, NIS_MEMORY_UPDATES)
+        self.mean += weight * (nis / dimension - self.mean)
+
+    def variance_scale(self, in_use: float) -> float:
+        """
+        The variance scale to use: the one in use times the mean NIS, at least 1.
+
+        The NIS is of the scaled R, so the product converges where the mean NIS is 1.
+        """
+        if self.updates < NIS_MIN_UPDATES:
+            return in_use
+        return min(max(in_use * self.mean, 1.0), MAX_GNSS_NOISE_SCALE)
+
+
+@dataclass(frozen=True)
+class LearnedValues:
+    """What the calibration learned (None: not yet), for the config, diagnostics and files."""
+
+    odo_lag_s: float | None = None
+    lag_epochs: int = 0
+    gyro_noise_radps: float | None = None
+    rest_noise_radps: float = math.nan
+    rest_noise_blocks: int = 0
+    gnss_position_variance_scale: float = 1.0
+    gnss_velocity_variance_scale: float = 1.0
+    gnss_position_nis: float = math.nan
+    gnss_velocity_nis: float = math.nan
+
+    def to_mapping(self) -> dict[str, float | int | None]:
+        """A JSON-able mapping (NaN as None)."""
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in self.__dict__.items()}
+
+
+class OnlineCalibration:
+    """
+    The engine's self-calibration: observes, decides, and gives the effective configuration.
+
+    The engine feeds ``lag``, ``position_nis`` and ``velocity_nis`` and calls ``decide``
+    periodically; ``effective(prior)`` is the user's configuration with the learned values in
+    place of the prior ones (after a runtime reconfiguration too).
+    """
+
+    def __init__(self) -> None:
+        self.lag = OdometerLag()
+        self.position_nis = InnovationScale()
+        self.velocity_nis = InnovationScale()
+        self.position_scale = 1.0  # in use: variance multiplier of the GPS fixes
+        self.velocity_scale = 1.0  # and of the GPS velocities
+        self._lag_s: float | None = None
+        self._gyro_noise: float | None = None
+        self.rest_noise_radps = math.nan
+        self.rest_noise_blocks = 0
+
+    def observe_rest_noise(self, density_radps: float, blocks: int) -> None:
+        """The at-rest noise density learned so far (stops.RestNoise) and its window count."""
+        self.rest_noise_radps, self.rest_noise_blocks = density_radps, blocks
+
+    def decide(self, in_use: EngineConfig, prior: EngineConfig) -> EngineConfig | None:
+        """
+        Decide on what was learned: a new effective configuration, or None if nothing moved.
+
+        ``in_use``: the effective configuration now; ``prior``: the user's, whose values are
+        the priors and bound the learned ones. The GPS noise scales change in place.
+        """
+        changes: dict[str, float] = {}
+        lag = self.lag.estimate_s(prior.odo_lag_s)
+        if lag is not None:
+            self._lag_s = lag
+            if abs(lag - in_use.odo_lag_s) >= LAG_UPDATE_S:
+                changes['odo_lag_s'] = lag
+        if self.rest_noise_blocks >= NOISE_MIN_BLOCKS and math.isfinite(self.rest_noise_radps):
+            bound = prior.gyro_noise_radps
+            noise = min(max(DRIVING_NOISE_FACTOR * self.rest_noise_radps,
+                            bound / NOISE_BOUND_FACTOR), bound * NOISE_BOUND_FACTOR)
+            self._gyro_noise = noise
+            current = in_use.gyro_noise_radps
+            if abs(noise - current) > NOISE_UPDATE_FRACTION * current:
+                changes['gyro_noise_radps'] = noise
+        for name, stats in (('position', self.position_nis), ('velocity', self.velocity_nis)):
+            in_use_scale = getattr(self, f'{name}_scale')
+            scale = stats.variance_scale(in_use_scale)
+            if abs(scale - in_use_scale) > NIS_UPDATE_FRACTION * in_use_scale:
+                setattr(self, f'{name}_scale', scale)
+        if not changes:
+            return None
+        return in_use.replace(**changes)
+
+    def effective(self, prior: EngineConfig) -> EngineConfig:
+        """The user's configuration with what was learned so far."""
+        changes: dict[str, float] = {}
+        if self._lag_s is not None:
+            changes['odo_lag_s'] = self._lag_s
+        if self._gyro_noise is not None:
+            changes['gyro_noise_radps'] = self._gyro_noise
+        return prior.replace(**changes) if changes else prior
+
+    def learned(self) -> LearnedValues:
+        """A snapshot of what was learned."""
+        return LearnedValues(
+            odo_lag_s=self._lag_s, lag_epochs=self.lag.epochs,
+            gyro_noise_radps=self._gyro_noise, rest_noise_radps=self.rest_noise_radps,
+            rest_noise_blocks=self.rest_noise_blocks,
+            gnss_position_variance_scale=self.position_scale,
+            gnss_velocity_variance_scale=self.velocity_scale,
+            gnss_position_nis=self.position_nis.mean if self.position_nis.updates else math.nan,
+            gnss_velocity_nis=self.velocity_nis.mean if self.velocity_nis.updates else math.nan)
+
+    def state(self) -> dict[str, float | int | None]:
+        """What a restart needs (JSON-able): the values in use, not the raw statistics."""
+        return {'version': CALIBRATION_FILE_VERSION, 'odo_lag_s': self._lag_s,
+                'gyro_noise_radps': self._gyro_noise,
+                'gnss_position_variance_scale': self.position_scale,
+                'gnss_velocity_variance_scale': self.velocity_scale}
+
+    def restore(self, state: Mapping[str, Any]) -> None:
+        """
+        Take a state saved earlier (``state``); ValueError when it is not one.
+
+        The statistics start again: a value learned now replaces the restored one once enough
+        is seen.
+        """
+        if not isinstance(state, Mapping) or state.get('version') != CALIBRATION_FILE_VERSION:
+            raise ValueError(f'not a calibration state of version {CALIBRATION_FILE_VERSION}')
+        lag, noise = state.get('odo_lag_s'), state.get('gyro_noise_radps')
+        scales = [state.get('gnss_position_variance_scale', 1.0),
+                  state.get('gnss_velocity_variance_scale', 1.0)]
+        for name, value, low, high in (('odo_lag_s', lag, LAG_GRID_S[0], LAG_GRID_S[-1]),
+                                       ('gyro_noise_radps', noise, 0.0, 1.0)):
+            if value is not None and not (isinstance(value, (int, float))
+                                          and low <= value <= high):
+                raise ValueError(f'{name}: {value!r} is not a value in [{low:g}, {high:g}]')
+        for value in scales:
+            if not (isinstance(value, (int, float)) and 1.0 <= value <= MAX_GNSS_NOISE_SCALE):
+                raise ValueError(f'a GPS noise scale {value!r} is not in '
+                                 f'[1, {MAX_GNSS_NOISE_SCALE:g}]')
+        self._lag_s = None if lag is None else float(lag)
+        self._gyro_noise = None if noise is None else float(noise)
+        self.position_scale, self.velocity_scale = (float(v) for v in scales)

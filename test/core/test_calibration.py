@@ -1,0 +1,141 @@
+"""Online self-calibration: the odometer lag, the gyro noise, the GPS noise scale, the engine."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from riss_kfpci.core.calibration import (
+    DRIVING_NOISE_FACTOR,
+    InnovationScale,
+    LAG_MIN_EPOCHS,
+    MAX_GNSS_NOISE_SCALE,
+    NIS_MIN_UPDATES,
+    NOISE_BOUND_FACTOR,
+    NOISE_MIN_BLOCKS,
+    OdometerLag,
+    OnlineCalibration,
+)
+from riss_kfpci.core.config import DEG, EngineConfig
+from riss_kfpci.core.engine import NavigationEngine
+from riss_kfpci.io.bags import read_bag
+
+
+def speed_profile(t_s: np.ndarray) -> np.ndarray:
+    """A car speeding up and slowing down between 4 and 16 m/s."""
+    return 10.0 + 6.0 * np.sin(2.0 * np.pi * t_s / 40.0)
+
+
+def feed_lag(lag: OdometerLag, true_lag_s: float, duration_s: float, seed: int,
+             profile=speed_profile) -> None:
+    """1 Hz odometer reporting the speed of true_lag_s earlier, 1 Hz GPS speed, both noisy."""
+    rng = np.random.default_rng(seed)
+    for t in np.arange(0.0, duration_s, 1.0):
+        lag.observe_gnss_speed(t, float(profile(t) + 0.05 * rng.standard_normal()))
+        lag.observe_odometer(t, float(profile(t - true_lag_s) + 0.05 * rng.standard_normal()))
+
+
+@pytest.mark.parametrize('true_lag_s', [-0.3, 0.0, 0.2, 0.45])
+def test_the_odometer_lag_is_found_from_gps_speed(true_lag_s):
+    lag = OdometerLag()
+    feed_lag(lag, true_lag_s, 600.0, seed=3)
+    assert lag.epochs >= LAG_MIN_EPOCHS
+    estimate = lag.estimate_s(prior_s=0.0 if true_lag_s else 0.3)
+    assert estimate == pytest.approx(true_lag_s, abs=0.03)
+
+
+def test_no_lag_before_enough_epochs_or_at_constant_speed():
+    early = OdometerLag()
+    feed_lag(early, 0.2, 60.0, seed=4)
+    assert early.estimate_s(0.0) is None
+    steady = OdometerLag()
+    feed_lag(steady, 0.2, 600.0, seed=4, profile=lambda t: 12.0 + 0.0 * t)
+    assert steady.epochs == 0 and steady.estimate_s(0.0) is None
+
+
+def test_a_lag_no_better_than_the_prior_is_not_taken():
+    lag = OdometerLag()
+    feed_lag(lag, 0.2, 600.0, seed=5)
+    assert lag.estimate_s(prior_s=0.2) is None  # the prior is the minimum already
+
+
+def test_gps_noise_scale_only_grows_and_is_bounded():
+    confident = InnovationScale()
+    for _ in range(NIS_MIN_UPDATES):
+        confident.observe(0.4, 2)  # NIS / m = 0.2: the receiver is pessimistic
+    assert confident.variance_scale(1.0) == 1.0
+    optimistic = InnovationScale()
+    for _ in range(NIS_MIN_UPDATES - 1):
+        optimistic.observe(6.0, 2)
+    assert optimistic.variance_scale(1.0) == 1.0  # not enough seen yet
+    optimistic.observe(6.0, 2)
+    assert optimistic.variance_scale(1.0) == pytest.approx(3.0)
+    assert optimistic.variance_scale(3.0) == MAX_GNSS_NOISE_SCALE
+
+
+def test_gyro_noise_from_the_rest_noise_is_bounded_by_the_prior():
+    prior = EngineConfig()
+    calibration = OnlineCalibration()
+    calibration.observe_rest_noise(0.001 * DEG, NOISE_MIN_BLOCKS - 1)
+    assert calibration.decide(prior, prior) is None  # too few windows
+    calibration.observe_rest_noise(0.01 * DEG, NOISE_MIN_BLOCKS)
+    learned = calibration.decide(prior, prior)
+    assert learned.gyro_noise_radps == pytest.approx(DRIVING_NOISE_FACTOR * 0.01 * DEG)
+    calibration.observe_rest_noise(1e-6, NOISE_MIN_BLOCKS)
+    assert calibration.decide(prior, prior).gyro_noise_radps == pytest.approx(
+        prior.gyro_noise_radps / NOISE_BOUND_FACTOR)
+    assert calibration.effective(prior.replace(max_speed_mps=50.0)).max_speed_mps == 50.0
+
+
+def test_a_saved_state_restores_and_a_bad_one_is_refused():
+    calibration = OnlineCalibration()
+    calibration.observe_rest_noise(0.01 * DEG, NOISE_MIN_BLOCKS)
+    calibration.decide(EngineConfig(), EngineConfig())
+    again = OnlineCalibration()
+    again.restore(json.loads(json.dumps(calibration.state())))
+    assert again.effective(EngineConfig()) == calibration.effective(EngineConfig())
+    for bad in ({}, {'version': 1, 'odo_lag_s': 7.0},
+                {'version': 1, 'gnss_position_variance_scale': 0.5}):
+        with pytest.raises(ValueError):
+            OnlineCalibration().restore(bad)
+
+
+@pytest.fixture(scope='module')
+def embedded_samples():
+    return read_bag('bags/sim_urban').samples
+
+
+def run_engine(samples, config: EngineConfig) -> NavigationEngine:
+    engine = NavigationEngine(config)
+    for sample in sorted(samples, key=lambda s: s.stamp_ns):
+        engine.process(sample)
+    return engine
+
+
+def test_the_engine_learns_the_embedded_drives_odometer_lag(embedded_samples, tmp_path):
+    engine = run_engine(embedded_samples, EngineConfig())
+    learned = engine.status().learned
+    assert learned.odo_lag_s == pytest.approx(0.2, abs=0.03)  # bags/README.md: 0.2 s lag
+    assert engine.config.odo_lag_s == pytest.approx(learned.odo_lag_s, abs=0.05)
+    assert engine.prior_config.odo_lag_s == 0.0
+    assert math.isfinite(learned.gnss_position_nis) and math.isfinite(learned.gnss_velocity_nis)
+    assert engine.status().stop_decisions['stopped'] > 0
+    # A runtime change of an unrelated parameter keeps what was learned.
+    engine.reconfigure(engine.prior_config.replace(max_speed_mps=60.0))
+    assert engine.config.odo_lag_s == pytest.approx(learned.odo_lag_s, abs=0.05)
+    # Saved and loaded into a new engine, it is in use at once.
+    path = tmp_path / 'calibration.json'
+    engine.save_calibration(path)
+    fresh = NavigationEngine(EngineConfig())
+    fresh.load_calibration(path)
+    assert fresh.config.odo_lag_s == pytest.approx(learned.odo_lag_s)
+    path.write_text('{"version": 1, "odo_lag_s": "soon"}')
+    with pytest.raises(ValueError, match='odo_lag_s'):
+        fresh.load_calibration(path)
+
+
+def test_without_self_calibration_the_configuration_stays(embedded_samples):
+    engine = run_engine(embedded_samples, EngineConfig(self_calibration=False))
+    assert engine.config == engine.prior_config == EngineConfig(self_calibration=False)
+    assert engine.status().learned.odo_lag_s is None
