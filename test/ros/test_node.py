@@ -1,5 +1,6 @@
 """riss_kfpci_node over DDS: outputs through a GPS outage, services, parameters, shutdown."""
 
+import json
 import math
 from pathlib import Path
 import signal
@@ -117,8 +118,12 @@ def live_replay(tmp: Path, bag: Path, outages_s, rate: float, node_args=(),
 
 @pytest.fixture(scope='module')
 def replay_run(tmp_path_factory):
-    return live_replay(tmp_path_factory.mktemp('replay_run'), EMBEDDED_BAG, OUTAGES_S, rate=30,
-                       node_args=('-p', 'diagnostics_period_s:=2.0'))
+    folder = tmp_path_factory.mktemp('replay_run')
+    run = live_replay(folder, EMBEDDED_BAG, OUTAGES_S, rate=30,
+                      node_args=('-p', 'diagnostics_period_s:=2.0',
+                                 '-p', f'calibration_path:={folder / "calibration.json"}'))
+    run['calibration_path'] = folder / 'calibration.json'
+    return run
 
 
 def _track(run) -> np.ndarray:
@@ -234,6 +239,15 @@ def test_replay_diagnostics_time_every_imu_callback_once(replay_run):
         else:
             assert report['callback_time_p99_ms'] == 'n/a'
     assert sum(int(r['callbacks_timed']) for r in reports) > 0
+
+
+def test_replay_learns_the_odometer_lag_and_saves_it_at_shutdown(replay_run):
+    last = diagnostic_values(diagnostic_status(replay_run['/diagnostics'][-1], 'calibration'))
+    assert float(last['odometer_lag_s']) == pytest.approx(0.2, abs=0.05)  # bags/README.md
+    assert int(last['stop_stopped']) > 0
+    saved = json.loads(replay_run['calibration_path'].read_text())
+    assert saved['odo_lag_s'] == pytest.approx(0.2, abs=0.05)
+    assert 'self-calibration saved to' in replay_run['node_output']
 
 
 def test_replay_ends_with_a_clean_sigint(replay_run):
