@@ -10,6 +10,12 @@ only in the direction that keeps the filter honest:
 - ``gyro_noise``: the white noise density at rest (``stops.RestNoise``, from GPS-confirmed
   stops) times ``DRIVING_NOISE_FACTOR`` (vibration and the unmodelled errors of driving), kept
   within [prior / 10, 10 prior].
+- ``BiasInstability``: the Gauss-Markov bias std from the GPS-confirmed stops. Two stops Dt
+  apart whose mean rates differ by d: E[d^2] = 2 sigma_b^2 (1 - exp(-Dt / tau)) + N^2 / T1 +
+  N^2 / T2 (eq. 5's bias with the configured tau, N the at-rest density, T the stop lengths),
+  so sigma_b^2 is a least-squares fit over consecutive pairs, kept within [prior / 10, prior].
+  It only ever tightens the prior: a bias that moves more than the prior says is the filter's to
+  follow through the GPS updates, and a looser model than the MEMS default is no safer.
 - ``InnovationScale``: the mean normalized innovation squared per dimension (NIS / m) of the
   accepted GPS position and velocity updates. Above 1 the receiver claims too much: its std is
   scaled up by sqrt(mean) (at most ``MAX_GNSS_NOISE_SCALE``). Below 1 nothing changes: GPS errors
@@ -41,6 +47,12 @@ DRIVING_NOISE_FACTOR = 2.0      # the gyro noise while driving over its density 
 NOISE_MIN_BLOCKS = 30           # confirmed stop windows before the rest noise is used
 NOISE_BOUND_FACTOR = 10.0       # learned noise within [prior / this, prior * this]
 NOISE_UPDATE_FRACTION = 0.1     # a learned noise this far (relative) replaces the one in use
+
+BIAS_MIN_PAIRS = 8              # consecutive pairs of confirmed stops before sigma_b is used
+BIAS_MAX_PAIRS = 200            # the newest pairs kept
+BIAS_MIN_STOP_S = 3.0           # a shorter stop's mean rate is too noisy to compare
+BIAS_BOUND_FACTOR = 10.0        # learned sigma_b within [prior / this, prior]
+BIAS_UPDATE_FRACTION = 0.2      # a sigma_b this far (relative) replaces the one in use
 
 NIS_MEMORY_UPDATES = 300        # the innovation statistics' time constant (accepted updates)
 NIS_MIN_UPDATES = 100           # updates before the scale is used
@@ -125,6 +137,39 @@ class OdometerLag:
         return lag
 
 
+class BiasInstability:
+    """Pairs of consecutive GPS-confirmed stops: (Dt s, d^2, noise variance of d)."""
+
+    def __init__(self) -> None:
+        self._pairs: deque[tuple[float, float, float]] = deque(maxlen=BIAS_MAX_PAIRS)
+        self._last: tuple[float, float, float] | None = None  # (mid s, mean rad/s, length s)
+
+    @property
+    def pairs(self) -> int:
+        return len(self._pairs)
+
+    def observe_stop(self, mid_s: float, mean_rate_radps: float, duration_s: float,
+                     rest_density_radps: float) -> None:
+        """A confirmed stop: its mid time, mean rate (raw less Earth), length; the rest noise."""
+        if duration_s < BIAS_MIN_STOP_S or not math.isfinite(mean_rate_radps):
+            return
+        last = self._last
+        if last is not None and mid_s > last[0]:
+            noise = rest_density_radps ** 2 * (1.0 / duration_s + 1.0 / last[2])
+            self._pairs.append((mid_s - last[0], (mean_rate_radps - last[1]) ** 2, noise))
+        self._last = (mid_s, mean_rate_radps, duration_s)
+
+    def estimate_radps(self, corr_time_s: float) -> float | None:
+        """sigma_b (rad/s) for the correlation time, or None until enough pairs."""
+        if len(self._pairs) < BIAS_MIN_PAIRS:
+            return None
+        pairs = np.array(self._pairs)
+        gain = 2.0 * -np.expm1(-pairs[:, 0] / corr_time_s)
+        excess = pairs[:, 1] - pairs[:, 2]
+        variance = float(gain @ excess / (gain @ gain))
+        return math.sqrt(max(variance, 0.0))
+
+
 class InnovationScale:
     """Mean NIS per dimension of accepted updates (an exponential mean) and the R scale."""
 
@@ -156,6 +201,8 @@ class LearnedValues:
     odo_lag_s: float | None = None
     lag_epochs: int = 0
     gyro_noise_radps: float | None = None
+    gyro_bias_std_radps: float | None = None
+    bias_stop_pairs: int = 0
     rest_noise_radps: float = math.nan
     rest_noise_blocks: int = 0
     gnss_position_variance_scale: float = 1.0
@@ -180,12 +227,14 @@ class OnlineCalibration:
 
     def __init__(self) -> None:
         self.lag = OdometerLag()
+        self.bias = BiasInstability()
         self.position_nis = InnovationScale()
         self.velocity_nis = InnovationScale()
         self.position_scale = 1.0  # in use: variance multiplier of the GPS fixes
         self.velocity_scale = 1.0  # and of the GPS velocities
         self._lag_s: float | None = None
         self._gyro_noise: float | None = None
+        self._bias_std: float | None = None
         self.rest_noise_radps = math.nan
         self.rest_noise_blocks = 0
 
@@ -214,6 +263,13 @@ class OnlineCalibration:
             current = in_use.gyro_noise_radps
             if abs(noise - current) > NOISE_UPDATE_FRACTION * current:
                 changes['gyro_noise_radps'] = noise
+        bias = self.bias.estimate_radps(prior.gyro_bias_corr_time_s)
+        if bias is not None:
+            bound = prior.gyro_bias_std_radps
+            bias = self._bias_std = min(max(bias, bound / BIAS_BOUND_FACTOR), bound)
+            current = in_use.gyro_bias_std_radps
+            if abs(bias - current) > BIAS_UPDATE_FRACTION * current:
+                changes['gyro_bias_std_radps'] = bias
         for name, stats in (('position', self.position_nis), ('velocity', self.velocity_nis)):
             in_use_scale = getattr(self, f'{name}_scale')
             scale = stats.variance_scale(in_use_scale)
@@ -230,13 +286,16 @@ class OnlineCalibration:
             changes['odo_lag_s'] = self._lag_s
         if self._gyro_noise is not None:
             changes['gyro_noise_radps'] = self._gyro_noise
+        if self._bias_std is not None:
+            changes['gyro_bias_std_radps'] = self._bias_std
         return prior.replace(**changes) if changes else prior
 
     def learned(self) -> LearnedValues:
         """A snapshot of what was learned."""
         return LearnedValues(
             odo_lag_s=self._lag_s, lag_epochs=self.lag.epochs,
-            gyro_noise_radps=self._gyro_noise, rest_noise_radps=self.rest_noise_radps,
+            gyro_noise_radps=self._gyro_noise, gyro_bias_std_radps=self._bias_std,
+            bias_stop_pairs=self.bias.pairs, rest_noise_radps=self.rest_noise_radps,
             rest_noise_blocks=self.rest_noise_blocks,
             gnss_position_variance_scale=self.position_scale,
             gnss_velocity_variance_scale=self.velocity_scale,
@@ -246,7 +305,7 @@ class OnlineCalibration:
     def state(self) -> dict[str, float | int | None]:
         """What a restart needs (JSON-able): the values in use, not the raw statistics."""
         return {'version': CALIBRATION_FILE_VERSION, 'odo_lag_s': self._lag_s,
-                'gyro_noise_radps': self._gyro_noise,
+                'gyro_noise_radps': self._gyro_noise, 'gyro_bias_std_radps': self._bias_std,
                 'gnss_position_variance_scale': self.position_scale,
                 'gnss_velocity_variance_scale': self.velocity_scale}
 
@@ -260,10 +319,12 @@ class OnlineCalibration:
         if not isinstance(state, Mapping) or state.get('version') != CALIBRATION_FILE_VERSION:
             raise ValueError(f'not a calibration state of version {CALIBRATION_FILE_VERSION}')
         lag, noise = state.get('odo_lag_s'), state.get('gyro_noise_radps')
+        bias = state.get('gyro_bias_std_radps')
         scales = [state.get('gnss_position_variance_scale', 1.0),
                   state.get('gnss_velocity_variance_scale', 1.0)]
         for name, value, low, high in (('odo_lag_s', lag, LAG_GRID_S[0], LAG_GRID_S[-1]),
-                                       ('gyro_noise_radps', noise, 0.0, 1.0)):
+                                       ('gyro_noise_radps', noise, 0.0, 1.0),
+                                       ('gyro_bias_std_radps', bias, 0.0, 1.0)):
             if value is not None and not (isinstance(value, (int, float))
                                           and low <= value <= high):
                 raise ValueError(f'{name}: {value!r} is not a value in [{low:g}, {high:g}]')
@@ -273,4 +334,5 @@ class OnlineCalibration:
                                  f'[1, {MAX_GNSS_NOISE_SCALE:g}]')
         self._lag_s = None if lag is None else float(lag)
         self._gyro_noise = None if noise is None else float(noise)
+        self._bias_std = None if bias is None else float(bias)
         self.position_scale, self.velocity_scale = (float(v) for v in scales)

@@ -614,7 +614,11 @@ class NavigationEngine:
         if time_s > 0.0:
             kf.turn(rotation_rad, time_s)
             self._outage.turn(rotation_rad)
-        stops.take_stop_record()
+        record = stops.take_stop_record()
+        if record is not None:
+            self.calibration.bias.observe_stop(record.mid_stamp_ns / NS_PER_S,
+                                               record.mean_rate_radps, record.duration_s,
+                                               stops.rest_noise.density)
 
     def _mark_gnss(self, stamp_ns: int) -> None:
         # Back from an outage the KF's own mechanization continues: its covariance describes
@@ -636,7 +640,8 @@ class NavigationEngine:
         if learned is not None:
             changed = ', '.join(f'{name} {getattr(self.config, name):.6g} -> '
                                 f'{getattr(learned, name):.6g}'
-                                for name in ('odo_lag_s', 'gyro_noise_radps')
+                                for name in ('odo_lag_s', 'gyro_noise_radps',
+                                             'gyro_bias_std_radps')
                                 if getattr(learned, name) != getattr(self.config, name))
             _LOG.info('self-calibration: %s', changed)
             self._catch_up()

@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 from riss_kfpci.core.calibration import (
+    BIAS_MIN_PAIRS,
+    BiasInstability,
     DRIVING_NOISE_FACTOR,
     InnovationScale,
     LAG_MIN_EPOCHS,
@@ -86,6 +88,48 @@ def test_gyro_noise_from_the_rest_noise_is_bounded_by_the_prior():
     assert calibration.decide(prior, prior).gyro_noise_radps == pytest.approx(
         prior.gyro_noise_radps / NOISE_BOUND_FACTOR)
     assert calibration.effective(prior.replace(max_speed_mps=50.0)).max_speed_mps == 50.0
+
+
+def gauss_markov_stops(sigma_b: float, tau_s: float, density: float, count: int, seed: int,
+                       bias: BiasInstability) -> None:
+    """Stops of 10-40 s every 60-200 s on a first-order Gauss-Markov bias, noisy means."""
+    rng = np.random.default_rng(seed)
+    value, time_s = sigma_b * rng.standard_normal(), 0.0
+    for _ in range(count):
+        gap_s = rng.uniform(60.0, 200.0)
+        time_s += gap_s
+        keep = math.exp(-gap_s / tau_s)
+        value = keep * value + sigma_b * math.sqrt(1.0 - keep ** 2) * rng.standard_normal()
+        length_s = rng.uniform(10.0, 40.0)
+        mean = value + density / math.sqrt(length_s) * rng.standard_normal()
+        bias.observe_stop(time_s, mean, length_s, density)
+
+
+@pytest.mark.parametrize('sigma_b_dps, density_dps', [(0.003, 0.005), (0.03, 0.05)])
+def test_the_bias_instability_is_found_from_stop_pairs(sigma_b_dps, density_dps):
+    """A tactical and a MEMS gyro: their stop means' noise 0.001 and 0.01 deg/s."""
+    bias = BiasInstability()
+    gauss_markov_stops(sigma_b_dps * DEG, 300.0, density_dps * DEG, 150, seed=8, bias=bias)
+    assert bias.estimate_radps(300.0) == pytest.approx(sigma_b_dps * DEG, rel=0.25)
+
+
+def test_no_bias_instability_before_enough_pairs_and_from_long_stops_only():
+    bias = BiasInstability()
+    gauss_markov_stops(0.01 * DEG, 300.0, 0.05 * DEG, BIAS_MIN_PAIRS, seed=9, bias=bias)
+    assert bias.pairs == BIAS_MIN_PAIRS - 1 and bias.estimate_radps(300.0) is None
+    bias.observe_stop(1e6, 0.0, 1.0, 0.05 * DEG)  # a 1 s stop says too little
+    assert bias.pairs == BIAS_MIN_PAIRS - 1
+
+
+def test_learned_bias_instability_only_tightens_the_prior():
+    prior = EngineConfig()
+    calibration = OnlineCalibration()
+    gauss_markov_stops(1.0 * DEG, 300.0, 0.05 * DEG, 50, seed=10, bias=calibration.bias)
+    assert calibration.decide(prior, prior) is None  # looser than the prior: the prior stays
+    calibration = OnlineCalibration()
+    gauss_markov_stops(0.0, 300.0, 0.005 * DEG, 50, seed=10, bias=calibration.bias)
+    assert calibration.decide(prior, prior).gyro_bias_std_radps == pytest.approx(
+        prior.gyro_bias_std_radps / 10.0)
 
 
 def test_a_saved_state_restores_and_a_bad_one_is_refused():
