@@ -82,8 +82,11 @@ class OdometerLag:
         self.epochs = 0  # epochs used while the speed changed (where a lag shows)
 
     def observe_odometer(self, time_s: float, speed_mps: float) -> None:
-        """An odometer reading (time in s on any fixed origin; stamps increasing)."""
+        """An odometer reading (s on any fixed origin); a step back in time starts over."""
         readings = self._readings
+        if readings and time_s <= readings[-1][0]:
+            readings.clear()
+            self._pending.clear()
         readings.append((time_s, abs(speed_mps)))
         while readings[0][0] < time_s - LAG_WINDOW_S:
             readings.popleft()
@@ -92,7 +95,9 @@ class OdometerLag:
             self._use(*self._pending.popleft())
 
     def observe_gnss_speed(self, time_s: float, speed_mps: float) -> None:
-        """A GPS velocity epoch's horizontal speed."""
+        """A GPS velocity epoch's horizontal speed; a step back in time drops those waiting."""
+        if self._pending and time_s <= self._pending[-1][0]:
+            self._pending.clear()
         if speed_mps >= LAG_MIN_SPEED_MPS:
             self._pending.append((time_s, speed_mps))
             if len(self._pending) > LAG_MAX_PENDING:

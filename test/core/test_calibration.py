@@ -56,6 +56,16 @@ def test_no_lag_before_enough_epochs_or_at_constant_speed():
     assert steady.epochs == 0 and steady.estimate_s(0.0) is None
 
 
+def test_a_clock_that_steps_back_does_not_disturb_the_lag():
+    lag = OdometerLag()
+    feed_lag(lag, 0.2, 400.0, seed=6)
+    looped = OdometerLag()
+    feed_lag(looped, 0.2, 200.0, seed=6)
+    feed_lag(looped, 0.2, 200.0, seed=7)  # the same clock again from 0 (a bag played twice)
+    assert looped.estimate_s(0.0) == pytest.approx(0.2, abs=0.03)
+    assert looped.epochs == pytest.approx(lag.epochs, abs=2)
+
+
 def test_a_lag_no_better_than_the_prior_is_not_taken():
     lag = OdometerLag()
     feed_lag(lag, 0.2, 600.0, seed=5)
