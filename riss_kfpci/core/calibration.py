@@ -95,9 +95,18 @@ class OdometerLag:
             self._use(*self._pending.popleft())
 
     def observe_gnss_speed(self, time_s: float, speed_mps: float) -> None:
-        """A GPS velocity epoch's horizontal speed; a step back in time drops those waiting."""
-        if self._pending and time_s <= self._pending[-1][0]:
-            self._pending.clear()
+        """
+        A GPS speed at ``time_s``: a velocity epoch's, or two fixes' mean at their middle.
+
+        One not after the last waiting is skipped; a step back beyond the odometer window
+        drops those waiting.
+        """
+        pending = self._pending
+        if pending and time_s <= pending[-1][0]:
+            if time_s < pending[-1][0] - LAG_WINDOW_S:
+                pending.clear()
+            else:
+                return
         if speed_mps >= LAG_MIN_SPEED_MPS:
             self._pending.append((time_s, speed_mps))
             if len(self._pending) > LAG_MAX_PENDING:

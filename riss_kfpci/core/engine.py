@@ -478,6 +478,9 @@ class NavigationEngine:
         if result.accepted:
             azimuth_estimate = float(result.x[IDX.AZIMUTH])
             self.calibration.velocity_nis.observe(result.nis, 2)
+            if from_fixes:  # the mean speed between two fixes: the speed at their middle
+                self.calibration.lag.observe_gnss_speed(
+                    self._fix_velocity.baseline_mid_ns / NS_PER_S, gnss_speed)
         else:
             self.problems.report(Problem.GPS_VELOCITY_REJECTED_BY_GATE, velocity.stamp_ns)
         if not self._outage.active:

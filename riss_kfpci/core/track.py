@@ -116,6 +116,7 @@ class FixVelocity:
         self._plane: LocalTangentPlane | None = None
         # (stamp, north, east, std, the filter's azimuth at the fix) of recent fixes
         self._fixes: deque[tuple[int, float, float, float, float]] = deque()
+        self.baseline_mid_ns = 0  # of the last velocity: the middle of its two fixes' stamps
 
     def add(self, fix: GnssFix, std_m: float, azimuth_rad: float) -> GnssVelocity | None:
         """Take a fix the filter accepted; the velocity at it, when a baseline is long enough."""
@@ -141,6 +142,7 @@ class FixVelocity:
                 velocity = GnssVelocity(fix.stamp_ns, speed * math.sin(course),
                                         speed * math.cos(course),
                                         math.sqrt(std1 ** 2 + std_m ** 2) / dt_s)
+                self.baseline_mid_ns = (stamp_ns + fix.stamp_ns) // 2
             break
         fixes.append((fix.stamp_ns, north, east, std_m, azimuth_rad))
         return velocity

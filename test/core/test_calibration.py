@@ -21,6 +21,7 @@ from riss_kfpci.core.calibration import (
 )
 from riss_kfpci.core.config import DEG, EngineConfig
 from riss_kfpci.core.engine import NavigationEngine
+from riss_kfpci.core.samples import GnssVelocity
 from riss_kfpci.io.bags import read_bag
 
 
@@ -187,6 +188,13 @@ def test_the_engine_learns_the_embedded_drives_odometer_lag(embedded_samples, tm
     path.write_text('{"version": 1, "odo_lag_s": "soon"}')
     with pytest.raises(ValueError, match='odo_lag_s'):
         fresh.load_calibration(path)
+
+
+def test_without_gps_velocity_the_lag_comes_from_pairs_of_fixes(embedded_samples):
+    engine = run_engine([s for s in embedded_samples if not isinstance(s, GnssVelocity)],
+                        EngineConfig())
+    assert engine.status().gnss_velocity_source == 'fixes'
+    assert engine.status().learned.odo_lag_s == pytest.approx(0.2, abs=0.04)
 
 
 def test_without_self_calibration_the_configuration_stays(embedded_samples):
