@@ -25,7 +25,10 @@ only in the direction that keeps the filter honest:
 
 from collections import deque
 from dataclasses import dataclass
+import json
 import math
+import os
+from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
@@ -350,3 +353,36 @@ class OnlineCalibration:
         self._gyro_noise = None if noise is None else float(noise)
         self._bias_std = None if bias is None else float(bias)
         self.position_scale, self.velocity_scale = (float(v) for v in scales)
+
+
+def save_state(path: str | Path, state: Mapping[str, Any]) -> None:
+    """Write a state as JSON under a temporary name, renamed when complete (OSError)."""
+    target = Path(path)
+    staging = target.with_name(f'.{target.name}.partial')
+    staging.write_text(json.dumps(state, indent=1) + '\n', encoding='utf-8')
+    os.replace(staging, target)
+
+
+def load_state(path: str | Path) -> dict[str, Any]:
+    """Read a saved state; ValueError naming the file if it is not one (OSError)."""
+    try:
+        state = json.loads(Path(path).read_text(encoding='utf-8'))
+    except json.JSONDecodeError as error:
+        raise ValueError(f'{path}: not a calibration file ({error})') from None
+    try:
+        OnlineCalibration().restore(state)
+        rest_noise_of(state)
+    except ValueError as error:
+        raise ValueError(f'{path}: {error}') from None
+    return state
+
+
+def rest_noise_of(state: Mapping[str, Any]) -> tuple[float | None, int]:
+    """The saved at-rest noise density and its window count (None: not saved); ValueError."""
+    density, blocks = state.get('rest_noise_radps'), state.get('rest_noise_blocks', 0)
+    if density is None:
+        return None, 0
+    if not (isinstance(density, (int, float)) and 0.0 < density < 1.0
+            and isinstance(blocks, int) and blocks >= 0):
+        raise ValueError(f'rest noise {density!r} ({blocks!r} windows) is not a saved density')
+    return float(density), blocks

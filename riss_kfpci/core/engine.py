@@ -15,15 +15,19 @@ Problems go to one ``ProblemLog``, shared with the node when it passes its own.
 """
 
 from dataclasses import dataclass, field, replace
-import json
 import logging
 import math
-import os
 from pathlib import Path
 from typing import Callable, Mapping
 
 from riss_kfpci.core import kalman, training
-from riss_kfpci.core.calibration import LearnedValues, OnlineCalibration
+from riss_kfpci.core.calibration import (
+    LearnedValues,
+    load_state,
+    OnlineCalibration,
+    rest_noise_of,
+    save_state,
+)
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.error_model import IDX, make_error_model
@@ -296,29 +300,17 @@ class NavigationEngine:
 
     def save_calibration(self, path: str | Path) -> None:
         """Save what the self-calibration learned (JSON; written whole or not at all; OSError)."""
-        state = {**self.calibration.state(), 'rest_noise_radps': self._stops.rest_noise.density,
-                 'rest_noise_blocks': self._stops.rest_noise.blocks}
-        target = Path(path)
-        staging = target.with_name(f'.{target.name}.partial')
-        staging.write_text(json.dumps(state, indent=1) + '\n', encoding='utf-8')
-        os.replace(staging, target)
+        rest = self._stops.rest_noise
+        save_state(path, {**self.calibration.state(), 'rest_noise_radps': rest.density,
+                          'rest_noise_blocks': rest.blocks})
 
     def load_calibration(self, path: str | Path) -> None:
         """Take a saved calibration and use it at once (ValueError if not one; OSError)."""
-        try:
-            state = json.loads(Path(path).read_text(encoding='utf-8'))
-        except json.JSONDecodeError as error:
-            raise ValueError(f'{path}: not a calibration file ({error})') from None
-        try:
-            self.calibration.restore(state)
-            density, blocks = state.get('rest_noise_radps'), state.get('rest_noise_blocks', 0)
-            if density is not None:
-                if not (isinstance(density, (int, float)) and 0.0 < density < 1.0
-                        and isinstance(blocks, int) and blocks >= 0):
-                    raise ValueError(f'rest noise {density!r} ({blocks!r} windows)')
-                self._stops.rest_noise.restore(float(density), blocks)
-        except ValueError as error:
-            raise ValueError(f'{path}: {error}') from None
+        state = load_state(path)
+        self.calibration.restore(state)
+        density, blocks = rest_noise_of(state)
+        if density is not None:
+            self._stops.rest_noise.restore(density, blocks)
         if self.prior_config.self_calibration:
             self._configure(self.calibration.effective(self.prior_config))
 
