@@ -5,6 +5,16 @@ The model is a sum of K parallel LN cascades. Cascade k is a dynamic linear elem
 R + 1 (eq. 7, ``u_k(n) = sum_j g_k(j) x(n - j)``) followed by a static polynomial N_k of degree D.
 Cascades are found one at a time on the current residual (eq. 6, ``y_k = y_{k-1} - z_k``).
 
+Several inputs x_1..x_m (Korenberg 1991, the multiple-input cascade): the linear element of a
+cascade has one impulse response per input, with a memory of its own (R_i + 1 values), and the
+outputs are summed, ``u_k(n) = sum_i sum_{j=0..R_i} g_ki(j) x_i(n - j)``, before the polynomial;
+so the polynomial's powers of u_k hold the cross terms of the inputs (a rate times a speed).
+The lags of all inputs form one vector of P = sum_i (R_i + 1) values, and the slices below run
+over it: the first-order slice of input i is ``phi_{x_i y}(j)``; a higher-order slice is taken
+through a random (input, lag) point A of that vector, ``phi_{x_a x_i y}(A, j)``, for every input
+i and lag j at once. With one input all of this is the single-input method, draw for draw.
+Averages run over n = R..T with R = max_i R_i.
+
 Candidate L_k are slices of input/residual cross-correlations, averaged over n = R..T
 (T - R + 1 terms, the paper's overbar), with the residual scaled by the RMS of the target:
 
@@ -14,9 +24,10 @@ Candidate L_k are slices of input/residual cross-correlations, averaged over n =
   paper prints as ``phi_xxy``), with ``c = mean(y_{k-1}^2) / mean(y^2)``, lags A uniform on
   0..R and independent random signs.
 
-Slice orders cycle 1, 2, ..., max_order over successive candidates. The first-order slice has no
-random part, so it is tested once per residual; after that, candidates are higher-order slices
-until a cascade is accepted. Candidates are evaluated in batches of ``candidates_per_cascade``
+Slice orders cycle 1, 2, ..., max_order over successive candidates. First-order slices have no
+random part, so each is tested once per residual (with several inputs: the slice of every input
+together, then of each input alone); after that, candidates are higher-order slices until a
+cascade is accepted. Candidates are evaluated in batches of ``candidates_per_cascade``
 on the same residual; the best one (largest mean square output, which for a least-squares fit
 equals its MSE reduction) is kept if it passes eq. (10), ``mean(z_k^2) > 4 / (T - R + 1)
 mean(y_{k-1}^2)``, and reduces the MSE by the threshold level of condition (4) (below).
@@ -25,14 +36,16 @@ A batch of one is the plain sequential scheme (test a candidate, keep it if it p
 Each L is scaled so that ``mean(u^2) = 1`` (the paper's M / sqrt(M) step) and the D + 1
 polynomial coefficients of eqs. (8)-(9) are fitted by least squares in a Chebyshev basis of u
 (well conditioned, unlike the monomial moment equations (9)), then stored as the paper's
-monomial coefficients a_kd. The input is optionally normalized to zero mean and unit standard
-deviation; the target is scaled to unit mean square inside the fit (so ``c`` and the deltas are
-dimensionless); the model stores the input normalization and predicts in original units.
+monomial coefficients a_kd. Each input is optionally normalized to zero mean and unit standard
+deviation (a constant input is only centred: it contributes nothing); the target is scaled to unit
+mean square inside the fit (so ``c`` and the deltas are dimensionless); the model stores the input
+normalization and predicts in original units.
 
-Eq. (10) with the paper's factor 4 is a 2-sigma test for one fitted term. A cascade fits R + 1
-kernel values and D + 1 coefficients to the residual, so on a residual independent of the input
-its mean square output is about ``(R + D + 1) / (T - R + 1)`` of the residual's (measured for a
-white input; less for a coloured one), and eq. (10) alone keeps chance cascades: 30 of 30 on
+Eq. (10) with the paper's factor 4 is a 2-sigma test for one fitted term. A cascade fits P
+kernel values (R + 1 for one input) and D + 1 coefficients to the residual, so on a residual
+independent of the input its mean square output is about ``(P + D) / (T - R + 1)`` of the
+residual's (measured for a white input; less for a coloured one), and eq. (10) alone keeps chance
+cascades: 30 of 30 on
 600 samples of pure noise with R = 20, D = 5 (held-out variance explained -0.27). The threshold
 level of stopping condition (4) is therefore at least ``chance_multiple`` times that chance
 level (default 1; 0 leaves eq. (10) alone, as printed) and ``min_relative_reduction`` of
@@ -51,9 +64,10 @@ from dataclasses import asdict, dataclass, fields
 import enum
 import json
 import logging
+import numbers
 import os
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 import zipfile
 
 import numpy as np
@@ -64,7 +78,7 @@ from riss_kfpci.core.config import param, validate_fields
 
 _LOG = logging.getLogger(__name__)
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 _RANK_TOLERANCE = 1.0e-12  # Gram eigenvalue below this fraction of the largest: no direction
 
 
@@ -163,14 +177,16 @@ class PciModel:
     """
     An identified parallel cascade model; predicts in the original units of x and y.
 
-    ``kernels[k]`` is the scaled impulse response g~_k(j), j = 0..R, acting on the normalized
-    input ``(x - input_mean) / input_scale``; ``coefficients[k, d]`` is a_kd of u_k^d (output
+    ``memory_lengths[i]`` is R_i of input i; ``kernels[k]`` holds the scaled impulse responses
+    g~_ki(j), input after input, j = 0..R_i, acting on the normalized inputs
+    ``(x_i - input_mean[i]) / input_scale[i]``; ``coefficients[k, d]`` is a_kd of u_k^d (output
     units); ``u_low[k]``, ``u_high[k]`` bound u_k over the training data.
     """
 
     config: PciConfig
-    input_mean: float
-    input_scale: float
+    input_mean: np.ndarray
+    input_scale: np.ndarray
+    memory_lengths: tuple[int, ...]
     kernels: np.ndarray
     coefficients: np.ndarray
     u_low: np.ndarray
@@ -178,13 +194,19 @@ class PciModel:
     report: FitReport
 
     def __post_init__(self) -> None:
-        n_lags = self.config.memory_length + 1
+        memory = tuple(int(r) for r in self.memory_lengths)
+        if not memory or min(memory) < 0:
+            raise PciError(f'memory_lengths: {memory}, expected one R >= 0 per input')
+        object.__setattr__(self, 'memory_lengths', memory)
+        n_kernel = sum(r + 1 for r in memory)
         n_coef = self.config.polynomial_degree + 1
         arrays = {}
-        for name in ('kernels', 'coefficients', 'u_low', 'u_high'):
-            arrays[name] = np.array(getattr(self, name), dtype=float)
+        for name in ('input_mean', 'input_scale', 'kernels', 'coefficients', 'u_low',
+                     'u_high'):
+            arrays[name] = np.array(getattr(self, name), dtype=float, ndmin=1)
         k = arrays['kernels'].shape[0] if arrays['kernels'].ndim == 2 else -1
-        expected = {'kernels': (k, n_lags), 'coefficients': (k, n_coef),
+        expected = {'input_mean': (len(memory),), 'input_scale': (len(memory),),
+                    'kernels': (k, n_kernel), 'coefficients': (k, n_coef),
                     'u_low': (k,), 'u_high': (k,)}
         for name, value in arrays.items():
             if value.shape != expected[name]:
@@ -193,11 +215,8 @@ class PciModel:
                 raise PciError(f'{name}: non-finite values')
             value.setflags(write=False)
             object.__setattr__(self, name, value)
-        object.__setattr__(self, 'input_mean', float(self.input_mean))
-        object.__setattr__(self, 'input_scale', float(self.input_scale))
-        if not (np.isfinite(self.input_mean) and np.isfinite(self.input_scale)
-                and self.input_scale > 0.0):
-            raise PciError('input normalization must be finite with a positive scale')
+        if not np.all(self.input_scale > 0.0):
+            raise PciError('input normalization must have positive scales')
 
     @property
     def n_cascades(self) -> int:
@@ -205,25 +224,32 @@ class PciModel:
         return int(self.kernels.shape[0])
 
     @property
+    def n_inputs(self) -> int:
+        """Number of inputs m."""
+        return len(self.memory_lengths)
+
+    @property
     def memory_length(self) -> int:
-        """R: the output at n depends on x(n - R)..x(n)."""
-        return self.config.memory_length
+        """R = max_i R_i: the output at n depends on the inputs at n - R..n."""
+        return max(self.memory_lengths)
 
     def predict(self, x: ArrayLike) -> np.ndarray:
         """
         Model output for the input sequence x (same length as x).
 
-        Samples before the start of x are taken as the training input mean (zero after
-        normalization), so the first R outputs are computed with the available history only.
-        To continue a stream, pass the R samples before a chunk with it and drop the first R
-        outputs.
+        x is 1-D for a model of one input, else (samples, inputs). Samples before the start of x
+        are taken as the training input means (zero after normalization), so the first R outputs
+        are computed with the available history only. To continue a stream, pass the R samples
+        before a chunk with it and drop the first R outputs.
         """
-        xn = (_as_signal(x, 'x', 0) - self.input_mean) / self.input_scale
-        out = np.zeros(xn.size)
-        if self.n_cascades == 0 or xn.size == 0:
+        inputs = _as_inputs(x, 0, self.n_inputs)
+        out = np.zeros(inputs.shape[0])
+        if self.n_cascades == 0 or out.size == 0:
             return out
-        u = _lag_matrix(np.concatenate((np.zeros(self.memory_length), xn)),
-                        self.memory_length) @ self.kernels.T
+        normalized = (inputs - self.input_mean) / self.input_scale
+        history = np.zeros((self.memory_length, self.n_inputs))
+        u = _lag_matrix(np.concatenate((history, normalized)), self.memory_lengths
+                        ) @ self.kernels.T
         if self.config.clip_to_training_range:
             u = np.clip(u, self.u_low, self.u_high)
         return _polyval_columns(self.coefficients, u).sum(axis=1)
@@ -237,8 +263,9 @@ class PciModel:
                 stream,
                 format_version=np.array(FORMAT_VERSION),
                 config_json=np.array(json.dumps(self.config.to_mapping())),
-                input_mean=np.array(self.input_mean),
-                input_scale=np.array(self.input_scale),
+                input_mean=self.input_mean,
+                input_scale=self.input_scale,
+                memory_lengths=np.array(self.memory_lengths, dtype=np.int64),
                 kernels=self.kernels,
                 coefficients=self.coefficients,
                 u_low=self.u_low,
@@ -253,13 +280,19 @@ class PciModel:
 
     @classmethod
     def load(cls, path: str | Path) -> 'PciModel':
-        """Read a model written by ``save``; a missing, corrupt or foreign file raises PciError."""
+        """
+        Read a model written by ``save``; a missing, corrupt or foreign file raises PciError.
+
+        Files of format 1 (one input, its memory that of the config) load as well.
+        """
         try:
             with np.load(path, allow_pickle=False) as data:
                 version = int(data['format_version'])
-                if version != FORMAT_VERSION:
+                if version not in (1, FORMAT_VERSION):
                     raise PciError(f'{path}: format version {version}, expected {FORMAT_VERSION}')
                 config = PciConfig.from_mapping(json.loads(str(data['config_json'])))
+                memory = (tuple(int(r) for r in data['memory_lengths']) if version > 1
+                          else (config.memory_length,))
                 report = FitReport(
                     mse_history=tuple(float(v) for v in data['mse_history']),
                     cascade_orders=tuple(int(v) for v in data['cascade_orders']),
@@ -268,8 +301,9 @@ class PciModel:
                     n_terms=int(data['n_terms']),
                     stop_reason=StopReason(str(data['stop_reason'])))
                 return cls(config=config,
-                           input_mean=float(data['input_mean']),
-                           input_scale=float(data['input_scale']),
+                           input_mean=data['input_mean'],
+                           input_scale=data['input_scale'],
+                           memory_lengths=memory,
                            kernels=data['kernels'],
                            coefficients=data['coefficients'],
                            u_low=data['u_low'],
@@ -286,38 +320,52 @@ def significance_threshold(residual_ms: float, n_terms: int, factor: float = 4.0
     return factor / n_terms * residual_ms
 
 
-def chance_level(residual_ms: float, n_terms: int, memory_length: int, degree: int) -> float:
-    """Typical mean square output of a cascade fitted to a residual independent of the input."""
-    return (memory_length + degree + 1) / n_terms * residual_ms
-
-
-def fit(x: ArrayLike, y: ArrayLike, config: PciConfig, rng: np.random.Generator) -> PciModel:
+def chance_level(residual_ms: float, n_terms: int, n_kernel_values: int, degree: int) -> float:
     """
-    Identify a parallel cascade model of y from x (1-D, equal length, finite).
+    Typical mean square output of a cascade fitted to a residual independent of the input.
 
-    Averages run over n = R..T, so at least R + D + 2 samples are needed. The result is a
-    deterministic function of the data, the config and the state of ``rng``.
+    :param n_kernel_values: P, the values of the linear element (R + 1 for one input).
+    """
+    return (n_kernel_values + degree) / n_terms * residual_ms
+
+
+def fit(x: ArrayLike, y: ArrayLike, config: PciConfig, rng: np.random.Generator,
+        memory_lengths: Sequence[int] | None = None) -> PciModel:
+    """
+    Identify a parallel cascade model of y from x (equal length, finite).
+
+    x is 1-D (one input) or (samples, inputs). Averages run over n = R..T with R the largest
+    memory, so at least R + D + 2 samples are needed. The result is a deterministic function
+    of the data, the config and the state of ``rng``.
+    :param memory_lengths: R_i of each input (default: ``config.memory_length`` for all).
     """
     if not isinstance(config, PciConfig):
         raise PciError(f'config must be a PciConfig, got {type(config).__name__}')
     if not isinstance(rng, np.random.Generator):
         raise PciError(f'rng must be a numpy.random.Generator, got {type(rng).__name__}')
-    mem = config.memory_length
+    inputs = _as_inputs(x, 0, None)
+    n_inputs = inputs.shape[1]
+    memory = _memory_lengths(memory_lengths, config, n_inputs)
+    mem = max(memory)
     degree = config.polynomial_degree
-    x = _as_signal(x, 'x', mem + degree + 2)
+    if inputs.shape[0] < mem + degree + 2:
+        raise PciError(f'x: {inputs.shape[0]} samples, need at least {mem + degree + 2}')
     y = _as_signal(y, 'y', mem + degree + 2)
-    if x.shape != y.shape:
-        raise PciError(f'x and y differ in length: {x.size} != {y.size}')
-    if np.ptp(x) == 0.0:
+    if inputs.shape[0] != y.size:
+        raise PciError(f'x and y differ in length: {inputs.shape[0]} != {y.size}')
+    spread = np.ptp(inputs, axis=0)
+    if not np.any(spread > 0.0):
         raise PciError('x is constant: there is no dynamics to identify')
-    input_mean, input_scale = 0.0, 1.0
+    input_mean, input_scale = np.zeros(n_inputs), np.ones(n_inputs)
     if config.normalize_input:
-        input_mean, input_scale = float(np.mean(x)), float(np.std(x))
-    lags = np.ascontiguousarray(_lag_matrix((x - input_mean) / input_scale, mem))
+        input_mean = np.mean(inputs, axis=0)
+        input_scale = np.where(spread > 0.0, np.std(inputs, axis=0), 1.0)
+    lags = np.ascontiguousarray(_lag_matrix((inputs - input_mean) / input_scale, memory))
     target = y[mem:]
     n_terms = target.size
     y_ms = float(np.mean(target ** 2))
-    builder = _Builder(config, lags, target / np.sqrt(y_ms) if y_ms > 0.0 else target, rng)
+    builder = _Builder(config, lags, _input_blocks(memory),
+                       target / np.sqrt(y_ms) if y_ms > 0.0 else target, rng)
     stop_reason = builder.run() if y_ms > 0.0 else StopReason.MSE_SMALL
     k = len(builder.kernels)
     y_rms = np.sqrt(y_ms)
@@ -328,26 +376,53 @@ def fit(x: ArrayLike, y: ArrayLike, config: PciConfig, rng: np.random.Generator)
         n_accepted=k,
         n_terms=n_terms,
         stop_reason=stop_reason)
-    _LOG.debug('PCI fit: %d cascades, %d candidates tested, relative MSE %.3g, stop %s',
-               k, builder.n_tested, report.relative_mse, stop_reason.value)
+    _LOG.debug('PCI fit: %d input(s), %d cascades, %d candidates tested, relative MSE %.3g, '
+               'stop %s', n_inputs, k, builder.n_tested, report.relative_mse, stop_reason.value)
     return PciModel(
         config=config,
         input_mean=input_mean,
         input_scale=input_scale,
-        kernels=np.reshape(builder.kernels, (k, mem + 1)),
+        memory_lengths=memory,
+        kernels=np.reshape(builder.kernels, (k, lags.shape[1])),
         coefficients=np.reshape(builder.coefficients, (k, degree + 1)) * y_rms,
         u_low=np.array(builder.u_low),
         u_high=np.array(builder.u_high),
         report=report)
 
 
+def _memory_lengths(memory_lengths: Sequence[int] | None, config: PciConfig,
+                    n_inputs: int) -> tuple[int, ...]:
+    """R_i of each input, checked like ``PciConfig.memory_length``."""
+    if memory_lengths is None:
+        return (config.memory_length,) * n_inputs
+    memory = tuple(memory_lengths)
+    if len(memory) != n_inputs:
+        raise PciError(f'{len(memory)} memory lengths for {n_inputs} input(s)')
+    low, high = _config_range('memory_length')
+    for r in memory:
+        if isinstance(r, bool) or not isinstance(r, numbers.Integral) or not low <= r <= high:
+            raise PciError(f'memory lengths must be integers in [{low}, {high}], got {memory}')
+    return tuple(int(r) for r in memory)
+
+
+def _config_range(name: str) -> tuple[Any, Any]:
+    """The [low, high] range of a PciConfig field."""
+    return next(f for f in fields(PciConfig) if f.name == name).metadata['range']
+
+
+def _input_blocks(memory_lengths: Sequence[int]) -> list[slice]:
+    """The columns of each input in the stacked lag vector."""
+    ends = np.cumsum([r + 1 for r in memory_lengths])
+    return [slice(int(end) - r - 1, int(end)) for end, r in zip(ends, memory_lengths)]
+
+
 class _Builder:
     """Builds the cascade array on a target scaled to unit mean square (so mean(y^2) = 1)."""
 
-    def __init__(self, config: PciConfig, lags: np.ndarray, target: np.ndarray,
-                 rng: np.random.Generator):
+    def __init__(self, config: PciConfig, lags: np.ndarray, blocks: list[slice],
+                 target: np.ndarray, rng: np.random.Generator):
         self.config = config
-        self.lags = lags                # (N, R + 1): row n - R holds x(n), ..., x(n - R)
+        self.lags = lags                # (N, P): row n - R holds x_i(n), ..., x_i(n - R_i)
         self.residual = target.copy()   # y_{k-1}(n), n = R..T
         self.rng = rng
         self.n_terms = target.size
@@ -360,7 +435,15 @@ class _Builder:
         self.orders: list[int] = []
         self.n_tested = 0
         self.cycle_position = 0
-        self.first_order_tested = False  # on the current residual
+        # The first-order slices: of all inputs together and, with several, of each alone.
+        n_columns = lags.shape[1]
+        self.first_order_masks = [np.ones(n_columns, dtype=bool)]
+        if len(blocks) > 1:
+            for block in blocks:
+                mask = np.zeros(n_columns, dtype=bool)
+                mask[block] = True
+                self.first_order_masks.append(mask)
+        self.first_order_untested = list(range(len(self.first_order_masks)))  # this residual
 
     def run(self) -> StopReason:
         cfg = self.config
@@ -376,13 +459,13 @@ class _Builder:
                 return StopReason.MAX_CANDIDATES
             batch = min(cfg.candidates_per_cascade, cfg.max_candidates - self.n_tested,
                         cfg.max_consecutive_rejections - rejections)
-            orders = self._next_orders(batch)
-            if orders.size == 0:  # only the deterministic first-order slice, already rejected
+            orders, masks = self._next_orders(batch)
+            if orders.size == 0:  # only the deterministic first-order slices, all rejected
                 return StopReason.NO_REDUCTION
             self.n_tested += orders.size
-            if self._try_batch(orders):
+            if self._try_batch(orders, masks):
                 rejections = 0
-                self.first_order_tested = False
+                self.first_order_untested = list(range(len(self.first_order_masks)))
             else:
                 rejections += orders.size
 
@@ -395,29 +478,34 @@ class _Builder:
         cfg = self.config
         return max(cfg.min_relative_reduction,
                    cfg.chance_multiple * chance_level(self.mse_history[-1], self.n_terms,
-                                                      cfg.memory_length, cfg.polynomial_degree))
+                                                      self.lags.shape[1],
+                                                      cfg.polynomial_degree))
 
-    def _next_orders(self, count: int) -> np.ndarray:
+    def _next_orders(self, count: int) -> tuple[np.ndarray, list[int]]:
+        """Slice orders of the next candidates, and the first-order mask of each (else 0)."""
         orders: list[int] = []
+        masks: list[int] = []
         max_order = self.config.max_order
         while len(orders) < count:
             order = self.cycle_position % max_order + 1
             self.cycle_position += 1
+            mask = 0
             if order == 1:
-                if self.first_order_tested:
+                if not self.first_order_untested:
                     if max_order == 1:
                         break
                     continue
-                self.first_order_tested = True
+                mask = self.first_order_untested.pop(0)
             orders.append(order)
-        return np.array(orders, dtype=int)
+            masks.append(mask)
+        return np.array(orders, dtype=int), masks
 
-    def _candidate_kernels(self, orders: np.ndarray) -> np.ndarray:
+    def _candidate_kernels(self, orders: np.ndarray, masks: list[int]) -> np.ndarray:
         """Cross-correlation slices (items b, c) plus the random deltas, one column each."""
         n_lags = self.lags.shape[1]
         columns = np.arange(orders.size)
         draws = self.rng.integers(0, 2 * n_lags, size=(2, orders.size))
-        lag_a = draws % n_lags                                 # A1, A2 uniform on 0..R
+        lag_a = draws % n_lags                                 # A1, A2 uniform on all lags
         signs = np.where(draws < n_lags, -1.0, 1.0)            # independent of the lags
         second, third = orders >= 2, orders >= 3
         weights = (self.residual[:, None]
@@ -427,10 +515,13 @@ class _Builder:
         c = self.mse_history[-1]  # mean(y_{k-1}^2) / mean(y^2), with mean(y^2) = 1
         g[lag_a[0], columns] += c * signs[0] * second
         g[lag_a[1], columns] += c * signs[1] * third
+        for column, mask in enumerate(masks):
+            if orders[column] == 1 and mask:
+                g[~self.first_order_masks[mask], column] = 0.0
         return g
 
-    def _try_batch(self, orders: np.ndarray) -> bool:
-        g = self._candidate_kernels(orders)
+    def _try_batch(self, orders: np.ndarray, masks: list[int]) -> bool:
+        g = self._candidate_kernels(orders, masks)
         u = g.T @ self.lags.T                                # eq. (7): row b is candidate b
         mean_square = np.mean(u ** 2, axis=1)
         mean_square[~(mean_square > 0.0)] = 1.0              # u = 0: no direction, no reduction
@@ -506,9 +597,36 @@ def _as_signal(values: ArrayLike, name: str, min_length: int) -> np.ndarray:
     return array
 
 
-def _lag_matrix(x: np.ndarray, memory_length: int) -> np.ndarray:
-    """Rows n = R..len-1 of [x(n), x(n - 1), ..., x(n - R)] (a strided view, no copy)."""
-    return sliding_window_view(x, memory_length + 1)[:, ::-1]
+def _as_inputs(values: ArrayLike, min_length: int, n_inputs: int | None) -> np.ndarray:
+    """Return x as a finite (samples, inputs) array; 1-D is one input."""
+    try:
+        array = np.asarray(values, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise PciError(f'x: not a numeric array ({exc})') from exc
+    if array.ndim == 1:
+        array = array[:, None]
+    if array.ndim != 2 or array.shape[1] == 0:
+        raise PciError(f'x: expected a 1-D array or (samples, inputs), got shape {array.shape}')
+    if n_inputs is not None and array.shape[1] != n_inputs:
+        raise PciError(f'x: {array.shape[1]} input(s), the model has {n_inputs}')
+    if array.shape[0] < min_length:
+        raise PciError(f'x: {array.shape[0]} samples, need at least {min_length}')
+    if not np.all(np.isfinite(array)):
+        bad = int(np.count_nonzero(~np.isfinite(array)))
+        raise PciError(f'x: {bad} non-finite (NaN/Inf) sample(s)')
+    return array
+
+
+def _lag_matrix(x: np.ndarray, memory_lengths: Sequence[int]) -> np.ndarray:
+    """
+    Rows n = R..len-1 of [x_1(n), ..., x_1(n - R_1), x_2(n), ...], R = max R_i.
+
+    x is (samples, inputs); with one input a strided view (no copy).
+    """
+    mem = max(memory_lengths)
+    blocks = [sliding_window_view(x[mem - r:, i], r + 1)[:, ::-1]
+              for i, r in enumerate(memory_lengths)]
+    return blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=1)
 
 
 def _chebyshev_rows(t: np.ndarray, degree: int) -> np.ndarray:

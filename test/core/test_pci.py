@@ -172,7 +172,7 @@ def test_every_kept_cascade_passes_eq10(wiener_model):
     reductions = mse[:-1] - mse[1:]   # = mean(z_k^2) for a least-squares polynomial
     assert np.all(reductions > significance_threshold(mse[:-1], report.n_terms))
     assert np.all(reductions >= CONFIG.min_relative_reduction * mse[0])
-    assert np.all(reductions >= chance_level(mse[:-1], report.n_terms, MEMORY, 5) * (1 - 1e-9))
+    assert np.all(reductions >= chance_level(mse[:-1], report.n_terms, MEMORY + 1, 5) * (1 - 1e-9))
     assert report.n_terms == N_TRAIN - MEMORY
     assert report.n_accepted <= report.n_tested <= CONFIG.max_candidates
     assert set(report.cascade_orders) <= {1, 2}
@@ -362,7 +362,7 @@ def test_load_rejects_bad_files(wiener_model, tmp_path):
     (np.arange(100.0), np.r_[np.ones(99), np.inf], 'y: 1 non-finite'),
     (np.arange(100.0), np.arange(99.0), 'differ in length'),
     (np.arange(20.0), np.arange(20.0), 'need at least 27'),
-    (np.ones((10, 10)), np.ones(100), '1-D'),
+    (np.ones((100, 2, 1)), np.ones(100), '1-D array or'),
     (np.ones(100), np.arange(100.0), 'constant'),
     (['a'] * 100, np.ones(100), 'not a numeric array'),
 ])
@@ -383,7 +383,7 @@ def test_predict_and_score_reject_bad_input(wiener_model):
     model, x, y = wiener_model
     with pytest.raises(PciError, match='non-finite'):
         model.predict(np.r_[x[:10], np.nan])
-    with pytest.raises(PciError, match='1-D'):
+    with pytest.raises(PciError, match='3 input'):
         model.predict(np.ones((3, 3)))
 
 
@@ -413,7 +413,149 @@ def test_config_mapping_round_trip():
 def test_thresholds_closed_form():
     assert significance_threshold(2.0, 100) == pytest.approx(0.08)
     assert significance_threshold(2.0, 100, factor=10.0) == pytest.approx(0.2)
-    assert chance_level(2.0, 100, memory_length=20, degree=5) == pytest.approx(0.52)
+    assert chance_level(2.0, 100, n_kernel_values=21, degree=5) == pytest.approx(0.52)
     report = FitReport(mse_history=(4.0, 1.0), cascade_orders=(1,), n_tested=3, n_accepted=1,
                        n_terms=50, stop_reason=StopReason.NO_REDUCTION)
     assert report.relative_mse == pytest.approx(0.25)
+
+
+# --------------------------------------------------------------------------- several inputs
+
+H3 = np.array([0.9, -0.4, 0.2])
+
+
+def two_inputs(seed: int) -> np.ndarray:
+    """(N, 2) coloured inputs of different scales and means."""
+    rng = np.random.default_rng(seed)
+    n = N_TRAIN + N_TEST
+    return np.column_stack((coloured_input(rng, n), 3.0 + 5.0 * coloured_input(rng, n)))
+
+
+def standardized(x: np.ndarray) -> np.ndarray:
+    return (x - x[:N_TRAIN].mean(axis=0)) / x[:N_TRAIN].std(axis=0)
+
+
+def two_input_wiener(x: np.ndarray) -> np.ndarray:
+    """One linear element per input, summed, then a static cubic: cross terms of the inputs."""
+    z = standardized(x)
+    return static_cubic(0.6 * causal_filter(H1, z[:, 0]) + 0.5 * causal_filter(H3, z[:, 1]))
+
+
+def two_input_hammerstein(x: np.ndarray) -> np.ndarray:
+    """A static polynomial of each input, each through its own linear element, summed."""
+    z = standardized(x)
+    return (causal_filter(H2, z[:, 0] + 0.4 * z[:, 0] ** 2 - 0.2 * z[:, 0] ** 3)
+            + causal_filter(H3, 0.5 * z[:, 1] ** 2 - 0.3 * z[:, 1]))
+
+
+def gyro_like(x: np.ndarray) -> np.ndarray:
+    """A rate-dependent error with memory on input 1, static in input 2, and their product."""
+    z = standardized(x)
+    rate, speed = causal_filter(np.array([0.7, 0.3]), z[:, 0]), z[:, 1]
+    return 0.8 * rate + 0.3 * rate ** 2 + 0.4 * speed + 0.5 * rate * speed
+
+
+# Held-out variance explained, measured over 4 data seeds x 2 fit seeds: 0.925-0.961 (Wiener,
+# whose cubic of a sum of two filtered inputs is a 26-lag Volterra series), 0.950-0.968
+# (Hammerstein), 0.993-0.997 (gyro-like).
+MULTI_SYSTEMS = {'wiener': (two_input_wiener, 0.92), 'hammerstein': (two_input_hammerstein, 0.94),
+                 'gyro_like': (gyro_like, 0.99)}
+
+
+@pytest.mark.parametrize('name', sorted(MULTI_SYSTEMS))
+def test_identifies_noise_free_two_input_systems(name):
+    system, bound = MULTI_SYSTEMS[name]
+    x = two_inputs(11)
+    y = system(x)
+    model = fit(x[:N_TRAIN], y[:N_TRAIN], CONFIG, np.random.default_rng(7))
+    assert model.n_inputs == 2 and model.memory_lengths == (MEMORY, MEMORY)
+    assert model.kernels.shape == (model.n_cascades, 2 * (MEMORY + 1))
+    assert variance_explained(model, x[N_TRAIN:], y[N_TRAIN:]) >= bound
+
+
+def test_two_input_system_with_noise_reaches_its_ceiling():
+    x = two_inputs(12)
+    clean = two_input_wiener(x)
+    rng = np.random.default_rng(3)
+    noise_var = 0.1 * float(np.var(clean))
+    y = clean + rng.normal(0.0, np.sqrt(noise_var), clean.size)
+    model = fit(x[:N_TRAIN], y[:N_TRAIN], CONFIG, np.random.default_rng(7))
+    ceiling = 1.0 - noise_var / float(np.var(y[N_TRAIN + MEMORY:]))
+    explained = variance_explained(model, x[N_TRAIN:], y[N_TRAIN:])
+    # Measured over 3 data seeds: 0.07-0.09 below the ceiling (the noise-free fit leaves 5 %).
+    assert ceiling - 0.1 <= explained <= ceiling + 0.02
+    assert variance_explained(model, x[N_TRAIN:], clean[N_TRAIN:]) >= 0.89
+
+
+def test_memory_per_input():
+    # A static second input needs one kernel value, and the fit uses n >= max R_i only.
+    x = two_inputs(13)
+    y = gyro_like(x)
+    model = fit(x[:N_TRAIN], y[:N_TRAIN], CONFIG, np.random.default_rng(7),
+                memory_lengths=(3, 0))
+    assert model.memory_lengths == (3, 0) and model.memory_length == 3
+    assert model.kernels.shape[1] == 4 + 1
+    assert model.report.n_terms == N_TRAIN - 3
+    assert variance_explained(model, x[N_TRAIN:], y[N_TRAIN:]) >= 0.99
+    # Too short a memory for input 1 (its filter has two taps) cannot explain it all
+    # (measured 0.92-0.93 on two data seeds).
+    short = fit(x[:N_TRAIN], y[:N_TRAIN], CONFIG, np.random.default_rng(7),
+                memory_lengths=(0, 0))
+    assert variance_explained(short, x[N_TRAIN:], y[N_TRAIN:]) < 0.95
+    with pytest.raises(PciError, match='2 memory lengths for 1 input'):
+        fit(x[:, 0], y, CONFIG, np.random.default_rng(0), memory_lengths=(3, 0))
+    with pytest.raises(PciError, match='memory lengths must be integers'):
+        fit(x, y, CONFIG, np.random.default_rng(0), memory_lengths=(3, -1))
+
+
+def test_an_irrelevant_input_is_left_out_and_noise_keeps_no_cascade():
+    x = two_inputs(14)
+    y = wiener(x[:, 0])
+    model = fit(x[:N_TRAIN], y[:N_TRAIN], CONFIG, np.random.default_rng(7))
+    assert variance_explained(model, x[N_TRAIN:], y[N_TRAIN:]) >= 0.95
+    rng = np.random.default_rng(15)
+    for seed in range(2):
+        noise = rng.normal(size=N_TRAIN)
+        empty = fit(x[:N_TRAIN], noise, CONFIG, np.random.default_rng(seed))
+        assert empty.n_cascades == 0
+
+
+def test_one_input_as_a_column_is_the_single_input_fit(wiener_model):
+    model, x, y = wiener_model
+    column = fit(x[:N_TRAIN, None], y[:N_TRAIN], CONFIG, np.random.default_rng(7))
+    np.testing.assert_array_equal(column.kernels, model.kernels)
+    np.testing.assert_array_equal(column.predict(x[:, None]), model.predict(x))
+
+
+def test_a_constant_input_contributes_nothing():
+    x = two_inputs(16)
+    x[:, 1] = 4.0
+    y = wiener(x[:, 0])
+    model = fit(x[:N_TRAIN], y[:N_TRAIN], CONFIG, np.random.default_rng(7))
+    assert model.input_scale[1] == 1.0 and model.input_mean[1] == 4.0
+    np.testing.assert_allclose(model.kernels[:, MEMORY + 1:], 0.0, atol=1e-12)
+    assert variance_explained(model, x[N_TRAIN:], y[N_TRAIN:]) >= 0.95
+
+
+def test_two_input_model_round_trip_and_format_1_files(wiener_model, tmp_path):
+    x = two_inputs(17)
+    y = two_input_hammerstein(x)
+    model = fit(x[:N_TRAIN], y[:N_TRAIN], CONFIG, np.random.default_rng(7),
+                memory_lengths=(MEMORY, 4))
+    model.save(tmp_path / 'two.npz')
+    loaded = PciModel.load(tmp_path / 'two.npz')
+    assert loaded.memory_lengths == (MEMORY, 4)
+    np.testing.assert_array_equal(loaded.predict(x), model.predict(x))
+    with pytest.raises(PciError, match='1 input'):
+        loaded.predict(x[:, 0])
+    # A file of format 1 (one input, scalar normalization, the config's memory) still loads.
+    single, x1, _ = wiener_model
+    single.save(tmp_path / 'v2.npz')
+    with np.load(tmp_path / 'v2.npz') as data:
+        contents = dict(data)
+    del contents['memory_lengths']
+    contents.update(format_version=np.array(1), input_mean=np.array(single.input_mean[0]),
+                    input_scale=np.array(single.input_scale[0]))
+    np.savez(tmp_path / 'v1.npz', **contents)
+    np.testing.assert_array_equal(PciModel.load(tmp_path / 'v1.npz').predict(x1),
+                                  single.predict(x1))
