@@ -12,7 +12,7 @@ import sys
 
 from riss_kfpci.cli.common import add_storage_argument
 from riss_kfpci.io.bags import BagError, BagFormat
-from riss_kfpci.io.gyro_errors import PROFILES
+from riss_kfpci.io.gyro_errors import ERROR_TERMS, PROFILES
 from riss_kfpci.io.simulator import simulate_drive, SimulationConfig, write_drive_bag
 
 
@@ -30,6 +30,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help='drive duration in seconds (default: %(default)s)')
     parser.add_argument('--gyro-errors', choices=PROFILES, default='adi',
                         help='gyro error profile (default: %(default)s)')
+    parser.add_argument('--gyro-error-terms', nargs='+', choices=ERROR_TERMS,
+                        default=list(ERROR_TERMS), metavar='TERM',
+                        help='keep only these terms of the gyro errors, the others dropped from '
+                             'the same realization (--gyro-quadratic/--gyro-cubic count as '
+                             'nonlinearity): an oracle or ablation; one or more of '
+                             f'{", ".join(ERROR_TERMS)} (default: all)')
     defaults = SimulationConfig()
     parser.add_argument('--gyro-quadratic', type=float, metavar='DEG_S',
                         default=math.degrees(defaults.gyro_quadratic_at_30dps_radps),
@@ -59,6 +65,7 @@ def main(argv=None) -> int:
     try:
         drive = simulate_drive(args.seed, args.duration, SimulationConfig(
             gyro_profile=args.gyro_errors,
+            gyro_error_terms=tuple(args.gyro_error_terms),
             gyro_quadratic_at_30dps_radps=math.radians(args.gyro_quadratic),
             gyro_cubic_at_30dps_radps=math.radians(args.gyro_cubic),
             odo_zero_below_mps=args.obd_cutoff_kmh / 3.6,

@@ -32,7 +32,10 @@ Optional (off by default, so the embedded bag's recipe is unchanged): creeping t
 stop (``creep_probability``: the car rolls at 0.3-1 m/s, under the OBD cut-off, while turning at
 0.5-1.5 deg/s, as cars do before a stop line) from a stream of their own; and the gyro grade
 (``gyro_profile``: any of ``gyro_errors.PROFILES``, the g-sensitivity fed with the forward
-acceleration and the centripetal v r of the truth).
+acceleration and the centripetal v r of the truth). ``gyro_error_terms`` keeps only some terms
+of the gyro's realization (``gyro_errors.ERROR_TERMS``; the c2, c3 nonlinearity above counts as
+``nonlinearity``), the others dropped from the same draws: the same drive with, say, only the
+unpredictable bias instability and white noise, for an oracle bound.
 
 Stamps: ``start_ns`` (2008-06-23 12:00:00 UTC) plus the simulated time; gyro at k * 0.1 s
 (k >= 1), odometer, GPS and reference at whole seconds from 0.
@@ -56,7 +59,13 @@ from riss_kfpci.core.samples import (
     SpeedSample,
 )
 from riss_kfpci.io import bags
-from riss_kfpci.io.gyro_errors import DEG, gyro_error_components, GyroErrorComponents
+from riss_kfpci.io.gyro_errors import (
+    check_profile,
+    DEG,
+    ERROR_TERMS,
+    gyro_error_components,
+    GyroErrorComponents,
+)
 
 _LOG = logging.getLogger(__name__)
 
@@ -88,6 +97,7 @@ class SimulationConfig:
     accel_mps2: float = 1.2
     decel_mps2: float = 1.8
     gyro_profile: str = 'adi'
+    gyro_error_terms: tuple[str, ...] = ERROR_TERMS
     gyro_quadratic_at_30dps_radps: float = 0.3 * DEG
     gyro_cubic_at_30dps_radps: float = 0.15 * DEG
     odo_lag_s: float = 0.2
@@ -338,6 +348,7 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     cfg = config
     if duration_s < cfg.initial_stop_s + 10.0:
         raise ValueError(f'duration must exceed {cfg.initial_stop_s + 10.0} s')
+    check_profile(cfg.gyro_profile, cfg.gyro_error_terms)
     streams = np.random.SeedSequence(seed).spawn(6)  # child i does not depend on the count
     rng_profile, rng_odo, rng_gps, rng_vel = (np.random.default_rng(s) for s in streams[:4])
     gyro_seed = int(streams[4].generate_state(1)[0])
@@ -368,7 +379,9 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     c2 = rng_nl.choice((-1.0, 1.0)) * cfg.gyro_quadratic_at_30dps_radps / ref_rate ** 2
     c3 = rng_nl.choice((-1.0, 1.0)) * cfg.gyro_cubic_at_30dps_radps / ref_rate ** 3
     extra = c2 * gyro_true ** 2 + c3 * gyro_true ** 3
-    gyro = gyro_true + errors.total_radps + extra
+    if 'nonlinearity' not in cfg.gyro_error_terms:
+        extra = np.zeros_like(extra)
+    gyro = gyro_true + errors.sum_of(cfg.gyro_error_terms) + extra
 
     # Odometer: scale error, lag, 1 km/h quantization, at whole seconds.
     sec_t = np.arange(int(math.floor(duration_s)) + 1, dtype=np.float64)

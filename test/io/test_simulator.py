@@ -1,5 +1,6 @@
 """Tests of the drive simulator: determinism, physical consistency, sensor error figures."""
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -257,3 +258,25 @@ def test_g_sensitivity_of_a_mems_gyro_follows_the_turns():
     speed = np.interp(drive.gyro_t_s, drive.truth_t_s, drive.truth_speed_mps)
     turning = np.abs(drive.gyro_true_radps) > math.radians(5.0)
     assert np.std(g_error[turning]) > np.std(g_error[~turning & (speed > 5.0)])
+
+
+def test_only_some_gyro_error_terms_of_the_same_realization(tmp_path):
+    """An oracle drive: the same seed, only the unpredictable terms; everything else equal."""
+    config = SimulationConfig(gyro_profile='mems')
+    full = simulate_drive(seed=4, duration_s=120.0, config=config)
+    kept = ('bias_instability', 'white_noise')
+    oracle = simulate_drive(seed=4, duration_s=120.0,
+                            config=dataclasses.replace(config, gyro_error_terms=kept))
+    np.testing.assert_array_equal(oracle.gyro_true_radps, full.gyro_true_radps)
+    np.testing.assert_array_equal(oracle.gps_lat_rad, full.gps_lat_rad)
+    np.testing.assert_allclose(oracle.gyro_radps - oracle.gyro_true_radps,
+                               full.gyro_errors.sum_of(kept), rtol=0.0, atol=1e-15)
+    assert not np.any(oracle.gyro_extra_nonlinear_radps)  # the c2, c3 terms are nonlinearity
+    out = tmp_path / 'oracle'
+    assert cli.main([str(out), '--seed', '4', '--duration', '120', '--gyro-errors', 'mems',
+                     '--gyro-error-terms', *kept]) == 0
+    rates = [s.rate_z_radps for s in bags.read_bag(out).samples if isinstance(s, GyroSample)]
+    np.testing.assert_allclose(rates, oracle.gyro_radps, rtol=0.0, atol=1e-12)
+    with pytest.raises(ValueError, match='unknown gyro error terms'):
+        simulate_drive(seed=4, duration_s=60.0, config=dataclasses.replace(
+            config, gyro_error_terms=('bias',)))
