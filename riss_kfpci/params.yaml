@@ -79,7 +79,8 @@ riss_kfpci_node:
     max_speed_mps: 90.0
     # a longer gap between gyro samples is not integrated across (s); range [0.01, 60.0]
     max_gyro_gap_s: 1.0
-    # PCI formulation: rate (project, gated) or paper (eqs. 11-13); one of: paper, rate
+    # PCI formulation: physical or rate (gated), paper or paper_feed_forward (eqs. 11-13, not
+    # gated); see core.training; one of: paper, paper_feed_forward, rate, physical
     pci_input: 'rate'
     # PCI linear element memory R (GPS epochs); range [0, 100]
     pci_memory_length: 8
@@ -97,11 +98,17 @@ riss_kfpci_node:
     pci_holdout_fraction: 0.3
     # length of the held-out shadow outages that score a model (s); range [5.0, 1000.0]
     pci_shadow_length_s: 60.0
-    # a rate model is used only if it cut the shadow cross-track SSE by this fraction; range [0.0,
-    # 1.0]
+    # a rate or physical model is used only if it cut the held-out shadow cross-track SSE by this
+    # fraction; range [0.0, 1.0]
     pci_min_score: 0.3
-    # bound of the rate model's gyro error, as a fraction of the turn rate; range [0.0, 1.0]
+    # nor if it made one held-out shadow outage in ten (or more) this many times worse (max error);
+    # range [1.0, 100.0]
+    pci_max_shadow_ratio: 1.5
+    # bound of the model's gyro error, as a fraction of the turn rate; range [0.0, 1.0]
     pci_max_rate_error_fraction: 0.1
+    # physical: the bound adds this much gyro error per m/s^2 of forward acceleration (rad/s per
+    # m/s^2; 0.5 deg/s/g, 5 times a MEMS g-sensitivity); range [0.0, 1.0]
+    pci_max_accel_error_radps_per_mps2: 0.000889870267621629
     # bound of the accumulated PCI azimuth correction in one outage (rad); range [0.0,
     # 3.141592653589793]
     pci_max_total_correction_rad: 0.08726646259971647

@@ -17,6 +17,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from riss_kfpci.core.constants import STANDARD_GRAVITY_MPS2
+
 _NUMPY_BOOL = np.bool_
 class ConfigError(ValueError):
     """A configuration value is unknown, of the wrong type or out of range."""
@@ -33,7 +35,9 @@ class PciInput(enum.Enum):
     """What the PCI model maps to the azimuth error (see core.training)."""
 
     PAPER = 'paper'  # input dA_KF, target dA_R = A_mech - dA_KF - A_GPS (eqs. 11-13)
+    PAPER_FEED_FORWARD = 'paper_feed_forward'  # the same, dA_KF of a free mechanization
     RATE = 'rate'    # input the gyro rate, target the per-epoch azimuth error against the GPS
+    PHYSICAL = 'physical'  # rate, acceleration, speed, time; targets from a smoother
 
 
 class Method(enum.Enum):
@@ -195,7 +199,8 @@ class EngineConfig:
 
     # KF-PCI (method kfpci): training and the safety gate.
     pci_input: PciInput = param(
-        PciInput.RATE, 'PCI formulation: rate (project, gated) or paper (eqs. 11-13)')
+        PciInput.RATE, 'PCI formulation: physical or rate (gated), paper or paper_feed_forward '
+        '(eqs. 11-13, not gated); see core.training')
     pci_memory_length: int = param(
         8, 'PCI linear element memory R (GPS epochs)', 0, 100)
     pci_polynomial_degree: int = param(
@@ -213,10 +218,18 @@ class EngineConfig:
     pci_shadow_length_s: float = param(
         60.0, 'length of the held-out shadow outages that score a model (s)', 5.0, 1000.0)
     pci_min_score: float = param(
-        0.3, 'a rate model is used only if it cut the shadow cross-track SSE by this fraction',
-        0.0, 1.0)
+        0.3, 'a rate or physical model is used only if it cut the held-out shadow cross-track '
+        'SSE by this fraction', 0.0, 1.0)
+    pci_max_shadow_ratio: float = param(
+        1.5, 'nor if it made one held-out shadow outage in ten (or more) this many times worse '
+        '(max error)', 1.0, 100.0)
     pci_max_rate_error_fraction: float = param(
-        0.1, "bound of the rate model's gyro error, as a fraction of the turn rate", 0.0, 1.0)
+        0.1, "bound of the model's gyro error, as a fraction of the turn rate", 0.0, 1.0)
+    pci_max_accel_error_radps_per_mps2: float = param(
+        0.5 * DEG / STANDARD_GRAVITY_MPS2, 'physical: the bound adds this much gyro error per '
+        'm/s^2 of forward acceleration (rad/s per m/s^2; 0.5 deg/s/g, 5 times a MEMS '
+        'g-sensitivity)', 0.0, 1.0)
+
     pci_max_total_correction_rad: float = param(
         5.0 * DEG, 'bound of the accumulated PCI azimuth correction in one outage (rad)',
         0.0, math.pi)

@@ -1,6 +1,7 @@
-"""Constants shared by the layers: time units, the package's names, the input roles."""
+"""Constants shared by the layers: units, the package's names, the input roles."""
 
 NS_PER_S = 1_000_000_000
+STANDARD_GRAVITY_MPS2 = 9.80665
 
 PACKAGE = 'riss_kfpci'
 NODE_NAME = 'riss_kfpci_node'

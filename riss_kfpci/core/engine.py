@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 import logging
 import math
 from pathlib import Path
-from typing import Mapping
+from typing import Any, Mapping
 
 from riss_kfpci.core import kalman, training
 from riss_kfpci.core.config import EngineConfig, Method
@@ -70,6 +70,7 @@ class EngineStatus:
     problems: tuple[str, ...] = ()
     pci_state: str = 'disabled'
     pci_score: float = math.nan
+    pci_gate: tuple[tuple[str, Any], ...] = ()
 
 
 class NavigationEngine:
@@ -158,7 +159,12 @@ class NavigationEngine:
             problems=tuple(problem.value for problem in self.problems.recent(now_ns)),
             pci_state=self._pci.state(),
             pci_score=self._pci.score(),
+            pci_gate=self._pci.gate(),
         )
+
+    def pci_decisions(self) -> list[dict[str, Any]]:
+        """The PCI models trained so far with the gate's decision on each (method kfpci)."""
+        return self._pci.decisions()
 
     def save_pci_model(self, path: str | Path) -> None:
         """Save the current PCI model (ValueError if none was trained; OSError on I/O)."""
@@ -303,7 +309,7 @@ class NavigationEngine:
         if stationary != stops.stationary:
             self._catch_up()  # F and Q differ while stopped: one kind per interval
         stops.stationary = stationary
-        self._pci.gyro_step(compensated, dt_s)
+        self._pci.gyro_step(rate_radps, compensated, dt_s, speed, odometer.accel_mps2, stationary)
         if outage.secondary is not None or (outage.runs_mechanization_ii
                                             and kf.heading_initialized
                                             and self.mode is NavMode.OUTAGE):

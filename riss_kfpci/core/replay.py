@@ -1,6 +1,6 @@
 """Offline replay: the engine fed straight from samples, deterministic, with simulated outages."""
 
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.engine import NavigationEngine
@@ -10,13 +10,15 @@ from riss_kfpci.core.samples import NavSolution, Sample
 
 
 def run_offline(samples: Iterable[Sample], config: EngineConfig | None = None,
-                method: Method = Method.KF, outages: Sequence[OutageWindow] = ()
-                ) -> list[NavSolution]:
+                method: Method = Method.KF, outages: Sequence[OutageWindow] = (),
+                pci_decisions: list[dict[str, Any]] | None = None) -> list[NavSolution]:
     """
     Run the engine over samples as a node receives them, GPS withheld inside ``outages``.
 
     The samples go through the node's stamp-order buffer (no delay) to the engine, so a bag
     read in its log order and the same messages over DDS give the same solutions.
+    :param pci_decisions: if given, extended with the PCI models of the run and the gate's
+        decision on each (``NavigationEngine.pci_decisions``).
     :return: one solution per gyro sample after initialization.
     """
     config = config or EngineConfig()
@@ -32,6 +34,8 @@ def run_offline(samples: Iterable[Sample], config: EngineConfig | None = None,
                     keep(solution)
         for ordered in order.flush():
             process(ordered)  # no gyro sample after them: no solution
+        if pci_decisions is not None:
+            pci_decisions.extend(engine.pci_decisions())
     finally:
         engine.close()
     return solutions

@@ -4,7 +4,7 @@ PCI azimuth-error models for KF-PCI (paper section 4).
 Training data, training, the safety gate, the outage corrector, and the trainers (inline, and
 in a background worker process with a model slot).
 
-Two formulations (``PciInput``):
+Four formulations (``PciInput``):
 
 ``paper`` (eqs. 11-13): one training pair per GPS epoch while the car moves, input the KF azimuth
 error estimate dA_KF, target dA_R = A_mech - dA_KF - A_GPS. With closed-loop feedback the KF's
@@ -13,20 +13,46 @@ the update's estimate; during an outage the KF only predicts, dA_KF = 0, and the
 constant dA_R: A_corr = A_mech - dA_R (eq. 13). Kept as printed; its score is reported, it is
 not gated.
 
-``rate`` (the project's): input the compensated gyro rate averaged over the epoch (the physics of
-MEMS scale-factor and rate-nonlinearity errors, with PCI's memory as the rate history), target
-the azimuth error the mechanization made in that epoch, measured against the GPS course:
-(A_mech- - A_GPS)_k - (A_KF+ - A_GPS)_(k-1) (the KF's own per-epoch corrections spread a turn's
-error over many epochs and into the bias). A model is used only when it reduced the cross-track
-error of shadow outages (bias-frozen copies of the filter) on held-out recent GPS data; it then
-corrects the azimuth of both mechanizations every epoch, so the KF's bias estimate is not
-polluted by the rate-dependent error it cannot model, and the target adds the correction back
-(the model always learns the whole rate-dependent error). Corrections are bounded per epoch
-(a fraction of the turn) and per outage.
+``paper_feed_forward`` (eqs. 11-13 in the feed-forward reading, paper Figs. 3-4): the
+mechanization A_mech runs free (the raw gyro, never corrected) and the KF's errors are not
+reset, so its *predicted* azimuth error dA_KF = A_mech - A_KF- grows with the estimated bias,
+in an outage too: the prediction carries information. Input dA_KF (predicted), target
+dA_R = A_mech - dA_KF - A_GPS (eq. 12); in an outage, eq. (13) with dA_R predicted from the
+dA_KF history. Not gated, like ``paper``.
+
+``rate`` (the project's first): input the compensated gyro rate averaged over the epoch (the
+physics of MEMS scale-factor and rate-nonlinearity errors, with PCI's memory as the rate
+history), target the azimuth error the mechanization made in that epoch, measured against the
+GPS course: (A_mech- - A_GPS)_k - (A_KF+ - A_GPS)_(k-1) (the KF's own per-epoch corrections
+spread a turn's error over many epochs and into the bias). A model is used only when it reduced
+the cross-track error of shadow outages (bias-frozen copies of the filter) on held-out recent
+GPS data; it then corrects the azimuth of both mechanizations every epoch, so the KF's bias
+estimate is not polluted by the rate-dependent error it cannot model, and the target adds the
+correction back (the model always learns the whole rate-dependent error). Corrections are
+bounded per epoch (a fraction of the turn) and per outage.
+
+``physical``: the multiple-input PCI of four inputs with the physics of low-cost gyro errors
+(``PHYSICAL_INPUTS``: the compensated rate and the odometer's forward acceleration with memory,
+the speed and the time since start without), and targets from a fixed-interval smoother of the
+heading error over the whole window (``core.smoother``): the error the mechanization made in
+each epoch, where it made it, estimated from the GPS courses before and after it; epochs without
+a usable course (slow, stopped, gated) stay in the sequence. Used as ``rate``: gated by the
+shadow outages, every epoch with GPS and in outages; its correction is zero without rate and
+acceleration (the bias and its drift are the KF's), bounded by a fraction of the turn plus a
+g-sensitivity bound times the acceleration.
+
+The gate (``rate``, ``physical``): on the newest ``holdout_fraction`` of the window, shadow
+outages every ``shadow_spacing_epochs`` epochs. A model is used only if its held-out score (the
+cross-track SSE it removes) reaches ``min_score``, its shadows are not worse on average (mean
+of the per-shadow max error), and not more than one shadow in ten has its max error grown by
+``max_shadow_ratio`` or more. Not the worst shadow: even the exact model of the structured
+error makes single outages worse, where the structured error had cancelled the bias drift (the
+worst of some 50 held-out shadows 2-5x for the exact error of a simulated nonlinear gyro; the
+worst of 10 real outages 1.6-2.9x with the structured terms removed, README).
 """
 
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, fields, replace
 import json
 import logging
 import math
@@ -38,14 +64,25 @@ from pathlib import Path
 import signal
 import threading
 import traceback
-from typing import Protocol
+from typing import NamedTuple, Protocol, Sequence
 
 import numpy as np
 
 from riss_kfpci.core import pci
 from riss_kfpci.core.config import EngineConfig, PciInput
+from riss_kfpci.core.smoother import (
+    course_std_rad,
+    filter_heading_error,
+    smooth_with_likelihood,
+    SmootherNoise,
+)
 
 _LOG = logging.getLogger(__name__)
+
+PAPER_KINDS = (PciInput.PAPER, PciInput.PAPER_FEED_FORWARD)  # not gated
+PHYSICAL_INPUTS = ('rate_radps', 'accel_mps2', 'speed_mps', 'time_s')
+RATE_INPUT, ACCEL_INPUT = 0, 1  # their columns (the rate formulation has the first only)
+SHADOW_FLOOR_M = 1.0  # per-shadow max errors below the GPS noise are not compared as ratios
 
 
 @dataclass(frozen=True)
@@ -62,13 +99,38 @@ class TrainingSettings:
     shadow_length_epochs: int
     shadow_spacing_epochs: int
     min_score: float
+    max_shadow_ratio: float
     max_rate_error_fraction: float
+    max_accel_error_radps_per_mps2: float
     max_total_correction_rad: float
+    smoother_noise: SmootherNoise
     seed: int
+
+    @property
+    def memory_lengths(self) -> tuple[int, ...]:
+        """R of each input: the rate and acceleration with memory, the speed and time static."""
+        if self.input_kind is PciInput.PHYSICAL:
+            return (self.memory_length, self.memory_length, 0, 0)
+        return (self.memory_length,)
 
 
 SHADOW_SPACING_EPOCHS = 10  # held-out shadow outages start this many epochs apart
+MIN_SIGNIFICANCE = 2.0      # standard errors of the held-out reduction a model must show
 MIN_HELD_OUT_EPOCHS = 10    # fewer held-out epochs cannot say whether a model helps
+
+
+@dataclass(frozen=True)
+class ShadowResult:
+    """What a model did to the held-out shadow outages (gain applied)."""
+
+    score: float              # 1 - cross-track SSE with / without
+    gain: float               # the least-squares scale of the correction, in [0, 1]
+    n_shadows: int
+    mean_max_without_m: float  # mean of the per-shadow max |cross-track error|
+    mean_max_with_m: float
+    ratio_p90: float          # 90th percentile of per-shadow (max with + 1) / (max without + 1)
+    worst_ratio: float        # their largest
+    significance: float       # mean per-shadow reduction of the max error / its standard error
 
 
 @dataclass(frozen=True)
@@ -83,6 +145,7 @@ class AzimuthModel:
     n_epochs: int
     version: int
     reason: str
+    shadows: ShadowResult | None = None
 
     @property
     def n_cascades(self) -> int:
@@ -96,63 +159,114 @@ class AzimuthModel:
         return self.pci_model
 
 
-class TrainingBuffer:
+class Epoch(NamedTuple):
     """
-    A bounded window of 1 Hz-ish training epochs.
+    One training epoch, from one GPS velocity to the next (1 s at 1 Hz GPS).
 
-    Each epoch: input, target (``rate``: the azimuth error rate, rad/s; ``paper``: dA_R, rad),
-    the KF's azimuth correction in the epoch (rad), GPS speed (m/s), the KF gyro bias estimate
-    (rad/s), segment id. Shadow outages take epochs as 1 s long.
+    ``inputs``: the formulation's PCI inputs; ``target``: ``rate`` the azimuth error rate made
+    (rad/s), ``paper`` kinds dA_R (rad), ``physical`` NaN (the smoother gives it); the KF's
+    azimuth correction in the epoch (rad), the GPS speed (m/s), the KF gyro bias (rad/s); for
+    the smoother: the epoch's duration, the time the heading was integrated (not held), the
+    angle turned, the uncorrected heading's error against the GPS course (NaN without a usable
+    course) and the GPS velocity std.
     """
+
+    inputs: tuple[float, ...]
+    target: float
+    kf_correction_rad: float
+    speed_mps: float
+    gyro_bias_radps: float
+    duration_s: float = 1.0
+    heading_time_s: float = 1.0
+    turn_rad: float = 0.0
+    course_residual_rad: float = math.nan
+    velocity_std_mps: float = math.nan
+
+
+class TrainingBuffer:
+    """A bounded window of training epochs, in segments (no epoch follows one of another)."""
 
     def __init__(self, max_epochs: int):
-        self._epochs: deque[tuple[float, float, float, float, float, int]] = deque(
-            maxlen=max_epochs)
+        self._epochs: deque[tuple[Epoch, int]] = deque(maxlen=max_epochs)
         self._segment = 0
 
     def __len__(self) -> int:
         return len(self._epochs)
 
-    def add(self, input_value: float, target: float, kf_correction_rad: float,
-            speed_mps: float, gyro_bias_radps: float) -> None:
-        self._epochs.append((input_value, target, kf_correction_rad, speed_mps,
-                             gyro_bias_radps, self._segment))
+    def add(self, epoch: Epoch) -> None:
+        self._epochs.append((epoch, self._segment))
 
     def break_segment(self) -> None:
         """The next epoch does not follow the previous one (an outage or a gap)."""
         self._segment += 1
 
     def arrays(self) -> 'TrainingData':
-        data = np.array(self._epochs, dtype=float).reshape(-1, 6)
-        return TrainingData(*(data[:, column].copy() for column in range(5)))
+        return TrainingData.from_epochs([epoch for epoch, _ in self._epochs],
+                                        [segment for _, segment in self._epochs])
 
-    def recent_inputs(self, count: int) -> np.ndarray:
-        """The last ``count`` inputs of the current segment (the model's history)."""
-        out: list[float] = []
-        for epoch in reversed(self._epochs):
-            if epoch[-1] != self._segment or len(out) >= count:
+    def recent_inputs(self, count: int) -> list[tuple[float, ...]]:
+        """The inputs of the last ``count`` epochs of the current segment (model history)."""
+        out: list[tuple[float, ...]] = []
+        for epoch, segment in reversed(self._epochs):
+            if segment != self._segment or len(out) >= count:
                 break
-            out.append(epoch[0])
-        return np.array(out[::-1], dtype=float)
+            out.append(epoch.inputs)
+        return out[::-1]
+
+
+def _unset() -> np.ndarray:
+    """A TrainingData field not given (filled with its default in ``__post_init__``)."""
+    return np.zeros(0)
 
 
 @dataclass(frozen=True)
 class TrainingData:
-    """A snapshot of the training window, one entry per epoch."""
+    """
+    A snapshot of the training window, one entry per epoch (fields of ``Epoch``).
+
+    ``inputs`` is (epochs, inputs); given 1-D it is one input. Fields after
+    ``gyro_bias_radps`` default to 1 s epochs integrated throughout, without turns or courses,
+    all in one segment.
+    """
 
     inputs: np.ndarray
     targets: np.ndarray
     kf_correction_rad: np.ndarray
     speed_mps: np.ndarray
     gyro_bias_radps: np.ndarray
+    duration_s: np.ndarray = field(default_factory=_unset)
+    heading_time_s: np.ndarray = field(default_factory=_unset)
+    turn_rad: np.ndarray = field(default_factory=_unset)
+    course_residual_rad: np.ndarray = field(default_factory=_unset)
+    velocity_std_mps: np.ndarray = field(default_factory=_unset)
+    segment: np.ndarray = field(default_factory=_unset)
+
+    def __post_init__(self) -> None:
+        n = len(self.targets)
+        defaults = {'duration_s': 1.0, 'heading_time_s': 1.0, 'turn_rad': 0.0,
+                    'course_residual_rad': math.nan, 'velocity_std_mps': math.nan,
+                    'segment': 0.0}
+        for name, value in defaults.items():
+            if getattr(self, name).size == 0 < n:
+                object.__setattr__(self, name, np.full(n, value))
+        inputs = np.asarray(self.inputs, dtype=float)
+        object.__setattr__(self, 'inputs',
+                           inputs.reshape(n, inputs.shape[1] if inputs.ndim == 2 else 1))
+
+    @classmethod
+    def from_epochs(cls, epochs: Sequence[Epoch], segments: Sequence[int]) -> 'TrainingData':
+        n = len(epochs)
+        columns = np.array([epoch[1:] for epoch in epochs], dtype=float).reshape(
+            n, len(Epoch._fields) - 1)
+        width = len(epochs[0].inputs) if epochs else 1
+        names = [f.name for f in fields(cls)][1:len(Epoch._fields)]  # targets .. velocity
+        return cls(inputs=np.array([epoch.inputs for epoch in epochs],
+                                   dtype=float).reshape(n, width),
+                   segment=np.array(segments, dtype=float),
+                   **{name: columns[:, c].copy() for c, name in enumerate(names)})
 
     def __len__(self) -> int:
-        return len(self.inputs)
-
-    def tail(self, start: int) -> 'TrainingData':
-        return TrainingData(self.inputs[start:], self.targets[start:],
-                            self.kf_correction_rad[start:], self.speed_mps[start:],
-                            self.gyro_bias_radps[start:])
+        return len(self.targets)
 
 
 def settings_from_config(config: EngineConfig) -> TrainingSettings:
@@ -168,8 +282,14 @@ def settings_from_config(config: EngineConfig) -> TrainingSettings:
         shadow_length_epochs=int(config.pci_shadow_length_s),
         shadow_spacing_epochs=SHADOW_SPACING_EPOCHS,
         min_score=config.pci_min_score,
+        max_shadow_ratio=config.pci_max_shadow_ratio,
         max_rate_error_fraction=config.pci_max_rate_error_fraction,
+        max_accel_error_radps_per_mps2=config.pci_max_accel_error_radps_per_mps2,
         max_total_correction_rad=config.pci_max_total_correction_rad,
+        smoother_noise=SmootherNoise(
+            arw_rad_per_sqrt_s=config.gyro_noise_radps,
+            bias_std_radps=config.gyro_bias_std_radps,
+            bias_corr_time_s=config.gyro_bias_corr_time_s),
         seed=config.pci_seed,
     )
 
@@ -186,16 +306,100 @@ def pci_config(settings: TrainingSettings) -> pci.PciConfig:
                          max_cascades=settings.max_cascades, chance_multiple=0.0)
 
 
-def shadow_cross_track(data: TrainingData, predicted: np.ndarray,
-                       settings: TrainingSettings) -> tuple[np.ndarray, np.ndarray]:
+def _segments(data: TrainingData) -> list[slice]:
+    """The epochs of each segment of the window."""
+    starts = np.flatnonzero(np.diff(data.segment, prepend=math.nan) != 0.0)
+    return [slice(int(start), int(end))
+            for start, end in zip(starts, np.append(starts[1:], len(data)))]
+
+
+def smoothed_errors(data: TrainingData, settings: TrainingSettings
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    The smoothed heading error e_k of the uncorrected heading, and the error made (rad).
+
+    The error made in epoch k is e_k - e_(k-1) within a segment, and at a segment's first
+    epoch the drift of the smoothed residual bias (nothing before it is known).
+    """
+    made, error = np.zeros(len(data)), np.zeros(len(data))
+    parts = _segments(data)
+    smoothed, _ = smooth_with_likelihood([_course_arrays(data, part) for part in parts],
+                                         settings.smoother_noise)
+    for part, segment in zip(parts, smoothed):
+        error[part] = segment.error_rad
+        made[part] = np.concatenate(([segment.bias_radps[0] * data.heading_time_s[part][0]],
+                                     np.diff(segment.error_rad)))
+    return error, made
+
+
+def _course_arrays(data: TrainingData, part: slice, correction_rad: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The smoother's arguments for one segment; the courses of a heading corrected by it."""
+    courses = data.course_residual_rad[part]
+    if correction_rad is not None:
+        courses = courses - np.cumsum(correction_rad[part])
+    return (data.heading_time_s[part], data.duration_s[part], data.turn_rad[part], courses,
+            course_std_rad(data.velocity_std_mps[part], data.speed_mps[part],
+                           data.inputs[part, RATE_INPUT]))
+
+
+def filter_shadows(data: TrainingData, error_rad: np.ndarray, correction_rad: np.ndarray,
+                   epochs: slice, settings: TrainingSettings) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Cross-track errors of shadow outages of an emulated KF, without and from a correction.
+
+    For ``physical``, where the smoother knows the heading error ``error_rad`` of the
+    uncorrected heading over the window. The KF's heading channel is emulated by the
+    smoother's forward pass without its turn term (the engine KF's gyro model: angle random
+    walk and Gauss-Markov bias) on the window's courses: once on the uncorrected heading, once
+    on the heading corrected by the model from the window's start on (so its bias estimate no
+    longer takes in the part of the error the model removes). A shadow outage from the end of
+    epoch s (inside ``epochs``, every ``shadow_spacing_epochs``, within one segment) keeps the
+    emulated KF's heading and bias of epoch s; its heading error then grows as the error of
+    the (corrected) heading less the frozen estimates, and the cross-track error as the sum
+    of speed * duration * heading error. L = ``shadow_length_epochs``.
+    :return: (shadows x L) cross-track error without the correction, and the part it removes.
+    """
+    noise = replace(settings.smoother_noise, turn_error_fraction=0.0)
+    length = settings.shadow_length_epochs
+    without, removed = [], []
+    for part in _segments(data):
+        first, last = max(part.start, epochs.start), min(part.stop, epochs.stop)
+        if last - first <= length:
+            continue
+        offset = part.start
+        corrected = np.cumsum(correction_rad[part])
+        plain_error, plain_bias = filter_heading_error(*_course_arrays(data, part), noise)
+        model_error, model_bias = filter_heading_error(
+            *_course_arrays(data, part, correction_rad), noise)
+        heading_time = np.cumsum(data.heading_time_s[part])
+        along = data.speed_mps[part] * data.duration_s[part]
+        error = error_rad[part]
+        for s in range(first - offset, last - offset - length, settings.shadow_spacing_epochs):
+            window = slice(s + 1, s + 1 + length)
+            elapsed = heading_time[window] - heading_time[s]
+            error_without = error[window] - plain_error[s] - plain_bias[s] * elapsed
+            error_with = (error[window] - corrected[window] - model_error[s]
+                          - model_bias[s] * elapsed)
+            without.append(np.cumsum(along[window] * error_without))
+            removed.append(np.cumsum(along[window] * (error_without - error_with)))
+    return np.array(without).reshape(-1, length), np.array(removed).reshape(-1, length)
+
+
+def shadow_cross_track(data: TrainingData, made_rad: np.ndarray, correction_rad: np.ndarray,
+                       settings: TrainingSettings, accumulate: bool = True
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """
     Cross-track errors of shadow outages without and from the model's correction.
 
     A shadow outage over epochs [s, s + L) is a copy of the filter without GPS from s on: its
-    gyro bias stays at the estimate of epoch s, so its per-epoch azimuth error is the KF's
-    correction of that epoch minus the bias the KF learned since s (1 s epochs). The error
-    accumulates, and the cross-track error grows as cumsum(speed * azimuth error). L is
-    ``shadow_length_epochs``, or all of the data when that is shorter.
+    gyro bias stays at the estimate of epoch s, so its per-epoch azimuth error is the error
+    mechanization I made in that epoch (``made_rad``) minus the bias the KF learned since s,
+    times the heading time. The error accumulates, and the cross-track error grows as the sum
+    of speed * duration * azimuth error. ``correction_rad`` is the model's azimuth correction
+    of each epoch, summed over the shadow (``accumulate``, as the corrector of ``rate`` and
+    ``physical`` does) or a level (``paper`` kinds). L is ``shadow_length_epochs``, or all of
+    the data when that is shorter.
     :return: (shadows x L) cross-track error without a model, and the part the model removes.
     """
     length = min(settings.shadow_length_epochs, len(data))
@@ -203,36 +407,52 @@ def shadow_cross_track(data: TrainingData, predicted: np.ndarray,
     for start in range(0, max(len(data) - length, 0) + 1, settings.shadow_spacing_epochs):
         window = slice(start, start + length)
         frozen_bias = data.gyro_bias_radps[start]
-        error = data.kf_correction_rad[window] - (data.gyro_bias_radps[window] - frozen_bias)
-        speed = data.speed_mps[window]
-        without.append(np.cumsum(speed * np.cumsum(error)))
-        removed.append(np.cumsum(speed * np.cumsum(predicted[window])))
+        error = made_rad[window] - ((data.gyro_bias_radps[window] - frozen_bias)
+                                    * data.heading_time_s[window])
+        along = data.speed_mps[window] * data.duration_s[window]
+        correction = correction_rad[window]
+        without.append(np.cumsum(along * np.cumsum(error)))
+        removed.append(np.cumsum(along * (np.cumsum(correction) if accumulate else correction)))
     return np.array(without).reshape(-1, length), np.array(removed).reshape(-1, length)
 
 
-def shadow_score(data: TrainingData, predicted: np.ndarray,
-                 settings: TrainingSettings) -> tuple[float, float]:
+def shadow_result(without: np.ndarray, removed: np.ndarray,
+                  independence: float = 1.0) -> ShadowResult:
     """
-    (score, gain) of a model on the held-out shadow outages; score <= 0: it does not help.
+    The gain, score and per-shadow figures of a correction on the shadow outages.
 
     The gain in [0, 1] scales the correction to minimize the cross-track SSE (least squares on
     the held-out shadows: a model that explains part of the error is trusted for that part).
-    score = 1 - SSE(with gain * model) / SSE(without), and 0 unless the scaled model also helps
-    in most shadows (median per-shadow reduction > 0).
+    score = 1 - SSE(with gain * model) / SSE(without), and 0 (gain 0) unless the scaled model
+    also helps in most shadows (median per-shadow reduction > 0). The significance is the mean
+    reduction of the per-shadow max error over its standard error, the shadows counted as
+    ``independence`` times as many independent ones (overlapping shadows share their errors).
     """
-    without, removed = shadow_cross_track(data, predicted, settings)
     energy = float(np.sum(removed * removed))
     sse_without = float(np.sum(without * without))
-    if energy <= 0.0 or sse_without <= 0.0:
-        return 0.0, 0.0
-    gain = min(max(float(np.sum(without * removed)) / energy, 0.0), 1.0)
+    gain = 0.0
+    if energy > 0.0 and sse_without > 0.0:
+        gain = min(max(float(np.sum(without * removed)) / energy, 0.0), 1.0)
     residual = without - gain * removed
-    per_shadow_without = np.sum(without * without, axis=1)
-    per_shadow_with = np.sum(residual * residual, axis=1)
-    helped = per_shadow_with < per_shadow_without
+    helped = np.sum(residual * residual, axis=1) < np.sum(without * without, axis=1)
     if gain <= 0.0 or np.mean(helped) <= 0.5:
-        return 0.0, 0.0
-    return 1.0 - float(np.sum(residual * residual)) / sse_without, gain
+        gain = 0.0
+        residual = without
+    score = 1.0 - float(np.sum(residual * residual)) / sse_without if gain > 0.0 else 0.0
+    max_without = np.max(np.abs(without), axis=1, initial=0.0)
+    max_with = np.max(np.abs(residual), axis=1, initial=0.0)
+    ratios = (max_with + SHADOW_FLOOR_M) / (max_without + SHADOW_FLOOR_M)
+    reduction = max_without - max_with
+    spread = float(np.std(reduction, ddof=1)) if reduction.size > 1 else 0.0
+    n_independent = max(independence * reduction.size, 1.0)
+    significance = 0.0
+    if reduction.size and gain > 0.0:
+        significance = (math.inf if spread == 0.0
+                        else float(np.mean(reduction)) / (spread / math.sqrt(n_independent)))
+    return ShadowResult(score, gain, len(without), float(np.mean(max_without)),
+                        float(np.mean(max_with)),
+                        float(np.percentile(ratios, 90.0)) if ratios.size else 1.0,
+                        float(np.max(ratios)) if ratios.size else 1.0, significance)
 
 
 def _truncated(model: pci.PciModel, n_cascades: int) -> pci.PciModel:
@@ -241,64 +461,153 @@ def _truncated(model: pci.PciModel, n_cascades: int) -> pci.PciModel:
                    u_low=model.u_low[:n_cascades], u_high=model.u_high[:n_cascades])
 
 
-def rate_error(model: pci.PciModel, rates: np.ndarray, settings: TrainingSettings) -> np.ndarray:
+def error_rate(model: pci.PciModel, inputs: np.ndarray, settings: TrainingSettings
+               ) -> np.ndarray:
     """
-    Azimuth error rate (rad/s) of each epoch predicted from its mean gyro rate.
+    Azimuth error rate (rad/s) of each epoch predicted from its inputs (rows, with history).
 
-    Zero at zero rate, bounded.
+    Zero without rate (and acceleration), bounded.
 
-    The model's output for a car that does not turn is removed: a constant rate error is the gyro
-    bias, which the KF estimates; PCI corrects only what depends on the rate (scale factor,
-    nonlinearity, their dynamics). The error is at most ``max_rate_error_fraction`` of the rate.
+    The model's output for a car that does not turn (``rate``) or turns and accelerates not
+    (``physical``: the same speed and time, zero rate and acceleration) is removed: an error
+    without them is the gyro bias, which the KF estimates; PCI corrects what depends on the
+    motion (scale factor, nonlinearity, g-sensitivity, their dynamics). The error is at most
+    ``max_rate_error_fraction`` of the rate, plus for ``physical``
+    ``max_accel_error_radps_per_mps2`` times the acceleration.
     """
-    at_rest = float(model.predict(np.zeros(model.memory_length + 1))[-1])
+    inputs = np.asarray(inputs, dtype=float).reshape(len(inputs), -1)
+    rates = inputs[:, RATE_INPUT]
     limit = settings.max_rate_error_fraction * np.abs(rates)
-    return np.clip(model.predict(rates) - at_rest, -limit, limit)
+    if settings.input_kind is PciInput.PHYSICAL:
+        at_rest = inputs.copy()
+        at_rest[:, (RATE_INPUT, ACCEL_INPUT)] = 0.0
+        limit = limit + settings.max_accel_error_radps_per_mps2 * np.abs(inputs[:, ACCEL_INPUT])
+        return np.clip(model.predict(inputs) - model.predict(at_rest), -limit, limit)
+    rest = float(model.predict(np.zeros(model.memory_length + 1))[-1])
+    return np.clip(model.predict(inputs) - rest, -limit, limit)
+
+
+def _gate(shadows: ShadowResult, settings: TrainingSettings) -> str | None:
+    """Why a model with these held-out shadows is not used, or None when it passes."""
+    if shadows.score < settings.min_score:
+        return f'held-out shadow score {shadows.score:.3f} < {settings.min_score}'
+    if shadows.mean_max_with_m > shadows.mean_max_without_m:
+        return (f'held-out shadows worse on average ({shadows.mean_max_without_m:.2f} -> '
+                f'{shadows.mean_max_with_m:.2f} m)')
+    if shadows.ratio_p90 > settings.max_shadow_ratio:
+        return (f'one held-out shadow in ten {shadows.ratio_p90:.2f}x worse or more '
+                f'(> {settings.max_shadow_ratio})')
+    if shadows.significance < MIN_SIGNIFICANCE:
+        return (f'held-out improvement not significant ({shadows.significance:.1f} standard '
+                f'errors < {MIN_SIGNIFICANCE:g})')
+    return None
+
+
+def _describe(shadows: ShadowResult) -> str:
+    return (f'held-out score {shadows.score:.3f} on {shadows.n_shadows} shadows, mean max '
+            f'{shadows.mean_max_without_m:.2f} -> {shadows.mean_max_with_m:.2f} m '
+            f'({shadows.significance:.1f} SE), ratio p90 {shadows.ratio_p90:.2f}, worst '
+            f'{shadows.worst_ratio:.2f}')
 
 
 def train_model(data: TrainingData, settings: TrainingSettings, version: int) -> AzimuthModel:
     """
-    Fit PCI on the older part of the window, choose the number of cascades on the newer part.
+    Fit PCI on the window, with the number of cascades, the gain and the gate from folds.
 
-    ``paper`` models are fitted on the whole window and never gated (the paper has no gate);
-    their held-out score is still computed and reported.
+    ``rate`` and ``physical``: the window is cut into contiguous folds of about
+    ``holdout_fraction`` of it; each is held out in turn from a fit on the others, and the
+    shadow outages of all the held-out folds together choose the number of cascades and the
+    gain and decide the gate (three folds see three times the shadows of one held-out part,
+    and a choice among the cascade counts is not made on the few shadows it is judged by).
+    The model used is fitted on the whole window. ``paper`` kinds are fitted on the whole
+    window and never gated (the paper has no gate); their shadows on the newest fold (in
+    sample) are reported.
     """
     n = len(data)
-    inputs, targets = data.inputs, data.targets
+    kind = settings.input_kind
     rng = np.random.default_rng([settings.seed, version])
 
-    def result(model: pci.PciModel | None, score: float, usable: bool, reason: str,
-               gain: float = 1.0) -> AzimuthModel:
-        return AzimuthModel(model, settings.input_kind, score, usable, gain, n, version, reason)
+    def result(model: pci.PciModel | None, usable: bool, reason: str,
+               shadows: ShadowResult | None = None, gain: float = 1.0) -> AzimuthModel:
+        score = shadows.score if shadows is not None else math.nan
+        return AzimuthModel(model, kind, score, usable, gain, n, version, reason, shadows)
 
     if n < settings.min_epochs:
-        return result(None, math.nan, False, f'only {n} epochs')
-    split = int(round(n * (1.0 - settings.holdout_fraction)))
-    if n - split < MIN_HELD_OUT_EPOCHS:
-        return result(None, math.nan, False,
-                      f'{n - split} held-out epochs are too few to score a model')
+        return result(None, False, f'only {n} epochs')
+    n_folds = max(2, int(round(1.0 / settings.holdout_fraction)))
+    bounds = np.linspace(0, n, n_folds + 1).round().astype(int)
+    folds = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+    if folds[-1].stop - folds[-1].start < MIN_HELD_OUT_EPOCHS:
+        return result(None, False, f'{n // n_folds} held-out epochs are too few to score a model')
     config = pci_config(settings)
+    memory = settings.memory_lengths
+    independence = min(settings.shadow_spacing_epochs / settings.shadow_length_epochs, 1.0)
     try:
-        if settings.input_kind is PciInput.PAPER:
-            model = pci.fit(inputs, targets, config, rng)
-            predicted = model.predict(inputs)[split:]
-            score, _ = shadow_score(data.tail(split), predicted, settings)
-            return result(model, score, model.n_cascades > 0, 'paper: no gate')
-        model = pci.fit(inputs[:split], targets[:split], config, rng)
+        if kind in PAPER_KINDS:
+            model = pci.fit(data.inputs, data.targets, config, rng, memory)
+            newest = folds[-1]
+            level = model.predict(data.inputs)[newest]  # the corrector's dA_R, a level
+            part = _part(data, newest)
+            shadows = shadow_result(*shadow_cross_track(part, part.kf_correction_rad, level,
+                                                        settings, accumulate=False),
+                                    independence)
+            return result(model, model.n_cascades > 0, f'{kind.value}: no gate; '
+                          f'{_describe(shadows)}', shadows)
+        if kind is PciInput.PHYSICAL:
+            heading_error, made = smoothed_errors(data, settings)
+            targets = made / data.duration_s
+        else:
+            made, targets = data.kf_correction_rad, data.targets
+        fold_models = []
+        for fold in folds:
+            kept = np.r_[0:fold.start, fold.stop:n]
+            fold_models.append(pci.fit(data.inputs[kept], targets[kept], config, rng, memory))
+        model = pci.fit(data.inputs, targets, config, rng, memory)
     except pci.PciError as error:
-        return result(None, math.nan, False, f'PCI fit failed: {error}')
-    best_k, best_score, best_gain = 0, 0.0, 0.0
-    for k in range(1, model.n_cascades + 1):
-        predicted = rate_error(_truncated(model, k), inputs, settings)[split:]
-        score, gain = shadow_score(data.tail(split), predicted, settings)
-        if score > best_score:
-            best_k, best_score, best_gain = k, score, gain
-    if best_k == 0 or best_score < settings.min_score:
-        return result(None, best_score, False,
-                      f'held-out shadow score {best_score:.3f} < {settings.min_score}')
-    return result(_truncated(model, best_k), best_score, True,
-                  f'{best_k} of {model.n_cascades} cascades, gain {best_gain:.2f}, '
-                  f'held-out score {best_score:.3f}', best_gain)
+        return result(None, False, f'PCI fit failed: {error}')
+
+    def held_out_shadows(corrections: list[np.ndarray]) -> ShadowResult:
+        """The shadows of every fold, each with its fold model's correction (rad/epoch)."""
+        without, removed = [], []
+        for fold, correction in zip(folds, corrections):
+            if kind is PciInput.PHYSICAL:
+                w, r = filter_shadows(data, heading_error, correction, fold, settings)
+            else:
+                part = _part(data, fold)
+                w, r = shadow_cross_track(part, made[fold], correction[fold], settings)
+            without.append(w)
+            removed.append(r)
+        return shadow_result(np.concatenate(without), np.concatenate(removed), independence)
+
+    zero = held_out_shadows([np.zeros(n)] * n_folds)
+    if zero.n_shadows == 0:
+        return result(None, False, 'no held-out shadow outage fits the window')
+    best: tuple[int, ShadowResult] | None = None
+    best_rejected = (0, zero, 'no cascade')
+    for k in range(1, max(m.n_cascades for m in fold_models) + 1):
+        shadows = held_out_shadows([
+            error_rate(_truncated(m, k), data.inputs, settings) * data.duration_s
+            for m in fold_models])
+        why_not = _gate(shadows, settings)
+        if why_not is None:
+            if best is None or shadows.score > best[1].score:
+                best = (k, shadows)
+        elif best_rejected[0] == 0 or shadows.score > best_rejected[1].score:
+            best_rejected = (k, shadows, why_not)
+    if best is None or model.n_cascades == 0:
+        k, shadows, why_not = best_rejected
+        return result(None, False, f'{why_not} (best of {n_folds} folds x up to '
+                      f'{model.n_cascades} cascades: {k}; {_describe(shadows)})', shadows)
+    k, shadows = best
+    k = min(k, model.n_cascades)
+    return result(_truncated(model, k), True,
+                  f'{k} of {model.n_cascades} cascades, gain {shadows.gain:.2f}, '
+                  f'{_describe(shadows)}', shadows, shadows.gain)
+
+
+def _part(data: TrainingData, epochs: slice) -> TrainingData:
+    """The epochs of a slice of the window."""
+    return replace(data, **{f.name: getattr(data, f.name)[epochs] for f in fields(data)})
 
 
 class AzimuthCorrector:
@@ -306,33 +615,41 @@ class AzimuthCorrector:
     A model's azimuth correction, one epoch at a time.
 
     In an outage (``epoch``), eq. (13): ``paper``: dA_R predicted from dA_KF = 0 (the KF
-    prediction in an outage), a level; ``rate``: per-epoch errors predicted from the gyro rate
-    history, accumulated. With GPS (``epoch_error``, ``rate`` only): the epoch's error alone.
+    prediction in an outage), a level; ``paper_feed_forward``: dA_R predicted from the history
+    of the KF's predicted dA_KF, a level; ``rate``, ``physical``: per-epoch errors predicted from
+    the input history, accumulated. With GPS (``epoch_error``, ``rate`` and ``physical``): the
+    epoch's error alone.
     """
 
-    def __init__(self, model: AzimuthModel, history: np.ndarray, settings: TrainingSettings):
+    def __init__(self, model: AzimuthModel, history: Sequence[tuple[float, ...]],
+                 settings: TrainingSettings):
         self._model = model
         self._settings = settings
         self._pci = model.fitted
         memory = self._pci.memory_length
-        self._inputs = deque(history[-memory:].tolist(), maxlen=memory + 1)
+        self._inputs: deque[tuple[float, ...]] = deque(list(history)[len(history) - memory:],
+                                                       maxlen=memory + 1)
         self.total_rad = 0.0
 
-    def epoch_error(self, input_value: float, duration_s: float) -> float:
-        """The azimuth error predicted for an epoch of this mean rate (rad, ``rate`` only)."""
-        self._inputs.append(input_value)
-        error_radps = float(rate_error(self._pci, np.array(self._inputs), self._settings)[-1])
+    def epoch_error(self, inputs: tuple[float, ...], duration_s: float) -> float:
+        """The azimuth error predicted for an epoch of these inputs (rad, rate and physical)."""
+        self._inputs.append(inputs)
+        error_radps = float(error_rate(self._pci, np.array(self._inputs), self._settings)[-1])
         return self._model.gain * error_radps * duration_s
 
-    def epoch(self, input_value: float, duration_s: float) -> float:
-        """Close an outage epoch with its input; return the total correction so far (rad)."""
+    def epoch(self, inputs: tuple[float, ...], duration_s: float) -> float:
+        """Close an outage epoch with its inputs; return the total correction so far (rad)."""
         settings = self._settings
         model = self._pci
-        if self._model.input_kind is PciInput.PAPER:
+        kind = self._model.input_kind
+        if kind is PciInput.PAPER:
             zeros = np.zeros(model.memory_length + 1)
             self.total_rad = float(model.predict(zeros)[-1])
+        elif kind is PciInput.PAPER_FEED_FORWARD:
+            self._inputs.append(inputs)
+            self.total_rad = float(model.predict(np.array(self._inputs))[-1])
         else:
-            self.total_rad += self.epoch_error(input_value, duration_s)
+            self.total_rad += self.epoch_error(inputs, duration_s)
         limit = settings.max_total_correction_rad
         self.total_rad = min(max(self.total_rad, -limit), limit)
         return self.total_rad
@@ -356,7 +673,7 @@ def load_model(path: str | Path, version: int) -> AzimuthModel:
         return AzimuthModel(pci_model, PciInput(meta['input_kind']), float(meta['score']),
                             bool(meta['usable']), float(meta['gain']), int(meta['n_epochs']),
                             version, f'loaded from {path}: {meta["reason"]}')
-    except (KeyError, TypeError, json.JSONDecodeError, pci.PciError) as error:
+    except (KeyError, TypeError, ValueError, json.JSONDecodeError, pci.PciError) as error:
         raise ValueError(f'{path}: not a saved PCI model ({error})') from None
 
 

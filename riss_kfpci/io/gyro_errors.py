@@ -60,10 +60,11 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from riss_kfpci.core.constants import STANDARD_GRAVITY_MPS2
+
 DEG = math.pi / 180.0
 ERROR_TERMS = ('constant_bias', 'scale_factor', 'nonlinearity', 'bias_instability',
                'white_noise', 'thermal_drift', 'g_sensitivity')
-G_MPS2 = 9.80665
 
 
 @dataclass(frozen=True)
@@ -105,14 +106,14 @@ GYRO_SPECS = {
                          warmup_amplitude_radps=0.0, thermal_sine_amplitude_radps=0.0),
     'mems': GyroSpec(scale_factor_bound=0.005, bias_instability_radps=0.03 * DEG,
                      warmup_amplitude_radps=0.1 * DEG,
-                     g_sensitivity_radps_per_mps2=0.1 * DEG / G_MPS2),
+                     g_sensitivity_radps_per_mps2=0.1 * DEG / STANDARD_GRAVITY_MPS2),
     'automotive': GyroSpec(full_scale_radps=100.0 * DEG, bias_bound_radps=0.3 * DEG,
                            bias_min_fraction=1.0 / 3.0, scale_factor_bound=0.02,
                            nonlinearity_fraction=0.0005, bias_instability_radps=0.01 * DEG,
                            bias_corr_time_s=300.0, arw_rad_per_sqrt_s=1.5 * DEG / 60.0,
                            warmup_amplitude_radps=0.05 * DEG,
                            thermal_sine_amplitude_radps=0.02 * DEG,
-                           g_sensitivity_radps_per_mps2=0.05 * DEG / G_MPS2),
+                           g_sensitivity_radps_per_mps2=0.05 * DEG / STANDARD_GRAVITY_MPS2),
 }
 PROFILES = ('none', *GYRO_SPECS)
 

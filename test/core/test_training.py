@@ -42,9 +42,9 @@ def test_a_rate_dependent_error_is_learned_and_passes_the_gate():
     assert model.usable, model.reason
     assert model.score > 0.5
     assert 0.0 < model.gain <= 1.0
-    predicted = training.rate_error(model.pci_model, rates, SETTINGS)
+    predicted = training.error_rate(model.pci_model, rates, SETTINGS)
     # Zero at rest: a constant error is the gyro bias, the KF's job; bounded by the turn.
-    assert abs(training.rate_error(model.pci_model, np.zeros(20), SETTINGS)[-1]) < 1e-12
+    assert abs(training.error_rate(model.pci_model, np.zeros(20), SETTINGS)[-1]) < 1e-12
     assert np.all(np.abs(predicted) <= SETTINGS.max_rate_error_fraction * np.abs(rates))
     held_out = slice(int(0.7 * N_EPOCHS), None)
     assert np.corrcoef(predicted[held_out], truth[held_out])[0, 1] > 0.9
@@ -70,10 +70,16 @@ def test_shadow_score_of_the_exact_error_is_one_and_of_nothing_zero():
     rng = np.random.default_rng(4)
     rates = coloured_rates(rng, 300)
     data = epochs(0.01 * rates, rates)
-    score, gain = training.shadow_score(data, 0.01 * rates, SETTINGS)
-    assert score == pytest.approx(1.0)
-    assert gain == pytest.approx(1.0)
-    assert training.shadow_score(data, np.zeros(300), SETTINGS) == (0.0, 0.0)
+    exact = training.shadow_result(*training.shadow_cross_track(
+        data, data.kf_correction_rad, 0.01 * rates, SETTINGS))
+    assert exact.score == pytest.approx(1.0)
+    assert exact.gain == pytest.approx(1.0)
+    assert exact.mean_max_with_m == pytest.approx(0.0, abs=1e-12)
+    assert exact.ratio_p90 < exact.worst_ratio < 1.0
+    nothing = training.shadow_result(*training.shadow_cross_track(
+        data, data.kf_correction_rad, np.zeros(300), SETTINGS))
+    assert (nothing.score, nothing.gain, nothing.worst_ratio) == (0.0, 0.0, 1.0)
+    assert nothing.mean_max_with_m == nothing.mean_max_without_m > 0.0
 
 
 def test_shadow_error_includes_the_bias_learned_after_the_shadow_start():
@@ -82,7 +88,8 @@ def test_shadow_error_includes_the_bias_learned_after_the_shadow_start():
     settings = dataclasses.replace(SETTINGS, shadow_length_epochs=n, shadow_spacing_epochs=n)
     bias = np.linspace(0.0, 1e-3, n)
     data = training.TrainingData(np.zeros(n), np.zeros(n), np.zeros(n), np.ones(n), bias)
-    without, removed = training.shadow_cross_track(data, np.zeros(n), settings)
+    without, removed = training.shadow_cross_track(data, data.kf_correction_rad, np.zeros(n),
+                                                   settings)
     expected = np.cumsum(np.cumsum(-(bias - bias[0])))
     np.testing.assert_allclose(without[0], expected)
     assert np.all(removed == 0.0)
@@ -95,8 +102,8 @@ def test_corrector_accumulates_bounded_corrections():
     model = training.train_model(epochs(k * rates ** 2, rates), SETTINGS, version=1)
     assert model.usable
     settings = dataclasses.replace(SETTINGS, max_total_correction_rad=math.radians(0.5))
-    corrector = training.AzimuthCorrector(model, rates[:20], settings)
-    totals = [corrector.epoch(math.radians(30.0), 1.0) for _ in range(200)]
+    corrector = training.AzimuthCorrector(model, [(r,) for r in rates[:20]], settings)
+    totals = [corrector.epoch((math.radians(30.0),), 1.0) for _ in range(200)]
     assert np.all(np.diff(np.abs(totals)) >= 0.0)
     assert abs(totals[-1]) == pytest.approx(math.radians(0.5))
 
@@ -107,9 +114,10 @@ def test_corrections_scale_with_the_epoch_duration():
     rates = coloured_rates(rng, N_EPOCHS)
     k = 0.2 / math.radians(30.0) ** 2 * math.radians(1.0)
     model = training.train_model(epochs(k * rates ** 2, rates), SETTINGS, version=1)
-    one = training.AzimuthCorrector(model, rates[:20], SETTINGS)
-    two = training.AzimuthCorrector(model, rates[:20], SETTINGS)
-    rate = math.radians(20.0)
+    history = [(r,) for r in rates[:20]]
+    one = training.AzimuthCorrector(model, history, SETTINGS)
+    two = training.AzimuthCorrector(model, history, SETTINGS)
+    rate = (math.radians(20.0),)
     error = one.epoch_error(rate, 1.0)
     assert error != 0.0
     assert two.epoch_error(rate, 2.0) == pytest.approx(2.0 * error)
@@ -172,7 +180,8 @@ def test_background_trainer_closes_while_training():
 def test_a_failed_training_is_logged_and_the_worker_goes_on(caplog):
     rng = np.random.default_rng(9)
     rates = coloured_rates(rng, N_EPOCHS)
-    broken = training.TrainingData(None, None, None, None, None)  # train_model raises
+    broken = epochs(rates, rates)
+    object.__setattr__(broken, 'targets', None)  # train_model raises
     trainer = training.BackgroundTrainer(SETTINGS)
     try:
         with caplog.at_level(logging.ERROR, logger=training.__name__):
@@ -273,3 +282,73 @@ def test_a_window_shorter_than_the_shadow_outages_is_scored_on_what_there_is():
     rates = coloured_rates(rng, 60)
     model = training.train_model(epochs(0.01 * rates ** 2, rates), settings, version=1)
     assert model.n_epochs == 60 and math.isfinite(model.score)  # 18 held out, 18 s shadows
+
+
+PHYSICAL = training.settings_from_config(EngineConfig(pci_min_train_s=200.0,
+                                                      pci_input=PciInput.PHYSICAL))
+
+
+def physical_epochs(rng: np.random.Generator, n: int, scale: float, g_radps_per_mps2: float
+                    ) -> tuple[training.TrainingData, np.ndarray]:
+    """
+    1 s epochs of a gyro with a scale-factor and a g-sensitivity error, and noisy GPS courses.
+
+    The uncorrected heading's error grows by the structured error, a residual bias drift and
+    angle random walk; the course measures it with 0.5 deg of noise.
+    :return: the epochs and the structured error rate of each (rad/s).
+    """
+    rates = coloured_rates(rng, n)
+    accel = np.convolve(rng.normal(0.0, 1.0, n) * (rng.random(n) < 0.2), np.ones(5) / 3.0,
+                        mode='same')
+    speed = np.clip(10.0 + np.cumsum(accel) * 0.1, 3.0, 20.0)
+    structured = scale * rates + g_radps_per_mps2 * accel
+    bias = np.cumsum(rng.normal(0.0, math.radians(0.0005), n))
+    error = np.cumsum(structured + bias + rng.normal(0.0, math.radians(0.05), n))
+    inputs = np.column_stack((rates, accel, speed, np.arange(n, dtype=float)))
+    course = error + rng.normal(0.0, math.radians(0.5), n)
+    ones = np.ones(n)
+    data = training.TrainingData(inputs, np.full(n, math.nan), np.zeros(n), speed, np.zeros(n),
+                                 ones, ones, rates, course, np.full(n, 0.05 * 10.0 / 9.0))
+    return data, structured
+
+
+def test_a_physical_model_learns_scale_factor_and_g_sensitivity_from_noisy_courses():
+    rng = np.random.default_rng(21)
+    data, structured = physical_epochs(rng, N_EPOCHS, 0.01, math.radians(0.05))
+    model = training.train_model(data, PHYSICAL, version=1)
+    assert model.usable, model.reason
+    assert model.score > 0.5 and 0.0 < model.gain <= 1.0
+    shadows = model.shadows
+    assert shadows.mean_max_with_m < shadows.mean_max_without_m
+    assert shadows.ratio_p90 <= PHYSICAL.max_shadow_ratio
+    predicted = training.error_rate(model.pci_model, data.inputs, PHYSICAL)
+    # Measured over 3 data seeds: held-out score 0.51-0.61, correlation 0.83-0.92 (0.83 here);
+    # one of the 3 is refused (a tenth of its shadows 1.63x worse: its bias drift, no longer
+    # cancelled by the structured error in them, shows).
+    assert np.corrcoef(predicted, structured)[0, 1] > 0.8
+    at_rest = data.inputs.copy()
+    at_rest[:, :2] = 0.0  # no turn, no acceleration: no correction (the bias is the KF's)
+    np.testing.assert_allclose(training.error_rate(model.pci_model, at_rest, PHYSICAL), 0.0,
+                               atol=1e-15)
+
+
+def test_a_gyro_without_structured_error_gets_no_physical_model():
+    rng = np.random.default_rng(22)
+    data, _ = physical_epochs(rng, N_EPOCHS, 0.0, 0.0)
+    model = training.train_model(data, PHYSICAL, version=1)
+    assert not model.usable, model.reason
+
+
+def test_filter_shadows_of_the_exact_correction_remove_the_structured_error():
+    rng = np.random.default_rng(23)
+    data, structured = physical_epochs(rng, 600, 0.01, 0.0)
+    error, made = training.smoothed_errors(data, PHYSICAL)
+    exact = training.shadow_result(*training.filter_shadows(data, error, structured,
+                                                            slice(400, 600), PHYSICAL))
+    assert exact.n_shadows == (600 - 400 - PHYSICAL.shadow_length_epochs) // 10
+    assert exact.score > 0.5 and exact.gain > 0.8
+    none = training.filter_shadows(data, error, np.zeros(600), slice(400, 600), PHYSICAL)[1]
+    assert np.all(none == 0.0)
+    # The smoother's errors made follow the structured error (with the bias drift and the
+    # angle random walk on top): correlation measured 0.60-0.75 over 3 seeds, 0.75 here.
+    assert np.corrcoef(made, structured)[0, 1] > 0.7
