@@ -5,7 +5,7 @@ import logging
 import math
 from pathlib import Path
 import sys
-from typing import Callable, Iterable, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from riss_kfpci.core.config import ConfigError, EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
@@ -95,9 +95,10 @@ def with_progress(samples: Sequence[Sample], label: str) -> Iterator[Sample]:
 
 
 def run_method(samples: Sequence[Sample], config: EngineConfig, method: Method,
-               outages: Sequence[OutageWindow], label: str) -> list[NavSolution]:
-    """run_offline with progress logging."""
-    return run_offline(with_progress(samples, label), config, method, outages)
+               outages: Sequence[OutageWindow], label: str,
+               pci_decisions: list[dict[str, Any]] | None = None) -> list[NavSolution]:
+    """run_offline with progress logging (and the PCI models' gate decisions, if asked)."""
+    return run_offline(with_progress(samples, label), config, method, outages, pci_decisions)
 
 
 def check_bag_path(path: Path) -> None:

@@ -194,9 +194,11 @@ def _evaluate(args) -> int:
     cases = []
     for plan in plans:
         evaluations = []
+        pci_models: list[dict] = []
         for method in methods:
             label = f'{plan["name"]} {method.value}'
-            solutions = run_method(data.samples, config, method, plan['windows'], label)
+            solutions = run_method(data.samples, config, method, plan['windows'], label,
+                                   pci_models if method is Method.KFPCI else None)
             evaluation = evaluate_method(method.value, track_from_poses(solutions), reference,
                                          plan['windows'])
             for result in evaluation.outages:
@@ -207,7 +209,8 @@ def _evaluate(args) -> int:
         case = EvaluationCase(name=plan['name'], windows=tuple(plan['windows']),
                               methods=tuple(evaluations), reference=reference,
                               origin_ns=data.start_ns, rule=plan['rule'],
-                              warning=plan['warning'], moving_fractions=plan['fractions'])
+                              warning=plan['warning'], moving_fractions=plan['fractions'],
+                              pci_models=tuple(pci_models))
         sys.stdout.write(text_report(case) + '\n')
         cases.append(case)
     if args.report is not None:

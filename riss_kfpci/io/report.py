@@ -51,6 +51,8 @@ class EvaluationCase:
 
     Times in tables and plots are seconds after ``origin_ns`` (the bag's first message).
     ``rule`` states how the windows were chosen (placement rule and seed, or given by hand).
+    ``pci_models``: the PCI models of the KF-PCI run and the gate's decision on each
+    (``NavigationEngine.pci_decisions``).
     """
 
     name: str
@@ -61,6 +63,7 @@ class EvaluationCase:
     rule: str
     warning: str | None = None
     moving_fractions: tuple[float, ...] = field(default=())
+    pci_models: tuple[dict[str, Any], ...] = field(default=())
 
     @property
     def has_azimuth(self) -> bool:
@@ -199,6 +202,37 @@ def _markdown_grid(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return '\n'.join(lines)
 
 
+PCI_HEADER = ('model', 'trained at (s)', 'input', 'epochs', 'cascades', 'used', 'gain',
+              'held-out score', 'shadows', 'mean max KF -> KF-PCI (m)', 'ratio p90 / worst')
+
+
+def pci_model_rows(case: EvaluationCase) -> list[list[str]]:
+    """One row per PCI model of the case's KF-PCI run: when, what, the gate's decision."""
+    rows = []
+    for model in case.pci_models:
+        stamp_ns = model.get('stamp_ns')
+        rows.append([
+            str(model['version']),
+            '-' if stamp_ns is None else _fmt((stamp_ns - case.origin_ns) / NS_PER_S, 0),
+            model['input'], str(model['epochs']), str(model['cascades']),
+            'yes' if model['usable'] else 'no', _fmt(model['gain']), _fmt(model['score'], 3),
+            str(model['shadows']),
+            f'{_fmt(model["shadow_mean_max_without_m"])} -> '
+            f'{_fmt(model["shadow_mean_max_with_m"])}',
+            f'{_fmt(model["shadow_ratio_p90"])} / {_fmt(model["shadow_worst_ratio"])}'])
+    return rows
+
+
+def pci_summary_line(case: EvaluationCase) -> str | None:
+    """How many PCI models were trained and used in the KF-PCI run, and the last decision."""
+    if not case.pci_models:
+        return None
+    used = sum(1 for model in case.pci_models if model['usable'])
+    last = case.pci_models[-1]
+    return (f'KF-PCI: {len(case.pci_models)} model(s) trained, {used} passed the gate; '
+            f'the last: {"used" if last["usable"] else "not used"}, {last["reason"]}')
+
+
 FOOTNOTE = ('t5: seconds from the outage start until the horizontal error first reaches 5 m '
             '(t5rms: until the running RMS does); * = never within the outage (the duration).')
 
@@ -211,6 +245,9 @@ def text_report(case: EvaluationCase) -> str:
     parts.append(_text_grid(*outage_table(case, with_rms_time=False)))
     parts.append(_text_grid(*summary_table(case)))
     parts += improvement_lines(case)
+    summary = pci_summary_line(case)
+    if summary is not None:
+        parts.append(summary)
     parts.append(FOOTNOTE)
     return '\n'.join(parts) + '\n'
 
@@ -226,6 +263,10 @@ def markdown_case(case: EvaluationCase, images: Sequence[str] = ()) -> str:
         parts += [_markdown_grid(*azimuth_table(case)), '']
     parts += [f'- {line}' for line in improvement_lines(case)]
     parts.append('')
+    if case.pci_models:
+        parts += ['KF-PCI models and the safety gate (held-out shadow outages; a model is used '
+                  'only if it passed):', '', _markdown_grid(PCI_HEADER, pci_model_rows(case)),
+                  '', f'- {pci_summary_line(case)}', '']
     parts += [f'![{Path(image).stem}]({image})' for image in images]
     return '\n'.join(parts) + '\n'
 
@@ -404,6 +445,9 @@ def case_to_dict(case: EvaluationCase) -> dict[str, Any]:
         'name': case.name, 'rule': case.rule, 'warning': case.warning,
         'threshold_m': case.methods[0].outages[0].threshold_m if case.windows else 5.0,
         'windows': windows, 'methods': methods,
+        'pci_models': [{**model, 'trained_at_s': (None if model.get('stamp_ns') is None else
+                                                  (model['stamp_ns'] - case.origin_ns) / NS_PER_S)}
+                       for model in case.pci_models],
         'improvements': [{'a': i.method_a, 'b': i.method_b, 'max_error': i.max_error,
                           'rms_error': i.rms_error, 'time_to_threshold': i.time_to_threshold,
                           'time_to_threshold_rms': i.time_to_threshold_rms}

@@ -185,6 +185,7 @@ class NodeDiagnostics:
             ('gyro_bias_deg_per_h', math.degrees(status.gyro_bias_radps) * 3600.0),
             ('odometer_scale', status.odometer_scale), ('stationary', status.stationary),
             ('pci_state', status.pci_state), ('pci_score', status.pci_score),
+            *status.pci_gate,
             ('solutions_published', published),
             ('problems', ', '.join(problems) or 'none'),
         ]

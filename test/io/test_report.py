@@ -1,5 +1,6 @@
 """Tests of the evaluation report: tables, results.json and PNG plots."""
 
+import dataclasses
 import json
 import math
 
@@ -11,6 +12,7 @@ from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.io.metrics import evaluate_method, NS_PER_S, Track
 from riss_kfpci.io.outages import PlacementRule
 from riss_kfpci.io.report import (
+    case_to_dict,
     EvaluationCase,
     improvements,
     markdown_case,
@@ -141,3 +143,24 @@ def test_no_azimuth_plot_without_reference_heading(case, tmp_path):
     assert not plain.has_azimuth
     assert plot_azimuth(plain, tmp_path / 'azimuth.png') is None
     assert 'abs dA' not in ' '.join(summary_table(plain)[0])
+
+
+def test_pci_models_and_gate_decisions_in_the_report(case, tmp_path):
+    decision = {'version': 1, 'stamp_ns': T0_NS + 120 * NS_PER_S, 'input': 'physical',
+                'epochs': 900, 'cascades': 3, 'usable': True, 'score': 0.61, 'gain': 0.8,
+                'reason': '3 of 10 cascades', 'shadows': 40,
+                'shadow_mean_max_without_m': 6.0, 'shadow_mean_max_with_m': 4.0,
+                'shadow_ratio_p90': 1.2, 'shadow_worst_ratio': math.nan}
+    refused = {**decision, 'version': 2, 'stamp_ns': None, 'usable': False,
+               'reason': 'held-out shadow score 0.100 < 0.3'}
+    with_models = dataclasses.replace(case, pci_models=(decision, refused))
+    assert ('KF-PCI: 2 model(s) trained, 1 passed the gate; the last: not used, held-out '
+            'shadow score 0.100 < 0.3') in text_report(with_models)
+    markdown = markdown_case(with_models)
+    assert '| 1 | 120 | physical | 900 | 3 | yes | 0.80 | 0.610 | 40 | 6.00 -> 4.00 |' in markdown
+    assert '| 2 | - |' in markdown
+    files = write_report(tmp_path / 'pci', [with_models], 'pci', plots=False)
+    (entry,) = json.loads(files.results_json.read_text())['cases']
+    assert [m['trained_at_s'] for m in entry['pci_models']] == [120.0, None]
+    assert entry['pci_models'][0]['shadow_worst_ratio'] is None  # NaN is not JSON
+    assert 'KF-PCI models' not in markdown_case(case) and 'pci_models' in case_to_dict(case)

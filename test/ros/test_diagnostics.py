@@ -28,7 +28,7 @@ def engine_status(**changes) -> SimpleNamespace:
     values = dict(mode=NavMode.GNSS, initialized=True, heading_initialized=True,
                   time_since_gnss_s=0.1, distance_since_gnss_m=1.0, gyro_bias_radps=0.0,
                   odometer_scale=1.0, stationary=False, counts={}, problems=(),
-                  pci_state='disabled', pci_score=math.nan)
+                  pci_state='disabled', pci_score=math.nan, pci_gate=())
     values.update(changes)
     return SimpleNamespace(**values)
 
@@ -165,3 +165,17 @@ def test_silent_inputs_and_an_outage_are_reported():
     assert values(navigation)['method'] == 'kf'
     assert values(navigation)['solutions_published'] == '7'
     assert values(inputs)['received_imu'] == '55' and values(inputs)['rate_imu_hz'] == '10'
+
+
+def test_the_pci_gate_decisions_and_held_out_scores_are_reported():
+    drive = Drive()
+    drive.advance(1.0)
+    gate = (('pci_models_trained', 3), ('pci_models_used', 1),
+            ('pci_held_out_mean_max_kf_m', 6.5), ('pci_held_out_ratio_p90', 1.2))
+    navigation, _ = drive.report(engine_status(pci_state='ready: 2 of 10 cascades',
+                                               pci_score=0.61, pci_gate=gate))
+    reported = values(navigation)
+    assert reported['pci_state'] == 'ready: 2 of 10 cascades'
+    assert float(reported['pci_score']) == pytest.approx(0.61)
+    assert reported['pci_models_trained'] == '3' and reported['pci_models_used'] == '1'
+    assert float(reported['pci_held_out_mean_max_kf_m']) == pytest.approx(6.5)
