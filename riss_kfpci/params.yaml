@@ -41,6 +41,26 @@ riss_kfpci_node:
     init_azimuth_std_rad: 3.141592653589793
     # GPS and odometer speed above which the azimuth is taken from GPS velocity; range [0.1, 50.0]
     heading_init_min_speed_mps: 3.0
+    # the azimuth is taken from the track of the fixes once the vehicle has driven this far (with
+    # or without GPS velocity; any speed) (m); range [1.0, 1000.0]
+    heading_init_min_distance_m: 10.0
+    # the track gives the azimuth only once its std is below this (rad); range
+    # [0.0017453292519943296, 1.5707963267948966]
+    heading_init_max_std_rad: 0.08726646259971647
+    # without GPS velocity (none, or silent for gnss_timeout_s), a velocity from two fixes at least
+    # this far apart along the way (m); range [0.5, 1000.0]
+    fix_velocity_min_distance_m: 5.0
+    # the two fixes of a velocity from fixes are at most this far apart in time (s); range [0.1,
+    # 60.0]
+    fix_velocity_max_baseline_s: 5.0
+    # IMU roll in the vehicle frame (static transform base_link <- imu, deg); NaN (all three):
+    # unknown, learnt from gravity in linear_acceleration, else z up; range [-180.0, 180.0]
+    imu_mount_roll_deg: .nan
+    # IMU pitch in the vehicle frame (deg); NaN: see imu_mount_roll_deg; range [-90.0, 90.0]
+    imu_mount_pitch_deg: .nan
+    # IMU yaw in the vehicle frame (deg; does not change the yaw rate); NaN: see
+    # imu_mount_roll_deg; range [-180.0, 180.0]
+    imu_mount_yaw_deg: .nan
     # lower bound of the GPS position std (m); range [0.01, 1000.0]
     gnss_position_std_floor_m: 1.0
     # GPS position std when the receiver gives no covariance (m); range [0.01, 1000.0]
@@ -56,12 +76,22 @@ riss_kfpci_node:
     # consecutive gated fixes that agree with each other re-anchor the position (longer than a
     # multipath jump); range [2, 1000]
     gnss_reanchor_count: 10
+    # after an outage, this many consecutive fixes must agree with each other before they move the
+    # filter (1: the first is used at once); range [1, 60]
+    gnss_return_agreeing_fixes: 3
     # GPS measurements older than the filter time by more than this are dropped (s); range [0.0,
     # 5.0]
     gnss_max_latency_s: 0.5
     # odometer must read zero this long before the car counts as stopped (s); range [0.0, 60.0]
     stop_min_duration_s: 2.0
-    # compensated gyro rate above which the car is not stopped (rad/s); range [0.0, 1.0]
+    # the stop test looks at the gyro rate over this window: its mean and spread (s); range [0.1,
+    # 10.0]
+    stop_window_s: 1.0
+    # a window whose mean rate or spread lies beyond this many sigma of the at-rest noise and the
+    # bias uncertainty is not a stop; range [1.0, 10.0]
+    stop_test_sigmas: 3.0
+    # a window mean rate (bias compensated) above this is never a stop, whatever the bias
+    # uncertainty (rad/s); range [0.0, 1.0]
     stop_gyro_rate_max_radps: 0.03490658503988659
     # GPS speed above which the car is not stopped (m/s); range [0.0, 10.0]
     stop_gnss_speed_max_mps: 0.3
@@ -70,14 +100,23 @@ riss_kfpci_node:
     # no odometer speed for this long: speed held at zero-order, diagnostic raised (s); range [0.1,
     # 60.0]
     speed_timeout_s: 3.0
-    # a gyro stamp this far behind the filter time resets the engine (bag loop) (s); range [0.01,
+    # a gyro stamp this far behind the filter time (a bag loop, a clock step) restarts the
+    # navigation from the next fixes; the sensor errors learned are kept (s); range [0.01,
     # 1000000.0]
     time_jump_back_s: 1.0
+    # a gyro stamp this far ahead of the filter time (a paused bag, a clock step) restarts the
+    # navigation from the next fixes; the sensor errors learned are kept (s); range [1.0,
+    # 1000000.0]
+    time_jump_forward_s: 10.0
     # gyro readings beyond this magnitude are rejected (rad/s); range [0.1, 100.0]
     max_gyro_rate_radps: 10.0
     # odometer readings beyond this are rejected (m/s); range [1.0, 300.0]
     max_speed_mps: 90.0
-    # a longer gap between gyro samples is not integrated across (s); range [0.01, 60.0]
+    # negative odometer readings are reversing down to minus this; beyond, a sign or unit error,
+    # rejected (m/s; 0: no reversing); range [0.0, 300.0]
+    max_reverse_speed_mps: 20.0
+    # a longer gap between gyro samples is reported (gyro_gap) and the heading uncertainty grows
+    # with it (s); range [0.01, 60.0]
     max_gyro_gap_s: 1.0
     # PCI formulation: physical or rate (gated), paper or paper_feed_forward (eqs. 11-13, not
     # gated); see core.training; one of: paper, paper_feed_forward, rate, physical
@@ -118,28 +157,38 @@ riss_kfpci_node:
     # what drives the solution in GPS outages: kf (KF prediction), kfpci (PCI azimuth correction,
     # paper Fig. 4) or dr (raw dead reckoning); one of: dr, kf, kfpci
     method: 'kf'
-    # sensor_msgs/Imu input (angular_velocity.z); read-only after start
-    imu_topic: '/imu/data'
-    # forward speed input (linear.x, m/s); read-only after start
-    speed_topic: '/vehicle/speed'
+    # sensor_msgs/Imu input (angular_velocity about the vehicle up, see imu_mount_roll_deg;
+    # linear_acceleration tells the mount); relative names follow the namespace; read-only after
+    # start
+    imu_topic: 'imu/data'
+    # forward speed input (linear.x, m/s; negative reversing); read-only after start
+    speed_topic: 'vehicle/speed'
     # message type of speed_topic; one of: TwistStamped, TwistWithCovarianceStamped, Odometry;
     # read-only after start
     speed_msg_type: 'TwistStamped'
     # sensor_msgs/NavSatFix GPS position input; read-only after start
-    gps_fix_topic: '/gps/fix'
-    # GPS velocity input (linear.x east, .y north); read-only after start
-    gps_vel_topic: '/gps/vel'
+    gps_fix_topic: 'gps/fix'
+    # GPS velocity input (linear.x east, .y north); optional: without it (or while it is silent)
+    # heading and velocity come from the fixes; read-only after start
+    gps_vel_topic: 'gps/vel'
     # message type of gps_vel_topic; one of: TwistWithCovarianceStamped, TwistStamped; read-only
     # after start
     gps_vel_msg_type: 'TwistWithCovarianceStamped'
     # nav_msgs/Odometry output (local ENU around the datum); read-only after start
-    odometry_topic: '/riss_kfpci/odometry'
+    odometry_topic: 'riss_kfpci/odometry'
     # sensor_msgs/NavSatFix output; read-only after start
-    fix_topic: '/riss_kfpci/fix'
+    fix_topic: 'riss_kfpci/fix'
     # frame of the odometry pose (REP-105 map)
     frame_id: 'map'
-    # vehicle frame: odometry child frame and NavSatFix frame
+    # vehicle frame: odometry child frame and NavSatFix frame; the IMU mount is looked up in TF as
+    # child_frame_id <- the IMU frame
     child_frame_id: 'base_link'
+    # broadcast the solution on /tf: frame_id -> child_frame_id, or frame_id -> odom_frame_id when
+    # that is set (needs tf2_ros: a ROS install)
+    publish_tf: false
+    # odometry frame of a stack whose wheel odometry publishes odom -> child_frame_id: publish_tf
+    # then gives map -> odom; empty: map -> base_link
+    odom_frame_id: ''
     # latitude of the ENU datum (deg); NaN: the first solution (first valid fix); range [-90.0,
     # 90.0]; read-only after start
     datum_lat_deg: .nan

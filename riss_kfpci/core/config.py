@@ -49,10 +49,14 @@ class Method(enum.Enum):
 
 
 def param(default: Any, description: str, low: float | None = None,
-          high: float | None = None) -> Any:
-    """A dataclass field with its description and [low, high] range (None: unbounded)."""
-    return field(default=default,
-                 metadata={'description': description, 'range': (low, high)})
+          high: float | None = None, unset_nan: bool = False) -> Any:
+    """
+    A dataclass field with its description and [low, high] range (None: unbounded).
+
+    :param unset_nan: a float field that takes NaN for 'not set'.
+    """
+    return field(default=default, metadata={'description': description, 'range': (low, high),
+                                            'unset_nan': unset_nan})
 
 
 def coerce_value(f: Field, value: Any, error: type[Exception] = ValueError) -> Any:
@@ -82,6 +86,8 @@ def coerce_value(f: Field, value: Any, error: type[Exception] = ValueError) -> A
         number: int | float = int(value)
     else:
         number = float(value)
+        if math.isnan(number) and f.metadata.get('unset_nan'):
+            return math.nan  # the one NaN object: configs with it unset compare equal
         if not math.isfinite(number):
             raise error(f'{f.name}: must be finite, got {value!r}')
     low, high = f.metadata['range']
@@ -150,6 +156,30 @@ class EngineConfig:
     heading_init_min_speed_mps: float = param(
         3.0, 'GPS and odometer speed above which the azimuth is taken from GPS velocity',
         0.1, 50.0)
+    heading_init_min_distance_m: float = param(
+        10.0, 'the azimuth is taken from the track of the fixes once the vehicle has driven '
+        'this far (with or without GPS velocity; any speed) (m)', 1.0, 1000.0)
+    heading_init_max_std_rad: float = param(
+        5.0 * DEG, 'the track gives the azimuth only once its std is below this (rad)',
+        0.1 * DEG, 90.0 * DEG)
+    fix_velocity_min_distance_m: float = param(
+        5.0, 'without GPS velocity (none, or silent for gnss_timeout_s), a velocity from two '
+        'fixes at least this far apart along the way (m)', 0.5, 1000.0)
+    fix_velocity_max_baseline_s: float = param(
+        5.0, 'the two fixes of a velocity from fixes are at most this far apart in time (s)',
+        0.1, 60.0)
+
+    # IMU mount (core.mount): the yaw rate is the angular velocity about the vehicle's up.
+    imu_mount_roll_deg: float = param(
+        math.nan, 'IMU roll in the vehicle frame (static transform base_link <- imu, deg); '
+        'NaN (all three): unknown, learnt from gravity in linear_acceleration, else z up',
+        -180.0, 180.0, unset_nan=True)
+    imu_mount_pitch_deg: float = param(
+        math.nan, 'IMU pitch in the vehicle frame (deg); NaN: see imu_mount_roll_deg',
+        -90.0, 90.0, unset_nan=True)
+    imu_mount_yaw_deg: float = param(
+        math.nan, 'IMU yaw in the vehicle frame (deg; does not change the yaw rate); NaN: see '
+        'imu_mount_roll_deg', -180.0, 180.0, unset_nan=True)
 
     # GPS measurements.
     gnss_position_std_floor_m: float = param(
@@ -168,6 +198,9 @@ class EngineConfig:
     gnss_reanchor_count: int = param(
         10, 'consecutive gated fixes that agree with each other re-anchor the position '
         '(longer than a multipath jump)', 2, 1000)
+    gnss_return_agreeing_fixes: int = param(
+        3, 'after an outage, this many consecutive fixes must agree with each other before '
+        'they move the filter (1: the first is used at once)', 1, 60)
     gnss_max_latency_s: float = param(
         0.5, 'GPS measurements older than the filter time by more than this are dropped (s)',
         0.0, 5.0)
@@ -175,8 +208,15 @@ class EngineConfig:
     # Stop detection (zero angular rate update, heading hold).
     stop_min_duration_s: float = param(
         2.0, 'odometer must read zero this long before the car counts as stopped (s)', 0.0, 60.0)
+    stop_window_s: float = param(
+        1.0, 'the stop test looks at the gyro rate over this window: its mean and spread (s)',
+        0.1, 10.0)
+    stop_test_sigmas: float = param(
+        3.0, 'a window whose mean rate or spread lies beyond this many sigma of the at-rest '
+        'noise and the bias uncertainty is not a stop', 1.0, 10.0)
     stop_gyro_rate_max_radps: float = param(
-        2.0 * DEG, 'compensated gyro rate above which the car is not stopped (rad/s)', 0.0, 1.0)
+        2.0 * DEG, 'a window mean rate (bias compensated) above this is never a stop, whatever '
+        'the bias uncertainty (rad/s)', 0.0, 1.0)
     stop_gnss_speed_max_mps: float = param(
         0.3, 'GPS speed above which the car is not stopped (m/s)', 0.0, 10.0)
     zaru_std_radps: float = param(
@@ -188,14 +228,22 @@ class EngineConfig:
         3.0, 'no odometer speed for this long: speed held at zero-order, diagnostic raised (s)',
         0.1, 60.0)
     time_jump_back_s: float = param(
-        1.0, 'a gyro stamp this far behind the filter time resets the engine (bag loop) (s)',
-        0.01, 1e6)
+        1.0, 'a gyro stamp this far behind the filter time (a bag loop, a clock step) restarts '
+        'the navigation from the next fixes; the sensor errors learned are kept (s)', 0.01, 1e6)
+    time_jump_forward_s: float = param(
+        10.0, 'a gyro stamp this far ahead of the filter time (a paused bag, a clock step) '
+        'restarts the navigation from the next fixes; the sensor errors learned are kept (s)',
+        1.0, 1e6)
     max_gyro_rate_radps: float = param(
         10.0, 'gyro readings beyond this magnitude are rejected (rad/s)', 0.1, 100.0)
     max_speed_mps: float = param(
         90.0, 'odometer readings beyond this are rejected (m/s)', 1.0, 300.0)
+    max_reverse_speed_mps: float = param(
+        20.0, 'negative odometer readings are reversing down to minus this; beyond, a sign or '
+        'unit error, rejected (m/s; 0: no reversing)', 0.0, 300.0)
     max_gyro_gap_s: float = param(
-        1.0, 'a longer gap between gyro samples is not integrated across (s)', 0.01, 60.0)
+        1.0, 'a longer gap between gyro samples is reported (gyro_gap) and the heading '
+        'uncertainty grows with it (s)', 0.01, 60.0)
 
     # KF-PCI (method kfpci): training and the safety gate.
     pci_input: PciInput = param(
@@ -237,6 +285,16 @@ class EngineConfig:
 
     def __post_init__(self) -> None:
         validate_fields(self, ConfigError)
+
+    @property
+    def imu_mount_rpy_rad(self) -> tuple[float, float, float] | None:
+        """The mount parameters (roll, pitch, yaw; unset ones 0), or None when none is set."""
+        angles = (self.imu_mount_roll_deg, self.imu_mount_pitch_deg, self.imu_mount_yaw_deg)
+        if all(math.isnan(angle) for angle in angles):
+            return None
+        roll, pitch, yaw = (0.0 if math.isnan(angle) else math.radians(angle)
+                            for angle in angles)
+        return roll, pitch, yaw
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> 'EngineConfig':

@@ -18,14 +18,19 @@ from dataclasses import dataclass, field, replace
 import logging
 import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from riss_kfpci.core import kalman, training
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.error_model import IDX, make_error_model
-from riss_kfpci.core.gnss import GatedFixes
-from riss_kfpci.core.inputs import GyroAdmission, InputGate, MAX_EXTRAPOLATION_S
+from riss_kfpci.core.gnss import GatedFixes, ReturningFixes
+from riss_kfpci.core.inputs import (
+    GyroAdmission,
+    InputGate,
+    MAX_EXTRAPOLATION_S,
+    STANDSTILL_SPEED_MPS,
+)
 from riss_kfpci.core.kfpci import KfPci, NoPci, PciComponent
 from riss_kfpci.core.measurements import (
     Measurement,
@@ -33,6 +38,7 @@ from riss_kfpci.core.measurements import (
     VelocityMeasurements,
     ZeroRateMeasurements,
 )
+from riss_kfpci.core.mount import ImuMount, up_from_rpy, UpAxis
 from riss_kfpci.core.outage import OutageSolver
 from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.riss_filter import RissKalmanFilter
@@ -46,11 +52,14 @@ from riss_kfpci.core.samples import (
     SpeedSample,
 )
 from riss_kfpci.core.stops import StopDetector
+from riss_kfpci.core.track import FixVelocity, TrackHeading
 
 _LOG = logging.getLogger(__name__)
 
 GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
 STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odometer is silent
+RETURN_PROBATION_S = 30.0      # after an outage, gated fixes that agree re-anchor sooner
+MAX_ODOMETER_CUTOFF_MPS = 3.0  # no odometer reads zero above this (~11 km/h)
 
 
 @dataclass(frozen=True)
@@ -71,6 +80,9 @@ class EngineStatus:
     pci_state: str = 'disabled'
     pci_score: float = math.nan
     pci_gate: tuple[tuple[str, Any], ...] = ()
+    imu_mount: str = ''
+    imu_mount_source: str = 'assumed'   # core.mount.MountSource value
+    gnss_velocity_source: str = 'none'  # 'topic', 'fixes' (no GPS velocity topic) or 'none'
 
 
 class NavigationEngine:
@@ -94,27 +106,105 @@ class NavigationEngine:
         self._positions = PositionMeasurements(config)
         self._velocities = VelocityMeasurements(config, self._model)
         self._zero_rates = ZeroRateMeasurements(config)
-        self._pci: PciComponent = NoPci()
-        if method is Method.KFPCI:
-            self._pci = KfPci(config, trainer or training.InlineTrainer(
-                training.settings_from_config(config)))
+        self._pci = self._make_pci(method, trainer)
         self._outage = OutageSolver(method, self._pci)
+        self._mount = _mount_of(config)
         self.reset()
+
+    def _make_pci(self, method: Method, trainer: training.Trainer | None) -> PciComponent:
+        if method is not Method.KFPCI:
+            return NoPci()
+        return KfPci(self.config, trainer or training.InlineTrainer(
+            training.settings_from_config(self.config)))
 
     # ----------------------------------------------------------------------------------- API
 
     def reset(self) -> None:
-        """Forget the navigation state; start over from the next samples (counts are kept)."""
+        """Forget everything but the counts; start over from the next samples."""
         self._gate = InputGate(self.config, self.problems)
         self._filter = RissKalmanFilter(self.config, self._model)
         self._stops = StopDetector(self.config)
-        self._gated_fixes = GatedFixes(self.config.gnss_reanchor_count)
-        self._outage.end()
         self._pci.reset()
+        self._start_navigation()
+
+    def _start_navigation(self) -> None:
+        """Wait for a fix and a heading again (the filter, clock and stops set up already)."""
+        self._gated_fixes = GatedFixes(self.config.gnss_reanchor_count)
+        self._returning = ReturningFixes(self.config.gnss_return_agreeing_fixes)
+        self._probation_until_ns: int | None = None  # after an outage: quick re-anchoring
+        self._probation_fix_std_m = 0.0  # the largest std of the fixes used in probation
+        self._outage.end()
+        self._track = TrackHeading(self.config)
+        self._fix_velocity = FixVelocity(self.config)
+        self._last_velocity_ns: int | None = None  # of the last GPS velocity from its topic
+        self._velocity_from_fixes = False
         self._last_gnss_ns: int | None = None
+        self._last_fix_ns: int | None = None  # the newest usable fix, applied or not
         self._distance_since_gnss_m = 0.0
         self._compensated_rate = 0.0
+        self._unseen_motion_s = 0.0  # the odometer has read zero without a stop this long
         self.problems.forget_recent()
+
+    def _restart_navigation(self, sample: GyroSample, problem: Problem) -> None:
+        """
+        After a jump of the clock: the navigation starts again from the next fixes.
+
+        Position, heading and covariance can no longer be trusted; what was learned of the
+        sensors (gyro bias, odometer scale, the PCI model) still holds.
+        """
+        _LOG.warning('time jumped %s by %.3f s: the navigation restarts from the next fixes '
+                     '(sensor errors kept)',
+                     'forward' if problem is Problem.TIME_JUMP_FORWARD else 'back',
+                     abs(self._gate.jump_s))
+        learned = self._filter
+        self._filter = RissKalmanFilter(self.config, self._model)
+        self._filter.carry_sensor_errors(learned)
+        self._stops.restart()
+        self._pci.break_segment()
+        self._start_navigation()
+        self.problems.report(problem, sample.stamp_ns)
+        self._gate.restart_clock()
+        self._gate.admit_gyro(sample, self._mount.yaw_rate(sample))  # the clock starts again
+
+    def reconfigure(self, config: EngineConfig, method: Method | None = None,
+                    make_trainer: Callable[[training.TrainingSettings], training.Trainer]
+                    | None = None) -> None:
+        """
+        Take new parameters at runtime without losing the navigation state.
+
+        Position, heading, covariance (seeded again for a new error model form), the sensor
+        errors learned, the clock, a stop and an outage in progress carry over, so the
+        solution goes on at the next sample. A new method, or new ``pci_*`` parameters, start
+        the PCI training again, with a trainer from ``make_trainer`` (default: inline).
+        """
+        method = method or self.method
+        old, self.config = self.config, config
+        self._model = make_error_model(config)
+        self._positions = PositionMeasurements(config)
+        self._velocities = VelocityMeasurements(config, self._model)
+        self._zero_rates = ZeroRateMeasurements(config)
+        self._filter.reconfigure(config, self._model)
+        self._gate.reconfigure(config)
+        self._stops.reconfigure(config)
+        self._track.config = self._fix_velocity.config = config
+        if config.imu_mount_rpy_rad != old.imu_mount_rpy_rad:
+            self._mount = _mount_of(config)
+        if config.gnss_reanchor_count != old.gnss_reanchor_count:
+            self._gated_fixes = GatedFixes(config.gnss_reanchor_count)
+        self._returning.count = config.gnss_return_agreeing_fixes
+        pci_fields = [f for f in config.to_mapping() if f.startswith('pci_')]
+        if method is not self.method or any(getattr(config, f) != getattr(old, f)
+                                            for f in pci_fields):
+            self._pci.close()
+            settings = training.settings_from_config(config)
+            self._pci = self._make_pci(method, make_trainer(settings) if make_trainer else None)
+            secondary = self._outage.secondary if method is self.method else None
+            self._outage = OutageSolver(method, self._pci)
+            self._outage.secondary = secondary
+            self.method = method
+            _LOG.info('method %s: the PCI component starts again', method.value)
+        else:
+            self._pci.reconfigure(config)
 
     def process(self, sample: Sample) -> NavSolution | None:
         """Consume one sample; return the solution at gyro samples once initialized."""
@@ -160,11 +250,21 @@ class NavigationEngine:
             pci_state=self._pci.state(),
             pci_score=self._pci.score(),
             pci_gate=self._pci.gate(),
+            imu_mount=self._mount.describe(),
+            imu_mount_source=self._mount.source.value,
+            gnss_velocity_source=('fixes' if self._velocity_from_fixes
+                                  else 'topic' if self._last_velocity_ns is not None
+                                  else 'none'),
         )
 
     def pci_decisions(self) -> list[dict[str, Any]]:
         """The PCI models trained so far with the gate's decision on each (method kfpci)."""
         return self._pci.decisions()
+
+    def set_imu_mount(self, up: UpAxis) -> None:
+        """Use a mount found by the shell (a TF lookup): the vehicle's up in the IMU frame."""
+        self._mount.set_known(up)
+        _LOG.info('IMU mount: %s', self._mount.describe())
 
     def save_pci_model(self, path: str | Path) -> None:
         """Save the current PCI model (ValueError if none was trained; OSError on I/O)."""
@@ -182,17 +282,20 @@ class NavigationEngine:
 
     def _on_gyro(self, sample: GyroSample) -> NavSolution | None:
         cfg = self.config
-        dt_s = self._gate.admit_gyro(sample)
+        mount = self._mount
+        rate_radps = mount.yaw_rate(sample)
+        dt_s = self._gate.admit_gyro(sample, rate_radps)
         if type(dt_s) is not float:
             if dt_s is GyroAdmission.JUMPED_BACK:
-                _LOG.warning('time jumped back by %.3f s: resetting the engine',
-                             self._gate.jumped_back_s)
-                self.reset()
-                self.problems.report(Problem.TIME_JUMP_BACK, sample.stamp_ns)
-                self._gate.admit_gyro(sample)  # the clock starts again here
+                self._restart_navigation(sample, Problem.TIME_JUMP_BACK)
+            elif dt_s is GyroAdmission.JUMPED_FORWARD:
+                self._restart_navigation(sample, Problem.TIME_JUMP_FORWARD)
             elif dt_s is GyroAdmission.FIRST:
                 return self._solution()  # a fix may have come first
             return None
+        if mount.detecting and mount.observe(sample, dt_s, self._at_rest(sample.stamp_ns)):
+            rate_radps = mount.yaw_rate(sample)
+            _LOG.info('IMU mount: %s', mount.describe())
         if self._filter.nav is None:
             return None
         if dt_s > cfg.max_gyro_gap_s:
@@ -202,7 +305,7 @@ class NavigationEngine:
             if self._filter.heading_initialized:
                 self._catch_up()
                 self._filter.add_variance((IDX.AZIMUTH,), (GAP_TURN_RATE_RADPS * dt_s) ** 2)
-        self._propagate(sample.stamp_ns, sample.rate_z_radps, dt_s)
+        self._propagate(sample.stamp_ns, rate_radps, dt_s)
         return self._solution()
 
     def _on_fix(self, fix: GnssFix) -> None:
@@ -220,29 +323,83 @@ class NavigationEngine:
             fix = replace(fix, alt_m=kf.nav.alt_m if kf.nav is not None else 0.0)
         if kf.nav is None or not kf.heading_initialized:
             kf.initialize_position(fix, std_north, std_east)
+            self._last_fix_ns = fix.stamp_ns
             self._mark_gnss(fix.stamp_ns)
+            self._heading_from_track(fix, max(std_north, std_east))
             return
         lag_s = self._gate.latency_s(fix.stamp_ns)
         if lag_s is None:
             return
-        result = self._update(self._positions.of_fix(kf.nav, fix, std_north, std_east, lag_s))
+        std_m = max(std_north, std_east)
+        measurement = self._positions.of_fix(kf.state(), fix, std_north, std_east, lag_s)
+        returning = (self._last_fix_ns is None
+                     or (fix.stamp_ns - self._last_fix_ns) / NS_PER_S > cfg.gnss_timeout_s
+                     or len(self._returning) > 0)
+        self._last_fix_ns = fix.stamp_ns
+        if returning and not self._fixes_agree(fix, measurement, std_m):
+            return
+        result = self._update(measurement)
         if not result.accepted:
             self.problems.report(Problem.GPS_FIX_REJECTED_BY_GATE, fix.stamp_ns)
-            if not self._gated_fixes.agree(result.innovation, max(std_north, std_east),
-                                           self._stops.stationary):
+            probation = (self._probation_until_ns is not None
+                         and fix.stamp_ns <= self._probation_until_ns)
+            count = (max(2, cfg.gnss_return_agreeing_fixes) if probation
+                     else cfg.gnss_reanchor_count)
+            if not self._gated_fixes.agree(result.innovation, std_m, self._stops.stationary,
+                                           count):
                 return
-            _LOG.warning('%d consecutive GPS fixes agree with each other but not with the '
-                         'filter: re-anchoring the position', len(self._gated_fixes))
             self.problems.report(Problem.GPS_REANCHOR, fix.stamp_ns)
-            kf.reanchor(fix, std_north, std_east)
+            if probation:  # the fixes that ended the outage were wrong, not the heading
+                _LOG.warning('%d consecutive GPS fixes after an outage agree with each other '
+                             'but not with the filter: moving the position to them',
+                             len(self._gated_fixes))
+                kf.move_position(fix, std_north, std_east)
+            else:
+                _LOG.warning('%d consecutive GPS fixes agree with each other but not with the '
+                             'filter: re-anchoring the position', len(self._gated_fixes))
+                kf.reanchor(fix, std_north, std_east)
         self._gated_fixes.clear()
         kf.set_altitude(fix.alt_m)
+        self._note_fix_std(fix.stamp_ns, std_m)
         self._mark_gnss(fix.stamp_ns)
+        self._velocity_from_fix(fix, max(std_north, std_east))
 
-    def _on_velocity(self, velocity: GnssVelocity) -> None:
+    def _fixes_agree(self, fix: GnssFix, measurement: Measurement, std_m: float) -> bool:
+        """After an outage: whether enough returning fixes agree to use this one."""
+        ready, dropped = self._returning.add(measurement.z, std_m)
+        for _ in range(dropped):
+            self.problems.report(Problem.GPS_FIX_INCONSISTENT, fix.stamp_ns)
+        if not ready:
+            self.problems.report(Problem.GPS_FIX_AWAITING_AGREEMENT, fix.stamp_ns)
+            return False
+        self._returning.clear()
+        self._probation_until_ns = fix.stamp_ns + round(RETURN_PROBATION_S * NS_PER_S)
+        return True
+
+    def _note_fix_std(self, stamp_ns: int, std_m: float) -> None:
+        """
+        After an outage, floor the published position std by what the fixes say of themselves.
+
+        Back from an outage the covariance is large, and the first fixes bring it down at once;
+        while they are on probation the filter must not claim to know the position better
+        than those fixes claim to (their errors are correlated over tens of seconds).
+        """
+        floor = self.config.gnss_position_std_floor_m
+        probation_ns = self._probation_until_ns
+        if probation_ns is not None and stamp_ns <= probation_ns:
+            self._probation_fix_std_m = max(self._probation_fix_std_m, std_m)
+            floor = max(floor, self._probation_fix_std_m)
+        else:
+            self._probation_fix_std_m = 0.0
+        self._filter.position_std_floor_m = floor
+
+    def _on_velocity(self, velocity: GnssVelocity, from_fixes: bool = False) -> None:
         cfg = self.config
         if not self._gate.admit_velocity(velocity):
             return
+        if not from_fixes:
+            self._last_velocity_ns = velocity.stamp_ns
+            self._velocity_from_fixes = False
         gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
         self._stops.observe_gnss_speed(velocity.stamp_ns, gnss_speed)
         kf, odometer = self._filter, self._gate.odometer
@@ -251,10 +408,11 @@ class NavigationEngine:
         std = _std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
                               cfg.gnss_velocity_std_floor_mps)
         if not kf.heading_initialized:
-            if (gnss_speed >= cfg.heading_init_min_speed_mps
-                    and odometer.at(velocity.stamp_ns) >= cfg.heading_init_min_speed_mps):
-                kf.initialize_heading(velocity, gnss_speed, std)
-                self._pci.break_segment()
+            odometer_mps = odometer.at(velocity.stamp_ns)
+            if (not from_fixes and gnss_speed >= cfg.heading_init_min_speed_mps
+                    and abs(odometer_mps) >= cfg.heading_init_min_speed_mps):
+                kf.initialize_heading(velocity, gnss_speed, std, reversing=odometer_mps < 0.0)
+                self._heading_initialized()
             return
         if self._gate.latency_s(velocity.stamp_ns) is None:
             return
@@ -270,6 +428,42 @@ class NavigationEngine:
         if not self._outage.active:
             self._pci.close_gnss_epoch(velocity, gnss_speed, result.accepted, nav.azimuth_rad,
                                        azimuth_estimate, kf.nav.azimuth_rad, kf.gyro_bias_radps)
+
+    def _heading_from_track(self, fix: GnssFix, std_m: float) -> None:
+        """Before the heading: the fix to the track; the azimuth once the track gives it."""
+        track = self._track
+        track.add_fix(fix, std_m)
+        offset = track.offset()
+        if offset is None:
+            return
+        speed = self._gate.odometer.at(fix.stamp_ns)
+        self._filter.initialize_heading_from_track(
+            offset[0], offset[1], speed, self.config.gnss_velocity_std_default_mps)
+        self._heading_initialized()
+
+    def _heading_initialized(self) -> None:
+        self._track.clear()
+        self._fix_velocity.clear()
+        self._pci.break_segment()
+
+    def _velocity_from_fix(self, fix: GnssFix, std_m: float) -> None:
+        """Without GPS velocity (none, or silent for gnss_timeout_s): one from the fixes."""
+        kf = self._filter
+        velocity = self._fix_velocity.add(fix, std_m, kf.state().azimuth_rad)
+        last_ns = self._last_velocity_ns
+        if velocity is None or (last_ns is not None and (fix.stamp_ns - last_ns) / NS_PER_S
+                                <= self.config.gnss_timeout_s):
+            return
+        self._velocity_from_fixes = True
+        self._on_velocity(velocity, from_fixes=True)
+        kf.refresh_stds()
+
+    def _at_rest(self, stamp_ns: int) -> bool:
+        """Whether the odometer reads zero (recently): the IMU then senses gravity alone."""
+        odometer = self._gate.odometer
+        return (odometer.last_stamp_ns is not None
+                and abs(odometer.last_mps) <= STANDSTILL_SPEED_MPS
+                and odometer.age_s(stamp_ns) <= self.config.speed_timeout_s)
 
     # ---------------------------------------------------------------------------- the filter
 
@@ -303,11 +497,15 @@ class NavigationEngine:
             self.problems.report(Problem.SPEED_TIMEOUT, stamp_ns)
         # Plain floats: the estimates fed back from x are numpy scalars, slow in scalar maths.
         speed = float(odometer_mps * (1.0 + kf.odometer_scale_error))
-        compensated = float(rate_radps - kf.gyro_bias_radps)
+        bias = kf.gyro_bias_radps
+        compensated = float(rate_radps - bias)
         self._compensated_rate = compensated
-        stationary = stops.test(stamp_ns, compensated, kf.state().lat_rad)
+        lat_rad = kf.state().lat_rad
+        stationary = stops.test(stamp_ns, rate_radps, bias, kf.gyro_bias_variance, lat_rad)
         if stationary != stops.stationary:
             self._catch_up()  # F and Q differ while stopped: one kind per interval
+            if not stationary:
+                self._end_stop()
         stops.stationary = stationary
         self._pci.gyro_step(rate_radps, compensated, dt_s, speed, odometer.accel_mps2, stationary)
         if outage.secondary is not None or (outage.runs_mechanization_ii
@@ -315,18 +513,54 @@ class NavigationEngine:
                                             and self.mode is NavMode.OUTAGE):
             outage.step(kf.state(), rate_radps, odometer_mps, compensated, speed, dt_s,
                         stationary)
-        self._distance_since_gnss_m += speed * dt_s
+        self._distance_since_gnss_m += abs(speed) * dt_s
         if kf.mechanize(compensated, speed, dt_s, stationary, odometer.accel_mps2,
                         self._distance_since_gnss_m):
             self._catch_up()
         if not kf.heading_initialized:
+            self._track.advance(speed, kf.state().azimuth_rad, dt_s)
             return
         if speed_age_s > MAX_EXTRAPOLATION_S:
             # A silent odometer: the speed is held, the car may be speeding up or braking.
             self._catch_up()
             kf.add_variance((IDX.VEL_EAST, IDX.VEL_NORTH), STALE_SPEED_ACCEL_MPS2 ** 2 * dt_s)
         if stationary:
-            stops.collect(compensated, kf.state().lat_rad, dt_s)
+            stops.hold(stamp_ns, rate_radps, kf.gyro_bias_radps, lat_rad, dt_s)
+        if odometer.reads_zero and not stationary:
+            self._unseen_motion(dt_s)
+        else:
+            self._unseen_motion_s = 0.0
+
+    def _unseen_motion(self, dt_s: float) -> None:
+        """
+        The odometer reads zero but the stop test does not see a stop: the car may roll.
+
+        Real odometers (OBD-II) read zero below a cut-off of a few km/h, taken as their smallest
+        reading above zero. The distance rolled unseen lies between zero and the cut-off times
+        the time: its along-track std grows as half of that (the error is one-sided).
+        """
+        cutoff_mps = min(self._gate.odometer.lowest_moving_mps, MAX_ODOMETER_CUTOFF_MPS)
+        elapsed_s = self._unseen_motion_s
+        self._unseen_motion_s = total_s = elapsed_s + dt_s
+        if math.isfinite(cutoff_mps) and self._filter.heading_initialized:
+            half = 0.5 * cutoff_mps
+            self._filter.add_along_track_variance(half * half * (total_s * total_s
+                                                                 - elapsed_s * elapsed_s))
+
+    def _end_stop(self) -> None:
+        """
+        A stop ended: the heading its last window turned goes back to the mechanizations.
+
+        The stop test sees a creep or a turn only once the window's mean shows it; the samples
+        of that window were held back from the heading hold and the zero-rate update.
+        """
+        kf, stops = self._filter, self._stops
+        rotation_rad, time_s = stops.take_released(kf.gyro_bias_radps)
+        if time_s > 0.0:
+            kf.turn(rotation_rad, time_s)
+            self._outage.turn(rotation_rad)
+            self._pci.turn(rotation_rad, time_s)
+        stops.take_stop_record()
 
     def _mark_gnss(self, stamp_ns: int) -> None:
         # Back from an outage the KF's own mechanization continues: its covariance describes
@@ -354,6 +588,12 @@ class NavigationEngine:
                            nav.v_north_mps, nav.azimuth_rad, self._compensated_rate, std_east,
                            std_north, std_velocity, std_azimuth, self.mode,
                            self._stops.stationary, self._pci.applied_correction_rad)
+
+
+def _mount_of(config: EngineConfig) -> ImuMount:
+    """The IMU mount of the mount parameters, or one to learn from gravity."""
+    rpy = config.imu_mount_rpy_rad
+    return ImuMount(up_from_rpy(rpy[0], rpy[1]) if rpy is not None else None)
 
 
 def _std_or_default(std: float, default: float, floor: float) -> float:

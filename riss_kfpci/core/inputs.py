@@ -32,9 +32,17 @@ class OdometerSpeed:
         self.last_stamp_ns: int | None = None
         self.last_mps = 0.0
         self.accel_mps2 = 0.0
+        self.lowest_moving_mps = math.inf  # the smallest reading above standstill so far
+
+    @property
+    def reads_zero(self) -> bool:
+        """The last reading was zero (a stop, or a speed under the odometer's cut-off)."""
+        return self.last_stamp_ns is not None and abs(self.last_mps) <= STANDSTILL_SPEED_MPS
 
     def add(self, stamp_ns: int, speed_mps: float) -> None:
         """Take a new reading (stamps increasing)."""
+        if abs(speed_mps) > STANDSTILL_SPEED_MPS:
+            self.lowest_moving_mps = min(self.lowest_moving_mps, abs(speed_mps))
         if self.last_stamp_ns is not None:
             dt_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S
             self.accel_mps2 = (speed_mps - self.last_mps) / dt_s if 0.0 < dt_s <= 2.0 else 0.0
@@ -42,12 +50,16 @@ class OdometerSpeed:
         self.last_mps = speed_mps
 
     def at(self, stamp_ns: int) -> float:
-        """The speed at ``stamp_ns`` (m/s, >= 0), extrapolated at most MAX_EXTRAPOLATION_S."""
-        if self.last_stamp_ns is None or self.last_mps <= STANDSTILL_SPEED_MPS:
+        """The speed at ``stamp_ns`` (m/s, < 0 reversing), extrapolated, never through zero."""
+        last = self.last_mps
+        if self.last_stamp_ns is None or -STANDSTILL_SPEED_MPS <= last <= STANDSTILL_SPEED_MPS:
             return 0.0
         ahead_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S + self.lag_s
         ahead_s = min(max(ahead_s, 0.0), MAX_EXTRAPOLATION_S)
-        return max(self.last_mps + self.accel_mps2 * ahead_s, 0.0)
+        speed = last + self.accel_mps2 * ahead_s
+        if last > 0.0:
+            return max(speed, 0.0)
+        return min(speed, 0.0)
 
     def age_s(self, stamp_ns: int) -> float:
         """Seconds since the last reading (inf before the first)."""
@@ -61,7 +73,8 @@ class GyroAdmission(enum.Enum):
 
     FIRST = 'first'            # the first sample: the filter clock starts
     REJECTED = 'rejected'      # invalid, duplicate or out of order (reported)
-    JUMPED_BACK = 'jumped_back'  # far behind the filter time: the caller resets
+    JUMPED_BACK = 'jumped_back'  # far behind the filter time: the caller restarts
+    JUMPED_FORWARD = 'jumped_forward'  # far ahead of it: the caller restarts
 
 
 class InputGate:
@@ -75,12 +88,20 @@ class InputGate:
         self.config = config
         self.problems = problems
         self.stamp_ns: int | None = None  # filter time: the newest accepted gyro stamp
-        self.jumped_back_s = 0.0  # how far the last JUMPED_BACK sample was behind it
+        self.jump_s = 0.0  # how far the last JUMPED_* sample was ahead of the filter time
         self.odometer = OdometerSpeed(config.odo_lag_s)
 
-    def admit_gyro(self, sample: GyroSample) -> float | GyroAdmission:
-        """The time step (s) since the previous gyro sample, or why there is none."""
-        rate = sample.rate_z_radps
+    def reconfigure(self, config: EngineConfig) -> None:
+        """Take new parameters at runtime (the clock and the odometer reading kept)."""
+        self.config = config
+        self.odometer.lag_s = config.odo_lag_s
+
+    def admit_gyro(self, sample: GyroSample, rate: float) -> float | GyroAdmission:
+        """
+        The time step (s) since the previous gyro sample, or why there is none.
+
+        :param rate: the sample's yaw rate (``core.mount``), the one the filter would use.
+        """
         if not math.isfinite(rate):
             self.problems.report(Problem.NON_FINITE_GYRO, sample.stamp_ns)
             return GyroAdmission.REJECTED
@@ -93,13 +114,20 @@ class InputGate:
         dt_s = (sample.stamp_ns - self.stamp_ns) / NS_PER_S
         if dt_s <= 0.0:
             if -dt_s > self.config.time_jump_back_s:
-                self.jumped_back_s = -dt_s
+                self.jump_s = dt_s
                 return GyroAdmission.JUMPED_BACK
             self.problems.report(Problem.DUPLICATE_GYRO if dt_s == 0.0
                                  else Problem.OUT_OF_ORDER_GYRO, sample.stamp_ns)
             return GyroAdmission.REJECTED
+        if dt_s > self.config.time_jump_forward_s:
+            self.jump_s = dt_s
+            return GyroAdmission.JUMPED_FORWARD
         self.stamp_ns = sample.stamp_ns
         return dt_s
+
+    def restart_clock(self) -> None:
+        """Forget the filter time (after a jump): the next gyro sample starts it again."""
+        self.stamp_ns = None
 
     def admit_speed(self, sample: SpeedSample) -> bool:
         """Take an odometer reading into ``odometer``; False (reported) when it is not usable."""
@@ -107,7 +135,7 @@ class InputGate:
         if not math.isfinite(speed):
             self.problems.report(Problem.NON_FINITE_SPEED, sample.stamp_ns)
             return False
-        if speed < -STANDSTILL_SPEED_MPS or speed > self.config.max_speed_mps:
+        if not -self.config.max_reverse_speed_mps <= speed <= self.config.max_speed_mps:
             self.problems.report(Problem.SPEED_OUT_OF_RANGE, sample.stamp_ns)
             return False
         last = self.odometer.last_stamp_ns
@@ -119,7 +147,7 @@ class InputGate:
                 self.problems.report(Problem.DUPLICATE_SPEED if sample.stamp_ns == last
                                      else Problem.OUT_OF_ORDER_SPEED, sample.stamp_ns)
                 return False
-        self.odometer.add(sample.stamp_ns, max(speed, 0.0))
+        self.odometer.add(sample.stamp_ns, speed)
         return True
 
     def admit_fix(self, fix: GnssFix) -> bool:

@@ -56,10 +56,12 @@ class PciComponent(Protocol):
 
     applied_correction_rad: float  # the correction of mechanization II in this outage
 
+    def reconfigure(self, config: EngineConfig) -> None: ...
     def reset(self) -> None: ...
     def gyro_step(self, raw_radps: float, compensated_radps: float, dt_s: float,
                   speed_mps: float, accel_mps2: float, stationary: bool) -> None: ...
     def on_feedback(self, azimuth_rad: float) -> None: ...
+    def turn(self, rotation_rad: float, time_s: float) -> None: ...
     def correct_with_gnss(self, nav: RissState, outage_active: bool) -> RissState: ...
     def close_gnss_epoch(self, velocity: GnssVelocity, gnss_speed_mps: float, accepted: bool,
                          mech_azimuth_rad: float, azimuth_estimate_rad: float,
@@ -82,6 +84,9 @@ class NoPci:
 
     applied_correction_rad = 0.0
 
+    def reconfigure(self, config: EngineConfig) -> None:
+        """No parameters to take."""
+
     def reset(self) -> None:
         """Nothing to forget."""
 
@@ -90,6 +95,9 @@ class NoPci:
         """No epochs."""
 
     def on_feedback(self, azimuth_rad: float) -> None:
+        """No epochs."""
+
+    def turn(self, rotation_rad: float, time_s: float) -> None:
         """No epochs."""
 
     def correct_with_gnss(self, nav: RissState, outage_active: bool) -> RissState:
@@ -162,6 +170,10 @@ class KfPci:
         self._n_used = 0
         self.reset()
 
+    def reconfigure(self, config: EngineConfig) -> None:
+        """Take new parameters that are not the training's (those need a new component)."""
+        self.config = config
+
     def reset(self) -> None:
         """Forget the training data, the model and the epoch (the trainer stays)."""
         self._buffer = training.TrainingBuffer(self.settings.buffer_epochs)
@@ -210,6 +222,16 @@ class KfPci:
         """Count an azimuth correction of the KF into the epoch (and into dA_KF)."""
         self._epoch_correction_rad += azimuth_rad
         self._feed_forward_error_rad += azimuth_rad
+
+    def turn(self, rotation_rad: float, time_s: float) -> None:
+        """
+        Mechanization I turned by a rotation a stop held back (``time_s`` of samples, z up).
+
+        Those samples were taken as held at ``gyro_step``: now they count as integrated.
+        """
+        self._feed_forward_error_rad += rotation_rad
+        self._epoch_heading_time_s = min(self._epoch_heading_time_s + time_s,
+                                         self._epoch_time_s)
 
     def _reset_epoch(self) -> None:
         self._epoch_rate_integral = 0.0

@@ -15,7 +15,7 @@ import logging
 from pathlib import Path
 import sys
 import time
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 from builtin_interfaces.msg import Time
 from rclpy.duration import Duration
@@ -25,12 +25,17 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 from rosgraph_msgs.msg import Clock
 
+from riss_kfpci.core.config import ConfigError
 from riss_kfpci.core.constants import NS_PER_S
+from riss_kfpci.io.bags import BagError, verify_bag
+from riss_kfpci.io.params import load_parameters, node_topics
 from riss_kfpci.ros.runtime import (
+    EXIT_ERROR,
     message_type,
     MessageTypeError,
     reliable_qos,
     ros_session,
+    RosArgumentsError,
     split_ros_args,
     StopRequest,
 )
@@ -105,15 +110,37 @@ def _cdr_converter(reader: AnyReader, target, msgtype: str) -> Callable[[bytes],
 
 
 def open_bag(path: Path) -> AnyReader:
-    """Open a rosbag2 directory, an MCAP/db3 file or a ROS 1 ``.bag``, with a clear error."""
+    """
+    Open a rosbag2 directory, an MCAP/db3 file or a ROS 1 ``.bag``, with a clear error.
+
+    MCAP files are checked first (``io.bags.verify_bag``): a damaged bag is refused.
+    """
     if not path.exists():
         raise PlayerError(f'bag {str(path)!r} does not exist')
+    try:
+        verify_bag(path)
+    except BagError as err:
+        raise PlayerError(str(err)) from None
     try:
         reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY))
         reader.open()
     except Exception as err:  # rosbags raises several unrelated types for unreadable bags
         raise PlayerError(f'cannot read bag {str(path)!r}: {err}') from None
     return reader
+
+
+def params_topics(params: Path | None, reader: AnyReader) -> list[str]:
+    """The bag's topics that a node parameter file names as inputs, and /reference/*."""
+    if params is None:
+        return []
+    try:
+        inputs, _ = node_topics(load_parameters(params).node)
+    except ConfigError as err:
+        raise PlayerError(str(err)) from None
+    selected = [t for t in reader.topics if t in inputs or t.startswith('/reference/')]
+    if not selected:
+        raise PlayerError(f'the bag has none of the inputs {", ".join(inputs)} of {params}')
+    return selected
 
 
 def plan_topics(reader: AnyReader, topics: Sequence[str]) -> dict[str, TopicPlan]:
@@ -141,6 +168,20 @@ def plan_topics(reader: AnyReader, topics: Sequence[str]) -> dict[str, TopicPlan
     if not plans:
         raise PlayerError('nothing to play: no playable topics selected')
     return plans
+
+
+def _read_messages(reader: AnyReader, connections: list) -> Iterator[tuple]:
+    """The reader's messages; PlayerError when the bag turns out damaged on the way."""
+    count = 0
+    try:
+        for message in reader.messages(connections=connections):
+            yield message
+            count += 1
+    except (GeneratorExit, KeyboardInterrupt):
+        raise
+    except Exception as err:  # zstd, checksum, truncation: rosbags raises several types
+        raise PlayerError(f'cannot read the bag after {count} messages (damaged?): '
+                          f'{type(err).__name__}: {err}') from None
 
 
 class BagPlayer:
@@ -207,7 +248,7 @@ class BagPlayer:
         bag_start_ns = self._reader.start_time
         self._first_ns = last_ns = None
         self._start_wall = time.monotonic()
-        for connection, stamp_ns, raw in self._reader.messages(connections=connections):
+        for connection, stamp_ns, raw in _read_messages(self._reader, connections):
             if stop.requested:
                 break
             if self._first_ns is None:
@@ -251,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
                         f'ticks per second (default {DEFAULT_CLOCK_HZ:g} when given)')
     parser.add_argument('--topics', nargs='+', default=[], metavar='TOPIC',
                         help='play only these topics (default: all)')
+    parser.add_argument('--params', type=Path, default=None, metavar='FILE',
+                        help="the node's parameter file: without --topics, play the inputs it "
+                             'names (and /reference/*) that the bag has')
     parser.add_argument('--drop', type=parse_drop, action='append', default=[],
                         metavar='TOPIC:START_S:DURATION_S',
                         help='leave out messages of TOPIC from START_S for DURATION_S seconds '
@@ -269,9 +313,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``riss_kfpci_play``."""
+    """Entry point of ``riss_kfpci_play``: exit status 0, or 2 with one line on an error."""
     logging.basicConfig(level=logging.INFO, format='[%(name)s] %(levelname)s: %(message)s')
-    own_args, ros_argv = split_ros_args(argv)
+    try:
+        own_args, ros_argv = split_ros_args(argv)
+    except RosArgumentsError as err:
+        sys.stderr.write(f'riss_kfpci_play: error: {err}\n')
+        return EXIT_ERROR
     parser = build_parser()
     args = parser.parse_args(own_args)
     if not args.rate > 0.0:
@@ -281,9 +329,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         reader = open_bag(args.bag)
     except PlayerError as err:
-        parser.exit(1, f'riss_kfpci_play: error: {err}\n')
+        parser.exit(EXIT_ERROR, f'riss_kfpci_play: error: {err}\n')
     try:
-        plans = plan_topics(reader, args.topics)
+        topics = args.topics or params_topics(args.params, reader)
+        plans = plan_topics(reader, topics)
         unknown_drops = sorted({w.topic for w in args.drop} - set(plans))
         if unknown_drops:
             raise PlayerError(f'--drop topic(s) not played: {", ".join(unknown_drops)}')
@@ -304,7 +353,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         LOG.info('played %d messages in %.2f s%s', sum(p.published for p in plans.values()),
                  wall_s, f' (stopped by {stop.signal_name})' if stop.requested else '')
     except PlayerError as err:
-        parser.exit(1, f'riss_kfpci_play: error: {err}\n')
+        parser.exit(EXIT_ERROR, f'riss_kfpci_play: error: {err}\n')
     finally:
         reader.close()
     return 0

@@ -180,12 +180,10 @@ def test_cli(tmp_path, capsys):
     data = bags.read_bag(out)
     assert sum(isinstance(s, GyroSample) for s in data.samples) == 600
     assert sum(isinstance(s, GnssFix) for s in data.samples) == 61
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main([str(out)])
-    assert exit_info.value.code == 2 and 'exists already' in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main([str(tmp_path / 'short'), '--duration', '5'])
-    assert exit_info.value.code == 2 and 'duration must exceed' in capsys.readouterr().err
+    assert cli.main([str(out)]) == 2
+    assert 'output exists' in capsys.readouterr().err
+    assert cli.main([str(tmp_path / 'short'), '--duration', '5']) == 2
+    assert 'duration must exceed' in capsys.readouterr().err
 
 
 def test_cli_rate_nonlinearity_options(tmp_path):
@@ -280,3 +278,10 @@ def test_only_some_gyro_error_terms_of_the_same_realization(tmp_path):
     with pytest.raises(ValueError, match='unknown gyro error terms'):
         simulate_drive(seed=4, duration_s=60.0, config=dataclasses.replace(
             config, gyro_error_terms=('bias',)))
+
+
+def test_cli_refuses_a_negative_seed_in_one_line(tmp_path, capsys):
+    assert cli.main([str(tmp_path / 'out'), '--seed', '-1']) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith('riss_kfpci_simulate: error: argument --seed: expected an integer')
+    assert not (tmp_path / 'out').exists()

@@ -112,6 +112,22 @@ def test_drop_windows_and_topic_selection(ros, tmp_path):
     assert '/imu/data: published 125, dropped 25' in play.output()
 
 
+def test_play_and_record_take_the_topics_of_the_node_parameters(ros, tmp_path):
+    """--params: the player plays the inputs the file names, the recorder records them."""
+    written = write_mixed_bag(tmp_path / 'in')
+    params = tmp_path / 'node.yaml'
+    params.write_text('riss_kfpci_node:\n  ros__parameters:\n    gps_fix_topic: gps/fix\n'
+                      '    imu_topic: /imu/data\n')
+    recorded, play, rec = play_and_record(ros, tmp_path / 'in', tmp_path / 'out',
+                                          ['--params', str(params)], *PLAY_ARGS, '--params',
+                                          str(params))
+    for topic in ('/imu/data', '/gps/fix'):
+        assert ([raw for t, _, raw, _ in recorded if t == topic]
+                == [raw for t, _, raw in written if t == topic])
+    assert not [r for r in recorded if r[0] == '/chatter']  # not an input: not played
+    assert '/riss_kfpci/odometry: never published' in rec.output()
+
+
 def test_clock_follows_the_bag_time(ros, tmp_path):
     write_mixed_bag(tmp_path / 'in')
     recorded, _, _ = play_and_record(ros, tmp_path / 'in', tmp_path / 'out',
@@ -144,14 +160,14 @@ def test_ros1_bag_is_published_in_ros2_form(ros, tmp_path):
 def test_player_errors_are_clear(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         player.main([str(tmp_path / 'missing_bag')])
-    assert exit_info.value.code == 1
+    assert exit_info.value.code == 2  # the README's promise (was 1)
     assert 'missing_bag' in capsys.readouterr().err
 
     write_mixed_bag(tmp_path / 'in')
     with pytest.raises(SystemExit) as exit_info:
         player.main([str(tmp_path / 'in'), '--topics', '/nope'])
     err = capsys.readouterr().err
-    assert exit_info.value.code == 1
+    assert exit_info.value.code == 2
     assert '/nope' in err and '/imu/data (sensor_msgs/msg/Imu)' in err
 
     for bad in (['--drop', '/gps/fix:1'], ['--drop', '/gps/fix:-1:2'], ['--rate', '0']):
@@ -162,7 +178,7 @@ def test_player_errors_are_clear(tmp_path, capsys):
 
     with pytest.raises(SystemExit) as exit_info:
         player.main([str(tmp_path / 'in'), '--drop', '/chatter:0:1', '--topics', '/imu/data'])
-    assert exit_info.value.code == 1
+    assert exit_info.value.code == 2
     assert '--drop topic(s) not played: /chatter' in capsys.readouterr().err
 
 
@@ -185,9 +201,7 @@ def test_help_texts(capsys):
 
 def test_recorder_refuses_an_existing_path(tmp_path, capsys):
     (tmp_path / 'out').mkdir()
-    with pytest.raises(SystemExit) as exit_info:
-        recorder.main([str(tmp_path / 'out'), '/imu/data'])
-    assert exit_info.value.code == 1
+    assert recorder.main([str(tmp_path / 'out'), '/imu/data']) == 2  # was 1
     assert 'exists already' in capsys.readouterr().err
 
 
