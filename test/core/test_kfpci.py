@@ -177,7 +177,8 @@ def test_feed_forward_azimuth_error_is_what_mechanization_i_was_corrected_by():
     dA_KF = A_free - A_KF, the feed-forward KF's azimuth error of a free mechanization.
 
     The bias estimate times the time while moving, the raw rate less the Earth rate at a stop
-    (mechanization I holds its heading, the free one does not), and every azimuth correction.
+    (mechanization I holds its heading, the free one does not), the rotation a stop held back
+    and gave back when it ended (mechanization I turned after all), and every azimuth correction.
     """
     config = EngineConfig(pci_min_train_s=20.0, pci_input=PciInput.PAPER_FEED_FORWARD)
     trainer = RecordingTrainer(training.settings_from_config(config))
@@ -192,6 +193,9 @@ def test_feed_forward_azimuth_error_is_what_mechanization_i_was_corrected_by():
         stopped = second == 5
         pci.gyro_step(0.01 + bias, 0.01, 1.0, 0.0 if stopped else SPEED, 0.0, stopped)
         error -= (0.01 + bias - earth) if stopped else bias
+        if second == 6:  # the stop's last window turned: its rotation goes to mechanization I
+            pci.turn(0.004, 1.0)
+            error += 0.004
         pci.on_feedback(0.0005)
         error += 0.0005
         expected.append(error - 0.0005)  # predicted: before this update's correction
