@@ -226,6 +226,9 @@ def pci_model_rows(case: EvaluationCase) -> list[list[str]]:
 def pci_summary_line(case: EvaluationCase) -> str | None:
     """How many PCI models were trained and used in the KF-PCI run, and the last decision."""
     if not case.pci_models:
+        if any(method.method == 'kfpci' for method in case.methods):
+            return ('KF-PCI: no model trained (the first needs pci_min_train_s of training '
+                    'epochs): it equals the KF')
         return None
     used = sum(1 for model in case.pci_models if model['usable'])
     last = case.pci_models[-1]

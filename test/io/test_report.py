@@ -164,3 +164,6 @@ def test_pci_models_and_gate_decisions_in_the_report(case, tmp_path):
     assert [m['trained_at_s'] for m in entry['pci_models']] == [120.0, None]
     assert entry['pci_models'][0]['shadow_worst_ratio'] is None  # NaN is not JSON
     assert 'KF-PCI models' not in markdown_case(case) and 'pci_models' in case_to_dict(case)
+    assert 'KF-PCI: no model trained' in text_report(case)  # it ran, as in a short drive
+    without_pci = dataclasses.replace(case, methods=case.methods[:2])
+    assert 'KF-PCI:' not in text_report(without_pci)
