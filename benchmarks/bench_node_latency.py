@@ -13,7 +13,9 @@ callback. Cases, each in a fresh node process:
 - ``riss_kfpci_node`` with method kf;
 - ``riss_kfpci_node`` with method kfpci and its background trainer fitting a new model every
   second of drive time (GPS at 10 Hz gives 10 training epochs a second, so the trainer works
-  on windows of hundreds to thousands of epochs as in a long drive).
+  on windows of hundreds to thousands of epochs as in a long drive);
+- the same with ``pci_input`` physical (four inputs, the smoother, three folds: the heaviest
+  training).
 
 Latencies are counted after the first ``--warm-up`` seconds (initialization and the first
 training window). Prints p50 / p99 / p99.9 / max per case and how many PCI models were trained,
@@ -302,8 +304,8 @@ def main() -> int:
     parser.add_argument('--duration', type=float, default=90.0, help='drive length (s)')
     parser.add_argument('--warm-up', type=float, default=25.0,
                         help='seconds left out at the start (initialization, first window)')
-    parser.add_argument('--cases', nargs='+', default=('floor', 'kf', 'kfpci'),
-                        choices=('floor', 'kf', 'kfpci'))
+    keys = ('floor', 'kf', 'kfpci', 'kfpci_physical')
+    parser.add_argument('--cases', nargs='+', default=keys, choices=keys)
     parser.add_argument('--gil', action='store_true',
                         help='only the in-process wake-up lateness while PCI fits')
     args = parser.parse_args()
@@ -327,8 +329,11 @@ def main() -> int:
         'riss_kfpci_node, kf': lambda ros: ros.node(*NODE_DIAGNOSTICS, name='node_kf'),
         'riss_kfpci_node, kfpci, training every 1 s':
             lambda ros: ros.node(*NODE_DIAGNOSTICS, *KFPCI_TRAINING, name='node_kfpci'),
+        'riss_kfpci_node, kfpci physical, training every 1 s':
+            lambda ros: ros.node(*NODE_DIAGNOSTICS, *KFPCI_TRAINING, '-p',
+                                 'pci_input:=physical', name='node_kfpci_physical'),
     }
-    chosen = dict(zip(('floor', 'kf', 'kfpci'), cases.items()))
+    chosen = dict(zip(keys, cases.items()))
     print(f'{args.duration:g} s drive, IMU 100 Hz, GPS 10 Hz, first {args.warm_up:g} s left '
           f'out; {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}')
     print()
