@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import logging
 from pathlib import Path
 import sys
-from typing import Sequence
+from typing import Any, Sequence
 
 from riss_kfpci.cli.common import (
     check_bag_path,
@@ -242,10 +242,10 @@ def _check_report_path(path: Path | None) -> None:
 
 
 def _run(bag: InputBag, data: BagSurvey, config: EngineConfig, method: Method, plan: dict,
-         first: bool) -> Track:
+         first: bool, pci_decisions: list[dict[str, Any]] | None = None) -> Track:
     """One engine run over the bag; the solution track at the reference times."""
     label = f'{plan["name"]} {method.value}'
-    run = EngineRun(config, method, plan['windows'], bag.topics)
+    run = EngineRun(config, method, plan['windows'], bag.topics, pci_decisions)
     track = ReferenceTimesTrack(data.reference.stamps_ns)
     for solution in run.solutions(with_progress(bag.samples(), data.tally.total, label)):
         track.add(solution)
@@ -277,8 +277,10 @@ def _evaluate(args) -> int:
     cases = []
     for plan in plans:
         evaluations = []
+        pci_models: list[dict] = []
         for method in methods:
-            track = _run(bag, data, config, method, plan, first=not cases and not evaluations)
+            track = _run(bag, data, config, method, plan, first=not cases and not evaluations,
+                         pci_decisions=pci_models if method is Method.KFPCI else None)
             evaluation = evaluate_method(method.value, track, reference, plan['windows'])
             for result in evaluation.outages:
                 if result.points == 0:
@@ -288,7 +290,8 @@ def _evaluate(args) -> int:
         case = EvaluationCase(name=plan['name'], windows=tuple(plan['windows']),
                               methods=tuple(evaluations), reference=reference,
                               origin_ns=data.start_ns, rule=plan['rule'],
-                              warning=plan['warning'], moving_fractions=plan['fractions'])
+                              warning=plan['warning'], moving_fractions=plan['fractions'],
+                              pci_models=tuple(pci_models))
         sys.stdout.write(text_report(case) + '\n')
         cases.append(case)
     if args.report is not None:

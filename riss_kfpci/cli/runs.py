@@ -13,7 +13,7 @@ outages or rejected), instead of a guess.
 from collections import Counter
 from dataclasses import dataclass, field
 import logging
-from typing import Iterable, Iterator, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.gnss import in_any_outage, OutageWindow
@@ -105,12 +105,14 @@ class EngineRun:
     One run of the engine over streamed samples, with what is needed to explain its outcome.
 
     :param topics: the input topics, named in the messages.
+    :param pci_decisions: extended at the end with the PCI models and the gate's decisions.
     """
 
     def __init__(self, config: EngineConfig, method: Method,
-                 outages: Sequence[OutageWindow] = (), topics: TopicNames = TopicNames()
-                 ) -> None:
+                 outages: Sequence[OutageWindow] = (), topics: TopicNames = TopicNames(),
+                 pci_decisions: list[dict[str, Any]] | None = None) -> None:
         self.config = config
+        self.pci_decisions = pci_decisions
         self.method = method
         self.outages = tuple(outages)
         self.topics = topics
@@ -123,7 +125,7 @@ class EngineRun:
         """The engine's solutions over the samples, streamed."""
         initializing = NavMode.INITIALIZING
         for solution in iter_offline(self.tally.counted(samples), self.config, self.method,
-                                     self.outages, self.problems):
+                                     self.outages, self.problems, self.pci_decisions):
             self.solution_count += 1
             if not self.heading_known and solution.mode is not initializing:
                 self.heading_known = True

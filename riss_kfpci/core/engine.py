@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 import logging
 import math
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
 from riss_kfpci.core import kalman, training
 from riss_kfpci.core.calibration import (
@@ -87,6 +87,7 @@ class EngineStatus:
     problems: tuple[str, ...] = ()
     pci_state: str = 'disabled'
     pci_score: float = math.nan
+    pci_gate: tuple[tuple[str, Any], ...] = ()
     imu_mount: str = ''
     imu_mount_source: str = 'assumed'   # core.mount.MountSource value
     gnss_velocity_source: str = 'none'  # 'topic', 'fixes' (no GPS velocity topic) or 'none'
@@ -276,6 +277,7 @@ class NavigationEngine:
             problems=tuple(problem.value for problem in self.problems.recent(now_ns)),
             pci_state=self._pci.state(),
             pci_score=self._pci.score(),
+            pci_gate=self._pci.gate(),
             imu_mount=self._mount.describe(),
             imu_mount_source=self._mount.source.value,
             gnss_velocity_source=('fixes' if self._velocity_from_fixes
@@ -284,6 +286,10 @@ class NavigationEngine:
             stop_decisions=vars(self._stops.counts),
             learned=self.calibration.learned(),
         )
+
+    def pci_decisions(self) -> list[dict[str, Any]]:
+        """The PCI models trained so far with the gate's decision on each (method kfpci)."""
+        return self._pci.decisions()
 
     def set_imu_mount(self, up: UpAxis) -> None:
         """Use a mount found by the shell (a TF lookup): the vehicle's up in the IMU frame."""
@@ -557,7 +563,7 @@ class NavigationEngine:
             if not stationary:
                 self._end_stop()
         stops.stationary = stationary
-        self._pci.gyro_step(compensated, dt_s)
+        self._pci.gyro_step(rate_radps, compensated, dt_s, speed, odometer.accel_mps2, stationary)
         if outage.secondary is not None or (outage.runs_mechanization_ii
                                             and kf.heading_initialized
                                             and self.mode is NavMode.OUTAGE):
@@ -609,6 +615,7 @@ class NavigationEngine:
         if time_s > 0.0:
             kf.turn(rotation_rad, time_s)
             self._outage.turn(rotation_rad)
+            self._pci.turn(rotation_rad, time_s)
         record = stops.take_stop_record()
         if record is not None:
             self.calibration.bias.observe_stop(record.mid_stamp_ns / NS_PER_S,

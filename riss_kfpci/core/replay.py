@@ -1,6 +1,6 @@
 """Offline replay: the engine fed straight from samples, deterministic, with simulated outages."""
 
-from typing import Iterable, Iterator, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.engine import NavigationEngine
@@ -12,7 +12,8 @@ from riss_kfpci.core.samples import NavSolution, Sample
 
 def iter_offline(samples: Iterable[Sample], config: EngineConfig | None = None,
                  method: Method = Method.KF, outages: Sequence[OutageWindow] = (),
-                 problems: ProblemLog | None = None) -> Iterator[NavSolution]:
+                 problems: ProblemLog | None = None,
+                 pci_decisions: list[dict[str, Any]] | None = None) -> Iterator[NavSolution]:
     """
     Run the engine over samples as a node receives them, GPS withheld inside ``outages``.
 
@@ -21,6 +22,8 @@ def iter_offline(samples: Iterable[Sample], config: EngineConfig | None = None,
     samples are consumed and solutions yielded as they come (memory does not grow with the
     input's length); the engine is closed when it ends or is closed.
     :param problems: the engine reports into this log (read its counts afterwards).
+    :param pci_decisions: if given, extended at the end with the PCI models of the run and the
+        gate's decision on each (``NavigationEngine.pci_decisions``).
     :return: one solution per gyro sample after initialization.
     """
     config = config or EngineConfig()
@@ -35,6 +38,8 @@ def iter_offline(samples: Iterable[Sample], config: EngineConfig | None = None,
                     yield solution
         for ordered in order.flush():
             process(ordered)  # no gyro sample after them: no solution
+        if pci_decisions is not None:
+            pci_decisions.extend(engine.pci_decisions())
     finally:
         engine.close()
 

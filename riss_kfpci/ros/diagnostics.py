@@ -200,6 +200,7 @@ class NodeDiagnostics:
             ('pci_state', status.pci_state), ('pci_score', status.pci_score),
             ('imu_mount', status.imu_mount),
             ('gnss_velocity_source', status.gnss_velocity_source),
+            *status.pci_gate,
             ('solutions_published', published),
             ('problems', ', '.join(problems) or 'none'),
         ]

@@ -30,7 +30,7 @@ def engine_status(**changes) -> SimpleNamespace:
                   time_since_gnss_s=0.1, distance_since_gnss_m=1.0, gyro_bias_radps=0.0,
                   odometer_scale=1.0, stationary=False, counts={}, problems=(),
                   pci_state='disabled', pci_score=math.nan, imu_mount='up = +z (assumed)',
-                  imu_mount_source='assumed', gnss_velocity_source='topic',
+                  imu_mount_source='assumed', gnss_velocity_source='topic', pci_gate=(),
                   stop_decisions={'stopped': 40, 'gyro_mean': 3, 'gyro_spread': 2,
                                   'gnss_speed': 1},
                   learned=LearnedValues(odo_lag_s=0.21, lag_epochs=150,
