@@ -34,6 +34,7 @@ setup(
         'console_scripts': [
             f'riss_kfpci_replay = {PACKAGE}.cli.replay:main',
             f'riss_kfpci_evaluate = {PACKAGE}.cli.evaluate:main',
+            f'riss_kfpci_calibrate = {PACKAGE}.cli.calibrate:main',
             f'riss_kfpci_import_navinst = {PACKAGE}.cli.import_navinst:main',
             f'riss_kfpci_simulate = {PACKAGE}.cli.simulate:main',
             f'riss_kfpci_node = {PACKAGE}.ros.node:main',

@@ -15,7 +15,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / 'riss_kfpci'
 SCRIPTS = ('riss_kfpci_replay', 'riss_kfpci_evaluate', 'riss_kfpci_import_navinst',
-           'riss_kfpci_simulate', 'riss_kfpci_node', 'riss_kfpci_play', 'riss_kfpci_record')
+           'riss_kfpci_simulate', 'riss_kfpci_node', 'riss_kfpci_play', 'riss_kfpci_record',
+           'riss_kfpci_calibrate')
 # Python distributions and the rosdep keys that provide them.
 PYTHON_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy',
                'matplotlib': 'python3-matplotlib', 'yaml': 'python3-yaml',

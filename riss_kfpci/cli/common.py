@@ -186,6 +186,19 @@ def check_output_path(path: Path, what: str = 'output') -> None:
         raise CliError(f'{what} folder does not exist: {path.parent}')
 
 
+def check_report_path(path: Path | None) -> None:
+    """Raise CliError unless ``path`` (a report folder, or None) is new or an empty folder."""
+    if path is None:
+        return
+    if path.is_symlink() or (path.exists() and not path.is_dir()):
+        raise CliError(f'report path exists and is not a folder: {path}')
+    if path.is_dir() and any(path.iterdir()):
+        raise CliError(f'report folder exists and is not empty: {path} (remove it or choose '
+                       f'another; a report is never overwritten)')
+    if not path.parent.is_dir():
+        raise CliError(f'the folder of the report does not exist: {path.parent}')
+
+
 def describe_os_error(error: OSError) -> str:
     """One line for a file-system error: what failed, on which path, and what to do."""
     where = f': {error.filename}' if error.filename else ''

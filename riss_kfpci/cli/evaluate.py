@@ -29,6 +29,7 @@ from typing import Sequence
 
 from riss_kfpci.cli.common import (
     check_bag_path,
+    check_report_path,
     CliError,
     load_config,
     OnelineParser,
@@ -229,18 +230,6 @@ def _preamble(args, data: BagSurvey, config: EngineConfig, methods: Sequence[Met
             f'1 - mean_max(B) / mean_max(A)']
 
 
-def _check_report_path(path: Path | None) -> None:
-    if path is None:
-        return
-    if path.is_symlink() or (path.exists() and not path.is_dir()):
-        raise CliError(f'report path exists and is not a folder: {path}')
-    if path.is_dir() and any(path.iterdir()):
-        raise CliError(f'report folder exists and is not empty: {path} (remove it or choose '
-                       f'another; a report is never overwritten)')
-    if not path.parent.is_dir():
-        raise CliError(f'the folder of the report does not exist: {path.parent}')
-
-
 def _run(bag: InputBag, data: BagSurvey, config: EngineConfig, method: Method, plan: dict,
          first: bool) -> Track:
     """One engine run over the bag; the solution track at the reference times."""
@@ -258,7 +247,7 @@ def _run(bag: InputBag, data: BagSurvey, config: EngineConfig, method: Method, p
 
 def _evaluate(args) -> int:
     check_bag_path(args.bag)
-    _check_report_path(args.report)
+    check_report_path(args.report)
     given_groups(args.outage)
     config, node = load_config(args.params, args.error_model)
     methods = choose_methods(args.methods)

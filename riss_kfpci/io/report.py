@@ -193,7 +193,8 @@ def _text_grid(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return '\n'.join(lines)
 
 
-def _markdown_grid(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+def markdown_grid(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A markdown table."""
     lines = ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
     lines += ['| ' + ' | '.join(row) + ' |' for row in rows]
     return '\n'.join(lines)
@@ -220,24 +221,26 @@ def markdown_case(case: EvaluationCase, images: Sequence[str] = ()) -> str:
     parts = [f'## {case.name}', '', f'Outage rule: {case.rule}', '']
     if case.warning:
         parts += [f'**Warning:** {case.warning}', '']
-    parts += [_markdown_grid(*outage_table(case)), '', FOOTNOTE, '',
-              _markdown_grid(*summary_table(case)), '']
+    parts += [markdown_grid(*outage_table(case)), '', FOOTNOTE, '',
+              markdown_grid(*summary_table(case)), '']
     if case.has_azimuth:
-        parts += [_markdown_grid(*azimuth_table(case)), '']
+        parts += [markdown_grid(*azimuth_table(case)), '']
     parts += [f'- {line}' for line in improvement_lines(case)]
     parts.append('')
     parts += [f'![{Path(image).stem}]({image})' for image in images]
     return '\n'.join(parts) + '\n'
 
 
-def _figure(rows: int = 1, height_in: float = 4.0) -> tuple[Figure, Any]:
+def new_figure(rows: int = 1, height_in: float = 4.0) -> tuple[Figure, Any]:
+    """An Agg figure of ``rows`` axes stacked (no pyplot state)."""
     figure = Figure(figsize=(9.0, height_in * rows), layout='constrained')
     FigureCanvasAgg(figure)
     axes = figure.subplots(rows, 1, squeeze=False)[:, 0]
     return figure, axes
 
 
-def _save(figure: Figure, path: Path) -> Path:
+def save_figure(figure: Figure, path: Path) -> Path:
+    """Write the figure as a PNG at the report's resolution."""
     figure.savefig(path, dpi=DPI)
     return path
 
@@ -246,7 +249,7 @@ def plot_trajectory(case: EvaluationCase, path: Path) -> Path:
     """ENU trajectory: reference, each method (bold inside outages), numbered outage starts."""
     ref = case.reference
     datum = LocalTangentPlane(float(ref.lat_rad[0]), float(ref.lon_rad[0]))
-    figure, (ax,) = _figure(height_in=8.0)
+    figure, (ax,) = new_figure(height_in=8.0)
     east, north, _ = datum.to_enu(ref.lat_rad, ref.lon_rad)
     ax.plot(east, north, color='black', linewidth=1.0, label='reference')
     for index, m in enumerate(case.methods):
@@ -271,12 +274,12 @@ def plot_trajectory(case: EvaluationCase, path: Path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend(loc='best')
     ax.set_title(f'Trajectory ({case.name}); bold: solutions during outages')
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_errors(case: EvaluationCase, path: Path) -> Path:
     """Horizontal error against time (log scale), outage windows shaded, 5 m line."""
-    figure, (ax,) = _figure()
+    figure, (ax,) = new_figure()
     for window in case.windows:
         ax.axvspan((window.start_ns - case.origin_ns) / NS_PER_S,
                    (window.end_ns - case.origin_ns) / NS_PER_S, color='grey', alpha=0.2)
@@ -293,7 +296,7 @@ def plot_errors(case: EvaluationCase, path: Path) -> Path:
     ax.grid(True, which='both', alpha=0.3)
     ax.legend(loc='upper left')
     ax.set_title(f'Horizontal error ({case.name}); shaded: GPS outages')
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def _bars(ax: Axes, case: EvaluationCase, values_of: Callable[[OutageResult], float],
@@ -315,30 +318,30 @@ def _bars(ax: Axes, case: EvaluationCase, values_of: Callable[[OutageResult], fl
 
 def plot_outage_errors(case: EvaluationCase, path: Path) -> Path:
     """Per-outage RMS and max horizontal error, grouped by method (paper Figs 6-9)."""
-    figure, (top, bottom) = _figure(rows=2)
+    figure, (top, bottom) = new_figure(rows=2)
     _bars(top, case, lambda r: r.rms_m, 'RMS error (m)', f'RMS position error ({case.name})')
     _bars(bottom, case, lambda r: r.max_m, 'max error (m)', f'Max position error ({case.name})')
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_azimuth(case: EvaluationCase, path: Path) -> Path | None:
     """Max |azimuth error| per outage in degrees (paper Fig. 10); None without a reference one."""
     if not case.has_azimuth:
         return None
-    figure, (ax,) = _figure()
+    figure, (ax,) = new_figure()
     _bars(ax, case, lambda r: math.degrees(r.max_abs_azimuth_error_rad),
           'max |azimuth error| (deg)', f'Max azimuth error during outages ({case.name})')
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_time_to_threshold(case: EvaluationCase, path: Path) -> Path:
     """Time until the running RMS and the error reach 5 m per outage (paper Figs 18-19)."""
-    figure, (top, bottom) = _figure(rows=2)
+    figure, (top, bottom) = new_figure(rows=2)
     _bars(top, case, lambda r: r.time_to_threshold_rms_s, 'time (s)',
           f'Time until RMS position error reaches 5 m ({case.name})')
     _bars(bottom, case, lambda r: r.time_to_threshold_s, 'time (s)',
           f'Time until max position error reaches 5 m ({case.name})')
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 PER_OUTAGE_PLOTS = frozenset({'outage_errors', 'azimuth', 'time_to_5m'})

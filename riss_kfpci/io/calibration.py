@@ -1,0 +1,425 @@
+"""
+riss_kfpci_calibrate's analysis: a drive's inputs -> sensor figures -> engine parameters.
+
+``DriveRecorder`` keeps the inputs of one pass over a bag as compact arrays (never the
+reference track); ``calibrate`` finds the stretches at rest (``core.drive_fits``), the gyro's
+Allan deviation over them and its noise terms (``core.allan``), the bias drift between stops,
+the odometer's lag and scale against GPS velocity, and the GPS noise, and turns them into
+``EngineConfig`` values, each with the sentence saying where it came from, clamped to the
+field's range. ``params_yaml`` writes them in the ROS 2 parameter-file form.
+
+What each figure assumes:
+
+- at rest the gyro reads its bias plus the Earth rate's vertical component and its noise;
+- the bias between stops is a first-order Gauss-Markov process (the engine's model);
+- GPS velocity has no lag of its own (the odometer's lag is relative to it) and its noise at
+  rest is its noise while moving;
+- the GPS position error's std is where s(T) of ``core.drive_fits.position_noise`` levels off
+  within 60 s (a slower error shows as less: a bound from below).
+"""
+
+from dataclasses import dataclass, fields
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from riss_kfpci.core.allan import (
+    allan_deviation,
+    AllanCurve,
+    bias_drift,
+    BiasDrift,
+    fit_noise,
+    NoiseFit,
+)
+from riss_kfpci.core.config import DEG, EngineConfig
+from riss_kfpci.core.constants import NODE_NAME, NS_PER_S
+from riss_kfpci.core.drive_fits import (
+    at_rest_mask,
+    EDGE_S,
+    LagFit,
+    odometer_lag,
+    position_noise,
+    PositionNoise,
+    robust_std,
+    stationary_segments,
+)
+from riss_kfpci.core.earth import EARTH_RATE_RADPS, LocalTangentPlane
+from riss_kfpci.core.inputs import STANDSTILL_SPEED_MPS
+from riss_kfpci.core.mount import (
+    MAX_GRAVITY_MPS2,
+    MIN_GRAVITY_MPS2,
+    snap,
+    up_from_rpy,
+    UpAxis,
+    Z_UP,
+)
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, Sample, SpeedSample
+
+MIN_SPAN_S = 60.0           # a shorter bag cannot show stops and driving
+MIN_STOP_S = 5.0            # shortest stretch at rest used (after trimming its ends)
+READING_AGE_S = 2.0         # an odometer or GPS speed this old says nothing about a gyro sample
+MAX_FIX_INTERVAL_S = 1.5    # fix-to-fix intervals longer than this break a GPS baseline
+RESOLVE_RATE_RADPS = 0.1 * DEG  # the stop window's mean must resolve this rate at stop_test_sigmas
+OVERCONFIDENT = 0.5         # a receiver reporting less than this share of the measured noise
+MIN_DRIFT_STOPS = 4
+MIN_DRIFT_SPAN_S = 300.0
+VELOCITY_PAIR_S = 0.05      # a GPS velocity this close to a fix is taken at the fix
+
+
+class CalibrationError(ValueError):
+    """The drive cannot be calibrated (one line: what is missing and what to record)."""
+
+
+@dataclass(frozen=True)
+class Drive:
+    """A drive's inputs as arrays in stamp order; times in seconds from ``start_ns``."""
+
+    start_ns: int
+    gyro_t: np.ndarray
+    rates: np.ndarray      # (n, 3) IMU-frame angular velocity (rad/s)
+    accels: np.ndarray     # (n, 3) IMU-frame specific force (NaN where not published)
+    odo_t: np.ndarray
+    odo_mps: np.ndarray
+    fix_t: np.ndarray
+    fix_lat_rad: np.ndarray
+    fix_lon_rad: np.ndarray
+    fix_std_m: np.ndarray  # the receiver's per-axis std (NaN: none reported)
+    vel_t: np.ndarray
+    vel_east_mps: np.ndarray
+    vel_north_mps: np.ndarray
+    vel_std_mps: np.ndarray
+
+    @property
+    def span_s(self) -> float:
+        ends = [a[[0, -1]] for a in (self.gyro_t, self.odo_t, self.fix_t) if a.size]
+        return float(np.ptp(np.concatenate(ends))) if ends else 0.0
+
+
+class DriveRecorder:
+    """Collects one pass of input samples (valid fixes only) into a ``Drive``."""
+
+    def __init__(self) -> None:
+        self.gyro: list[tuple[float, ...]] = []
+        self.odo: list[tuple[int, float]] = []
+        self.fixes: list[tuple[int, float, float, float]] = []
+        self.velocities: list[tuple[int, float, float, float]] = []
+
+    def add(self, sample: Sample) -> None:
+        """Keep one sample."""
+        if isinstance(sample, GyroSample):
+            self.gyro.append((sample.stamp_ns, sample.rate_x_radps, sample.rate_y_radps,
+                              sample.rate_z_radps, sample.accel_x_mps2, sample.accel_y_mps2,
+                              sample.accel_z_mps2))
+        elif isinstance(sample, SpeedSample):
+            self.odo.append((sample.stamp_ns, sample.speed_mps))
+        elif isinstance(sample, GnssFix):
+            if sample.status >= 0:
+                std = 0.5 * (sample.std_east_m + sample.std_north_m)
+                self.fixes.append((sample.stamp_ns, sample.lat_rad, sample.lon_rad, std))
+        elif isinstance(sample, GnssVelocity):
+            self.velocities.append((sample.stamp_ns, sample.v_east_mps, sample.v_north_mps,
+                                    sample.std_mps))
+
+    def drive(self) -> Drive:
+        """The arrays, each in stamp order without repeated stamps or non-finite values."""
+        stamps = [int(min(r[0] for r in rows)) for rows in (self.gyro, self.odo, self.fixes)
+                  if rows]
+        start_ns = min(stamps) if stamps else 0
+        gyro, odo, fix, vel = (_table(rows, width, start_ns, required)
+                               for rows, width, required in
+                               ((self.gyro, 7, 3), (self.odo, 2, 1), (self.fixes, 4, 2),
+                                (self.velocities, 4, 2)))
+        return Drive(start_ns, gyro[:, 0], gyro[:, 1:4], gyro[:, 4:7], odo[:, 0], odo[:, 1],
+                     fix[:, 0], fix[:, 1], fix[:, 2], fix[:, 3], vel[:, 0], vel[:, 1],
+                     vel[:, 2], vel[:, 3])
+
+
+def _table(rows: list, width: int, start_ns: int, required: int) -> np.ndarray:
+    """
+    Rows as a float array, time (s from start_ns) first.
+
+    In stamp order, one row per stamp, only rows whose first ``required`` values are finite.
+    """
+    if not rows:
+        return np.empty((0, width))
+    stamps = np.array([r[0] for r in rows], dtype=np.int64)
+    values = np.array([r[1:] for r in rows], dtype=float)
+    order = np.argsort(stamps, kind='stable')
+    stamps, values = stamps[order], values[order]
+    keep = np.concatenate(([True], np.diff(stamps) > 0))
+    keep &= np.isfinite(values[:, :required]).all(axis=1)
+    return np.column_stack([(stamps[keep] - start_ns) / NS_PER_S, values[keep]])
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One parameter written: its value and where it came from."""
+
+    value: Any
+    source: str
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Everything the drive told, and the parameters chosen from it."""
+
+    drive_span_s: float
+    dt_s: float
+    up: UpAxis
+    up_source: str
+    segments_s: tuple[tuple[float, float], ...]  # (start, length) of each stretch at rest
+    curve: AllanCurve
+    noise: NoiseFit
+    drift: BiasDrift | None
+    bias_at_rest_max_radps: float
+    lag: LagFit | None
+    velocity_noise_mps: float
+    velocity_epochs: int
+    position: PositionNoise | None
+    reported_position_std_m: float
+    reported_velocity_std_mps: float
+    entries: Mapping[str, Entry]
+
+    @property
+    def stop_time_s(self) -> float:
+        return float(sum(length for _, length in self.segments_s))
+
+
+def _up(drive: Drive, at_rest: np.ndarray, config: EngineConfig) -> tuple[UpAxis, str]:
+    """The vehicle's up in the IMU frame: the mount parameters, gravity at rest, or z."""
+    mount = config.imu_mount_rpy_rad
+    if mount is not None:
+        return up_from_rpy(mount[0], mount[1]), 'the imu_mount parameters'
+    force = drive.accels[at_rest]
+    force = force[np.isfinite(force).all(axis=1)]
+    if force.size:
+        mean = force.mean(axis=0)
+        norm = float(np.linalg.norm(mean))
+        if MIN_GRAVITY_MPS2 <= norm <= MAX_GRAVITY_MPS2:
+            return snap(UpAxis(*(mean / norm))), 'gravity at rest'
+    return Z_UP, 'assumed (no specific force at rest)'
+
+
+def _median(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(np.median(finite)) if finite.size else math.nan
+
+
+def calibrate(drive: Drive, config: EngineConfig) -> Calibration:
+    """The figures of a drive and the parameters they give (CalibrationError: cannot)."""
+    span = drive.span_s
+    if drive.gyro_t.size < 2:
+        raise CalibrationError('no gyro samples')
+    if span < MIN_SPAN_S:
+        raise CalibrationError(f'too short: {span:.0f} s of inputs; calibrating needs at least '
+                               f'{MIN_SPAN_S:g} s with stops and driving')
+    if drive.fix_t.size == 0:
+        raise CalibrationError('no valid GPS fix: the stops are confirmed and the odometer '
+                               'and GPS noise measured against GPS')
+    dt = float(np.median(np.diff(drive.gyro_t)))
+    has_velocity = drive.vel_t.size > 0
+    vel_speed = np.hypot(drive.vel_east_mps, drive.vel_north_mps)
+    at_rest = at_rest_mask(drive.gyro_t, drive.odo_t, drive.odo_mps,
+                           drive.vel_t if has_velocity else None, vel_speed,
+                           config.stop_gnss_speed_max_mps, READING_AGE_S, STANDSTILL_SPEED_MPS)
+    up, up_source = _up(drive, at_rest, config)
+    yaw = drive.rates @ np.array(up)
+    segments = stationary_segments(drive.gyro_t, yaw, at_rest, dt, MIN_STOP_S)
+    if not segments:
+        raise CalibrationError(
+            f'no stationary stretch of {MIN_STOP_S + 2 * EDGE_S:g} s or more (odometer zero, GPS '
+            f'speed below {config.stop_gnss_speed_max_mps:g} m/s, gyro steady): record a drive '
+            f'with stops of 10 s or more')
+    curve = allan_deviation([yaw[a:b] for a, b in segments], dt)
+    noise = fit_noise(curve)
+    white = noise.white_radps if noise.white_radps > 0.0 else curve.adev[0] * math.sqrt(
+        curve.tau_s[0])
+    lat = float(drive.fix_lat_rad[0])
+    earth = EARTH_RATE_RADPS * math.sin(lat)
+    times = np.array([0.5 * (drive.gyro_t[a] + drive.gyro_t[b - 1]) for a, b in segments])
+    lengths = np.array([(b - a) * dt for a, b in segments])
+    means = np.array([float(np.mean(yaw[a:b])) for a, b in segments])
+    drift = None
+    if len(segments) >= 3:
+        drift = bias_drift(times, means, white ** 2 / lengths)
+    lag = None
+    if has_velocity and drive.odo_t.size:
+        lag = odometer_lag(drive.odo_t, drive.odo_mps, drive.vel_t, vel_speed,
+                           max_gap_s=READING_AGE_S)
+    velocity_noise, velocity_epochs = _velocity_noise(drive, segments)
+    position = _position_noise(drive, velocity_noise)
+    calibration = Calibration(
+        drive_span_s=span, dt_s=dt, up=up, up_source=up_source,
+        segments_s=tuple((float(drive.gyro_t[a]), (b - a) * dt) for a, b in segments),
+        curve=curve, noise=noise, drift=drift,
+        bias_at_rest_max_radps=float(np.max(np.abs(means - earth))),
+        lag=lag, velocity_noise_mps=velocity_noise, velocity_epochs=velocity_epochs,
+        position=position, reported_position_std_m=_median(drive.fix_std_m),
+        reported_velocity_std_mps=_median(drive.vel_std_mps), entries={})
+    return _with_entries(calibration, config, white)
+
+
+def _velocity_noise(drive: Drive, segments: list[tuple[int, int]]) -> tuple[float, int]:
+    """Per-axis std of the GPS velocity at the epochs inside stretches at rest."""
+    inside = np.zeros(drive.vel_t.size, dtype=bool)
+    for a, b in segments:
+        inside |= (drive.vel_t >= drive.gyro_t[a]) & (drive.vel_t <= drive.gyro_t[b - 1])
+    count = int(inside.sum())
+    if count < 10:
+        return math.nan, count
+    east, north = drive.vel_east_mps[inside], drive.vel_north_mps[inside]
+    return math.sqrt(0.5 * (robust_std(east) ** 2 + robust_std(north) ** 2)), count
+
+
+def _position_noise(drive: Drive, velocity_noise_mps: float) -> PositionNoise | None:
+    """s(T) of the fixes against GPS velocity at the fix epochs (None without velocity)."""
+    if drive.vel_t.size < 3:
+        return None
+    index = np.clip(np.searchsorted(drive.vel_t, drive.fix_t), 1, drive.vel_t.size - 1)
+    nearest = np.where(np.abs(drive.vel_t[index - 1] - drive.fix_t)
+                       < np.abs(drive.vel_t[index] - drive.fix_t), index - 1, index)
+    paired = np.abs(drive.vel_t[nearest] - drive.fix_t) <= VELOCITY_PAIR_S
+    if paired.sum() < 3:
+        return None
+    plane = LocalTangentPlane(float(drive.fix_lat_rad[0]), float(drive.fix_lon_rad[0]))
+    east, north, _ = plane.to_enu(drive.fix_lat_rad[paired], drive.fix_lon_rad[paired])
+    velocity_std = velocity_noise_mps if math.isfinite(velocity_noise_mps) else 0.0
+    return position_noise(drive.fix_t[paired], east, north,
+                          drive.vel_east_mps[nearest[paired]],
+                          drive.vel_north_mps[nearest[paired]], velocity_std,
+                          MAX_FIX_INTERVAL_S)
+
+
+def clamp(name: str, value: float) -> tuple[float, str]:
+    """``value`` inside the EngineConfig field's range, and a note when it had to move."""
+    low, high = next(f for f in fields(EngineConfig) if f.name == name).metadata['range']
+    clamped = value
+    if low is not None:
+        clamped = max(clamped, low)
+    if high is not None:
+        clamped = min(clamped, high)
+    note = '' if clamped == value else f' (clamped from {value:.4g} to the valid range)'
+    return clamped, note
+
+
+def _deg(radps: float) -> str:
+    return f'{radps / DEG:.4g} deg/s'
+
+
+def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calibration:
+    """Choose the parameters from the figures (see the README's calibration section)."""
+    entries: dict[str, Entry] = {}
+
+    def put(name: str, value: float, source: str) -> None:
+        value, note = clamp(name, float(value))
+        entries[name] = Entry(value, source + note)
+
+    stops = (f'{cal.stop_time_s:.0f} s at rest in {len(cal.segments_s)} stretch(es)')
+    noise, drift = cal.noise, cal.drift
+    put('gyro_noise_radps', white,
+        f'Allan deviation of {stops}: the -1/2 slope at tau 1 s (ARW '
+        f'{white / DEG * 60.0:.3g} deg/sqrt(h))')
+    floor = noise.flicker_radps
+    if drift is None:
+        reason = f'{len(cal.segments_s)} stop(s): too few for the drift between stops'
+    elif drift.stops < MIN_DRIFT_STOPS or drift.span_s < MIN_DRIFT_SPAN_S:
+        reason = (f'{drift.stops} stops over {drift.span_s:.0f} s: too few or too close for the '
+                  f'drift between stops')
+    elif not drift.corr_time_resolved:
+        reason = 'the drift between stops does not resolve a correlation time'
+    else:
+        reason = ''
+    if drift is not None and not reason:
+        put('gyro_bias_std_radps', max(drift.std_radps, floor),
+            f'Gauss-Markov fit to the mean rates of {drift.stops} stops over {drift.span_s:.0f}'
+            f' s ({_deg(drift.std_radps)}; Allan floor / 0.664 {_deg(floor)}: the larger)')
+        put('gyro_bias_corr_time_s', drift.corr_time_s,
+            f'Gauss-Markov fit to the mean rates of {drift.stops} stops')
+    else:
+        put('gyro_bias_std_radps', noise.instability_bound_radps,
+            f'Allan deviation of {stops}: minimum {_deg(noise.adev_min_radps)} at tau '
+            f'{noise.tau_min_s:.3g} s / 0.664 (an upper bound; {reason})')
+    bias_std = entries['gyro_bias_std_radps'].value
+    put('gyro_bias_init_std_radps', max(cal.bias_at_rest_max_radps, bias_std),
+        f'the largest bias seen at rest, Earth rate removed ({_deg(cal.bias_at_rest_max_radps)}'
+        f'), at least the bias instability')
+    sigmas = config.stop_test_sigmas
+    window = min(max((sigmas * white / RESOLVE_RATE_RADPS) ** 2, config.stop_window_s), 10.0)
+    put('stop_window_s', window,
+        f'the shortest window (at least {config.stop_window_s:g} s) whose mean rate resolves '
+        f'{_deg(RESOLVE_RATE_RADPS)} at {sigmas:g} sigma of the ARW')
+    init_bias = entries['gyro_bias_init_std_radps'].value
+    put('stop_gyro_rate_max_radps',
+        sigmas * math.sqrt(white ** 2 / entries['stop_window_s'].value + init_bias ** 2),
+        f'{sigmas:g} sigma of a window mean at rest: the ARW over the window and the initial '
+        f'bias uncertainty')
+    if cal.lag is not None:
+        lag = cal.lag
+        put('odo_lag_s', lag.lag_s,
+            f'odometer against GPS speed at {lag.epochs} epochs above 2 m/s: least-squares scale'
+            f' per lag, lags -1..1 s, parabola through the best three (residual '
+            f'{lag.rms_mps:.3g} m/s)')
+        error = lag.odometer_error
+        put('odo_scale_init_std', max(2.0 * abs(error), 0.005),
+            f'the odometer reads {100 * error:+.2f} % against GPS speed: twice that (at least '
+            f'0.5 %) as the scale prior')
+    if math.isfinite(cal.velocity_noise_mps):
+        measured = cal.velocity_noise_mps
+        put('gnss_velocity_std_default_mps', measured,
+            f'std of the GPS velocity at {cal.velocity_epochs} epochs at rest (per axis)')
+        reported = cal.reported_velocity_std_mps
+        if math.isfinite(reported) and reported < OVERCONFIDENT * measured:
+            put('gnss_velocity_std_floor_mps', measured,
+                f'the receiver reports {reported:.3g} m/s, less than half the measured')
+    if cal.position is not None:
+        measured = cal.position.total_m
+        put('gnss_position_std_default_m', measured,
+            f'fixes against GPS velocity integrated between them: std where s(T) levels off '
+            f'within {cal.position.baselines_s[-1]:g} s (per axis)')
+        reported = cal.reported_position_std_m
+        if math.isfinite(reported) and reported < OVERCONFIDENT * measured:
+            put('gnss_position_std_floor_m', measured,
+                f'the receiver reports {reported:.3g} m, less than half the measured')
+    EngineConfig.from_mapping({k: e.value for k, e in entries.items()})  # ranges hold
+    return Calibration(**{**cal.__dict__, 'entries': entries})
+
+
+def yaml_value(value: Any) -> str:
+    """A scalar as rcl's parameter parser and PyYAML both read it (floats with a dot)."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return '.nan'
+        if math.isinf(value):
+            return '.inf' if value > 0 else '-.inf'
+        text = repr(value)
+        if 'e' in text and '.' not in text.split('e')[0]:
+            mantissa, exponent = text.split('e')
+            text = f'{mantissa}.0e{exponent}'
+        return text
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(yaml_value(v) for v in value) + ']'
+    return "'" + str(value).replace("'", "''") + "'"
+
+
+def params_yaml(entries: Mapping[str, Entry], carried: Mapping[str, Any], header: str) -> str:
+    """
+    The ROS 2 parameter file: the calibrated values, then those carried from --params.
+
+    :param carried: parameters of the input --params file (topic names, message types, engine
+        values) that the calibration does not set.
+    """
+    lines = [f'# {line}' if line else '#' for line in header.splitlines()]
+    lines += [f'{NODE_NAME}:', '  ros__parameters:']
+    for name, entry in entries.items():
+        lines.append(f'    # {entry.source}')
+        lines.append(f'    {name}: {yaml_value(entry.value)}')
+    for name, value in carried.items():
+        if name not in entries:
+            lines.append('    # from --params')
+            lines.append(f'    {name}: {yaml_value(value)}')
+    return '\n'.join(lines) + '\n'

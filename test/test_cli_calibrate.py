@@ -1,0 +1,149 @@
+"""Tests of riss_kfpci_calibrate on the embedded bag and on seeded simulated drives."""
+
+import dataclasses
+import logging
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+
+from riss_kfpci.cli import calibrate, replay
+from riss_kfpci.core.config import EngineConfig
+from riss_kfpci.core.constants import NODE_NAME
+from riss_kfpci.core.samples import GnssFix
+from riss_kfpci.io.bags import write_samples_bag
+from riss_kfpci.io.gyro_errors import GYRO_SPECS
+from riss_kfpci.io.params import load_parameters
+from riss_kfpci.io.simulator import KMH, simulate_drive, SimulationConfig, write_drive_bag
+
+ROOT = Path(__file__).resolve().parents[1]
+SIM_URBAN = ROOT / 'bags' / 'sim_urban'
+PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
+
+
+def run(argv, capsys) -> tuple[int, str]:
+    code = calibrate.main([str(a) for a in argv])
+    return code, capsys.readouterr().err
+
+
+def obd_config(grade: str, **changes) -> SimulationConfig:
+    """A drive of one gyro grade with OBD speed (zero below 5 km/h) and creeping turns."""
+    return SimulationConfig(gyro_profile=grade, gyro_quadratic_at_30dps_radps=0.0,
+                            gyro_cubic_at_30dps_radps=0.0, odo_zero_below_mps=5.0 * KMH,
+                            creep_probability=0.5, **changes)
+
+
+def test_embedded_bag_gives_a_params_file_the_tools_take(tmp_path, capsys, caplog):
+    output, report = tmp_path / 'params.yaml', tmp_path / 'report'
+    caplog.set_level(logging.INFO, 'riss_kfpci')
+    code, err = run([SIM_URBAN, '--output', output, '--report', report], capsys)
+    assert code == 0, err
+    assert 'calibrate: reading: 49 % of' in caplog.text
+    document = yaml.safe_load(output.read_text())
+    values = document[NODE_NAME]['ros__parameters']
+    loaded = load_parameters(output).engine
+    assert loaded == EngineConfig.from_mapping(values)
+    # sim_urban: the adi gyro (ARW 3 deg/sqrt(h)), an odometer 0.2 s late and ~1 % low.
+    assert loaded.gyro_noise_radps == pytest.approx(GYRO_SPECS['adi'].arw_rad_per_sqrt_s,
+                                                    rel=0.1)
+    assert loaded.odo_lag_s == pytest.approx(0.2, abs=0.05)
+    assert 0.008 * 2 <= loaded.odo_scale_init_std <= 0.012 * 2 + 1e-9
+    assert loaded.gnss_velocity_std_default_mps == pytest.approx(0.07, rel=0.25)
+    assert loaded.gnss_position_std_default_m == pytest.approx(math.hypot(1.2, 0.3), rel=0.3)
+    # Every value has a comment above it saying where it came from.
+    lines = output.read_text().splitlines()
+    for k, line in enumerate(lines):
+        if line.startswith('    ') and not line.lstrip().startswith('#'):
+            assert lines[k - 1].lstrip().startswith('# ')
+    assert 'Allan deviation of' in output.read_text()
+    text = (report / 'report.md').read_text()
+    assert 'Allan deviation at rest' in text and 'odo_lag_s' in text
+    for image in ('allan.png', 'odometer_lag.png'):
+        assert (report / image).read_bytes().startswith(PNG_SIGNATURE)
+    replayed = tmp_path / 'replayed'
+    assert replay.main([str(SIM_URBAN), '--output', str(replayed), '--params', str(output),
+                        '-q']) == 0
+    assert (replayed / 'metadata.yaml').exists()
+
+
+@pytest.mark.parametrize('grade, seed', [('tactical', 1), ('mems', 2), ('automotive', 3)])
+def test_simulated_gyro_figures_are_recovered(tmp_path, capsys, grade, seed):
+    drive = simulate_drive(seed, 900.0, obd_config(grade))
+    bag, output = tmp_path / 'bag', tmp_path / 'params.yaml'
+    write_drive_bag(bag, drive)
+    code, err = run([bag, '--output', output, '-q'], capsys)
+    assert code == 0, err
+    calibrated = load_parameters(output).engine
+    spec = GYRO_SPECS[grade]
+    assert calibrated.gyro_noise_radps == pytest.approx(spec.arw_rad_per_sqrt_s, rel=0.1)
+    # The bias instability from short stops is an upper bound, never far below the truth.
+    assert 0.7 * spec.bias_instability_radps <= calibrated.gyro_bias_std_radps \
+        <= 5.0 * spec.bias_instability_radps
+    constant_bias = abs(drive.gyro_errors.constant_bias_radps)
+    assert calibrated.gyro_bias_init_std_radps >= 0.8 * constant_bias
+    assert calibrated.odo_lag_s == pytest.approx(SimulationConfig().odo_lag_s, abs=0.05)
+
+
+def test_params_topics_and_values_are_carried(tmp_path, capsys):
+    params = tmp_path / 'in.yaml'
+    params.write_text(yaml.safe_dump({NODE_NAME: {'ros__parameters': {
+        'imu_topic': '/imu/data', 'speed_msg_type': 'TwistStamped', 'gnss_timeout_s': 4.0,
+        'odo_lag_s': 0.5}}}))
+    output = tmp_path / 'params.yaml'
+    code, err = run([SIM_URBAN, '--output', output, '--params', params, '-q'], capsys)
+    assert code == 0, err
+    loaded = load_parameters(output)
+    assert loaded.node['imu_topic'] == '/imu/data'
+    assert loaded.node['speed_msg_type'] == 'TwistStamped'
+    assert loaded.engine.gnss_timeout_s == 4.0
+    assert loaded.engine.odo_lag_s == pytest.approx(0.2, abs=0.05)  # calibrated, not carried
+
+
+def test_no_stops_is_a_one_line_error(tmp_path, capsys):
+    drive = simulate_drive(4, 300.0, SimulationConfig(initial_stop_s=2.0, stop_probability=0.0))
+    bag = tmp_path / 'bag'
+    write_drive_bag(bag, drive)
+    code, err = run([bag, '--output', tmp_path / 'p.yaml'], capsys)
+    assert code == 2
+    assert err.splitlines()[-1].startswith('riss_kfpci_calibrate: error: ')
+    assert 'no stationary stretch' in err and not (tmp_path / 'p.yaml').exists()
+
+
+def test_no_valid_gps_is_a_one_line_error(tmp_path, capsys):
+    drive = simulate_drive(5, 200.0)
+    samples = [dataclasses.replace(s, status=-1) if isinstance(s, GnssFix) else s
+               for s in drive.samples()]
+    bag = tmp_path / 'bag'
+    write_samples_bag(bag, samples)
+    code, err = run([bag, '--output', tmp_path / 'p.yaml'], capsys)
+    assert code == 2 and 'no valid GPS fix' in err.splitlines()[-1]
+
+
+def test_too_short_is_a_one_line_error(tmp_path, capsys):
+    bag = tmp_path / 'bag'
+    write_drive_bag(bag, simulate_drive(6, 45.0))
+    code, err = run([bag, '--output', tmp_path / 'p.yaml'], capsys)
+    assert code == 2 and 'too short: 45 s' in err.splitlines()[-1]
+
+
+def test_bad_paths_are_one_line_errors(tmp_path, capsys):
+    code, err = run([tmp_path / 'missing', '--output', tmp_path / 'p.yaml'], capsys)
+    assert code == 2 and 'bag not found' in err
+    existing = tmp_path / 'exists.yaml'
+    existing.write_text('keep: 1\n')
+    code, err = run([SIM_URBAN, '--output', existing], capsys)
+    assert code == 2 and 'output exists' in err and existing.read_text() == 'keep: 1\n'
+    report = tmp_path / 'report'
+    report.mkdir()
+    (report / 'old.md').write_text('old')
+    code, err = run([SIM_URBAN, '--output', tmp_path / 'p.yaml', '--report', report], capsys)
+    assert code == 2 and 'not empty' in err and not (tmp_path / 'p.yaml').exists()
+    code, err = run([SIM_URBAN, '--output', tmp_path / 'no' / 'p.yaml'], capsys)
+    assert code == 2 and 'folder does not exist' in err
+
+
+def test_help_explains(capsys):
+    assert calibrate.main(['--help']) == 0
+    text = capsys.readouterr().out
+    assert 'Allan deviation' in text and '--params-file' in text and '--report' in text
