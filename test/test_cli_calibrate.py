@@ -4,6 +4,7 @@ import dataclasses
 import logging
 import math
 from pathlib import Path
+import re
 
 import pytest
 import yaml
@@ -49,7 +50,9 @@ def test_embedded_bag_gives_a_params_file_the_tools_take(tmp_path, capsys, caplo
                                                     rel=0.1)
     assert loaded.odo_lag_s == pytest.approx(0.2, abs=0.05)
     assert 0.008 * 2 <= loaded.odo_scale_init_std <= 0.012 * 2 + 1e-9
-    assert loaded.gnss_velocity_std_default_mps == pytest.approx(0.07, rel=0.25)
+    # GPS velocity noise 0.07 m/s measured, written at least at the floor (0.1 m/s).
+    assert loaded.gnss_velocity_std_default_mps == EngineConfig().gnss_velocity_std_floor_mps
+    assert re.search(r'epochs at rest \(per axis\): 0\.0[67]\d* m/s', output.read_text())
     assert loaded.gnss_position_std_default_m == pytest.approx(math.hypot(1.2, 0.3), rel=0.3)
     # Every value has a comment above it saying where it came from.
     lines = output.read_text().splitlines()

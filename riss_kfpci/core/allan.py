@@ -147,7 +147,13 @@ class BiasDrift:
     corr_time_s: float
     stops: int
     span_s: float
-    corr_time_resolved: bool  # False: the best T is at the end of the grid (T unknown)
+    corr_time_resolved: bool  # False: the best T is at an end of the grid (T unknown)
+    corr_time_at_top: bool    # the best T is the grid's longest: a drift linear in time
+
+    @property
+    def rate(self) -> float:
+        """The drift rate q = 2 sigma^2 / T ((rad/s)^2/s), known without T when linear."""
+        return 2.0 * self.std_radps ** 2 / self.corr_time_s
 
 
 def bias_drift(times_s: np.ndarray, means_radps: np.ndarray, mean_variances: np.ndarray,
@@ -179,4 +185,5 @@ def bias_drift(times_s: np.ndarray, means_radps: np.ndarray, mean_variances: np.
     _, variance, corr_time, index = best
     return BiasDrift(std_radps=math.sqrt(variance), corr_time_s=corr_time, stops=int(t.size),
                      span_s=float(t.max() - t.min()),
-                     corr_time_resolved=0 < index < len(corr_times_s) - 1)
+                     corr_time_resolved=0 < index < len(corr_times_s) - 1,
+                     corr_time_at_top=index == len(corr_times_s) - 1)

@@ -320,26 +320,28 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
     put('gyro_noise_radps', white,
         f'Allan deviation of {stops}: the -1/2 slope at tau 1 s (ARW '
         f'{white / DEG * 60.0:.3g} deg/sqrt(h))')
-    floor = noise.flicker_radps
-    if drift is None:
-        reason = f'{len(cal.segments_s)} stop(s): too few for the drift between stops'
-    elif drift.stops < MIN_DRIFT_STOPS or drift.span_s < MIN_DRIFT_SPAN_S:
-        reason = (f'{drift.stops} stops over {drift.span_s:.0f} s: too few or too close for the '
-                  f'drift between stops')
-    elif not drift.corr_time_resolved:
-        reason = 'the drift between stops does not resolve a correlation time'
-    else:
-        reason = ''
-    if drift is not None and not reason:
+    floor, bound = noise.flicker_radps, noise.instability_bound_radps
+    allan = (f'Allan deviation of {stops}: minimum {_deg(noise.adev_min_radps)} at tau '
+             f'{noise.tau_min_s:.3g} s / 0.664 = {_deg(bound)}')
+    usable = drift is not None and drift.stops >= MIN_DRIFT_STOPS \
+        and drift.span_s >= MIN_DRIFT_SPAN_S
+    if drift is not None and usable and drift.corr_time_resolved:
         put('gyro_bias_std_radps', max(drift.std_radps, floor),
             f'Gauss-Markov fit to the mean rates of {drift.stops} stops over {drift.span_s:.0f}'
             f' s ({_deg(drift.std_radps)}; Allan floor / 0.664 {_deg(floor)}: the larger)')
         put('gyro_bias_corr_time_s', drift.corr_time_s,
             f'Gauss-Markov fit to the mean rates of {drift.stops} stops')
+    elif drift is not None and usable and drift.corr_time_at_top:
+        prior = config.gyro_bias_corr_time_s
+        from_rate = math.sqrt(drift.rate * prior / 2.0)
+        put('gyro_bias_std_radps', max(from_rate, bound),
+            f'the bias drifts linearly between {drift.stops} stops over {drift.span_s:.0f} s: '
+            f'q = 2 sigma^2 / T = {drift.rate:.3g} (rad/s)^2/s at the prior T {prior:g} s gives '
+            f'{_deg(from_rate)}; {allan}: the larger')
     else:
-        put('gyro_bias_std_radps', noise.instability_bound_radps,
-            f'Allan deviation of {stops}: minimum {_deg(noise.adev_min_radps)} at tau '
-            f'{noise.tau_min_s:.3g} s / 0.664 (an upper bound; {reason})')
+        reason = ('too few stops, or too close, for the drift between stops' if not usable
+                  else 'no drift between stops beyond their noise')
+        put('gyro_bias_std_radps', bound, f'{allan} (an upper bound; {reason})')
     bias_std = entries['gyro_bias_std_radps'].value
     put('gyro_bias_init_std_radps', max(cal.bias_at_rest_max_radps, bias_std),
         f'the largest bias seen at rest, Earth rate removed ({_deg(cal.bias_at_rest_max_radps)}'
@@ -366,17 +368,19 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
             f'0.5 %) as the scale prior')
     if math.isfinite(cal.velocity_noise_mps):
         measured = cal.velocity_noise_mps
-        put('gnss_velocity_std_default_mps', measured,
-            f'std of the GPS velocity at {cal.velocity_epochs} epochs at rest (per axis)')
+        put('gnss_velocity_std_default_mps', max(measured, config.gnss_velocity_std_floor_mps),
+            f'std of the GPS velocity at {cal.velocity_epochs} epochs at rest (per axis): '
+            f'{measured:.3g} m/s, at least the floor')
         reported = cal.reported_velocity_std_mps
         if math.isfinite(reported) and reported < OVERCONFIDENT * measured:
             put('gnss_velocity_std_floor_mps', measured,
                 f'the receiver reports {reported:.3g} m/s, less than half the measured')
     if cal.position is not None:
         measured = cal.position.total_m
-        put('gnss_position_std_default_m', measured,
+        put('gnss_position_std_default_m', max(measured, config.gnss_position_std_floor_m),
             f'fixes against GPS velocity integrated between them: std where s(T) levels off '
-            f'within {cal.position.baselines_s[-1]:g} s (per axis)')
+            f'within {cal.position.baselines_s[-1]:g} s (per axis): {measured:.3g} m, at least '
+            f'the floor')
         reported = cal.reported_position_std_m
         if math.isfinite(reported) and reported < OVERCONFIDENT * measured:
             put('gnss_position_std_floor_m', measured,

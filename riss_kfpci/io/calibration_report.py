@@ -86,9 +86,10 @@ def markdown(cal: Calibration, bag: str, params: str | None) -> str:
     if drift is not None:
         parts.append(f'- bias drift between stops (Gauss-Markov fit to {drift.stops} stop means '
                      f'over {drift.span_s:.0f} s): sigma {_g(drift.std_radps / DEG)} deg/s, '
-                     f'T {_g(drift.corr_time_s)} s'
-                     + ('' if drift.corr_time_resolved else ' (T at the end of the grid: not '
-                        'resolved, not used)'))
+                     f'T {_g(drift.corr_time_s)} s, q = 2 sigma^2 / T = {_g(drift.rate, 3)} '
+                     f'(rad/s)^2/s'
+                     + ('' if drift.corr_time_resolved else ' (T at an end of the grid: T not '
+                        'resolved; at the long end the drift is linear and q is what it tells)'))
     parts.append(f'- largest bias at rest (Earth rate removed): '
                  f'{_g(cal.bias_at_rest_max_radps / DEG)} deg/s')
     parts += ['', '![allan](allan.png)', '', '## Odometer against GPS velocity', '']
