@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from riss_kfpci.cli import calibrate, replay
-from riss_kfpci.core.config import EngineConfig
+from riss_kfpci.core.config import DEG, EngineConfig
 from riss_kfpci.core.constants import NODE_NAME
 from riss_kfpci.core.samples import GnssFix
 from riss_kfpci.io.bags import write_samples_bag
@@ -20,6 +20,7 @@ from riss_kfpci.io.simulator import KMH, simulate_drive, SimulationConfig, write
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM_URBAN = ROOT / 'bags' / 'sim_urban'
+HUSKY_BAG = ROOT.parent / 'shared' / 'datasets' / 'robot-localization-test1' / 'test1.bag'
 PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
 
 
@@ -101,6 +102,26 @@ def test_params_topics_and_values_are_carried(tmp_path, capsys):
     assert loaded.node['speed_msg_type'] == 'TwistStamped'
     assert loaded.engine.gnss_timeout_s == 4.0
     assert loaded.engine.odo_lag_s == pytest.approx(0.2, abs=0.05)  # calibrated, not carried
+
+
+@pytest.mark.skipif(not HUSKY_BAG.is_file(), reason=f'robot_localization bag not found at '
+                                                   f'{HUSKY_BAG}')
+def test_a_foreign_bag_with_its_topics(tmp_path, capsys, caplog):
+    """robot_localization's Husky bag: ROS 1, IMU y up, 1 m/s, no GPS velocity, one short stop."""
+    params = tmp_path / 'husky.yaml'
+    params.write_text(yaml.safe_dump({NODE_NAME: {'ros__parameters': {
+        'speed_topic': '/husky_velocity_controller/odom', 'speed_msg_type': 'Odometry',
+        'gps_fix_topic': '/fix'}}}))
+    output = tmp_path / 'params.yaml'
+    code, err = run([HUSKY_BAG, '--output', output, '--params', params], capsys)
+    assert code == 0, err
+    loaded = load_parameters(output)
+    assert loaded.node['speed_msg_type'] == 'Odometry' and loaded.node['gps_fix_topic'] == '/fix'
+    # Its gyro at rest about y: a MEMS-grade white noise, not the z axis' (near zero) one.
+    assert 0.3 * DEG / 60.0 < loaded.engine.gyro_noise_radps < 10.0 * DEG / 60.0
+    assert loaded.engine.odo_lag_s == EngineConfig().odo_lag_s  # no GPS velocity: not estimated
+    assert 'odo_lag_s and odo_scale_init_std not estimated' in caplog.text
+    assert 's at rest: the gyro figures are uncertain' in caplog.text
 
 
 def test_no_stops_is_a_one_line_error(tmp_path, capsys):

@@ -100,6 +100,8 @@ def _calibrate(args) -> int:
     except CalibrationError as error:
         raise CliError(f'{args.bag}: {error}') from None
     _log_figures(cal)
+    for warning in cal.warnings():
+        _LOG.warning('%s: %s', args.bag, warning)
     header = (f'riss_kfpci_calibrate {args.bag}' + (f' --params {args.params}' if args.params
                                                     else '')
               + '\nEach value: where it came from. Use: riss_kfpci_replay BAG --params FILE, '

@@ -63,6 +63,7 @@ MAX_FIX_INTERVAL_S = 1.5    # fix-to-fix intervals longer than this break a GPS 
 RESOLVE_RATE_RADPS = 0.1 * DEG  # the stop window's mean must resolve this rate at stop_test_sigmas
 OVERCONFIDENT = 0.5         # a receiver reporting less than this share of the measured noise
 MIN_DRIFT_STOPS = 4
+FEW_STOPS_S = 60.0          # less time at rest than this gives uncertain gyro figures
 MIN_DRIFT_SPAN_S = 300.0
 VELOCITY_PAIR_S = 0.05      # a GPS velocity this close to a fix is taken at the fix
 
@@ -184,6 +185,22 @@ class Calibration:
     @property
     def stop_time_s(self) -> float:
         return float(sum(length for _, length in self.segments_s))
+
+    def warnings(self) -> list[str]:
+        """What the drive could not tell well, or at all (the defaults stay for those)."""
+        found = []
+        if self.stop_time_s < FEW_STOPS_S:
+            k = int(np.argmin(np.abs(np.log(self.curve.tau_s))))  # the tau nearest 1 s
+            found.append(f'only {self.stop_time_s:.0f} s at rest: the gyro figures are uncertain'
+                         f' (ADEV at tau {self.curve.tau_s[k]:.2g} s to '
+                         f'{100 * float(self.curve.relative_error[k]):.0f} %, longer taus '
+                         f'worse); record stops of {FEW_STOPS_S:g} s or more in all')
+        if self.lag is None:
+            found.append('no GPS velocity above 2 m/s beside the odometer: odo_lag_s and '
+                         'odo_scale_init_std not estimated')
+        if self.position is None:
+            found.append('no GPS velocity at the fixes: the GPS position noise not measured')
+        return found
 
 
 def _up(drive: Drive, at_rest: np.ndarray, config: EngineConfig) -> tuple[UpAxis, str]:

@@ -68,7 +68,8 @@ def markdown(cal: Calibration, bag: str, params: str | None) -> str:
              f'({cal.up_source})',
              f'- at rest: {cal.stop_time_s:.0f} s in {len(cal.segments_s)} stretches '
              f'(odometer zero, GPS speed low where the bag has GPS velocity, gyro steady; '
-             f'1 s trimmed at both ends)', '',
+             f'1 s trimmed at both ends)',
+             *[f'- **warning:** {warning}' for warning in cal.warnings()], '',
              '## Gyro: Allan deviation at rest', '',
              markdown_grid(['tau (s)', 'ADEV (deg/h)', 'rel. error', 'clusters'],
                            [[_g(t), _g(a / DEG_PER_H), f'{100 * e:.1f} %', f'{c:.0f}']
