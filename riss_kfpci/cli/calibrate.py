@@ -18,6 +18,7 @@ allan.png and odometer_lag.png. Outputs appear complete or not at all. Exit stat
 
 import argparse
 import logging
+import math
 from pathlib import Path
 import sys
 from typing import Any, Sequence
@@ -76,9 +77,14 @@ def _carried(params: Path | None, config: EngineConfig, node: dict) -> dict[str,
     if params is None:
         return {}
     defaults = EngineConfig().to_mapping()
-    engine = {k: v for k, v in config.to_mapping().items()
-              if not (v == defaults[k] or (v != v and defaults[k] != defaults[k]))}
+    engine = {k: v for k, v in config.to_mapping().items() if not _same(v, defaults[k])}
     return {**engine, **node}
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal, NaN (unset) equal to NaN."""
+    nan = isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)
+    return nan or a == b
 
 
 def _log_figures(cal: Calibration) -> None:

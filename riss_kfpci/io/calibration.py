@@ -18,7 +18,7 @@ What each figure assumes:
   within 60 s (a slower error shows as less: a bound from below).
 """
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 import math
 from typing import Any, Mapping
 
@@ -403,7 +403,7 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
             put('gnss_position_std_floor_m', measured,
                 f'the receiver reports {reported:.3g} m, less than half the measured')
     EngineConfig.from_mapping({k: e.value for k, e in entries.items()})  # ranges hold
-    return Calibration(**{**cal.__dict__, 'entries': entries})
+    return replace(cal, entries=entries)
 
 
 def yaml_value(value: Any) -> str:

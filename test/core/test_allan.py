@@ -101,3 +101,22 @@ def test_bias_drift_recovers_a_gauss_markov_bias():
     times = np.array([e.corr_time_s for e in estimates])
     assert np.median(stds) == pytest.approx(sigma, rel=0.25)
     assert corr_time / 3.0 < np.median(times) < 3.0 * corr_time
+
+
+def test_bias_drift_of_a_random_walk_gives_its_rate():
+    rate = 2e-10  # (rad/s)^2/s: the bias wanders as a random walk, no correlation time
+    rng = np.random.default_rng(6)
+    rates = []
+    for _ in range(20):
+        t = np.sort(rng.uniform(0.0, 3600.0, 40))
+        steps = np.sqrt(rate * np.diff(t, prepend=0.0)) * rng.standard_normal(t.size)
+        # Correlation times far beyond the span: g = dt / T, D = q dt, a linear drift.
+        drift = bias_drift(t, np.cumsum(steps), np.full(t.size, 1e-12), np.array([1e6, 1e7]))
+        rates.append(drift.rate)
+    assert np.median(rates) == pytest.approx(rate, rel=0.3)
+
+
+def test_bias_drift_of_a_ramp_is_at_the_top_of_the_grid():
+    t = np.linspace(0.0, 3600.0, 30)
+    drift = bias_drift(t, 1e-7 * t, np.zeros(t.size))
+    assert drift.corr_time_at_top and not drift.corr_time_resolved
