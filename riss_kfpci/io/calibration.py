@@ -18,6 +18,7 @@ What each figure assumes:
   within 60 s (a slower error shows as less: a bound from below).
 """
 
+from array import array
 from dataclasses import dataclass, fields, replace
 import math
 from typing import Any, Mapping
@@ -97,60 +98,71 @@ class Drive:
         return float(np.ptp(np.concatenate(ends))) if ends else 0.0
 
 
+class _Columns:
+    """Rows of one input kept compactly: int64 stamps and ``width`` doubles per row."""
+
+    def __init__(self, width: int, required: int) -> None:
+        self.width, self.required = width, required
+        self.stamps = array('q')
+        self.values = array('d')
+
+    def add(self, stamp_ns: int, *values: float) -> None:
+        self.stamps.append(stamp_ns)
+        self.values.extend(values)
+
+    def table(self, start_ns: int) -> np.ndarray:
+        """
+        Time (s from start_ns), then the values.
+
+        In stamp order, one row per stamp, only rows whose first ``required`` values are finite.
+        """
+        stamps = np.frombuffer(self.stamps, dtype=np.int64)
+        values = np.frombuffer(self.values, dtype=float).reshape(-1, self.width)
+        order = np.argsort(stamps, kind='stable')
+        stamps, values = stamps[order], values[order]
+        keep = np.concatenate(([True], np.diff(stamps) > 0))[:stamps.size]
+        keep &= np.isfinite(values[:, :self.required]).all(axis=1)
+        return np.column_stack([(stamps[keep] - start_ns) / NS_PER_S, values[keep]])
+
+
 class DriveRecorder:
-    """Collects one pass of input samples (valid fixes only) into a ``Drive``."""
+    """
+    Collects one pass of input samples (valid fixes only) into a ``Drive``.
+
+    About 60 bytes per gyro sample: a 3 h drive at 200 Hz takes 130 MB.
+    """
 
     def __init__(self) -> None:
-        self.gyro: list[tuple[float, ...]] = []
-        self.odo: list[tuple[int, float]] = []
-        self.fixes: list[tuple[int, float, float, float]] = []
-        self.velocities: list[tuple[int, float, float, float]] = []
+        self.gyro = _Columns(6, 3)
+        self.odo = _Columns(1, 1)
+        self.fixes = _Columns(3, 2)
+        self.velocities = _Columns(3, 2)
 
     def add(self, sample: Sample) -> None:
         """Keep one sample."""
         if isinstance(sample, GyroSample):
-            self.gyro.append((sample.stamp_ns, sample.rate_x_radps, sample.rate_y_radps,
-                              sample.rate_z_radps, sample.accel_x_mps2, sample.accel_y_mps2,
-                              sample.accel_z_mps2))
+            self.gyro.add(sample.stamp_ns, sample.rate_x_radps, sample.rate_y_radps,
+                          sample.rate_z_radps, sample.accel_x_mps2, sample.accel_y_mps2,
+                          sample.accel_z_mps2)
         elif isinstance(sample, SpeedSample):
-            self.odo.append((sample.stamp_ns, sample.speed_mps))
+            self.odo.add(sample.stamp_ns, sample.speed_mps)
         elif isinstance(sample, GnssFix):
             if sample.status >= 0:
-                std = 0.5 * (sample.std_east_m + sample.std_north_m)
-                self.fixes.append((sample.stamp_ns, sample.lat_rad, sample.lon_rad, std))
+                self.fixes.add(sample.stamp_ns, sample.lat_rad, sample.lon_rad,
+                               0.5 * (sample.std_east_m + sample.std_north_m))
         elif isinstance(sample, GnssVelocity):
-            self.velocities.append((sample.stamp_ns, sample.v_east_mps, sample.v_north_mps,
-                                    sample.std_mps))
+            self.velocities.add(sample.stamp_ns, sample.v_east_mps, sample.v_north_mps,
+                                sample.std_mps)
 
     def drive(self) -> Drive:
         """The arrays, each in stamp order without repeated stamps or non-finite values."""
-        stamps = [int(min(r[0] for r in rows)) for rows in (self.gyro, self.odo, self.fixes)
-                  if rows]
+        stamps = [min(c.stamps) for c in (self.gyro, self.odo, self.fixes) if c.stamps]
         start_ns = min(stamps) if stamps else 0
-        gyro, odo, fix, vel = (_table(rows, width, start_ns, required)
-                               for rows, width, required in
-                               ((self.gyro, 7, 3), (self.odo, 2, 1), (self.fixes, 4, 2),
-                                (self.velocities, 4, 2)))
+        gyro, odo, fix, vel = (c.table(start_ns)
+                               for c in (self.gyro, self.odo, self.fixes, self.velocities))
         return Drive(start_ns, gyro[:, 0], gyro[:, 1:4], gyro[:, 4:7], odo[:, 0], odo[:, 1],
                      fix[:, 0], fix[:, 1], fix[:, 2], fix[:, 3], vel[:, 0], vel[:, 1],
                      vel[:, 2], vel[:, 3])
-
-
-def _table(rows: list, width: int, start_ns: int, required: int) -> np.ndarray:
-    """
-    Rows as a float array, time (s from start_ns) first.
-
-    In stamp order, one row per stamp, only rows whose first ``required`` values are finite.
-    """
-    if not rows:
-        return np.empty((0, width))
-    stamps = np.array([r[0] for r in rows], dtype=np.int64)
-    values = np.array([r[1:] for r in rows], dtype=float)
-    order = np.argsort(stamps, kind='stable')
-    stamps, values = stamps[order], values[order]
-    keep = np.concatenate(([True], np.diff(stamps) > 0))
-    keep &= np.isfinite(values[:, :required]).all(axis=1)
-    return np.column_stack([(stamps[keep] - start_ns) / NS_PER_S, values[keep]])
 
 
 @dataclass(frozen=True)
