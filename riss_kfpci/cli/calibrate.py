@@ -57,14 +57,20 @@ def _parser() -> argparse.ArgumentParser:
                     "test's thresholds from a bag's inputs (never /reference/*), and write them "
                     "as a ROS 2 params file for riss_kfpci_replay --params and the node's "
                     '--ros-args --params-file. The bag needs GPS fixes, at least 60 s of inputs '
-                    'and stops of 10 s or more (odometer zero, GPS speed near zero).')
+                    'and stops of 10 s or more (odometer zero, GPS speed near zero).',
+        epilog='Writes gyro_noise_radps, gyro_bias_std_radps (and gyro_bias_corr_time_s where '
+               'the stops resolve it), gyro_bias_init_std_radps, stop_window_s, '
+               'stop_gyro_rate_max_radps, odo_lag_s, odo_scale_init_std and the GPS noise '
+               'defaults (floors only where the receiver reports less than half the measured), '
+               'each with a comment saying where it came from; what the drive cannot tell keeps '
+               'its default, with a warning.')
     parser.add_argument('bag', type=Path, help='input bag (rosbag2 directory/MCAP or ROS 1)')
     parser.add_argument('--output', '-o', type=Path, required=True, metavar='PARAMS.yaml',
                         help='params file to write (must not exist)')
     parser.add_argument('--report', type=Path, default=None, metavar='DIR',
                         help='write report.md, allan.png and odometer_lag.png into this new (or '
                              'empty) folder')
-    parser.add_argument('--params', type=Path, default=None,
+    parser.add_argument('--params', type=Path, default=None, metavar='FILE',
                         help="yaml parameters (flat or the ROS 2 form): the bag's topic names "
                              'and message types, and the priors (kept in the output where not '
                              'calibrated)')
