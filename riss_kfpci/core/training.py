@@ -41,14 +41,16 @@ shadow outages, every epoch with GPS and in outages; its correction is zero with
 acceleration (the bias and its drift are the KF's), bounded by a fraction of the turn plus a
 g-sensitivity bound times the acceleration.
 
-The gate (``rate``, ``physical``): on the newest ``holdout_fraction`` of the window, shadow
-outages every ``shadow_spacing_epochs`` epochs. A model is used only if its held-out score (the
-cross-track SSE it removes) reaches ``min_score``, its shadows are not worse on average (mean
-of the per-shadow max error), and not more than one shadow in ten has its max error grown by
-``max_shadow_ratio`` or more. Not the worst shadow: even the exact model of the structured
-error makes single outages worse, where the structured error had cancelled the bias drift (the
-worst of some 50 held-out shadows 2-5x for the exact error of a simulated nonlinear gyro; the
-worst of 10 real outages 1.6-2.9x with the structured terms removed, README).
+The gate: shadow outages every ``shadow_spacing_epochs`` epochs of held-out data. ``rate``: on
+the newest ``holdout_fraction`` of the window, a model fitted on the rest is used only if its
+held-out score (the cross-track SSE it removes) reaches ``min_score``. ``physical``: over the
+held-out shadows of every fold, the score must reach ``min_score``, the shadows must not be
+worse on average (mean of the per-shadow max error), the improvement must be significant, and
+not more than one shadow in ten may have its max error grown by ``max_shadow_ratio`` or more.
+Not the worst shadow: even the exact model of the structured error makes single outages worse,
+where the structured error had cancelled the bias drift (the worst of some 50 held-out shadows
+2-5x for the exact error of a simulated nonlinear gyro; the worst of 10 real outages 1.6-2.9x
+with the structured terms removed, README).
 """
 
 from collections import deque
@@ -64,7 +66,7 @@ from pathlib import Path
 import signal
 import threading
 import traceback
-from typing import NamedTuple, Protocol, Sequence
+from typing import Callable, NamedTuple, Protocol, Sequence
 
 import numpy as np
 
@@ -512,9 +514,10 @@ def _describe(shadows: ShadowResult) -> str:
 
 def train_model(data: TrainingData, settings: TrainingSettings, version: int) -> AzimuthModel:
     """
-    Fit PCI on the window, with the number of cascades, the gain and the gate from folds.
+    Fit PCI on the window, with the number of cascades, the gain and the gate.
 
-    ``rate`` and ``physical``: the window is cut into contiguous folds of about
+    ``rate``: fitted on the older part, judged on the newest ``holdout_fraction`` of the window
+    (``_newest_part_gate``). ``physical``: the window is cut into contiguous folds of about
     ``holdout_fraction`` of it; each is held out in turn from a fit on the others, and the
     shadow outages of all the held-out folds together choose the number of cascades and the
     gain and decide the gate (three folds see three times the shadows of one held-out part,
@@ -553,11 +556,12 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
                                     independence)
             return result(model, model.n_cascades > 0, f'{kind.value}: no gate; '
                           f'{_describe(shadows)}', shadows)
-        if kind is PciInput.PHYSICAL:
-            heading_error, made = smoothed_errors(data, settings)
-            targets = made / data.duration_s
-        else:
-            made, targets = data.kf_correction_rad, data.targets
+        if kind is PciInput.RATE:
+            older = slice(0, folds[-1].start)
+            model = pci.fit(data.inputs[older], data.targets[older], config, rng, memory)
+            return _newest_part_gate(model, data, folds[-1], settings, independence, result)
+        heading_error, made = smoothed_errors(data, settings)
+        targets = made / data.duration_s
         fold_models = []
         for fold in folds:
             kept = np.r_[0:fold.start, fold.stop:n]
@@ -570,11 +574,7 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
         """The shadows of every fold, each with its fold model's correction (rad/epoch)."""
         without, removed = [], []
         for fold, correction in zip(folds, corrections):
-            if kind is PciInput.PHYSICAL:
-                w, r = filter_shadows(data, heading_error, correction, fold, settings)
-            else:
-                part = _part(data, fold)
-                w, r = shadow_cross_track(part, made[fold], correction[fold], settings)
+            w, r = filter_shadows(data, heading_error, correction, fold, settings)
             without.append(w)
             removed.append(r)
         return shadow_result(np.concatenate(without), np.concatenate(removed), independence)
@@ -603,6 +603,39 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
     return result(_truncated(model, k), True,
                   f'{k} of {model.n_cascades} cascades, gain {shadows.gain:.2f}, '
                   f'{_describe(shadows)}', shadows, shadows.gain)
+
+
+def _newest_part_gate(model: pci.PciModel, data: TrainingData, newest: slice,
+                      settings: TrainingSettings, independence: float,
+                      result: Callable[..., AzimuthModel]) -> AzimuthModel:
+    """
+    ``rate``: a model fitted on the older part, its cascade count and gain from the newest.
+
+    The score alone gates (at least ``min_score``): the KF's per-epoch corrections that the
+    rate model is fitted to are the filter's own, so its shadows (bias-frozen copies of the
+    filter) judge it without a smoother; the folds and the further tests of ``physical``
+    refused the rate models of a strongly nonlinear gyro that cut its outage errors by a
+    third (README).
+    """
+    part = _part(data, newest)
+    made = data.kf_correction_rad[newest]
+    best: tuple[int, ShadowResult] | None = None
+    for k in range(1, model.n_cascades + 1):
+        correction = (error_rate(_truncated(model, k), data.inputs, settings)[newest]
+                      * part.duration_s)
+        shadows = shadow_result(*shadow_cross_track(part, made, correction, settings),
+                                independence)
+        if best is None or shadows.score > best[1].score:
+            best = (k, shadows)
+    if best is None:
+        return result(None, False, 'no cascade')
+    k, shadows = best
+    if shadows.score < settings.min_score:
+        return result(None, False, f'held-out shadow score {shadows.score:.3f} < '
+                      f'{settings.min_score} (newest part, best of {model.n_cascades} '
+                      f'cascades: {k}; {_describe(shadows)})', shadows)
+    return result(_truncated(model, k), True, f'{k} of {model.n_cascades} cascades, gain '
+                  f'{shadows.gain:.2f}, {_describe(shadows)}', shadows, shadows.gain)
 
 
 def _part(data: TrainingData, epochs: slice) -> TrainingData:

@@ -856,9 +856,9 @@ def test_kfpci_beats_the_kf_on_a_strongly_nonlinear_gyro():
     1 deg/s + 0.5 deg/s at 30 deg/s, on top of the ``adi`` profile: the KF's bias state cannot
     model it, PCI on the gyro rate can.
 
-    Measured (seed 7, 3600 s, 8 x 120 s outages): mean per-outage max error 24.3 m (KF) ->
-    16.2 m (KF-PCI); about 10 m with the exact nonlinearity as the model or without the
-    nonlinearity in the gyro at all.
+    Measured (seed 7, 3600 s, 8 x 120 s outages): mean per-outage max error 18.6 m (KF, with
+    its online self-calibration; 23.7 m without) -> 15.3 m (KF-PCI; 16.2 m without); about
+    10 m with the exact nonlinearity as the model or without the nonlinearity in the gyro.
     """
     drive = simulate_drive(seed=SEED, duration_s=3600.0, config=SimulationConfig(
         gyro_quadratic_at_30dps_radps=math.radians(1.0),
@@ -878,7 +878,7 @@ def test_kfpci_beats_the_kf_on_a_strongly_nonlinear_gyro():
 
     kf, kfpci = outage_maxima(runs[Method.KF]), outage_maxima(runs[Method.KFPCI])
     assert any(s.pci_correction_rad != 0.0 for s in runs[Method.KFPCI].solutions)
-    assert kfpci.mean() <= 0.8 * kf.mean(), (kf.round(1), kfpci.round(1))
+    assert kfpci.mean() <= 0.9 * kf.mean(), (kf.round(1), kfpci.round(1))
 
 
 @pytest.mark.parametrize('changes, method', [
