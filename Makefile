@@ -59,9 +59,11 @@ clean:
 	rm -rf $(VENV) out build install log *.egg-info
 
 # The paper's experiment on the real Kingston drive (../shared dataset; bags built into out/,
-# never committed): KF (closed_loop and paper models) with the unmodified and the ADI gyro.
+# never committed): DR, KF and KF-PCI (closed_loop and paper models) with the unmodified and the
+# ADI gyro, with the shipped defaults (PROFILES=1: the hand-made profiles of riss_kfpci/params/).
 KINGSTON ?= ../shared/datasets/navinst-kingston-2008-06-23
-METHODS ?= dr kf
+METHODS ?= dr kf kfpci
+PROFILES ?=
 
 out/kingston_%/metadata.yaml: | venv
 	@mkdir -p out
@@ -70,9 +72,10 @@ out/kingston_%/metadata.yaml: | venv
 
 kingston: out/kingston_none/metadata.yaml out/kingston_adi/metadata.yaml
 	set -e; for gyro in none adi; do \
-	  params=riss_kfpci/params/kingston_$$( [ $$gyro = none ] && echo hg1700 || echo adi ).yaml; \
+	  params=; [ -n "$(PROFILES)" ] && params="--params riss_kfpci/params/kingston_$$( [ $$gyro = none ] && echo hg1700 || echo adi ).yaml"; \
 	  for model in closed_loop paper; do \
-	    $(VENV)/bin/riss_kfpci_evaluate out/kingston_$$gyro --params $$params \
+	    rm -rf out/kingston_$${gyro}_$$model; \
+	    $(VENV)/bin/riss_kfpci_evaluate out/kingston_$$gyro $$params \
 	      --error-model $$model --methods $(METHODS) --report out/kingston_$${gyro}_$$model -q \
 	      > out/kingston_$${gyro}_$$model.txt; \
 	    cat out/kingston_$${gyro}_$$model.txt; \

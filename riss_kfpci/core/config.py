@@ -137,6 +137,10 @@ class EngineConfig:
     odo_lag_s: float = param(
         0.0, 'odometer speed latency compensated by extrapolation (s); negative: it leads',
         -2.0, 2.0)
+    odo_offset_mps: float = param(
+        0.0, 'added to every odometer reading above zero (m/s; negative readings: subtracted): '
+        'an odometer that truncates to whole units reads about half a unit low; learned online',
+        -2.0, 2.0)
     speed_noise_mps: float = param(
         0.15, 'odometer speed noise (m/s)', 0.0, 10.0)
     velocity_residual_std_mps: float = param(

@@ -115,6 +115,8 @@ class LagFit:
     epochs: int
     grid_s: np.ndarray
     cost: np.ndarray        # mean squared residual per grid lag (m/s)^2
+    offset_mps: float = 0.0      # GPS speed = k (odometer + offset), with an intercept
+    offset_std_mps: float = math.inf  # its standard error (the epochs taken as independent)
 
     @property
     def odometer_error(self) -> float:
@@ -160,8 +162,29 @@ def odometer_lag(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
             lag += 0.5 * step * (left - right) / curvature
     odo = np.interp(t + lag, odo_t, magnitude)
     scale = float(odo @ speed) / float(odo @ odo)
+    offset, offset_std = _odometer_offset(odo, speed)
     return LagFit(lag_s=lag, scale=scale, rms_mps=math.sqrt(float(cost[best])),
-                  epochs=int(t.size), grid_s=grid_s, cost=cost)
+                  epochs=int(t.size), grid_s=grid_s, cost=cost, offset_mps=offset,
+                  offset_std_mps=offset_std)
+
+
+def _odometer_offset(odo_mps: np.ndarray, gps_mps: np.ndarray) -> tuple[float, float]:
+    """
+    GPS speed = k (odometer + offset) by least squares with an intercept: (offset, its std).
+
+    Only where the odometer moves too (an odometer that truncates to whole units reads about
+    half a unit low at every speed; a scale alone takes that for a scale at the mean speed).
+    """
+    moving = odo_mps > MIN_GPS_SPEED_MPS
+    x, y = odo_mps[moving], gps_mps[moving]
+    if x.size < 10 or np.ptp(x) <= 0.0:
+        return 0.0, math.inf
+    design = np.column_stack([x, np.ones(x.size)])
+    (k, intercept), *_ = np.linalg.lstsq(design, y, rcond=None)
+    residual = y - design @ np.array([k, intercept])
+    variance = float(residual @ residual) / (x.size - 2)
+    covariance = variance * np.linalg.inv(design.T @ design)
+    return float(intercept / k), math.sqrt(float(covariance[1, 1])) / float(k)
 
 
 @dataclass(frozen=True)

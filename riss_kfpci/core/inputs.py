@@ -147,6 +147,8 @@ class InputGate:
                 self.problems.report(Problem.DUPLICATE_SPEED if sample.stamp_ns == last
                                      else Problem.OUT_OF_ORDER_SPEED, sample.stamp_ns)
                 return False
+        if abs(speed) > STANDSTILL_SPEED_MPS:
+            speed += math.copysign(self.config.odo_offset_mps, speed)
         self.odometer.add(sample.stamp_ns, speed)
         return True
 

@@ -28,6 +28,21 @@ def test_odometer_lag_and_scale_of_a_late_high_odometer():
     assert fit.epochs > 500 and np.argmin(fit.cost) == np.argmin(np.abs(fit.grid_s - 0.3))
 
 
+def test_the_offset_of_an_odometer_that_truncates_whole_km_per_h():
+    rng = np.random.default_rng(2)
+    t = np.arange(0.0, 1800.0, 1.0)
+    speed = 9.0 + 7.0 * np.sin(2.0 * math.pi * t / 53.0)
+    kmh = 1.0 / 3.6
+    truncated = np.floor(1.01 * speed / kmh) * kmh  # 1 % high, then whole km/h truncated
+    gps = speed + 0.05 * rng.standard_normal(t.size)
+    fit = odometer_lag(t, truncated, t, gps, max_gap_s=1.5)
+    assert fit.offset_mps == pytest.approx(0.5 * kmh, abs=0.02)  # half a step low
+    assert fit.offset_std_mps < 0.01
+    assert fit.odometer_error == pytest.approx(0.01 - 0.5 * kmh / 9.0, abs=0.01)
+    rounded = odometer_lag(t, np.round(1.01 * speed / kmh) * kmh, t, gps, max_gap_s=1.5)
+    assert abs(rounded.offset_mps) < 3.0 * rounded.offset_std_mps + 0.01
+
+
 def test_odometer_lag_needs_moving_epochs():
     t = np.arange(0.0, 100.0)
     assert odometer_lag(t, np.zeros(t.size), t, np.full(t.size, 1.0), 1.5) is None

@@ -59,6 +59,13 @@ def test_speed_order_and_range():
                                          'speed_out_of_range': 2, 'non_finite_speed': 1}
 
 
+def test_the_odometer_offset_is_added_to_moving_readings_only():
+    g = gate(odo_offset_mps=0.1)
+    for k, speed in enumerate((5.0, 0.0, -2.0, 0.005)):
+        assert g.admit_speed(SpeedSample(T0 + k * NS, speed))
+        assert g.odometer.last_mps == pytest.approx((5.1, 0.0, -2.1, 0.005)[k])
+
+
 def test_a_reversing_speed_is_extrapolated_but_not_through_zero():
     g = gate()
     g.admit_speed(SpeedSample(T0, -2.0))
