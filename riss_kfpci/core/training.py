@@ -505,6 +505,22 @@ def _gate(shadows: ShadowResult, settings: TrainingSettings) -> str | None:
     return None
 
 
+def _rate_gate(shadows: ShadowResult, settings: TrainingSettings) -> str | None:
+    """
+    Why a ``rate`` model is not used (its score, its mean), or None.
+
+    Not the ratio of one shadow in ten: on the newest part alone those ratios are noisy
+    (1.9-2.8 for the models of the strongly nonlinear gyro whose real outages they improve,
+    the worst 1.46x), and the test refused them all.
+    """
+    if shadows.score < settings.min_score:
+        return f'held-out shadow score {shadows.score:.3f} < {settings.min_score}'
+    if shadows.mean_max_with_m > shadows.mean_max_without_m:
+        return (f'held-out shadows worse on average ({shadows.mean_max_without_m:.2f} -> '
+                f'{shadows.mean_max_with_m:.2f} m)')
+    return None
+
+
 def _describe(shadows: ShadowResult) -> str:
     return (f'held-out score {shadows.score:.3f} on {shadows.n_shadows} shadows, mean max '
             f'{shadows.mean_max_without_m:.2f} -> {shadows.mean_max_with_m:.2f} m '
@@ -630,9 +646,9 @@ def _newest_part_gate(model: pci.PciModel, data: TrainingData, newest: slice,
     if best is None:
         return result(None, False, 'no cascade')
     k, shadows = best
-    if shadows.score < settings.min_score:
-        return result(None, False, f'held-out shadow score {shadows.score:.3f} < '
-                      f'{settings.min_score} (newest part, best of {model.n_cascades} '
+    why_not = _rate_gate(shadows, settings)
+    if why_not is not None:
+        return result(None, False, f'{why_not} (newest part, best of {model.n_cascades} '
                       f'cascades: {k}; {_describe(shadows)})', shadows)
     return result(_truncated(model, k), True, f'{k} of {model.n_cascades} cascades, gain '
                   f'{shadows.gain:.2f}, {_describe(shadows)}', shadows, shadows.gain)
