@@ -13,9 +13,10 @@ only in the direction that keeps the filter honest:
 - ``BiasInstability``: the Gauss-Markov bias std from the GPS-confirmed stops. Two stops Dt
   apart whose mean rates differ by d: E[d^2] = 2 sigma_b^2 (1 - exp(-Dt / tau)) + N^2 / T1 +
   N^2 / T2 (eq. 5's bias with the configured tau, N the at-rest density, T the stop lengths),
-  so sigma_b^2 is a least-squares fit over consecutive pairs, kept within [prior / 10, prior].
-  It only ever tightens the prior: a bias that moves more than the prior says is the filter's to
-  follow through the GPS updates, and a looser model than the MEMS default is no safer.
+  so sigma_b^2 is a least-squares fit over consecutive pairs. Reported, not applied: the bias
+  seen at rest lacks what the bias state absorbs while driving (the rate-dependent errors the
+  model does not have); on a gyro with a strong rate nonlinearity the tightened bias model
+  cost one 120 s outage 79.6 m instead of 27.9 m (README).
 - ``InnovationScale``: the mean normalized innovation squared per dimension (NIS / m) of the
   accepted GPS position and velocity updates. Above 1 the receiver claims too much: its std is
   scaled up by sqrt(mean) (at most ``MAX_GNSS_NOISE_SCALE``). Below 1 nothing changes: GPS errors
@@ -54,8 +55,6 @@ NOISE_UPDATE_FRACTION = 0.1     # a learned noise this far (relative) replaces t
 BIAS_MIN_PAIRS = 8              # consecutive pairs of confirmed stops before sigma_b is used
 BIAS_MAX_PAIRS = 200            # the newest pairs kept
 BIAS_MIN_STOP_S = 3.0           # a shorter stop's mean rate is too noisy to compare
-BIAS_BOUND_FACTOR = 10.0        # learned sigma_b within [prior / this, prior]
-BIAS_UPDATE_FRACTION = 0.2      # a sigma_b this far (relative) replaces the one in use
 
 NIS_MEMORY_UPDATES = 300        # the innovation statistics' time constant (accepted updates)
 NIS_MIN_UPDATES = 100           # updates before the scale is used
@@ -280,13 +279,7 @@ class OnlineCalibration:
             current = in_use.gyro_noise_radps
             if abs(noise - current) > NOISE_UPDATE_FRACTION * current:
                 changes['gyro_noise_radps'] = noise
-        bias = self.bias.estimate_radps(prior.gyro_bias_corr_time_s)
-        if bias is not None:
-            bound = prior.gyro_bias_std_radps
-            bias = self._bias_std = min(max(bias, bound / BIAS_BOUND_FACTOR), bound)
-            current = in_use.gyro_bias_std_radps
-            if abs(bias - current) > BIAS_UPDATE_FRACTION * current:
-                changes['gyro_bias_std_radps'] = bias
+        self._bias_std = self.bias.estimate_radps(prior.gyro_bias_corr_time_s)  # reported
         for name, stats in (('position', self.position_nis), ('velocity', self.velocity_nis)):
             in_use_scale = getattr(self, f'{name}_scale')
             scale = stats.variance_scale(in_use_scale)
@@ -303,8 +296,6 @@ class OnlineCalibration:
             changes['odo_lag_s'] = self._lag_s
         if self._gyro_noise is not None:
             changes['gyro_noise_radps'] = self._gyro_noise
-        if self._bias_std is not None:
-            changes['gyro_bias_std_radps'] = self._bias_std
         return prior.replace(**changes) if changes else prior
 
     def learned(self) -> LearnedValues:

@@ -132,15 +132,13 @@ def test_no_bias_instability_before_enough_pairs_and_from_long_stops_only():
     assert bias.pairs == BIAS_MIN_PAIRS - 1
 
 
-def test_learned_bias_instability_only_tightens_the_prior():
+def test_the_bias_instability_is_reported_not_applied():
     prior = EngineConfig()
     calibration = OnlineCalibration()
-    gauss_markov_stops(1.0 * DEG, 300.0, 0.05 * DEG, 50, seed=10, bias=calibration.bias)
-    assert calibration.decide(prior, prior) is None  # looser than the prior: the prior stays
-    calibration = OnlineCalibration()
-    gauss_markov_stops(0.0, 300.0, 0.005 * DEG, 50, seed=10, bias=calibration.bias)
-    assert calibration.decide(prior, prior).gyro_bias_std_radps == pytest.approx(
-        prior.gyro_bias_std_radps / 10.0)
+    gauss_markov_stops(0.003 * DEG, 300.0, 0.005 * DEG, 50, seed=10, bias=calibration.bias)
+    assert calibration.decide(prior, prior) is None
+    assert calibration.learned().gyro_bias_std_radps == pytest.approx(0.003 * DEG, rel=0.4)
+    assert calibration.effective(prior).gyro_bias_std_radps == prior.gyro_bias_std_radps
 
 
 def test_a_saved_state_restores_and_a_bad_one_is_refused():
