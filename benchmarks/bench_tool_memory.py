@@ -97,18 +97,25 @@ def write_bag(path: Path, minutes: float, imu_hz: float) -> int:
     return stamps_s.size
 
 
+# Started by a small launcher: a child's ru_maxrss counts the memory of the process it was
+# forked from (the kernel carries the old image's high-water mark over exec), and this process
+# holds a whole bag after writing one.
+LAUNCHER = ('import os, subprocess, sys\n'
+            'child = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)\n'
+            '_, status, usage = os.wait4(child.pid, 0)\n'
+            'print(usage.ru_maxrss, os.waitstatus_to_exitcode(status))\n')
+
+
 def peak_rss_mb(command: list[str], tree: Path) -> tuple[float, float, int]:
     """(peak RSS MB, wall s, exit status) of a child process."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), str(ROOT)]))
     start = time.monotonic()
-    process = subprocess.Popen(command, cwd=tree, env=env, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(process.pid, 0)
-    process.returncode = os.waitstatus_to_exitcode(status)
-    stderr = process.stderr.read().decode(errors='replace') if process.stderr else ''
-    if process.returncode:
-        sys.stderr.write(stderr)
-    return usage.ru_maxrss / MB, time.monotonic() - start, process.returncode
+    done = subprocess.run([sys.executable, '-c', LAUNCHER, *command], cwd=tree, env=env,
+                          capture_output=True, text=True)
+    maxrss_kb, returncode = (int(v) for v in done.stdout.split())
+    if returncode:
+        sys.stderr.write(done.stderr)
+    return maxrss_kb / MB, time.monotonic() - start, returncode
 
 
 def main() -> None:
