@@ -212,7 +212,7 @@ class InnovationScale:
 
 @dataclass(frozen=True)
 class LearnedValues:
-    """What the calibration learned (None: not yet), for the config, diagnostics and files."""
+    """What the calibration learned (None: not yet), for EngineStatus and the diagnostics."""
 
     odo_lag_s: float | None = None
     lag_epochs: int = 0
@@ -225,11 +225,6 @@ class LearnedValues:
     gnss_velocity_variance_scale: float = 1.0
     gnss_position_nis: float = math.nan
     gnss_velocity_nis: float = math.nan
-
-    def to_mapping(self) -> dict[str, float | int | None]:
-        """A JSON-able mapping (NaN as None)."""
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in self.__dict__.items()}
 
 
 class OnlineCalibration:

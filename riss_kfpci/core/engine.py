@@ -642,8 +642,7 @@ class NavigationEngine:
         if learned is not None:
             changed = ', '.join(f'{name} {getattr(self.config, name):.6g} -> '
                                 f'{getattr(learned, name):.6g}'
-                                for name in ('odo_lag_s', 'gyro_noise_radps',
-                                             'gyro_bias_std_radps')
+                                for name in ('odo_lag_s', 'gyro_noise_radps')
                                 if getattr(learned, name) != getattr(self.config, name))
             _LOG.info('self-calibration: %s', changed)
             self._catch_up()

@@ -56,7 +56,6 @@ class RestNoise:
     """
 
     def __init__(self, prior_density: float):
-        self.prior_density = prior_density
         self.blocks = 0
         self._density_squared = prior_density ** 2
 

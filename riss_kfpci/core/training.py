@@ -490,12 +490,10 @@ def error_rate(model: pci.PciModel, inputs: np.ndarray, settings: TrainingSettin
 
 
 def _gate(shadows: ShadowResult, settings: TrainingSettings) -> str | None:
-    """Why a model with these held-out shadows is not used, or None when it passes."""
-    if shadows.score < settings.min_score:
-        return f'held-out shadow score {shadows.score:.3f} < {settings.min_score}'
-    if shadows.mean_max_with_m > shadows.mean_max_without_m:
-        return (f'held-out shadows worse on average ({shadows.mean_max_without_m:.2f} -> '
-                f'{shadows.mean_max_with_m:.2f} m)')
+    """Why a ``physical`` model is not used (``_rate_gate``, then its ratio and significance)."""
+    why_not = _rate_gate(shadows, settings)
+    if why_not is not None:
+        return why_not
     if shadows.ratio_p90 > settings.max_shadow_ratio:
         return (f'one held-out shadow in ten {shadows.ratio_p90:.2f}x worse or more '
                 f'(> {settings.max_shadow_ratio})')

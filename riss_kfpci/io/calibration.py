@@ -425,7 +425,7 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
                 f'the receiver reports {reported:.3g} m, less than half the measured')
     entries['self_calibration'] = Entry(
         False, 'the values above were measured on this drive: the engine keeps them (true: it '
-        'goes on learning the lag, noise and bias online, these as its priors)')
+        'goes on learning the lag and the gyro noise online, these as its priors)')
     EngineConfig.from_mapping({k: e.value for k, e in entries.items()})  # ranges hold
     return replace(cal, entries=entries)
 
