@@ -14,7 +14,7 @@ every gyro sample once the position is initialized. It only orchestrates its par
 Problems go to one ``ProblemLog``, shared with the node when it passes its own.
 """
 
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 import logging
 import math
 from pathlib import Path
@@ -283,7 +283,7 @@ class NavigationEngine:
             gnss_velocity_source=('fixes' if self._velocity_from_fixes
                                   else 'topic' if self._last_velocity_ns is not None
                                   else 'none'),
-            stop_decisions=vars(self._stops.counts),
+            stop_decisions=asdict(self._stops.counts),
             learned=self.calibration.learned(),
         )
 
