@@ -43,10 +43,12 @@ g-sensitivity bound times the acceleration.
 
 The gate: shadow outages every ``shadow_spacing_epochs`` epochs of held-out data. ``rate``: on
 the newest ``holdout_fraction`` of the window, a model fitted on the rest is used only if its
-held-out score (the cross-track SSE it removes) reaches ``min_score``. ``physical``: over the
-held-out shadows of every fold, the score must reach ``min_score``, the shadows must not be
-worse on average (mean of the per-shadow max error), the improvement must be significant, and
-not more than one shadow in ten may have its max error grown by ``max_shadow_ratio`` or more.
+held-out score (the cross-track SSE it removes) reaches ``min_score``, the shadows are not worse
+on average and the improvement is ``RATE_MIN_SIGNIFICANCE`` standard errors or more.
+``physical``: over the held-out shadows of every fold, the score must reach ``min_score``, the
+shadows must not be worse on average (mean of the per-shadow max error), the improvement must
+be ``MIN_SIGNIFICANCE`` standard errors or more, and not more than one shadow in ten may have
+its max error grown by ``max_shadow_ratio`` or more.
 Not the worst shadow: even the exact model of the structured error makes single outages worse,
 where the structured error had cancelled the bias drift (the worst of some 50 held-out shadows
 2-5x for the exact error of a simulated nonlinear gyro; the worst of 10 real outages 1.6-2.9x
@@ -118,6 +120,7 @@ class TrainingSettings:
 
 SHADOW_SPACING_EPOCHS = 10  # held-out shadow outages start this many epochs apart
 MIN_SIGNIFICANCE = 2.0      # standard errors of the held-out reduction a model must show
+RATE_MIN_SIGNIFICANCE = 0.7  # the same for ``rate``, judged on the newest part alone (README)
 MIN_HELD_OUT_EPOCHS = 10    # fewer held-out epochs cannot say whether a model helps
 
 
@@ -490,32 +493,36 @@ def error_rate(model: pci.PciModel, inputs: np.ndarray, settings: TrainingSettin
 
 
 def _gate(shadows: ShadowResult, settings: TrainingSettings) -> str | None:
-    """Why a ``physical`` model is not used (``_rate_gate``, then its ratio and significance)."""
-    why_not = _rate_gate(shadows, settings)
+    """Why a ``physical`` model is not used (``_rate_gate``, then its ratio)."""
+    why_not = _rate_gate(shadows, settings, MIN_SIGNIFICANCE)
     if why_not is not None:
         return why_not
     if shadows.ratio_p90 > settings.max_shadow_ratio:
         return (f'one held-out shadow in ten {shadows.ratio_p90:.2f}x worse or more '
                 f'(> {settings.max_shadow_ratio})')
-    if shadows.significance < MIN_SIGNIFICANCE:
-        return (f'held-out improvement not significant ({shadows.significance:.1f} standard '
-                f'errors < {MIN_SIGNIFICANCE:g})')
     return None
 
 
-def _rate_gate(shadows: ShadowResult, settings: TrainingSettings) -> str | None:
+def _rate_gate(shadows: ShadowResult, settings: TrainingSettings,
+               min_significance: float) -> str | None:
     """
-    Why a ``rate`` model is not used (its score, its mean), or None.
+    Why a ``rate`` model is not used (its score, its mean, its significance), or None.
 
     Not the ratio of one shadow in ten: on the newest part alone those ratios are noisy
     (1.9-2.8 for the models of the strongly nonlinear gyro whose real outages they improve,
-    the worst 1.46x), and the test refused them all.
+    the worst 1.46x), and the test refused them all. The significance refuses a model whose
+    held-out gain is the luck of a few shadows: on Kingston's HG1700 one such model cost the
+    120 s outages 2.9 %; a threshold of 1 would also refuse one MEMS model (1.0 SE, -1.2 %)
+    but takes two thirds of the gain on the strongly nonlinear gyro (README).
     """
     if shadows.score < settings.min_score:
         return f'held-out shadow score {shadows.score:.3f} < {settings.min_score}'
     if shadows.mean_max_with_m > shadows.mean_max_without_m:
         return (f'held-out shadows worse on average ({shadows.mean_max_without_m:.2f} -> '
                 f'{shadows.mean_max_with_m:.2f} m)')
+    if shadows.significance < min_significance:
+        return (f'held-out improvement not significant ({shadows.significance:.1f} standard '
+                f'errors < {min_significance:g})')
     return None
 
 
@@ -625,11 +632,11 @@ def _newest_part_gate(model: pci.PciModel, data: TrainingData, newest: slice,
     """
     ``rate``: a model fitted on the older part, its cascade count and gain from the newest.
 
-    The score alone gates (at least ``min_score``): the KF's per-epoch corrections that the
-    rate model is fitted to are the filter's own, so its shadows (bias-frozen copies of the
-    filter) judge it without a smoother; the folds and the further tests of ``physical``
-    refused the rate models of a strongly nonlinear gyro that cut its outage errors by a
-    third (README).
+    Gated by ``_rate_gate`` (score, mean, a lower significance than ``physical``'s): the KF's
+    per-epoch corrections that the rate model is fitted to are the filter's own, so its
+    shadows (bias-frozen copies of the filter) judge it without a smoother; the folds and the
+    ratio test of ``physical`` refused the rate models of a strongly nonlinear gyro that cut
+    its outage errors by a third (README).
     """
     part = _part(data, newest)
     made = data.kf_correction_rad[newest]
@@ -644,7 +651,7 @@ def _newest_part_gate(model: pci.PciModel, data: TrainingData, newest: slice,
     if best is None:
         return result(None, False, 'no cascade')
     k, shadows = best
-    why_not = _rate_gate(shadows, settings)
+    why_not = _rate_gate(shadows, settings, RATE_MIN_SIGNIFICANCE)
     if why_not is not None:
         return result(None, False, f'{why_not} (newest part, best of {model.n_cascades} '
                       f'cascades: {k}; {_describe(shadows)})', shadows)

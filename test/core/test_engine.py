@@ -856,9 +856,10 @@ def test_kfpci_beats_the_kf_on_a_strongly_nonlinear_gyro():
     1 deg/s + 0.5 deg/s at 30 deg/s, on top of the ``adi`` profile: the KF's bias state cannot
     model it, PCI on the gyro rate can.
 
-    Measured (seed 7, 3600 s, 8 x 120 s outages): mean per-outage max error 18.6 m (KF, with
-    its online self-calibration; 23.7 m without) -> 15.3 m (KF-PCI; 16.2 m without); about
-    10 m with the exact nonlinearity as the model or without the nonlinearity in the gyro.
+    Measured (seed 7, 3600 s, 8 x 120 s outages, with the online self-calibration): mean
+    per-outage max error 19.6 m (KF) -> 15.1 m (KF-PCI); about 10 m with the exact
+    nonlinearity as the model or without the nonlinearity in the gyro (before the
+    self-calibration).
     """
     drive = simulate_drive(seed=SEED, duration_s=3600.0, config=SimulationConfig(
         gyro_quadratic_at_30dps_radps=math.radians(1.0),

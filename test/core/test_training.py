@@ -59,6 +59,22 @@ def test_pure_noise_targets_are_rejected_by_the_gate():
     assert model.score < SETTINGS.min_score
 
 
+def test_a_held_out_gain_within_its_noise_is_refused():
+    """The gates refuse a mean reduction of the shadows' max error that is not significant."""
+    shadows = training.ShadowResult(score=0.4, gain=1.0, n_shadows=50, mean_max_without_m=6.0,
+                                    mean_max_with_m=5.0, ratio_p90=1.2, worst_ratio=2.0,
+                                    significance=training.RATE_MIN_SIGNIFICANCE)
+    below = dataclasses.replace(shadows, significance=0.9 * training.RATE_MIN_SIGNIFICANCE)
+    assert training._rate_gate(shadows, SETTINGS, training.RATE_MIN_SIGNIFICANCE) is None
+    why_not = training._rate_gate(below, SETTINGS, training.RATE_MIN_SIGNIFICANCE)
+    assert why_not is not None and 'not significant' in why_not
+    # physical is judged on three folds' shadows and asks for more
+    assert training.MIN_SIGNIFICANCE > training.RATE_MIN_SIGNIFICANCE
+    assert 'not significant' in training._gate(shadows, SETTINGS)
+    assert training._gate(dataclasses.replace(
+        shadows, significance=training.MIN_SIGNIFICANCE), SETTINGS) is None
+
+
 def test_too_few_epochs_give_no_model():
     rng = np.random.default_rng(3)
     rates = coloured_rates(rng, 50)
