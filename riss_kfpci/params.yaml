@@ -149,6 +149,10 @@ riss_kfpci_node:
     # nor if it made one held-out shadow outage in ten (or more) this many times worse (max error);
     # range [1.0, 100.0]
     pci_max_shadow_ratio: 1.5
+    # the largest fraction of the correction of a rate or physical model applied (its gain is the
+    # least-squares scale on the held-out shadows, at most this): where the structured error had
+    # offset the bias drift, a full correction doubles single outages; range [0.05, 1.0]
+    pci_max_gain: 0.5
     # bound of the model's gyro error, as a fraction of the turn rate; range [0.0, 1.0]
     pci_max_rate_error_fraction: 0.1
     # physical: the bound adds this much gyro error per m/s^2 of forward acceleration (rad/s per

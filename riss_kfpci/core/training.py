@@ -49,6 +49,8 @@ on average and the improvement is ``RATE_MIN_SIGNIFICANCE`` standard errors or m
 shadows must not be worse on average (mean of the per-shadow max error), the improvement must
 be ``MIN_SIGNIFICANCE`` standard errors or more, and not more than one shadow in ten may have
 its max error grown by ``max_shadow_ratio`` or more.
+The correction is scaled by the gain, the least-squares scale on the held-out shadows, at most
+``max_gain`` (``shadow_result``).
 Not the worst shadow: even the exact model of the structured error makes single outages worse,
 where the structured error had cancelled the bias drift (the worst of some 50 held-out shadows
 2-5x for the exact error of a simulated nonlinear gyro; the worst of 10 real outages 1.6-2.9x
@@ -104,6 +106,7 @@ class TrainingSettings:
     shadow_spacing_epochs: int
     min_score: float
     max_shadow_ratio: float
+    max_gain: float
     max_rate_error_fraction: float
     max_accel_error_radps_per_mps2: float
     max_total_correction_rad: float
@@ -129,7 +132,7 @@ class ShadowResult:
     """What a model did to the held-out shadow outages (gain applied)."""
 
     score: float              # 1 - cross-track SSE with / without
-    gain: float               # the least-squares scale of the correction, in [0, 1]
+    gain: float               # the least-squares scale of the correction, in [0, max_gain]
     n_shadows: int
     mean_max_without_m: float  # mean of the per-shadow max |cross-track error|
     mean_max_with_m: float
@@ -288,6 +291,7 @@ def settings_from_config(config: EngineConfig) -> TrainingSettings:
         shadow_spacing_epochs=SHADOW_SPACING_EPOCHS,
         min_score=config.pci_min_score,
         max_shadow_ratio=config.pci_max_shadow_ratio,
+        max_gain=config.pci_max_gain,
         max_rate_error_fraction=config.pci_max_rate_error_fraction,
         max_accel_error_radps_per_mps2=config.pci_max_accel_error_radps_per_mps2,
         max_total_correction_rad=config.pci_max_total_correction_rad,
@@ -422,12 +426,15 @@ def shadow_cross_track(data: TrainingData, made_rad: np.ndarray, correction_rad:
 
 
 def shadow_result(without: np.ndarray, removed: np.ndarray,
-                  independence: float = 1.0) -> ShadowResult:
+                  independence: float = 1.0, max_gain: float = 1.0) -> ShadowResult:
     """
     The gain, score and per-shadow figures of a correction on the shadow outages.
 
-    The gain in [0, 1] scales the correction to minimize the cross-track SSE (least squares on
-    the held-out shadows: a model that explains part of the error is trusted for that part).
+    The gain in [0, ``max_gain``] scales the correction to minimize the cross-track SSE (least
+    squares on the held-out shadows: a model that explains part of the error is trusted for that
+    part; ``max_gain`` below 1 bounds what a model can undo where the error it removes had
+    offset the bias drift: with an exact model, gain g keeps 1 - (1 - g)^2 of the SSE it removes
+    and g of the harm).
     score = 1 - SSE(with gain * model) / SSE(without), and 0 (gain 0) unless the scaled model
     also helps in most shadows (median per-shadow reduction > 0). The significance is the mean
     reduction of the per-shadow max error over its standard error, the shadows counted as
@@ -437,7 +444,7 @@ def shadow_result(without: np.ndarray, removed: np.ndarray,
     sse_without = float(np.sum(without * without))
     gain = 0.0
     if energy > 0.0 and sse_without > 0.0:
-        gain = min(max(float(np.sum(without * removed)) / energy, 0.0), 1.0)
+        gain = min(max(float(np.sum(without * removed)) / energy, 0.0), max_gain)
     residual = without - gain * removed
     helped = np.sum(residual * residual, axis=1) < np.sum(without * without, axis=1)
     if gain <= 0.0 or np.mean(helped) <= 0.5:
@@ -598,7 +605,8 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
             w, r = filter_shadows(data, heading_error, correction, fold, settings)
             without.append(w)
             removed.append(r)
-        return shadow_result(np.concatenate(without), np.concatenate(removed), independence)
+        return shadow_result(np.concatenate(without), np.concatenate(removed), independence,
+                             settings.max_gain)
 
     zero = held_out_shadows([np.zeros(n)] * n_folds)
     if zero.n_shadows == 0:
@@ -645,7 +653,7 @@ def _newest_part_gate(model: pci.PciModel, data: TrainingData, newest: slice,
         correction = (error_rate(_truncated(model, k), data.inputs, settings)[newest]
                       * part.duration_s)
         shadows = shadow_result(*shadow_cross_track(part, made, correction, settings),
-                                independence)
+                                independence, settings.max_gain)
         if best is None or shadows.score > best[1].score:
             best = (k, shadows)
     if best is None:

@@ -98,6 +98,21 @@ def test_shadow_score_of_the_exact_error_is_one_and_of_nothing_zero():
     assert nothing.mean_max_with_m == nothing.mean_max_without_m > 0.0
 
 
+def test_the_gain_is_capped_at_max_gain():
+    """Gain g: an exact model keeps 1 - (1 - g)^2 of the SSE it removes, and g of each error."""
+    rng = np.random.default_rng(4)
+    rates = coloured_rates(rng, 300)
+    data = epochs(0.01 * rates, rates)
+    without, removed = training.shadow_cross_track(data, data.kf_correction_rad, 0.01 * rates,
+                                                   SETTINGS)
+    full = training.shadow_result(without, removed)
+    half = training.shadow_result(without, removed, max_gain=0.5)
+    assert half.gain == pytest.approx(0.5)
+    assert half.score == pytest.approx(0.75)
+    assert half.mean_max_with_m == pytest.approx(0.5 * full.mean_max_without_m)
+    assert EngineConfig().pci_max_gain == SETTINGS.max_gain == 0.5
+
+
 def test_shadow_error_includes_the_bias_learned_after_the_shadow_start():
     """A shadow keeps the bias of its first epoch: later KF bias changes are its error."""
     n = 60
@@ -331,7 +346,10 @@ def physical_epochs(rng: np.random.Generator, n: int, scale: float, g_radps_per_
 def test_a_physical_model_learns_scale_factor_and_g_sensitivity_from_noisy_courses():
     rng = np.random.default_rng(21)
     data, structured = physical_epochs(rng, N_EPOCHS, 0.01, math.radians(0.05))
-    model = training.train_model(data, PHYSICAL, version=1)
+    capped = training.train_model(data, PHYSICAL, version=1)  # the default gain cap
+    assert capped.usable and 0.0 < capped.gain <= PHYSICAL.max_gain, capped.reason
+    # What the fit itself explains: the score of the best scale of the model, uncapped.
+    model = training.train_model(data, dataclasses.replace(PHYSICAL, max_gain=1.0), version=1)
     assert model.usable, model.reason
     assert model.score > 0.5 and 0.0 < model.gain <= 1.0
     shadows = model.shadows
