@@ -697,7 +697,9 @@ class AzimuthCorrector:
         """The azimuth error predicted for an epoch of these inputs (rad, rate and physical)."""
         self._inputs.append(inputs)
         error_radps = float(error_rate(self._pci, np.array(self._inputs), self._settings)[-1])
-        return self._model.gain * error_radps * duration_s
+        # A model saved under a higher cap is applied under the one in use.
+        gain = min(self._model.gain, self._settings.max_gain)
+        return gain * error_radps * duration_s
 
     def epoch(self, inputs: tuple[float, ...], duration_s: float) -> float:
         """Close an outage epoch with its inputs; return the total correction so far (rad)."""

@@ -154,6 +154,22 @@ def test_corrections_scale_with_the_epoch_duration():
     assert two.epoch_error(rate, 2.0) == pytest.approx(2.0 * error)
 
 
+def test_a_model_of_a_higher_gain_is_applied_under_the_cap_in_use():
+    """A model saved (or trained) under pci_max_gain 1 corrects at most max_gain of its error."""
+    rng = np.random.default_rng(5)
+    rates = coloured_rates(rng, N_EPOCHS)
+    k = 0.2 / math.radians(30.0) ** 2 * math.radians(1.0)
+    uncapped = dataclasses.replace(SETTINGS, max_gain=1.0)
+    model = training.train_model(epochs(k * rates ** 2, rates), uncapped, version=1)
+    assert model.usable and model.gain > SETTINGS.max_gain
+    history = [(r,) for r in rates[:20]]
+    rate = (math.radians(20.0),)
+    full = training.AzimuthCorrector(model, history, uncapped).epoch_error(rate, 1.0)
+    capped = training.AzimuthCorrector(model, history, SETTINGS).epoch_error(rate, 1.0)
+    assert full != 0.0
+    assert capped == pytest.approx(SETTINGS.max_gain / model.gain * full)
+
+
 def test_model_slot_hands_over_only_newer_models():
     slot = training.ModelSlot()
     older = training.AzimuthModel(None, PciInput.RATE, 0.0, False, 1.0, 10, 1, 'a')
