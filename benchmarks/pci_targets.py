@@ -1,0 +1,151 @@
+"""
+Issue 14's table: the KF against KF-PCI per formulation and against the oracle, per gyro grade.
+
+Run from the repository root:
+``PYTHONPATH=. .venv/bin/python benchmarks/pci_targets.py [--drives mems_21 ...] [--inputs rate
+physical] [--set pci_max_gain=1.0 ...] [--kingston]``.
+
+Each simulated drive ``PROFILE_SEED`` is ``riss_kfpci_simulate OUT --seed SEED --duration 3600
+--gyro-errors PROFILE`` (with the simulator's default extra rate nonlinearity, the structure a
+PCI can learn) and its oracle the same realization with only the unpredictable terms of the gyro
+error (``--gyro-error-terms bias_instability white_noise``). Every figure comes from
+``riss_kfpci_evaluate BAG --durations 60 120 --count 10`` (outage placement seed 0), the KF with
+the shipped defaults, KF-PCI with ``pci_input`` set per formulation plus the ``--set`` values;
+``--kingston`` adds the Kingston bags of ``out/`` (``make kingston``'s imports; no oracle).
+
+Printed per drive and duration: the KF's mean of the per-outage max error; each formulation's, its
+improvement 1 - KF-PCI / KF, the largest per-outage KF-PCI / KF ratio and the models used of
+those trained; the oracle's; the headroom taken, (KF - KF-PCI) / (KF - oracle).
+"""
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+import contextlib
+import io
+import json
+from pathlib import Path
+import sys
+import tempfile
+
+from common import machine_line, ROOT
+from riss_kfpci.cli import evaluate, simulate
+
+DEFAULT_DRIVES = ('mems_21', 'mems_22', 'automotive_21', 'automotive_22', 'adi_21',
+                  'tactical_21')
+KINGSTON = {'kingston_none': ROOT / 'out' / 'kingston_none',
+            'kingston_adi': ROOT / 'out' / 'kingston_adi'}
+ORACLE_TERMS = ('bias_instability', 'white_noise')
+DURATIONS_S = ('60', '120')
+
+
+def simulated_bag(work: Path, drive: str, oracle: bool) -> Path:
+    """Write the drive's bag (or its oracle's) into ``work``."""
+    profile, seed = drive.rsplit('_', 1)
+    bag = work / (drive + ('_oracle' if oracle else ''))
+    argv = [str(bag), '--seed', seed, '--duration', '3600', '--gyro-errors', profile, '-q']
+    if oracle:
+        argv += ['--gyro-error-terms', *ORACLE_TERMS]
+    if simulate.main(argv) != 0:
+        raise RuntimeError(f'riss_kfpci_simulate failed for {bag}')
+    return bag
+
+
+def evaluated(job: tuple[str, str, str, str]) -> tuple[str, str, dict]:
+    """One evaluate run: (drive, label, {duration: (per-outage maxima, models used, trained)})."""
+    drive, label, bag, params = job
+    report = Path(tempfile.mkdtemp(prefix='pci_targets_')) / 'report'
+    method = 'kf' if label in ('kf', 'oracle') else 'kfpci'
+    argv = [bag, '--durations', *DURATIONS_S, '--count', '10', '--methods', method,
+            '--report', str(report), '--no-plots', '-q']
+    if params:
+        argv += ['--params', params]
+    with contextlib.redirect_stdout(io.StringIO()):  # its tables: the report has them
+        status = evaluate.main(argv)
+    if status != 0:
+        raise RuntimeError(f'riss_kfpci_evaluate failed: {" ".join(argv)}')
+    results = json.loads((report / 'results.json').read_text(encoding='utf-8'))
+    out = {}
+    for case in results['cases']:
+        maxima = [outage['max_m'] for outage in case['methods'][method]['outages']]
+        models = case.get('pci_models', [])
+        out[case['name']] = (maxima, sum(m['usable'] for m in models), len(models))
+    return drive, label, out
+
+
+def cell(kf: list[float], other: list[float], models: tuple[int, int] | None) -> str:
+    mean_kf, mean = sum(kf) / len(kf), sum(other) / len(other)
+    ratio = max(b / a for a, b in zip(kf, other))
+    text = f'{mean:.2f} ({100.0 * (1.0 - mean / mean_kf):+.1f} %, {ratio:.2f}x)'
+    if models is not None:
+        text += f', {models[0]}/{models[1]}'
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--drives', nargs='+', default=list(DEFAULT_DRIVES),
+                        help='simulated drives PROFILE_SEED (default: %(default)s)')
+    parser.add_argument('--inputs', nargs='+', default=['rate', 'physical'],
+                        choices=['rate', 'physical', 'paper', 'paper_feed_forward'])
+    parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                        help='an engine parameter for every KF-PCI run (repeatable)')
+    parser.add_argument('--kingston', action='store_true',
+                        help='also the Kingston bags of out/ (make kingston)')
+    args = parser.parse_args(argv)
+    print(machine_line())
+    work = Path(tempfile.mkdtemp(prefix='pci_targets_'))
+    extra = ''.join(f'{item.split("=", 1)[0]}: {item.split("=", 1)[1]}\n' for item in args.set)
+    params = {}
+    for kind in args.inputs:
+        path = work / f'{kind}.yaml'
+        path.write_text(f'pci_input: {kind}\n{extra}', encoding='utf-8')
+        params[kind] = str(path)
+    bags: dict[str, tuple[str, str | None]] = {}
+    with ProcessPoolExecutor(2) as pool:
+        futures = {(drive, oracle): pool.submit(simulated_bag, work, drive, oracle)
+                   for drive in args.drives for oracle in (False, True)}
+        for drive in args.drives:
+            bags[drive] = (str(futures[drive, False].result()),
+                           str(futures[drive, True].result()))
+    if args.kingston:
+        for name, kingston_bag in KINGSTON.items():
+            if not (kingston_bag / 'metadata.yaml').exists():
+                parser.error(f'{kingston_bag} is missing: run make kingston first')
+            bags[name] = (str(kingston_bag), None)
+    jobs = []
+    for drive, (bag, oracle) in bags.items():
+        jobs.append((drive, 'kf', bag, ''))
+        jobs += [(drive, kind, bag, params[kind]) for kind in args.inputs]
+        if oracle is not None:
+            jobs.append((drive, 'oracle', oracle, ''))
+    with ProcessPoolExecutor(2) as pool:
+        results = {(drive, label): out for drive, label, out in pool.map(evaluated, jobs)}
+    print(f'KF-PCI with: pci_input per column{", " + ", ".join(args.set) if args.set else ""}')
+    print('| drive | outages | KF (m) | ' + ' | '.join(f'KF-PCI `{k}`' for k in args.inputs)
+          + ' | oracle | headroom taken (' + ', '.join(args.inputs) + ') |')
+    print('| --- | --- | --- | ' + ' | '.join('---' for _ in args.inputs) + ' | --- | --- |')
+    for drive in bags:
+        for case in (f'outages_{d}s' for d in DURATIONS_S):
+            kf = results[drive, 'kf'][case][0]
+            mean_kf = sum(kf) / len(kf)
+            cells = [cell(kf, results[drive, k][case][0], results[drive, k][case][1:])
+                     for k in args.inputs]
+            oracle_cell, headroom = '-', '-'
+            if (drive, 'oracle') in results:
+                oracle = results[drive, 'oracle'][case][0]
+                mean_oracle = sum(oracle) / len(oracle)
+                oracle_cell = cell(kf, oracle, None)
+                gap = mean_kf - mean_oracle
+                taken = [mean_kf - sum(results[drive, k][case][0]) / len(kf)
+                         for k in args.inputs]
+                headroom = (', '.join(f'{100.0 * t / gap:.0f} %' for t in taken) if gap > 0.0
+                            else 'none (the oracle is not better)')
+            print(f'| {drive} | {case[8:]} | {mean_kf:.2f} | ' + ' | '.join(cells)
+                  + f' | {oracle_cell} | {headroom} |')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.path.insert(0, str(ROOT))
+    sys.exit(main())
