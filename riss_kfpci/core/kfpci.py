@@ -409,7 +409,7 @@ class KfPci:
             return
         self._last_training_ns = stamp_ns
         self._model_version += 1
-        self._trainer.submit(self._buffer.arrays(), self._model_version)
+        self._trainer.submit(self._buffer.snapshot(), self._model_version)
         self._take_trained_model(stamp_ns)
 
     def _take_trained_model(self, stamp_ns: int) -> None:

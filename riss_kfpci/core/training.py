@@ -209,8 +209,11 @@ class TrainingBuffer:
         self._segment += 1
 
     def arrays(self) -> 'TrainingData':
-        return TrainingData.from_epochs([epoch for epoch, _ in self._epochs],
-                                        [segment for _, segment in self._epochs])
+        return self.snapshot().arrays()
+
+    def snapshot(self) -> 'EpochSnapshot':
+        """The window as it is now: a list copy (microseconds), its arrays built later."""
+        return EpochSnapshot(list(self._epochs))
 
     def recent_inputs(self, count: int) -> list[tuple[float, ...]]:
         """The inputs of the last ``count`` epochs of the current segment (model history)."""
@@ -220,6 +223,25 @@ class TrainingBuffer:
                 break
             out.append(epoch.inputs)
         return out[::-1]
+
+
+@dataclass(frozen=True)
+class EpochSnapshot:
+    """
+    A copy of the training window's (epoch, segment) pairs, for a trainer.
+
+    Building the arrays takes about 1 ms for 1800 epochs: the trainers do it off the filter's
+    callback (``BackgroundTrainer`` in its thread), which only copies the list.
+    """
+
+    epochs: list[tuple[Epoch, int]]
+
+    def __len__(self) -> int:
+        return len(self.epochs)
+
+    def arrays(self) -> 'TrainingData':
+        return TrainingData.from_epochs([epoch for epoch, _ in self.epochs],
+                                        [segment for _, segment in self.epochs])
 
 
 def _unset() -> np.ndarray:
@@ -275,6 +297,14 @@ class TrainingData:
 
     def __len__(self) -> int:
         return len(self.targets)
+
+
+TrainingWindow = TrainingData | EpochSnapshot  # what a trainer is given
+
+
+def training_data(window: TrainingWindow) -> TrainingData:
+    """The arrays of a window given either way."""
+    return window.arrays() if isinstance(window, EpochSnapshot) else window
 
 
 def settings_from_config(config: EngineConfig) -> TrainingSettings:
@@ -749,7 +779,7 @@ class Trainer(Protocol):
         """True while a job is training (a new one would be dropped)."""
         ...
 
-    def submit(self, data: 'TrainingData', version: int) -> bool:
+    def submit(self, data: 'TrainingWindow', version: int) -> bool:
         """Train a model of this version on ``data``; False when the job was dropped."""
         ...
 
@@ -771,8 +801,8 @@ class InlineTrainer:
         self.settings = settings
         self._model: AzimuthModel | None = None
 
-    def submit(self, data: 'TrainingData', version: int) -> bool:
-        self._model = train_model(data, self.settings, version)
+    def submit(self, data: 'TrainingWindow', version: int) -> bool:
+        self._model = train_model(training_data(data), self.settings, version)
         return True
 
     def take_newer(self, version: int) -> AzimuthModel | None:
@@ -829,12 +859,12 @@ class BackgroundTrainer:
         self._stopping = False
         self._dead = False
         self._wake = threading.Event()
-        self._job: tuple[TrainingData, int] | None = None
+        self._job: tuple[TrainingWindow, int] | None = None
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name='pci-trainer', daemon=True)
         self._thread.start()
 
-    def submit(self, data: TrainingData, version: int) -> bool:
+    def submit(self, data: 'TrainingWindow', version: int) -> bool:
         with self._lock:
             if self._job is not None or self._dead:
                 return False
@@ -879,7 +909,7 @@ class BackgroundTrainer:
                 connection = self._start_worker()
                 if connection is None:
                     continue
-                connection.send(job)
+                connection.send((training_data(job[0]), job[1]))
                 kind, result = connection.recv()
             except (EOFError, OSError) as error:
                 with self._lock:

@@ -30,7 +30,7 @@ class RecordingTrainer(training.InlineTrainer):
         self.jobs = []
 
     def submit(self, data, version):
-        self.jobs.append((data, version))
+        self.jobs.append((training.training_data(data), version))
         return super().submit(data, version)
 
 

@@ -212,6 +212,32 @@ def test_background_trainer_trains_in_its_process_what_train_model_gives():
     np.testing.assert_array_equal(model.pci_model.predict(rates), inline.pci_model.predict(rates))
 
 
+def test_a_snapshot_of_the_window_is_trained_as_its_arrays():
+    """The engine hands the trainer a list copy; the trainer builds the arrays off the callback."""
+    rng = np.random.default_rng(6)
+    rates = coloured_rates(rng, N_EPOCHS)
+    k = 0.2 / math.radians(30.0) ** 2 * math.radians(1.0)
+    buffer = training.TrainingBuffer(N_EPOCHS)
+    for rate in rates:
+        error = k * rate ** 2
+        buffer.add(training.Epoch((rate,), error, error, 10.0, 0.0))
+    snapshot = buffer.snapshot()
+    buffer.add(training.Epoch((0.0,), 0.0, 0.0, 10.0, 0.0))  # later epochs: not in the snapshot
+    buffer.break_segment()
+    assert len(snapshot) == N_EPOCHS and len(buffer) == N_EPOCHS  # the oldest one fell out
+    expected = training.train_model(epochs(k * rates ** 2, rates), SETTINGS, version=1)
+    trainer = training.BackgroundTrainer(SETTINGS)
+    try:
+        assert trainer.submit(snapshot, version=1)
+        wait_until(lambda: trainer.take_newer(0) is not None, 'the model')
+        model = trainer.take_newer(0)
+    finally:
+        trainer.close()
+    assert model.usable and (model.n_epochs, model.reason) == (N_EPOCHS, expected.reason)
+    np.testing.assert_array_equal(model.pci_model.predict(rates),
+                                  expected.pci_model.predict(rates))
+
+
 def test_background_trainer_closes_while_training():
     rng = np.random.default_rng(8)
     rates = coloured_rates(rng, N_EPOCHS)
