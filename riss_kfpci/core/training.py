@@ -208,9 +208,6 @@ class TrainingBuffer:
         """The next epoch does not follow the previous one (an outage or a gap)."""
         self._segment += 1
 
-    def arrays(self) -> 'TrainingData':
-        return self.snapshot().arrays()
-
     def snapshot(self) -> 'EpochSnapshot':
         """The window as it is now: a list copy (microseconds), its arrays built later."""
         return EpochSnapshot(list(self._epochs))
