@@ -903,10 +903,17 @@ class BackgroundTrainer:
             if job is None:
                 continue
             try:
+                arrays = training_data(job[0])
+            except Exception:  # noqa: B902 - a window that cannot be built is one failed job
+                _LOG.error('PCI training of model %d failed:\n%s', job[1], traceback.format_exc())
+                with self._lock:
+                    self._job = None
+                continue
+            try:
                 connection = self._start_worker()
                 if connection is None:
                     continue
-                connection.send((training_data(job[0]), job[1]))
+                connection.send((arrays, job[1]))
                 kind, result = connection.recv()
             except (EOFError, OSError) as error:
                 with self._lock:

@@ -250,18 +250,28 @@ def test_background_trainer_closes_while_training():
     assert trainer._process.exitcode is not None
 
 
-def test_a_failed_training_is_logged_and_the_worker_goes_on(caplog):
+def broken_arrays() -> training.TrainingData:
+    """Arrays that train_model cannot train (it raises in the worker process)."""
+    rates = coloured_rates(np.random.default_rng(9), N_EPOCHS)
+    broken = epochs(rates, rates)
+    object.__setattr__(broken, 'targets', None)
+    return broken
+
+
+@pytest.mark.parametrize('make_broken', [
+    broken_arrays,
+    lambda: training.EpochSnapshot([(None, 0)]),  # its arrays raise in the trainer's thread
+], ids=['training fails in the worker', 'the snapshot cannot be built'])
+def test_a_failed_training_is_logged_and_the_worker_goes_on(caplog, make_broken):
     rng = np.random.default_rng(9)
     rates = coloured_rates(rng, N_EPOCHS)
-    broken = epochs(rates, rates)
-    object.__setattr__(broken, 'targets', None)  # train_model raises
     trainer = training.BackgroundTrainer(SETTINGS)
     try:
         with caplog.at_level(logging.ERROR, logger=training.__name__):
-            assert trainer.submit(broken, version=1)
+            assert trainer.submit(make_broken(), version=1)
             wait_until(lambda: not trainer.busy, 'the failed job')
         assert 'PCI training of model 1 failed' in caplog.text
-        assert 'TypeError' in caplog.text  # the worker's traceback
+        assert 'TypeError' in caplog.text  # the traceback
         assert trainer.submit(epochs(0.001 * rates ** 2, rates), version=2)
         wait_until(lambda: trainer.take_newer(0) is not None, 'the next model')
         assert trainer.take_newer(0).version == 2
