@@ -28,7 +28,8 @@ riss_kfpci_node:
     # 2.0]
     odo_lag_s: 0.0
     # added to every odometer reading above zero (m/s; negative readings: subtracted): an odometer
-    # that truncates to whole units reads about half a unit low; learned online; range [-2.0, 2.0]
+    # that truncates to whole units reads about half a unit low; riss_kfpci_calibrate measures it
+    # (not learned online); range [-2.0, 2.0]
     odo_offset_mps: 0.0
     # odometer speed noise (m/s); range [0.0, 10.0]
     speed_noise_mps: 0.15

@@ -139,7 +139,8 @@ class EngineConfig:
         -2.0, 2.0)
     odo_offset_mps: float = param(
         0.0, 'added to every odometer reading above zero (m/s; negative readings: subtracted): '
-        'an odometer that truncates to whole units reads about half a unit low; learned online',
+        'an odometer that truncates to whole units reads about half a unit low; '
+        'riss_kfpci_calibrate measures it (not learned online)',
         -2.0, 2.0)
     speed_noise_mps: float = param(
         0.15, 'odometer speed noise (m/s)', 0.0, 10.0)
