@@ -63,6 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--creep-probability', type=float, default=0.0, metavar='P',
                         help='probability that the car creeps and turns slowly under the cut-off '
                              'before a stop (default: %(default)g)')
+    parser.add_argument('--accelerometer', action='store_true',
+                        help='publish linear_acceleration (forward dv/dt, centripetal v r, '
+                             'gravity; bias and noise) in the IMU messages')
+    parser.add_argument('--reverse-probability', type=float, default=0.0, metavar='P',
+                        help='probability that the car backs up 5-25 m after a stop; the '
+                             'odometer reports the magnitude, as OBD-II does '
+                             '(default: %(default)g)')
     add_storage_argument(parser)
     parser.add_argument('--quiet', '-q', action='store_true', help='log warnings only')
     return parser
@@ -77,7 +84,9 @@ def _simulate(args: argparse.Namespace) -> int:
             gyro_quadratic_at_30dps_radps=math.radians(args.gyro_quadratic),
             gyro_cubic_at_30dps_radps=math.radians(args.gyro_cubic),
             odo_zero_below_mps=args.obd_cutoff_kmh / 3.6,
-            creep_probability=args.creep_probability))
+            creep_probability=args.creep_probability,
+            accelerometer=args.accelerometer,
+            reverse_probability=args.reverse_probability))
     except ValueError as err:
         raise CliError(str(err)) from None
     counts = write_drive_bag(args.out_bag, drive, BagFormat(args.storage))

@@ -12,10 +12,10 @@ from typing import Iterable, Iterator, Sequence
 import numpy as np
 
 from riss_kfpci.core.constants import NS_PER_S
+from riss_kfpci.core.constants import STANDARD_GRAVITY_MPS2 as GRAVITY_MPS2
 from riss_kfpci.core.samples import GnssVelocity, GyroSample, Sample, SpeedSample
 from riss_kfpci.io.bags import TopicNames
 
-GRAVITY_MPS2 = 9.80665
 DRIVER_TOPICS = TopicNames(imu='/imu/data_raw', speed='/odom', gps_fix='/fix',
                            gps_vel='/fix_velocity')  # an IMU driver, wheel odometry, nmea/ublox
 

@@ -35,7 +35,12 @@ stop (``creep_probability``: the car rolls at 0.3-1 m/s, under the OBD cut-off, 
 acceleration and the centripetal v r of the truth). ``gyro_error_terms`` keeps only some terms
 of the gyro's realization (``gyro_errors.ERROR_TERMS``; the c2, c3 nonlinearity above counts as
 ``nonlinearity``), the others dropped from the same draws: the same drive with, say, only the
-unpredictable bias instability and white noise, for an oracle bound.
+unpredictable bias instability and white noise, for an oracle bound. An accelerometer
+(``accelerometer``: specific force in the IMU frame x forward, y left, z up, REP-103: forward
+dv/dt, the centripetal v r and gravity, plus a constant bias per axis and white noise) and
+reversing after a stop (``reverse_probability``: the car backs up 5-25 m at 0.8-2 m/s, turning a
+little, then stops; OBD reports the speed's magnitude, ``odo_signed`` a wheel odometer's sign),
+each from a stream of its own.
 
 Stamps: ``start_ns`` (2008-06-23 12:00:00 UTC) plus the simulated time; gyro at k * 0.1 s
 (k >= 1), odometer, GPS and reference at whole seconds from 0.
@@ -48,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from riss_kfpci.core.constants import STANDARD_GRAVITY_MPS2
 from riss_kfpci.core.earth import EARTH_RATE_RADPS, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.frames import wrap_two_pi
 from riss_kfpci.core.samples import (
@@ -108,6 +114,15 @@ class SimulationConfig:
     creep_speed_mps: tuple[float, float] = (0.3, 1.0)
     creep_duration_s: tuple[float, float] = (5.0, 15.0)
     creep_turn_rate_radps: tuple[float, float] = (0.5 * DEG, 1.5 * DEG)
+    reverse_probability: float = 0.0
+    reverse_speed_mps: tuple[float, float] = (0.8, 2.0)
+    reverse_distance_m: tuple[float, float] = (5.0, 25.0)
+    reverse_turn_rad: tuple[float, float] = (-20.0 * DEG, 20.0 * DEG)
+    reverse_stop_s: tuple[float, float] = (1.0, 5.0)
+    odo_signed: bool = False
+    accelerometer: bool = False
+    accel_bias_std_mps2: float = 0.05
+    accel_noise_mps2: float = 0.02
     gps_gm_std_m: float = 1.2
     gps_gm_corr_time_s: float = 30.0
     gps_white_std_m: float = 0.3
@@ -145,6 +160,7 @@ class SimulatedDrive:
     gyro_radps: np.ndarray
     gyro_errors: GyroErrorComponents
     gyro_extra_nonlinear_radps: np.ndarray
+    accel_mps2: np.ndarray | None  # (N, 3) at the gyro stamps, IMU frame; None: no accelerometer
     speed_t_s: np.ndarray
     speed_mps: np.ndarray
     odo_scale_error: float
@@ -172,8 +188,13 @@ class SimulatedDrive:
 
     def samples(self) -> list[Sample]:
         """All sensor samples in stamp order (gyro, speed, fix, velocity at equal stamps)."""
-        out: list[Sample] = [GyroSample(self.stamp_ns(t), float(w))
-                             for t, w in zip(self.gyro_t_s, self.gyro_radps)]
+        if self.accel_mps2 is None:
+            out: list[Sample] = [GyroSample(self.stamp_ns(t), float(w))
+                                 for t, w in zip(self.gyro_t_s, self.gyro_radps)]
+        else:
+            out = [GyroSample(self.stamp_ns(t), float(w), 0.0, 0.0, float(f[0]), float(f[1]),
+                              float(f[2]))
+                   for t, w, f in zip(self.gyro_t_s, self.gyro_radps, self.accel_mps2)]
         out += [SpeedSample(self.stamp_ns(t), float(v))
                 for t, v in zip(self.speed_t_s, self.speed_mps)]
         out += [GnssFix(self.stamp_ns(t), float(lat), float(lon), float(alt), 0,
@@ -246,12 +267,22 @@ class _Profile:
         x = self._steps(duration_s)
         self._append(np.full(x.size, self.v), rate_radps * np.sin(math.pi * x) ** 2)
 
+    def reverse(self, speed_mps: float, distance_m: float, turn_rad: float,
+                accel_mps2: float) -> None:
+        """From a stop, back up ``distance_m`` at ``speed_mps``, turning ``turn_rad``; stop."""
+        self.ramp(-speed_mps, accel_mps2)
+        x = self._steps(distance_m / speed_mps)
+        self._append(np.full(x.size, self.v), turn_rad * 2.0 * np.sin(math.pi * x) ** 2
+                     / (x.size * self.dt))  # the mean of sin^2 is 1/2: exactly turn_rad
+        self.ramp(0.0, accel_mps2)
+
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         return np.concatenate(self.speed), np.concatenate(self.rate)
 
 
 def _drive_profile(duration_s: float, cfg: SimulationConfig, rng: np.random.Generator,
-                   rng_creep: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+                   rng_creep: np.random.Generator, rng_reverse: np.random.Generator
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Per-interval speed (m/s) and heading rate (rad/s, CCW) covering ``duration_s``."""
     profile = _Profile(cfg.truth_dt_s)
     profile.hold(cfg.initial_stop_s)
@@ -273,6 +304,11 @@ def _drive_profile(duration_s: float, cfg: SimulationConfig, rng: np.random.Gene
                               rng_creep.uniform(*cfg.creep_duration_s))
             profile.ramp(0.0, cfg.decel_mps2)
             profile.hold(rng.uniform(*cfg.stop_duration_s))
+            if rng_reverse.random() < cfg.reverse_probability:
+                profile.reverse(rng_reverse.uniform(*cfg.reverse_speed_mps),
+                                rng_reverse.uniform(*cfg.reverse_distance_m),
+                                rng_reverse.uniform(*cfg.reverse_turn_rad), cfg.accel_mps2)
+                profile.hold(rng_reverse.uniform(*cfg.reverse_stop_s))
         if rng.random() < cfg.turn_probability:
             turn_speed = rng.uniform(*cfg.turn_speed_mps)
             profile.ramp(turn_speed,
@@ -349,12 +385,12 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     if duration_s < cfg.initial_stop_s + 10.0:
         raise ValueError(f'duration must exceed {cfg.initial_stop_s + 10.0} s')
     check_profile(cfg.gyro_profile, cfg.gyro_error_terms)
-    streams = np.random.SeedSequence(seed).spawn(6)  # child i does not depend on the count
+    streams = np.random.SeedSequence(seed).spawn(8)  # child i does not depend on the count
     rng_profile, rng_odo, rng_gps, rng_vel = (np.random.default_rng(s) for s in streams[:4])
     gyro_seed = int(streams[4].generate_state(1)[0])
-    rng_creep = np.random.default_rng(streams[5])
+    rng_creep, rng_reverse, rng_accel = (np.random.default_rng(s) for s in streams[5:8])
 
-    speed, rate = _drive_profile(duration_s, cfg, rng_profile, rng_creep)
+    speed, rate = _drive_profile(duration_s, cfg, rng_profile, rng_creep, rng_reverse)
     azimuth0 = rng_profile.uniform(0.0, 2.0 * math.pi)
     lat, lon, azimuth, v_east, v_north, sensed = _integrate(speed, rate, azimuth0, cfg)
     n = speed.size
@@ -382,14 +418,23 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     if 'nonlinearity' not in cfg.gyro_error_terms:
         extra = np.zeros_like(extra)
     gyro = gyro_true + errors.sum_of(cfg.gyro_error_terms) + extra
+    accel = None
+    if cfg.accelerometer:
+        force = np.column_stack((forward.reshape(n_gyro, per_sample).mean(axis=1),
+                                 lateral.reshape(n_gyro, per_sample).mean(axis=1),
+                                 np.full(n_gyro, STANDARD_GRAVITY_MPS2)))
+        accel = (force + cfg.accel_bias_std_mps2 * rng_accel.standard_normal(3)
+                 + cfg.accel_noise_mps2 * rng_accel.standard_normal((n_gyro, 3)))
 
     # Odometer: scale error, lag, 1 km/h quantization, at whole seconds.
     sec_t = np.arange(int(math.floor(duration_s)) + 1, dtype=np.float64)
     sec_t = sec_t[sec_t <= truth_t[-1]]
     odo_scale = rng_odo.uniform(*cfg.odo_scale_error)
     lagged = np.interp(sec_t - cfg.odo_lag_s, truth_t, node_speed, left=0.0)
+    if not cfg.odo_signed:
+        lagged = np.abs(lagged)  # OBD-II: the speed's magnitude
     odo = np.round((1.0 + odo_scale) * lagged / cfg.odo_quantum_mps) * cfg.odo_quantum_mps
-    odo[odo < cfg.odo_zero_below_mps] = 0.0
+    odo[np.abs(odo) < cfg.odo_zero_below_mps] = 0.0
 
     # Truth at whole seconds (reference and GPS epochs).
     idx = np.round(sec_t / cfg.truth_dt_s).astype(int)
@@ -418,7 +463,7 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
         truth_alt_m=np.full(n + 1, cfg.alt_m), truth_azimuth_rad=np.mod(azimuth, 2.0 * math.pi),
         truth_speed_mps=node_speed, truth_yaw_rate_radps=rate,
         gyro_t_s=gyro_t, gyro_true_radps=gyro_true, gyro_radps=gyro, gyro_errors=errors,
-        gyro_extra_nonlinear_radps=extra,
+        gyro_extra_nonlinear_radps=extra, accel_mps2=accel,
         speed_t_s=sec_t, speed_mps=odo, odo_scale_error=float(odo_scale),
         gps_t_s=sec_t, gps_lat_rad=ref_lat + error[:, 1] / north_scale,
         gps_lon_rad=ref_lon + error[:, 0] / east_scale, gps_alt_m=cfg.alt_m + up_error,

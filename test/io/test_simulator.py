@@ -9,6 +9,7 @@ import pytest
 
 from riss_kfpci.cli import simulate as cli
 from riss_kfpci.core import riss
+from riss_kfpci.core.constants import STANDARD_GRAVITY_MPS2
 from riss_kfpci.core.earth import (
     EARTH_RATE_RADPS,
     LocalTangentPlane,
@@ -247,6 +248,46 @@ def test_obd_cut_off_and_creeping_turns_under_it():
     first_creep_s = drive.speed_t_s[np.flatnonzero(creeping)[0]]
     before = drive.truth_t_s < first_creep_s - 20.0
     np.testing.assert_array_equal(drive.truth_speed_mps[before], plain.truth_speed_mps[before])
+
+
+def test_reversing_after_stops_reads_as_its_magnitude_on_obd():
+    config = SimulationConfig(reverse_probability=1.0, accelerometer=True)
+    drive = simulate_drive(seed=3, duration_s=600.0, config=config)
+    truth_at_odo = np.interp(drive.speed_t_s - config.odo_lag_s, drive.truth_t_s,
+                             drive.truth_speed_mps)
+    assert np.count_nonzero(truth_at_odo < -0.5) >= 10  # seconds of reversing
+    assert np.all(drive.speed_mps >= 0.0)
+    backing = truth_at_odo < -0.5
+    np.testing.assert_allclose(drive.speed_mps[backing],
+                               -truth_at_odo[backing] * (1.0 + drive.odo_scale_error),
+                               atol=0.5 * config.odo_quantum_mps + 1e-9)
+    signed = simulate_drive(seed=3, duration_s=600.0,
+                            config=dataclasses.replace(config, odo_signed=True))
+    np.testing.assert_array_equal(signed.speed_mps, np.where(truth_at_odo < 0.0, -1.0, 1.0)
+                                  * drive.speed_mps)
+    # the same seed without the option: the same drive until the first reversal
+    plain = simulate_drive(seed=3, duration_s=600.0)
+    before = drive.truth_t_s < drive.speed_t_s[np.flatnonzero(backing)[0]] - 20.0
+    np.testing.assert_array_equal(drive.truth_speed_mps[before], plain.truth_speed_mps[before])
+
+
+def test_the_accelerometer_senses_the_acceleration_the_turn_and_gravity():
+    config = SimulationConfig(reverse_probability=1.0, accelerometer=True, accel_noise_mps2=0.0)
+    drive = simulate_drive(seed=3, duration_s=600.0, config=config)
+    assert drive.accel_mps2 is not None and drive.accel_mps2.shape == (drive.gyro_t_s.size, 3)
+    bias = drive.accel_mps2[0] - (0.0, 0.0, STANDARD_GRAVITY_MPS2)  # at rest at the start
+    assert np.all(np.abs(bias) < 4.0 * config.accel_bias_std_mps2)
+    speed = np.interp(drive.gyro_t_s, drive.truth_t_s, drive.truth_speed_mps)
+    previous = np.interp(drive.gyro_t_s - config.gyro_dt_s, drive.truth_t_s,
+                         drive.truth_speed_mps)
+    np.testing.assert_allclose(drive.accel_mps2[:, 0] - bias[0],
+                               (speed - previous) / config.gyro_dt_s, atol=0.02)
+    rate = np.interp(drive.gyro_t_s, drive.truth_t_s[:-1], drive.truth_yaw_rate_radps)
+    np.testing.assert_allclose(drive.accel_mps2[:, 1] - bias[1], speed * rate, atol=0.1)
+    imu = next(s for s in drive.samples() if isinstance(s, GyroSample))
+    assert (imu.accel_x_mps2, imu.accel_y_mps2, imu.accel_z_mps2) == tuple(drive.accel_mps2[0])
+    assert math.isnan(next(s for s in simulate_drive(seed=3, duration_s=60.0).samples()
+                           if isinstance(s, GyroSample)).accel_x_mps2)
 
 
 def test_g_sensitivity_of_a_mems_gyro_follows_the_turns():
