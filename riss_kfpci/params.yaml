@@ -65,6 +65,9 @@ riss_kfpci_node:
     # IMU yaw in the vehicle frame (deg; does not change the yaw rate); NaN: see
     # imu_mount_roll_deg; range [-180.0, 180.0]
     imu_mount_yaw_deg: .nan
+    # an odometer that never reads negative (OBD-II) is unsigned: tell reversing from the
+    # accelerometer at each pull-away (core.direction; needs linear_acceleration)
+    detect_reversing: true
     # learn the odometer lag, the gyro noise (from stops) and the GPS noise scale (from the
     # innovations) while driving, the values above as the prior
     self_calibration: true

@@ -186,6 +186,10 @@ class EngineConfig:
         math.nan, 'IMU yaw in the vehicle frame (deg; does not change the yaw rate); NaN: see '
         'imu_mount_roll_deg', -180.0, 180.0, unset_nan=True)
 
+    detect_reversing: bool = param(
+        True, 'an odometer that never reads negative (OBD-II) is unsigned: tell reversing from '
+        'the accelerometer at each pull-away (core.direction; needs linear_acceleration)')
+
     # Online self-calibration (core.calibration).
     self_calibration: bool = param(
         True, 'learn the odometer lag, the gyro noise (from stops) and the GPS noise scale '

@@ -8,6 +8,7 @@ every gyro sample once the position is initialized. It only orchestrates its par
 - the RISS Kalman filter (``riss_filter``): mechanization I, deferred covariance propagation,
   feedback, with the measurements of ``measurements`` through its one update path;
 - the stop detector (``stops``): zero-angular-rate update and heading hold;
+- the travel direction (``direction``): the sign of an odometer that reports magnitudes only;
 - the outage solver (``outage``): the KF, dead reckoning, or mechanization II corrected by the
   PCI component (``kfpci``: ``NoPci`` for kf and dr), whose trainer is injected.
 
@@ -30,6 +31,7 @@ from riss_kfpci.core.calibration import (
 )
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
+from riss_kfpci.core.direction import TravelDirection
 from riss_kfpci.core.error_model import IDX, make_error_model
 from riss_kfpci.core.gnss import GatedFixes, ReturningFixes
 from riss_kfpci.core.inputs import (
@@ -92,6 +94,8 @@ class EngineStatus:
     imu_mount_source: str = 'assumed'   # core.mount.MountSource value
     gnss_velocity_source: str = 'none'  # 'topic', 'fixes' (no GPS velocity topic) or 'none'
     stop_decisions: Mapping[str, int] = field(default_factory=dict)  # stops.StopCounts
+    reversing: bool = False
+    direction_decisions: Mapping[str, int] = field(default_factory=dict)  # DirectionCounts
     learned: LearnedValues = LearnedValues()
 
 
@@ -142,6 +146,8 @@ class NavigationEngine:
         self._gate = InputGate(self.config, self.problems)
         self._filter = RissKalmanFilter(self.config, self._model)
         self._stops = StopDetector(self.prior_config)
+        self._direction = TravelDirection(self._mount.up, self.config.detect_reversing,
+                                          self.config.odo_lag_s)
         self._pci.reset()
         self._start_navigation()
 
@@ -212,6 +218,7 @@ class NavigationEngine:
         self._filter.reconfigure(config, self._model)
         self._gate.reconfigure(config)
         self._stops.reconfigure(config)
+        self._direction.enabled, self._direction.lag_s = config.detect_reversing, config.odo_lag_s
         self._track.config = self._fix_velocity.config = config
         if config.imu_mount_rpy_rad != old.imu_mount_rpy_rad:
             self._mount = _mount_of(config)
@@ -239,6 +246,8 @@ class NavigationEngine:
         if isinstance(sample, SpeedSample):
             if self._gate.admit_speed(sample):
                 self._stops.observe_odometer(sample.stamp_ns, self._gate.odometer.last_mps)
+                self._direction.observe_speed(sample.stamp_ns, self._gate.odometer.last_mps)
+                self._gate.odometer.direction = self._direction.sign
                 self.calibration.lag.observe_odometer(sample.stamp_ns / NS_PER_S,
                                                       sample.speed_mps)
         elif isinstance(sample, GnssFix):
@@ -284,6 +293,8 @@ class NavigationEngine:
                                   else 'topic' if self._last_velocity_ns is not None
                                   else 'none'),
             stop_decisions=asdict(self._stops.counts),
+            reversing=self._direction.sign < 0.0,
+            direction_decisions=asdict(self._direction.counts),
             learned=self.calibration.learned(),
         )
 
@@ -294,6 +305,7 @@ class NavigationEngine:
     def set_imu_mount(self, up: UpAxis) -> None:
         """Use a mount found by the shell (a TF lookup): the vehicle's up in the IMU frame."""
         self._mount.set_known(up)
+        self._direction.set_up(up)
         _LOG.info('IMU mount: %s', self._mount.describe())
 
     def save_pci_model(self, path: str | Path) -> None:
@@ -341,7 +353,10 @@ class NavigationEngine:
             return None
         if mount.detecting and mount.observe(sample, dt_s, self._at_rest(sample.stamp_ns)):
             rate_radps = mount.yaw_rate(sample)
+            self._direction.set_up(mount.up)
             _LOG.info('IMU mount: %s', mount.describe())
+        if self._direction.active:
+            self._direction.observe_gyro(sample, rate_radps, dt_s)
         if self._filter.nav is None:
             return None
         if dt_s > cfg.max_gyro_gap_s:

@@ -24,14 +24,16 @@ class OdometerSpeed:
     Forward speed at the gyro epochs from a slower odometer.
 
     Extrapolates the last reading with the odometer-derived acceleration a_od over the elapsed
-    time plus the odometer's latency (``lag_s``; negative when the odometer leads).
+    time plus the odometer's latency (``lag_s``; negative when the odometer leads). An odometer
+    that reports magnitudes only gets its sign from ``direction`` (``core.direction``).
     """
 
     def __init__(self, lag_s: float):
         self.lag_s = lag_s
+        self.direction = 1.0  # -1.0: the car reverses on an unsigned odometer
         self.last_stamp_ns: int | None = None
-        self.last_mps = 0.0
-        self.accel_mps2 = 0.0
+        self.last_mps = 0.0  # the last reading, as read
+        self._reading_accel_mps2 = 0.0
         self.lowest_moving_mps = math.inf  # the smallest reading above standstill so far
 
     @property
@@ -45,9 +47,15 @@ class OdometerSpeed:
             self.lowest_moving_mps = min(self.lowest_moving_mps, abs(speed_mps))
         if self.last_stamp_ns is not None:
             dt_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S
-            self.accel_mps2 = (speed_mps - self.last_mps) / dt_s if 0.0 < dt_s <= 2.0 else 0.0
+            self._reading_accel_mps2 = ((speed_mps - self.last_mps) / dt_s
+                                        if 0.0 < dt_s <= 2.0 else 0.0)
         self.last_stamp_ns = stamp_ns
         self.last_mps = speed_mps
+
+    @property
+    def accel_mps2(self) -> float:
+        """The forward acceleration between the last two readings (m/s^2)."""
+        return self._reading_accel_mps2 * self.direction
 
     def at(self, stamp_ns: int) -> float:
         """The speed at ``stamp_ns`` (m/s, < 0 reversing), extrapolated, never through zero."""
@@ -56,9 +64,9 @@ class OdometerSpeed:
             return 0.0
         ahead_s = (stamp_ns - self.last_stamp_ns) / NS_PER_S + self.lag_s
         ahead_s = min(max(ahead_s, 0.0), MAX_EXTRAPOLATION_S)
-        speed = last + self.accel_mps2 * ahead_s
+        speed = last + self._reading_accel_mps2 * ahead_s
         if last > 0.0:
-            return max(speed, 0.0)
+            return max(speed, 0.0) * self.direction
         return min(speed, 0.0)
 
     def age_s(self, stamp_ns: int) -> float:

@@ -197,6 +197,7 @@ class NodeDiagnostics:
             ('distance_since_gnss_m', status.distance_since_gnss_m),
             ('gyro_bias_deg_per_h', math.degrees(status.gyro_bias_radps) * 3600.0),
             ('odometer_scale', status.odometer_scale), ('stationary', status.stationary),
+            ('reversing', status.reversing),
             ('pci_state', status.pci_state), ('pci_score', status.pci_score),
             ('imu_mount', status.imu_mount),
             ('gnss_velocity_source', status.gnss_velocity_source),
@@ -228,6 +229,8 @@ class NodeDiagnostics:
             ('gnss_position_variance_scale', learned.gnss_position_variance_scale),
             ('gnss_velocity_variance_scale', learned.gnss_velocity_variance_scale),
         ] + [(f'stop_{name}', count) for name, count in decisions.items()]
+        calibration += [(f'pull_away_{name}', count)
+                        for name, count in status.direction_decisions.items()]
         array = DiagnosticArray()
         array.status = [
             _status(level, f'{self.node_name}: navigation', summary, navigation),

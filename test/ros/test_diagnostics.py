@@ -33,6 +33,8 @@ def engine_status(**changes) -> SimpleNamespace:
                   imu_mount_source='assumed', gnss_velocity_source='topic', pci_gate=(),
                   stop_decisions={'stopped': 40, 'gyro_mean': 3, 'gyro_spread': 2,
                                   'gnss_speed': 1},
+                  reversing=True,
+                  direction_decisions={'forward': 12, 'reverse': 2, 'undecided': 1},
                   learned=LearnedValues(odo_lag_s=0.21, lag_epochs=150,
                                         rest_noise_radps=0.004 * DEG, rest_noise_blocks=35))
     values.update(changes)
@@ -200,7 +202,7 @@ def test_the_statuses_are_named_after_the_node():
 def test_the_calibration_status_shows_stop_decisions_and_learned_values():
     drive = Drive()
     drive.advance(1.0)
-    drive.report()
+    navigation, _ = drive.report()
     calibration = drive.calibration
     assert calibration.level == DiagnosticStatus.OK
     assert calibration.message.startswith('stopped 40 gyro samples, odometer zero but moving 6')
@@ -208,5 +210,7 @@ def test_the_calibration_status_shows_stop_decisions_and_learned_values():
     assert shown['odometer_lag_s'] == '0.21' and shown['odometer_lag_epochs'] == '150'
     assert float(shown['rest_noise_deg_per_sqrt_h']) == pytest.approx(0.24)
     assert shown['stop_gyro_mean'] == '3' and shown['stop_gnss_speed'] == '1'
+    assert shown['pull_away_reverse'] == '2' and shown['pull_away_undecided'] == '1'
+    assert values(navigation)['reversing'] == 'True'
     drive.report(engine_status(learned=LearnedValues()))
     assert values(drive.calibration)['odometer_lag_s'] == 'learning'
