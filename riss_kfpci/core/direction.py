@@ -22,7 +22,11 @@ odometer's acceleration, v w the centripetal acceleration of the turn (to the le
 forward axis and b the offsets. Least squares over the odometer intervals above
 ``FORWARD_SPEED_MPS`` (no car reverses that fast) gives z = cov(x, f) / var(x), x = a + i v w.
 
-A signed odometer (one negative reading is enough) carries its own sign: nothing is decided.
+While GPS velocity comes in, it says the direction outright: a velocity within 45 degrees of
+the heading's opposite (at ``GNSS_MIN_SPEED_MPS`` and above) is reversing, within 45 degrees of
+the heading forward; this also serves an IMU without linear_acceleration and the start of a
+drive, before the axis is learned. A signed odometer (one negative reading is enough) carries
+its own sign: nothing is decided.
 """
 
 import bisect
@@ -47,6 +51,8 @@ MIN_DECISION_READINGS = 2       # ... over at least this many readings,
 DECISION_READINGS = 5           # or after this many readings
 MIN_DECISION_SPEED_MPS = 0.3    # sqrt(sum |v|^2) below this says nothing: forward assumed
 REVERSE_SLOPE = 0.4             # s at or below -REVERSE_SLOPE: reversing
+GNSS_MIN_SPEED_MPS = 0.5        # a GPS velocity this fast tells the direction ...
+GNSS_MIN_COSINE = math.cos(math.radians(45.0))  # ... within 45 degrees of the heading's axis
 HISTORY_S = 20.0                # force sums kept: a standstill's reference and a decision
 HISTORY_NS = int(HISTORY_S * NS_PER_S)
 
@@ -58,6 +64,8 @@ class DirectionCounts:
     forward: int = 0
     reverse: int = 0
     undecided: int = 0   # no axis yet, no reference or too little speed: forward assumed
+    gnss_forward: int = 0  # pull-aways decided, or directions changed, by the GPS velocity
+    gnss_reverse: int = 0
 
 
 def horizontal_basis(up: UpAxis) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -212,6 +220,26 @@ class TravelDirection:
         if ((pull_away.sum_v2 >= DECISION_SUM_V2 and pull_away.readings >= MIN_DECISION_READINGS)
                 or pull_away.readings >= DECISION_READINGS):
             self._decide()
+
+    def observe_gnss(self, azimuth_rad: float, v_east_mps: float, v_north_mps: float) -> None:
+        """A GPS velocity (ENU) against the heading in use, while the odometer reads > 0."""
+        last = self._last_speed
+        speed = math.hypot(v_east_mps, v_north_mps)
+        if (last is None or not STANDSTILL_SPEED_MPS < last[1] <= FORWARD_SPEED_MPS
+                or speed < GNSS_MIN_SPEED_MPS):
+            return
+        cosine = (v_east_mps * math.sin(azimuth_rad) + v_north_mps * math.cos(azimuth_rad)) / speed
+        sign = -1.0 if cosine <= -GNSS_MIN_COSINE else 1.0 if cosine >= GNSS_MIN_COSINE else 0.0
+        if sign == 0.0:
+            return
+        if self._pull_away is None and sign == self.sign:
+            return
+        self._pull_away = None  # GPS said it: no decision of the accelerometer on top
+        self.sign = sign
+        if sign > 0.0:
+            self.counts.gnss_forward += 1
+        else:
+            self.counts.gnss_reverse += 1
 
     def _rest_reference(self, standstill_ns: int, moving_ns: int) -> '_PullAway | None':
         """

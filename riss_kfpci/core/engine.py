@@ -482,6 +482,10 @@ class NavigationEngine:
             return
         if self._gate.latency_s(velocity.stamp_ns) is None:
             return
+        if not from_fixes and self._direction.active:
+            self._direction.observe_gnss(kf.nav.azimuth_rad, velocity.v_east_mps,
+                                         velocity.v_north_mps)
+            odometer.direction = self._direction.sign
         kf.nav = nav = self._pci.correct_with_gnss(kf.nav, self._outage.active)
         speed = odometer.at(velocity.stamp_ns) * (1.0 + kf.odometer_scale_error)
         point = kf.point(speed, odometer.accel_mps2, self._stops.stationary)

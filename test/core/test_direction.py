@@ -169,8 +169,9 @@ def test_the_engine_counts_one_reverse_per_reversal_and_none_driving_forward(
         engine.process(sample)
         reversing.append(engine.status().reversing)
     decisions = engine.status().direction_decisions
-    assert decisions['reverse'] == visible_reversals(drive).size
-    assert decisions['forward'] >= 8
+    # With GPS, the GPS velocity decides first; the accelerometer decides in outages.
+    assert decisions['reverse'] + decisions['gnss_reverse'] == visible_reversals(drive).size
+    assert decisions['forward'] + decisions['gnss_forward'] >= 8
     assert not any(reversing[-10:])
 
 
@@ -201,3 +202,20 @@ def test_outages_across_reversals_stay_bounded():
     ignored = maxima(EngineConfig(detect_reversing=False))
     assert max(detected) < 10.0 and np.mean(detected) < 8.0
     assert np.mean(ignored) > 3.0 * np.mean(detected)
+
+
+def test_a_gps_velocity_against_the_heading_is_reversing_without_an_accelerometer():
+    direction = TravelDirection(Z_UP)
+    north = 0.0  # the heading: azimuth 0
+    direction.observe_speed(1_000_000_000, 0.0)
+    direction.observe_speed(2_000_000_000, 1.2)
+    direction.observe_gnss(north, 0.3, -1.2)  # 14 degrees off the heading's opposite
+    assert direction.sign == -1.0 and direction.counts.gnss_reverse == 1
+    direction.observe_gnss(north, 1.2, 0.2)  # across the heading: says nothing
+    direction.observe_gnss(north, 0.0, 0.3)  # too slow to say anything
+    assert direction.sign == -1.0
+    direction.observe_gnss(north, -0.2, 1.2)
+    assert direction.sign == 1.0 and direction.counts.gnss_forward == 1
+    direction.observe_speed(3_000_000_000, 6.0)  # no car reverses this fast
+    direction.observe_gnss(north, 0.0, -6.0)  # a heading gone wrong, not a reversal
+    assert direction.sign == 1.0 and direction.counts.gnss_reverse == 1
