@@ -31,8 +31,9 @@ from riss_kfpci.core.calibration import (
 )
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
-from riss_kfpci.core.direction import TravelDirection
+from riss_kfpci.core.direction import FORWARD_SPEED_MPS, TravelDirection
 from riss_kfpci.core.error_model import IDX, make_error_model
+from riss_kfpci.core.frames import azimuth_from_velocity, wrap_pi
 from riss_kfpci.core.gnss import GatedFixes, ReturningFixes
 from riss_kfpci.core.inputs import (
     GyroAdmission,
@@ -70,6 +71,8 @@ STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odomete
 RETURN_PROBATION_S = 30.0      # after an outage, gated fixes that agree re-anchor sooner
 MAX_ODOMETER_CUTOFF_MPS = 3.0  # no odometer reads zero above this (~11 km/h)
 CALIBRATION_PERIOD_S = 10.0    # GPS time between the self-calibration's decisions
+HEADING_LOST_RAD = math.radians(90.0)  # a GPS course this far off the heading, at speed, ...
+HEADING_LOST_EPOCHS = 3        # ... this many times running: the heading starts again from it
 
 
 @dataclass(frozen=True)
@@ -167,6 +170,8 @@ class NavigationEngine:
         self._distance_since_gnss_m = 0.0
         self._compensated_rate = 0.0
         self._unseen_motion_s = 0.0  # the odometer has read zero without a stop this long
+        self._courses_against_heading = 0  # GPS velocities in a row showing the heading lost
+        self._distance_on_heading_m = 0.0  # driven since the heading was initialized
         self.problems.forget_recent()
 
     def _restart_navigation(self, sample: GyroSample, problem: Problem) -> None:
@@ -486,6 +491,18 @@ class NavigationEngine:
             self._direction.observe_gnss(kf.nav.azimuth_rad, velocity.v_east_mps,
                                          velocity.v_north_mps)
             odometer.direction = self._direction.sign
+        if self._heading_lost(velocity, gnss_speed):
+            _LOG.warning('the GPS course has been more than %.0f deg off the heading for %d '
+                         'epochs at speed: the heading starts again from it',
+                         math.degrees(HEADING_LOST_RAD), HEADING_LOST_EPOCHS)
+            self.problems.report(Problem.HEADING_REINITIALIZED, velocity.stamp_ns)
+            self._catch_up()
+            # The track since the wrong heading may have gone the wrong way all along.
+            kf.add_variance((IDX.NORTH, IDX.EAST), (2.0 * self._distance_on_heading_m) ** 2)
+            kf.initialize_heading(velocity, gnss_speed, std,
+                                  reversing=odometer.at(velocity.stamp_ns) < 0.0)
+            self._heading_initialized()
+            return
         kf.nav = nav = self._pci.correct_with_gnss(kf.nav, self._outage.active)
         speed = odometer.at(velocity.stamp_ns) * (1.0 + kf.odometer_scale_error)
         point = kf.point(speed, odometer.accel_mps2, self._stops.stationary)
@@ -516,7 +533,33 @@ class NavigationEngine:
             offset[0], offset[1], speed, self.config.gnss_velocity_std_default_mps)
         self._heading_initialized()
 
+    def _heading_lost(self, velocity: GnssVelocity, gnss_speed_mps: float) -> bool:
+        """
+        Whether the GPS course says the heading is lost.
+
+        Turned round, say: initialized while backing out of a parking space on an odometer
+        that reads no sign.
+
+        Counted only at speeds no car reverses at, GPS and odometer alike, where the heading
+        must follow the course: the velocity updates cannot turn a heading that is off by more
+        than the gate allows.
+        """
+        odometer_mps = self._gate.odometer.at(velocity.stamp_ns)
+        if min(gnss_speed_mps, abs(odometer_mps)) < FORWARD_SPEED_MPS:
+            return False
+        heading = self._filter.state().azimuth_rad + (math.pi if odometer_mps < 0.0 else 0.0)
+        course = azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)
+        if abs(wrap_pi(course - heading)) <= HEADING_LOST_RAD:
+            self._courses_against_heading = 0
+            return False
+        self._courses_against_heading += 1
+        if self._courses_against_heading < HEADING_LOST_EPOCHS:
+            return False
+        self._courses_against_heading = 0
+        return True
+
     def _heading_initialized(self) -> None:
+        self._distance_on_heading_m = 0.0
         self._track.clear()
         self._fix_velocity.clear()
         self._pci.break_segment()
@@ -589,6 +632,7 @@ class NavigationEngine:
             outage.step(kf.state(), rate_radps, odometer_mps, compensated, speed, dt_s,
                         stationary)
         self._distance_since_gnss_m += abs(speed) * dt_s
+        self._distance_on_heading_m += abs(speed) * dt_s
         if kf.mechanize(compensated, speed, dt_s, stationary, odometer.accel_mps2,
                         self._distance_since_gnss_m):
             self._catch_up()

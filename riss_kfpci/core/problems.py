@@ -47,6 +47,7 @@ class Problem(enum.Enum):
     NON_FINITE_ALTITUDE = 'non_finite_altitude'                  # the previous one is kept
     GPS_FIX_REJECTED_BY_GATE = 'gps_fix_rejected_by_gate'
     GPS_REANCHOR = 'gps_reanchor'
+    HEADING_REINITIALIZED = 'heading_reinitialized'  # GPS courses at speed showed it turned round
     GPS_FIX_AWAITING_AGREEMENT = 'gps_fix_awaiting_agreement'  # after an outage (a note)
     GPS_FIX_INCONSISTENT = 'gps_fix_inconsistent'  # dropped: the next fixes disagreed
     # GPS velocity

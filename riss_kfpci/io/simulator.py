@@ -119,6 +119,7 @@ class SimulationConfig:
     reverse_distance_m: tuple[float, float] = (5.0, 25.0)
     reverse_turn_rad: tuple[float, float] = (-20.0 * DEG, 20.0 * DEG)
     reverse_stop_s: tuple[float, float] = (1.0, 5.0)
+    initial_reverse_m: float = 0.0
     odo_signed: bool = False
     accelerometer: bool = False
     accel_bias_std_mps2: float = 0.05
@@ -286,6 +287,9 @@ def _drive_profile(duration_s: float, cfg: SimulationConfig, rng: np.random.Gene
     """Per-interval speed (m/s) and heading rate (rad/s, CCW) covering ``duration_s``."""
     profile = _Profile(cfg.truth_dt_s)
     profile.hold(cfg.initial_stop_s)
+    if cfg.initial_reverse_m > 0.0:  # out of a parking space first
+        profile.reverse(1.5, cfg.initial_reverse_m, 30.0 * DEG, cfg.accel_mps2)
+        profile.hold(2.0)
     while profile.duration_s < duration_s:
         profile.ramp(rng.uniform(*cfg.cruise_speed_mps), cfg.accel_mps2)
         profile.hold(rng.uniform(*cfg.block_length_m) / profile.v)
