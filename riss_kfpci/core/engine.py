@@ -163,6 +163,7 @@ class NavigationEngine:
         self._outage.end()
         self._track = TrackHeading(self.config)
         self._fix_velocity = FixVelocity(self.config)
+        self._rejected_fixes = FixVelocity(self.config)  # a run of fixes the gate rejected
         self._last_velocity_ns: int | None = None  # of the last GPS velocity from its topic
         self._velocity_from_fixes = False
         self._last_gnss_ns: int | None = None
@@ -224,7 +225,7 @@ class NavigationEngine:
         self._gate.reconfigure(config)
         self._stops.reconfigure(config)
         self._direction.enabled, self._direction.lag_s = config.detect_reversing, config.odo_lag_s
-        self._track.config = self._fix_velocity.config = config
+        self._track.config = self._fix_velocity.config = self._rejected_fixes.config = config
         if config.imu_mount_rpy_rad != old.imu_mount_rpy_rad:
             self._mount = _mount_of(config)
         if config.gnss_reanchor_count != old.gnss_reanchor_count:
@@ -417,6 +418,7 @@ class NavigationEngine:
                      else cfg.gnss_reanchor_count)
             if not self._gated_fixes.agree(result.innovation, std_m, self._stops.stationary,
                                            count):
+                self._course_of_rejected_fix(fix, max(std_north, std_east))
                 return
             self.problems.report(Problem.GPS_REANCHOR, fix.stamp_ns)
             if probation:  # the fixes that ended the outage were wrong, not the heading
@@ -492,16 +494,7 @@ class NavigationEngine:
                                          velocity.v_north_mps)
             odometer.direction = self._direction.sign
         if self._heading_lost(velocity, gnss_speed):
-            _LOG.warning('the GPS course has been more than %.0f deg off the heading for %d '
-                         'epochs at speed: the heading starts again from it',
-                         math.degrees(HEADING_LOST_RAD), HEADING_LOST_EPOCHS)
-            self.problems.report(Problem.HEADING_REINITIALIZED, velocity.stamp_ns)
-            self._catch_up()
-            # The track since the wrong heading may have gone the wrong way all along.
-            kf.add_variance((IDX.NORTH, IDX.EAST), (2.0 * self._distance_on_heading_m) ** 2)
-            kf.initialize_heading(velocity, gnss_speed, std,
-                                  reversing=odometer.at(velocity.stamp_ns) < 0.0)
-            self._heading_initialized()
+            self._restart_heading(velocity, gnss_speed, std)
             return
         kf.nav = nav = self._pci.correct_with_gnss(kf.nav, self._outage.active)
         speed = odometer.at(velocity.stamp_ns) * (1.0 + kf.odometer_scale_error)
@@ -558,6 +551,21 @@ class NavigationEngine:
         self._courses_against_heading = 0
         return True
 
+    def _restart_heading(self, velocity: GnssVelocity, gnss_speed_mps: float,
+                         std_mps: float) -> None:
+        """The heading again from a GPS velocity, the position free to follow the fixes."""
+        _LOG.warning('the GPS course has been more than %.0f deg off the heading for %d '
+                     'epochs at speed: the heading starts again from it',
+                     math.degrees(HEADING_LOST_RAD), HEADING_LOST_EPOCHS)
+        self.problems.report(Problem.HEADING_REINITIALIZED, velocity.stamp_ns)
+        kf = self._filter
+        self._catch_up()
+        # The track since the wrong heading may have gone the wrong way all along.
+        kf.add_variance((IDX.NORTH, IDX.EAST), (2.0 * self._distance_on_heading_m) ** 2)
+        kf.initialize_heading(velocity, gnss_speed_mps, std_mps,
+                              reversing=self._gate.odometer.at(velocity.stamp_ns) < 0.0)
+        self._heading_initialized()
+
     def _heading_initialized(self) -> None:
         self._distance_on_heading_m = 0.0
         self._track.clear()
@@ -567,6 +575,7 @@ class NavigationEngine:
     def _velocity_from_fix(self, fix: GnssFix, std_m: float) -> None:
         """Without GPS velocity (none, or silent for gnss_timeout_s): one from the fixes."""
         kf = self._filter
+        self._rejected_fixes.clear()
         velocity = self._fix_velocity.add(fix, std_m, kf.state().azimuth_rad)
         last_ns = self._last_velocity_ns
         if velocity is None or (last_ns is not None and (fix.stamp_ns - last_ns) / NS_PER_S
@@ -575,6 +584,21 @@ class NavigationEngine:
         self._velocity_from_fixes = True
         self._on_velocity(velocity, from_fixes=True)
         kf.refresh_stds()
+
+    def _course_of_rejected_fix(self, fix: GnssFix, std_m: float) -> None:
+        """
+        The course of a run of fixes the gate rejected: is the heading lost.
+
+        They give no update, but their chords still say it (``_heading_lost``): a heading
+        turned round is what makes the gate reject them. Kept apart from the accepted fixes,
+        whose velocities a multipath jump must not reach.
+        """
+        velocity = self._rejected_fixes.add(fix, std_m, self._filter.state().azimuth_rad)
+        if velocity is None:
+            return
+        speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
+        if self._heading_lost(velocity, speed):
+            self._restart_heading(velocity, speed, velocity.std_mps)
 
     def _at_rest(self, stamp_ns: int) -> bool:
         """Whether the odometer reads zero (recently): the IMU then senses gravity alone."""

@@ -17,7 +17,7 @@ from riss_kfpci.core.direction import (
 )
 from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.mount import UpAxis, Z_UP
-from riss_kfpci.core.samples import GyroSample
+from riss_kfpci.core.samples import GnssVelocity, GyroSample
 from riss_kfpci.io.simulator import simulate_drive, SimulationConfig
 
 IMU_DT_S = 0.1
@@ -221,25 +221,28 @@ def test_a_gps_velocity_against_the_heading_is_reversing_without_an_acceleromete
     assert direction.sign == 1.0 and direction.counts.gnss_reverse == 1
 
 
-@pytest.mark.parametrize('accelerometer', [True, False])
-def test_backing_out_of_a_parking_space_first_costs_a_few_seconds_not_the_drive(accelerometer):
+@pytest.mark.parametrize('accelerometer, gnss_velocity', [(True, True), (False, True),
+                                                          (False, False)])
+def test_backing_out_of_a_parking_space_first_costs_a_few_seconds_not_the_drive(
+        accelerometer, gnss_velocity):
     """
     15 m in reverse at 1.5 m/s before the drive: the heading comes from that track, turned.
 
-    The GPS courses at speed (4 m/s and more) turn it back (``heading_reinitialized``) and the
-    position follows at the next fix. Measured: 27 m at worst for 3 s, then 1.2 m on average,
-    as without the reversal; before, the heading stayed turned and the errors reached 1.4 km.
+    The GPS courses at speed (4 m/s and more; without GPS velocity the chords of the fixes the
+    gate rejects) turn it back (``heading_reinitialized``) and the position follows at the next
+    fix. Measured: 3.6 m (4.4 m from fixes alone) at worst after 70 s, 1.2-1.3 m on average, as
+    without the reversal; before, the heading stayed turned and the errors reached 0.8-1.4 km.
     """
-    from test_engine import replay  # the module's truth-error helpers
+    from test_engine import truth_errors  # the module's truth-error helpers
 
     config = SimulationConfig(gyro_profile='mems', accelerometer=accelerometer,
                               initial_reverse_m=15.0)
     drive = simulate_drive(seed=5, duration_s=400.0, config=config)
     assert np.min(drive.truth_speed_mps[:6000]) < -1.0  # it backs out within the first 60 s
-    run = replay(drive)
+    samples = [s for s in drive.samples() if gnss_velocity or not isinstance(s, GnssVelocity)]
+    engine = NavigationEngine()
+    run = truth_errors(drive, [solution for solution in map(engine.process, samples)
+                               if solution is not None])
     settled = run.t_s > 70.0
     assert np.max(run.horizontal_m[settled]) < 8.0 and np.mean(run.horizontal_m[settled]) < 2.0
-    engine = NavigationEngine()
-    for sample in drive.samples():
-        engine.process(sample)
     assert engine.status().counts.get('heading_reinitialized') == 1
