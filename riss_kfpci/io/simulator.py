@@ -39,8 +39,8 @@ unpredictable bias instability and white noise, for an oracle bound. An accelero
 (``accelerometer``: specific force in the IMU frame x forward, y left, z up, REP-103: forward
 dv/dt, the centripetal v r and gravity, plus a constant bias per axis and white noise) and
 reversing after a stop (``reverse_probability``: the car backs up 5-25 m at 0.8-2 m/s, turning a
-little, then stops; OBD reports the speed's magnitude, ``odo_signed`` a wheel odometer's sign),
-each from a stream of its own.
+little, then stops; OBD reports the speed's magnitude, ``odo_signed`` a wheel odometer's sign;
+``initial_reverse_m``: out of a parking space before the drive), each from a stream of its own.
 
 Stamps: ``start_ns`` (2008-06-23 12:00:00 UTC) plus the simulated time; gyro at k * 0.1 s
 (k >= 1), odometer, GPS and reference at whole seconds from 0.
