@@ -68,6 +68,10 @@ riss_kfpci_node:
     # an odometer that never reads negative (OBD-II) is unsigned: tell reversing from the
     # accelerometer at each pull-away (core.direction; needs linear_acceleration)
     detect_reversing: true
+    # when the odometer falls to zero (OBD-II reads 0 under a few km/h) and the stop test sees no
+    # stop, carry the speed on from the forward force of the accelerometer, within the cut-off,
+    # until a stop (core.direction; needs linear_acceleration)
+    estimate_creep_speed: true
     # learn the odometer lag, the gyro noise (from stops) and the GPS noise scale (from the
     # innovations) while driving, the values above as the prior
     self_calibration: true

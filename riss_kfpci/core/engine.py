@@ -633,12 +633,9 @@ class NavigationEngine:
 
     def _propagate(self, stamp_ns: int, rate_radps: float, dt_s: float) -> None:
         kf, odometer, stops, outage = self._filter, self._gate.odometer, self._stops, self._outage
-        odometer_mps = odometer.at(stamp_ns)
         speed_age_s = odometer.age_s(stamp_ns)
         if speed_age_s > self.config.speed_timeout_s:
             self.problems.report(Problem.SPEED_TIMEOUT, stamp_ns)
-        # Plain floats: the estimates fed back from x are numpy scalars, slow in scalar maths.
-        speed = float(odometer_mps * (1.0 + kf.odometer_scale_error))
         bias = kf.gyro_bias_radps
         compensated = float(rate_radps - bias)
         self._compensated_rate = compensated
@@ -649,6 +646,15 @@ class NavigationEngine:
             if not stationary:
                 self._end_stop()
         stops.stationary = stationary
+        odometer_mps = odometer.at(stamp_ns)
+        if stationary:
+            self._direction.stopped()
+        elif odometer.reads_zero and self.config.estimate_creep_speed:
+            # Under the odometer's cut-off: the accelerometer carries the speed on.
+            odometer_mps = self._direction.rolling_speed_mps(
+                stamp_ns, min(odometer.lowest_moving_mps, MAX_ODOMETER_CUTOFF_MPS))
+        # Plain floats: the estimates fed back from x are numpy scalars, slow in scalar maths.
+        speed = float(odometer_mps * (1.0 + kf.odometer_scale_error))
         self._pci.gyro_step(rate_radps, compensated, dt_s, speed, odometer.accel_mps2, stationary)
         if outage.secondary is not None or (outage.runs_mechanization_ii
                                             and kf.heading_initialized

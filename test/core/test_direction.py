@@ -1,6 +1,7 @@
 """Tests of core.direction: the forward axis and the sign of an unsigned odometer."""
 
 import cmath
+import dataclasses
 import math
 
 import numpy as np
@@ -48,6 +49,7 @@ class SyntheticImu:
         self.rng = np.random.default_rng(seed)
         self.t_s = 0.0
         self.v = 0.0
+        self.cutoff_mps = 0.0  # the odometer reads zero below this
 
     def sample(self, accel_mps2: float, rate_radps: float) -> GyroSample:
         self.t_s += IMU_DT_S
@@ -65,7 +67,8 @@ class SyntheticImu:
             sample = self.sample(accel_mps2, rate_radps)
             direction.observe_gyro(sample, rate_radps, IMU_DT_S)
             if round(self.t_s / IMU_DT_S) % 10 == 0:
-                direction.observe_speed(sample.stamp_ns, abs(self.v))
+                reading = abs(self.v) if abs(self.v) >= self.cutoff_mps else 0.0
+                direction.observe_speed(sample.stamp_ns, reading)
 
     def learn_the_axis(self, direction: TravelDirection) -> None:
         """Speed up, weave and slow down above 4 m/s until the axis is learned; then stop."""
@@ -118,6 +121,26 @@ def test_a_pull_away_in_reverse_is_told_and_ends_at_the_next_stop(yaw_deg):
     assert direction.sign == 1.0
     assert pull_away(direction, imu, 1.0) == [1.0, 1.0, 1.0]
     assert direction.counts.forward >= 1 and direction.counts.reverse == 1
+
+
+def test_under_the_cut_off_the_speed_is_carried_on_from_the_forward_force():
+    imu = SyntheticImu(30.0, noise_mps2=0.05)
+    imu.cutoff_mps = 5.0 / 3.6
+    direction = TravelDirection(Z_UP)
+    imu.learn_the_axis(direction)
+    imu.drive(direction, 5.0, 1.0)
+    imu.drive(direction, 10.0, 0.0)  # cruising at 5 m/s: the force offset is its bias
+    assert direction.rolling_speed_mps(round(imu.t_s * NS_PER_S), 5.0) == 0.0  # not rolling
+    imu.drive(direction, 8.4, -0.5)  # down to 0.8 m/s: the odometer reads zero from 1.4 m/s
+    seen = []
+    for _ in range(10):  # creeping on at 0.8 m/s
+        imu.drive(direction, 1.0, 0.0)
+        seen.append(direction.rolling_speed_mps(round(imu.t_s * NS_PER_S), imu.cutoff_mps))
+    assert imu.v == pytest.approx(0.8)
+    assert np.max(np.abs(np.array(seen) - imu.v)) < 0.15
+    assert direction.rolling_speed_mps(round(imu.t_s * NS_PER_S), 0.5) == 0.5  # the cut-off
+    direction.stopped()
+    assert direction.rolling_speed_mps(round(imu.t_s * NS_PER_S), imu.cutoff_mps) == 0.0
 
 
 def test_no_axis_no_reference_or_a_signed_odometer_mean_forward():
@@ -173,6 +196,39 @@ def test_the_engine_counts_one_reverse_per_reversal_and_none_driving_forward(
     assert decisions['reverse'] + decisions['gnss_reverse'] == visible_reversals(drive).size
     assert decisions['forward'] + decisions['gnss_forward'] >= 8
     assert not any(reversing[-10:])
+
+
+def test_creeping_under_the_obd_cut_off_keeps_its_distance():
+    """
+    60 s outages over the creeps of seed 11 (OBD zero under 5 km/h, creeping before every stop).
+
+    Measured: mean of the maxima 7.7 m with the speed carried on under the cut-off, 8.6 m with
+    ``estimate_creep_speed`` off (on 12 other drives of three gyro grades: 4-11 % lower means).
+    """
+    from test_engine import CREEPING_OBD, replay
+
+    from riss_kfpci.core.gnss import OutageWindow
+
+    drive = simulate_drive(seed=11, duration_s=900.0,
+                           config=dataclasses.replace(CREEPING_OBD, accelerometer=True))
+    t_s = drive.truth_t_s[:-1]
+    odometer = np.interp(t_s, drive.speed_t_s, drive.speed_mps)
+    creeping = (odometer == 0.0) & (drive.truth_speed_mps[:-1] > 0.2)
+    windows, last_s = [], -math.inf
+    for start_s in t_s[np.flatnonzero(np.diff(creeping.astype(int)) == 1) + 1]:
+        if start_s > 100.0 and start_s - 20.0 > last_s + 90.0:
+            last_s = start_s - 20.0
+            windows.append(OutageWindow(drive.stamp_ns(last_s), int(60 * NS_PER_S)))
+    assert len(windows) >= 5
+
+    def maxima(config: EngineConfig) -> np.ndarray:
+        run = replay(drive, config, outages=windows)
+        return np.array([np.max(run.horizontal_m[run.between(start_s, start_s + 60.0)])
+                         for start_s in ((w.start_ns - drive.start_ns) / NS_PER_S
+                                         for w in windows)])
+
+    carried, dropped = maxima(EngineConfig()), maxima(EngineConfig(estimate_creep_speed=False))
+    assert np.mean(carried) < 0.95 * np.mean(dropped)
 
 
 def test_outages_across_reversals_stay_bounded():
