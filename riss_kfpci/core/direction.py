@@ -311,7 +311,7 @@ class TravelDirection:
     def _integral_at(self, at_ns: int) -> tuple[int, float]:
         """The newest (stamp, force integral) of the history at or before ``at_ns``."""
         history = self._history
-        index = min(max(bisect.bisect_right([entry[0] for entry in history], at_ns) - 1, 0),
+        index = min(max(bisect.bisect_right(history, at_ns, key=_stamp) - 1, 0),
                     len(history) - 1)
         return history[index][0], history[index][1]
 
@@ -348,6 +348,10 @@ class TravelDirection:
             self.counts.reverse += 1
         else:
             self.counts.forward += 1
+
+
+def _stamp(entry: tuple[int, float, float]) -> int:
+    return entry[0]
 
 
 @dataclass
