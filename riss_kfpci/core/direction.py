@@ -33,7 +33,7 @@ stop or creeps on. From the last reading above zero, v0 at t0 (less the lag), th
 on from the forward force, v(t) = v0 + integral from t0 of (f_fwd - b) dt, with b the force's
 offset while driving (gravity on the slope, the sensor's bias: f_fwd less the odometer's
 acceleration over each interval, an exponential mean), within [0, the cut-off], until the stop
-test sees the stop or ``MAX_ROLLING_S`` passes (``rolling_speed_mps``). Not after a reversal.
+test sees the stop or ``MAX_CREEP_S`` passes (``creep_speed_mps``). Not after a reversal.
 """
 
 import bisect
@@ -60,8 +60,8 @@ MIN_DECISION_SPEED_MPS = 0.3    # sqrt(sum |v|^2) below this says nothing: forwa
 REVERSE_SLOPE = 0.4             # s at or below -REVERSE_SLOPE: reversing
 GNSS_MIN_SPEED_MPS = 0.5        # a GPS velocity this fast tells the direction ...
 GNSS_MIN_COSINE = math.cos(math.radians(45.0))  # ... within 45 degrees of the heading's axis
-MAX_ROLLING_S = 30.0            # rolling under the cut-off is estimated this long at most
-ROLLING_OFFSET_WEIGHT = 0.2     # of each odometer interval in the force offset's mean
+MAX_CREEP_S = 30.0            # the speed under the cut-off is carried this long at most
+CREEP_OFFSET_WEIGHT = 0.2     # of each odometer interval in the force offset's mean
 HISTORY_S = 20.0                # force sums kept: a standstill's reference and a decision
 HISTORY_NS = int(HISTORY_S * NS_PER_S)
 
@@ -162,7 +162,7 @@ class TravelDirection:
         self._standstill_from_ns: int | None = None  # the first zero reading of a standstill
         self._pull_away: _PullAway | None = None  # the pull-away being decided
         self._force_offset: float | None = None  # f_fwd - odometer acceleration, driving
-        self._rolling: tuple[int, float, float] | None = None  # (t0, v0, integral at t0)
+        self._creep: tuple[int, float, float] | None = None  # (t0, v0, integral at t0)
 
     def set_up(self, up: UpAxis) -> None:
         """A new up direction: the forward axis is learned again."""
@@ -207,7 +207,7 @@ class TravelDirection:
         last = self._last_speed
         if last is not None:
             self.axis.end_interval(last[1], magnitude, (stamp_ns - last[0]) / NS_PER_S)
-            self._observe_rolling(last, stamp_ns, magnitude)
+            self._observe_creep(last, stamp_ns, magnitude)
         self._last_speed = (stamp_ns, magnitude)
         if magnitude <= STANDSTILL_SPEED_MPS:
             if self._pull_away is not None:
@@ -233,17 +233,17 @@ class TravelDirection:
                 or pull_away.readings >= DECISION_READINGS):
             self._decide()
 
-    def _observe_rolling(self, last: tuple[int, float], stamp_ns: int, magnitude: float) -> None:
-        """The force offset while driving; the start of rolling under the cut-off."""
+    def _observe_creep(self, last: tuple[int, float], stamp_ns: int, magnitude: float) -> None:
+        """The force offset while driving; where the odometer fell under its cut-off."""
         moving_before = last[1] > STANDSTILL_SPEED_MPS
         if magnitude > STANDSTILL_SPEED_MPS:
-            self._rolling = None
+            self._creep = None
         if not self._history or not moving_before or self.sign < 0.0:
             return
         lag_ns = int(self.lag_s * NS_PER_S)
         t0_ns, integral0 = self._integral_at(last[0] - lag_ns)
         if magnitude <= STANDSTILL_SPEED_MPS:
-            self._rolling = (t0_ns, last[1], integral0)
+            self._creep = (t0_ns, last[1], integral0)
             return
         t1_ns, integral1 = self._integral_at(stamp_ns - lag_ns)
         dt_s = (stamp_ns - last[0]) / NS_PER_S
@@ -253,7 +253,7 @@ class TravelDirection:
                   - (magnitude - last[1]) / dt_s)
         previous = self._force_offset
         self._force_offset = (offset if previous is None
-                              else previous + ROLLING_OFFSET_WEIGHT * (offset - previous))
+                              else previous + CREEP_OFFSET_WEIGHT * (offset - previous))
 
     def observe_gnss(self, azimuth_rad: float, v_east_mps: float, v_north_mps: float) -> None:
         """A GPS velocity (ENU) against the heading in use, while the odometer reads > 0."""
@@ -321,22 +321,22 @@ class TravelDirection:
         return (integral - pull_away.integral
                 - pull_away.rest_force * max(stamp_ns - pull_away.t0_ns, 0) / NS_PER_S)
 
-    def rolling_speed_mps(self, stamp_ns: int, cutoff_mps: float) -> float:
+    def creep_speed_mps(self, stamp_ns: int, cutoff_mps: float) -> float:
         """The speed under the odometer's cut-off after it fell to zero (0: none known)."""
-        rolling = self._rolling
-        if rolling is None or self._force_offset is None:
+        creep = self._creep
+        if creep is None or self._force_offset is None:
             return 0.0
-        t0_ns, v0, integral0 = rolling
+        t0_ns, v0, integral0 = creep
         elapsed_s = (stamp_ns - t0_ns) / NS_PER_S
-        if elapsed_s > MAX_ROLLING_S:
-            self._rolling = None
+        if elapsed_s > MAX_CREEP_S:
+            self._creep = None
             return 0.0
         speed = v0 + self._force_sums[0] - integral0 - self._force_offset * elapsed_s
         return min(max(speed, 0.0), cutoff_mps)
 
     def stopped(self) -> None:
-        """The stop test saw the car stop: no more rolling."""
-        self._rolling = None
+        """The stop test saw the car stop: no speed under the cut-off any more."""
+        self._creep = None
 
     def _decide(self) -> None:
         pull_away, self._pull_away = self._pull_away, None

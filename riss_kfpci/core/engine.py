@@ -8,7 +8,8 @@ every gyro sample once the position is initialized. It only orchestrates its par
 - the RISS Kalman filter (``riss_filter``): mechanization I, deferred covariance propagation,
   feedback, with the measurements of ``measurements`` through its one update path;
 - the stop detector (``stops``): zero-angular-rate update and heading hold;
-- the travel direction (``direction``): the sign of an odometer that reports magnitudes only;
+- the travel direction (``direction``): the sign of an odometer that reports magnitudes only,
+  and the speed under its cut-off;
 - the outage solver (``outage``): the KF, dead reckoning, or mechanization II corrected by the
   PCI component (``kfpci``: ``NoPci`` for kf and dr), whose trainer is injected.
 
@@ -21,7 +22,7 @@ import math
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from riss_kfpci.core import kalman, training
+from riss_kfpci.core import kalman, track, training
 from riss_kfpci.core.calibration import (
     LearnedValues,
     load_state,
@@ -31,9 +32,8 @@ from riss_kfpci.core.calibration import (
 )
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
-from riss_kfpci.core.direction import FORWARD_SPEED_MPS, TravelDirection
+from riss_kfpci.core.direction import TravelDirection
 from riss_kfpci.core.error_model import IDX, make_error_model
-from riss_kfpci.core.frames import azimuth_from_velocity, wrap_pi
 from riss_kfpci.core.gnss import GatedFixes, ReturningFixes
 from riss_kfpci.core.inputs import (
     GyroAdmission,
@@ -62,17 +62,13 @@ from riss_kfpci.core.samples import (
     SpeedSample,
 )
 from riss_kfpci.core.stops import StopDetector
-from riss_kfpci.core.track import FixVelocity, TrackHeading
 
 _LOG = logging.getLogger(__name__)
 
 GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
 STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odometer is silent
 RETURN_PROBATION_S = 30.0      # after an outage, gated fixes that agree re-anchor sooner
-MAX_ODOMETER_CUTOFF_MPS = 3.0  # no odometer reads zero above this (~11 km/h)
 CALIBRATION_PERIOD_S = 10.0    # GPS time between the self-calibration's decisions
-HEADING_LOST_RAD = math.radians(90.0)  # a GPS course this far off the heading, at speed, ...
-HEADING_LOST_EPOCHS = 3        # ... this many times running: the heading starts again from it
 
 
 @dataclass(frozen=True)
@@ -161,9 +157,9 @@ class NavigationEngine:
         self._probation_until_ns: int | None = None  # after an outage: quick re-anchoring
         self._probation_fix_std_m = 0.0  # the largest std of the fixes used in probation
         self._outage.end()
-        self._track = TrackHeading(self.config)
-        self._fix_velocity = FixVelocity(self.config)
-        self._rejected_fixes = FixVelocity(self.config)  # a run of fixes the gate rejected
+        self._track = track.TrackHeading(self.config)
+        self._fix_velocity = track.FixVelocity(self.config)
+        self._rejected_fixes = track.FixVelocity(self.config)  # a run of fixes the gate rejected
         self._last_velocity_ns: int | None = None  # of the last GPS velocity from its topic
         self._velocity_from_fixes = False
         self._last_gnss_ns: int | None = None
@@ -171,7 +167,7 @@ class NavigationEngine:
         self._distance_since_gnss_m = 0.0
         self._compensated_rate = 0.0
         self._unseen_motion_s = 0.0  # the odometer has read zero without a stop this long
-        self._courses_against_heading = 0  # GPS velocities in a row showing the heading lost
+        self._turned = track.TurnedHeading()
         self._distance_on_heading_m = 0.0  # driven since the heading was initialized
         self.problems.forget_recent()
 
@@ -493,7 +489,7 @@ class NavigationEngine:
             self._direction.observe_gnss(kf.nav.azimuth_rad, velocity.v_east_mps,
                                          velocity.v_north_mps)
             odometer.direction = self._direction.sign
-        if self._heading_lost(velocity, gnss_speed):
+        if self._turned.lost(velocity, kf.state().azimuth_rad, odometer.at(velocity.stamp_ns)):
             self._restart_heading(velocity, gnss_speed, std)
             return
         kf.nav = nav = self._pci.correct_with_gnss(kf.nav, self._outage.active)
@@ -516,9 +512,9 @@ class NavigationEngine:
 
     def _heading_from_track(self, fix: GnssFix, std_m: float) -> None:
         """Before the heading: the fix to the track; the azimuth once the track gives it."""
-        track = self._track
-        track.add_fix(fix, std_m)
-        offset = track.offset()
+        heading_track = self._track
+        heading_track.add_fix(fix, std_m)
+        offset = heading_track.offset()
         if offset is None:
             return
         speed = self._gate.odometer.at(fix.stamp_ns)
@@ -526,37 +522,12 @@ class NavigationEngine:
             offset[0], offset[1], speed, self.config.gnss_velocity_std_default_mps)
         self._heading_initialized()
 
-    def _heading_lost(self, velocity: GnssVelocity, gnss_speed_mps: float) -> bool:
-        """
-        Whether the GPS course says the heading is lost.
-
-        Turned round, say: initialized while backing out of a parking space on an odometer
-        that reads no sign.
-
-        Counted only at speeds no car reverses at, GPS and odometer alike, where the heading
-        must follow the course: the velocity updates cannot turn a heading that is off by more
-        than the gate allows.
-        """
-        odometer_mps = self._gate.odometer.at(velocity.stamp_ns)
-        if min(gnss_speed_mps, abs(odometer_mps)) < FORWARD_SPEED_MPS:
-            return False
-        heading = self._filter.state().azimuth_rad + (math.pi if odometer_mps < 0.0 else 0.0)
-        course = azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)
-        if abs(wrap_pi(course - heading)) <= HEADING_LOST_RAD:
-            self._courses_against_heading = 0
-            return False
-        self._courses_against_heading += 1
-        if self._courses_against_heading < HEADING_LOST_EPOCHS:
-            return False
-        self._courses_against_heading = 0
-        return True
-
     def _restart_heading(self, velocity: GnssVelocity, gnss_speed_mps: float,
                          std_mps: float) -> None:
         """The heading again from a GPS velocity, the position free to follow the fixes."""
         _LOG.warning('the GPS course has been more than %.0f deg off the heading for %d '
                      'epochs at speed: the heading starts again from it',
-                     math.degrees(HEADING_LOST_RAD), HEADING_LOST_EPOCHS)
+                     math.degrees(track.HEADING_LOST_RAD), track.HEADING_LOST_EPOCHS)
         self.problems.report(Problem.HEADING_REINITIALIZED, velocity.stamp_ns)
         kf = self._filter
         self._catch_up()
@@ -589,16 +560,17 @@ class NavigationEngine:
         """
         The course of a run of fixes the gate rejected: is the heading lost.
 
-        They give no update, but their chords still say it (``_heading_lost``): a heading
+        They give no update, but their chords still say it (``track.TurnedHeading``): a heading
         turned round is what makes the gate reject them. Kept apart from the accepted fixes,
         whose velocities a multipath jump must not reach.
         """
         velocity = self._rejected_fixes.add(fix, std_m, self._filter.state().azimuth_rad)
         if velocity is None:
             return
-        speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
-        if self._heading_lost(velocity, speed):
-            self._restart_heading(velocity, speed, velocity.std_mps)
+        if self._turned.lost(velocity, self._filter.state().azimuth_rad,
+                             self._gate.odometer.at(fix.stamp_ns)):
+            self._restart_heading(velocity, math.hypot(velocity.v_east_mps, velocity.v_north_mps),
+                                  velocity.std_mps)
 
     def _at_rest(self, stamp_ns: int) -> bool:
         """Whether the odometer reads zero (recently): the IMU then senses gravity alone."""
@@ -651,8 +623,7 @@ class NavigationEngine:
             self._direction.stopped()
         elif odometer.reads_zero and self.config.estimate_creep_speed:
             # Under the odometer's cut-off: the accelerometer carries the speed on.
-            odometer_mps = self._direction.rolling_speed_mps(
-                stamp_ns, min(odometer.lowest_moving_mps, MAX_ODOMETER_CUTOFF_MPS))
+            odometer_mps = self._direction.creep_speed_mps(stamp_ns, odometer.cutoff_mps)
         # Plain floats: the estimates fed back from x are numpy scalars, slow in scalar maths.
         speed = float(odometer_mps * (1.0 + kf.odometer_scale_error))
         self._pci.gyro_step(rate_radps, compensated, dt_s, speed, odometer.accel_mps2, stationary)
@@ -688,7 +659,7 @@ class NavigationEngine:
         reading above zero. The distance rolled unseen lies between zero and the cut-off times
         the time: its along-track std grows as half of that (the error is one-sided).
         """
-        cutoff_mps = min(self._gate.odometer.lowest_moving_mps, MAX_ODOMETER_CUTOFF_MPS)
+        cutoff_mps = self._gate.odometer.cutoff_mps
         elapsed_s = self._unseen_motion_s
         self._unseen_motion_s = total_s = elapsed_s + dt_s
         if math.isfinite(cutoff_mps) and self._filter.heading_initialized:

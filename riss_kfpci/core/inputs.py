@@ -17,6 +17,7 @@ from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSamp
 
 STANDSTILL_SPEED_MPS = 0.01    # an odometer reading at or below this is a zero reading
 MAX_EXTRAPOLATION_S = 1.5      # the odometer speed is extrapolated at most this far
+MAX_CUTOFF_MPS = 3.0           # no odometer reads zero above this (~11 km/h)
 
 
 class OdometerSpeed:
@@ -51,6 +52,11 @@ class OdometerSpeed:
                                         if 0.0 < dt_s <= 2.0 else 0.0)
         self.last_stamp_ns = stamp_ns
         self.last_mps = speed_mps
+
+    @property
+    def cutoff_mps(self) -> float:
+        """The speed under which it reads zero: its smallest reading above zero (inf: none)."""
+        return min(self.lowest_moving_mps, MAX_CUTOFF_MPS)
 
     @property
     def accel_mps2(self) -> float:

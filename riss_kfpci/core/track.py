@@ -12,6 +12,12 @@ What the track of the GPS fixes says without GPS velocity: the heading, and velo
   sqrt(2) sigma / L of a straight stretch of the same spread (L^2 = 12 mean |d_i|^2), with sigma
   the larger of the fixes' std and the fit's residual (GPS errors are correlated over the
   stretch: the n fixes are not n independent looks).
+- ``TurnedHeading``: whether the GPS course says the heading in use is turned round (say, it
+  was initialized while backing out of a parking space on an odometer that reads no sign):
+  ``HEADING_LOST_EPOCHS`` courses in a row more than ``HEADING_LOST_RAD`` off it, counted only at
+  speeds no car reverses at (``direction.FORWARD_SPEED_MPS``, GPS and odometer alike), where the
+  heading must follow the course. The velocity updates cannot turn a heading off by more than
+  their gate allows; the engine starts it again from the GPS velocity.
 - ``FixVelocity``: an ENU velocity at a fix from it and the newest earlier fix at least
   ``fix_velocity_min_distance_m`` away (causal). The chord between them points along the
   heading at the middle of the stretch; the filter's own azimuth change dA over it (the gyro's)
@@ -25,6 +31,7 @@ import math
 
 from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.constants import NS_PER_S
+from riss_kfpci.core.direction import FORWARD_SPEED_MPS
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.frames import azimuth_from_velocity, wrap_pi
 from riss_kfpci.core.samples import GnssFix, GnssVelocity
@@ -32,6 +39,8 @@ from riss_kfpci.core.samples import GnssFix, GnssVelocity
 MAX_TRACK_FIXES = 600           # the most fixes one heading fit uses
 MAX_TRACK_LENGTHS = 5           # ... over at most this many heading_init_min_distance_m
 MAX_FIX_VELOCITY_TURN_RAD = math.radians(90.0)  # a longer arc says little about the heading
+HEADING_LOST_RAD = math.radians(90.0)  # a GPS course this far off the heading, at speed, ...
+HEADING_LOST_EPOCHS = 3                # ... this many times running: the heading is lost
 
 
 class TrackHeading:
@@ -106,6 +115,34 @@ class TrackHeading:
     def clear(self) -> None:
         """Forget the fixes (the heading is known; or start over)."""
         self._fixes.clear()
+
+
+class TurnedHeading:
+    """Counts the GPS courses at speed that say the heading is turned round."""
+
+    def __init__(self) -> None:
+        self._against = 0  # courses in a row off the heading
+
+    def lost(self, velocity: GnssVelocity, heading_rad: float, odometer_mps: float) -> bool:
+        """
+        One GPS velocity against the heading in use and the signed odometer speed.
+
+        :return: True at the ``HEADING_LOST_EPOCHS``-th course in a row off it (the count then
+            starts again).
+        """
+        gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
+        if min(gnss_speed, abs(odometer_mps)) < FORWARD_SPEED_MPS:
+            return False
+        expected = heading_rad + (math.pi if odometer_mps < 0.0 else 0.0)
+        course = azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps)
+        if abs(wrap_pi(course - expected)) <= HEADING_LOST_RAD:
+            self._against = 0
+            return False
+        self._against += 1
+        if self._against < HEADING_LOST_EPOCHS:
+            return False
+        self._against = 0
+        return True
 
 
 class FixVelocity:

@@ -130,17 +130,17 @@ def test_under_the_cut_off_the_speed_is_carried_on_from_the_forward_force():
     imu.learn_the_axis(direction)
     imu.drive(direction, 5.0, 1.0)
     imu.drive(direction, 10.0, 0.0)  # cruising at 5 m/s: the force offset is its bias
-    assert direction.rolling_speed_mps(round(imu.t_s * NS_PER_S), 5.0) == 0.0  # not rolling
+    assert direction.creep_speed_mps(round(imu.t_s * NS_PER_S), 5.0) == 0.0  # not rolling
     imu.drive(direction, 8.4, -0.5)  # down to 0.8 m/s: the odometer reads zero from 1.4 m/s
     seen = []
     for _ in range(10):  # creeping on at 0.8 m/s
         imu.drive(direction, 1.0, 0.0)
-        seen.append(direction.rolling_speed_mps(round(imu.t_s * NS_PER_S), imu.cutoff_mps))
+        seen.append(direction.creep_speed_mps(round(imu.t_s * NS_PER_S), imu.cutoff_mps))
     assert imu.v == pytest.approx(0.8)
     assert np.max(np.abs(np.array(seen) - imu.v)) < 0.15
-    assert direction.rolling_speed_mps(round(imu.t_s * NS_PER_S), 0.5) == 0.5  # the cut-off
+    assert direction.creep_speed_mps(round(imu.t_s * NS_PER_S), 0.5) == 0.5  # the cut-off
     direction.stopped()
-    assert direction.rolling_speed_mps(round(imu.t_s * NS_PER_S), imu.cutoff_mps) == 0.0
+    assert direction.creep_speed_mps(round(imu.t_s * NS_PER_S), imu.cutoff_mps) == 0.0
 
 
 def test_no_axis_no_reference_or_a_signed_odometer_mean_forward():

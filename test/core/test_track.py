@@ -8,8 +8,8 @@ import pytest
 from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.frames import wrap_pi
-from riss_kfpci.core.samples import GnssFix
-from riss_kfpci.core.track import FixVelocity, TrackHeading
+from riss_kfpci.core.samples import GnssFix, GnssVelocity
+from riss_kfpci.core.track import FixVelocity, TrackHeading, TurnedHeading
 
 NS = 1_000_000_000
 PLANE = LocalTangentPlane(math.radians(44.2), math.radians(-76.5))
@@ -96,3 +96,17 @@ def test_no_velocity_from_fixes_too_close_or_too_old():
     assert fixes.add(fix_at(5 * NS, 0.0, 20.0), 1.0, 0.0) is None  # 4 s: too old
     velocity = fixes.add(fix_at(6 * NS, 0.0, 26.0), 1.0, 0.0)
     assert velocity is not None and velocity.v_north_mps == pytest.approx(6.0, abs=1e-6)
+
+
+def test_a_heading_turned_round_is_lost_at_the_third_course_at_speed():
+    turned = TurnedHeading()
+    south = GnssVelocity(0, 0.0, -8.0, 0.1)  # the car drives south ...
+    north_rad = 0.0                          # ... on a heading of north
+    assert [turned.lost(south, north_rad, 8.0) for _ in range(4)] == [False, False, True, False]
+    assert not turned.lost(south, north_rad, -8.0)  # reversing at 8 m/s: the course fits
+    for _ in range(2):
+        turned.lost(south, north_rad, 8.0)
+    assert not turned.lost(GnssVelocity(0, 8.0, 0.0, 0.1), north_rad, 8.0)  # 90 deg: it fits
+    assert not turned.lost(south, north_rad, 8.0)  # the count started again
+    slow = GnssVelocity(0, 0.0, -3.0, 0.1)  # a car may reverse this fast: says nothing
+    assert not any(turned.lost(slow, north_rad, 3.0) for _ in range(5))
