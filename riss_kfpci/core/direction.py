@@ -145,14 +145,19 @@ class ForwardAxis:
 
 class TravelDirection:
     """
-    The sign of the odometer speed: +1 forward, -1 reversing (see the module docstring).
+    The sign of the odometer speed (+1 forward, -1 reversing) and the speed under its cut-off.
 
-    :param enabled: False: always forward (the ``detect_reversing`` parameter).
+    See the module docstring. The odometer readings and IMU samples are its inputs.
+
+    :param detect_reversing: False: always forward (the ``detect_reversing`` parameter).
+    :param estimate_creep: False: no speed under the cut-off (``estimate_creep_speed``).
     :param lag_s: the odometer's latency: a reading at t is the speed at t - lag.
     """
 
-    def __init__(self, up: UpAxis, enabled: bool = True, lag_s: float = 0.0):
-        self.enabled = enabled
+    def __init__(self, up: UpAxis, detect_reversing: bool = True, estimate_creep: bool = True,
+                 lag_s: float = 0.0):
+        self.detect_reversing = detect_reversing
+        self.estimate_creep = estimate_creep
         self.lag_s = lag_s
         self.sign = 1.0
         self.signed_odometer = False
@@ -173,8 +178,8 @@ class TravelDirection:
 
     @property
     def active(self) -> bool:
-        """Whether samples are worth feeding: enabled and the odometer not known signed."""
-        return self.enabled and not self.signed_odometer
+        """Whether samples are worth feeding: one part enabled, the odometer not known signed."""
+        return (self.detect_reversing or self.estimate_creep) and not self.signed_odometer
 
     def observe_gyro(self, sample: GyroSample, yaw_rate_radps: float, dt_s: float) -> None:
         """One IMU sample (its specific force may be NaN: the IMU publishes none)."""
@@ -259,7 +264,8 @@ class TravelDirection:
         """A GPS velocity (ENU) against the heading in use, while the odometer reads > 0."""
         last = self._last_speed
         speed = math.hypot(v_east_mps, v_north_mps)
-        if (last is None or not STANDSTILL_SPEED_MPS < last[1] <= FORWARD_SPEED_MPS
+        if (not self.detect_reversing or last is None
+                or not STANDSTILL_SPEED_MPS < last[1] <= FORWARD_SPEED_MPS
                 or speed < GNSS_MIN_SPEED_MPS):
             return
         cosine = (v_east_mps * math.sin(azimuth_rad) + v_north_mps * math.cos(azimuth_rad)) / speed
@@ -324,7 +330,7 @@ class TravelDirection:
     def creep_speed_mps(self, stamp_ns: int, cutoff_mps: float) -> float:
         """The speed under the odometer's cut-off after it fell to zero (0: none known)."""
         creep = self._creep
-        if creep is None or self._force_offset is None:
+        if creep is None or self._force_offset is None or not self.estimate_creep:
             return 0.0
         t0_ns, v0, integral0 = creep
         elapsed_s = (stamp_ns - t0_ns) / NS_PER_S
@@ -343,7 +349,7 @@ class TravelDirection:
         if pull_away is None or pull_away.sum_v2 < MIN_DECISION_SPEED_MPS ** 2:
             self.counts.undecided += 1
             return
-        if pull_away.slope() <= -REVERSE_SLOPE:
+        if pull_away.slope() <= -REVERSE_SLOPE and self.detect_reversing:
             self.sign = -1.0
             self.counts.reverse += 1
         else:

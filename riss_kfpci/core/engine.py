@@ -146,7 +146,7 @@ class NavigationEngine:
         self._filter = RissKalmanFilter(self.config, self._model)
         self._stops = StopDetector(self.prior_config)
         self._direction = TravelDirection(self._mount.up, self.config.detect_reversing,
-                                          self.config.odo_lag_s)
+                                          self.config.estimate_creep_speed, self.config.odo_lag_s)
         self._pci.reset()
         self._start_navigation()
 
@@ -220,7 +220,9 @@ class NavigationEngine:
         self._filter.reconfigure(config, self._model)
         self._gate.reconfigure(config)
         self._stops.reconfigure(config)
-        self._direction.enabled, self._direction.lag_s = config.detect_reversing, config.odo_lag_s
+        direction = self._direction
+        direction.detect_reversing, direction.lag_s = config.detect_reversing, config.odo_lag_s
+        direction.estimate_creep = config.estimate_creep_speed
         self._track.config = self._fix_velocity.config = self._rejected_fixes.config = config
         if config.imu_mount_rpy_rad != old.imu_mount_rpy_rad:
             self._mount = _mount_of(config)
@@ -621,7 +623,7 @@ class NavigationEngine:
         odometer_mps = odometer.at(stamp_ns)
         if stationary:
             self._direction.stopped()
-        elif odometer.reads_zero and self.config.estimate_creep_speed:
+        elif odometer.reads_zero:
             # Under the odometer's cut-off: the accelerometer carries the speed on.
             odometer_mps = self._direction.creep_speed_mps(stamp_ns, odometer.cutoff_mps)
         # Plain floats: the estimates fed back from x are numpy scalars, slow in scalar maths.

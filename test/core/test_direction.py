@@ -143,6 +143,15 @@ def test_under_the_cut_off_the_speed_is_carried_on_from_the_forward_force():
     assert direction.creep_speed_mps(round(imu.t_s * NS_PER_S), imu.cutoff_mps) == 0.0
 
 
+def test_with_detect_reversing_off_the_sign_stays_forward():
+    imu = SyntheticImu(0.0, noise_mps2=0.05)
+    direction = TravelDirection(Z_UP, detect_reversing=False)
+    imu.learn_the_axis(direction)
+    assert pull_away(direction, imu, -1.0) == [1.0, 1.0, 1.0]
+    direction.observe_gnss(0.0, 0.0, -1.0)  # a GPS velocity against the heading
+    assert direction.sign == 1.0 and direction.counts.gnss_reverse == 0
+
+
 def test_no_axis_no_reference_or_a_signed_odometer_mean_forward():
     imu = SyntheticImu(0.0)
     direction = TravelDirection(Z_UP)
