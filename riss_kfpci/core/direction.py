@@ -10,8 +10,8 @@ value at rest (gravity on the slope, the sensor's bias) integrates to the signed
 
 which follows +|v| when the car sets off forward and -|v| when it sets off in reverse. Over the
 first odometer readings after the standstill, the slope s = sum(dv |v|) / sum(|v|^2) is near +1
-or -1 (on Kingston's 33 pull-aways: 0.3 to 1.4 forward, -1.2 in reverse; below 1 because OBD
-reads zero under its cut-off, so the speed at t0 is not quite zero). The car is taken to reverse
+or -1 (the engine on Kingston without GPS velocity, 32 pull-aways decided: 0.47 to 1.78
+forward, -1.29 in reverse; off 1 as OBD reads low speeds late and coarsely). The car is taken to reverse
 when s <= -``REVERSE_SLOPE``, and until the odometer reads zero again: a car stops to change
 direction. Anything else, and an axis not learned yet, is forward.
 
