@@ -11,9 +11,9 @@ value at rest (gravity on the slope, the sensor's bias) integrates to the signed
 which follows +|v| when the car sets off forward and -|v| when it sets off in reverse. Over the
 first odometer readings after the standstill, the slope s = sum(dv |v|) / sum(|v|^2) is near +1
 or -1 (the engine on Kingston without GPS velocity, 32 pull-aways decided: 0.47 to 1.78
-forward, -1.29 in reverse; off 1 as OBD reads low speeds late and coarsely). The car is taken to reverse
-when s <= -``REVERSE_SLOPE``, and until the odometer reads zero again: a car stops to change
-direction. Anything else, and an axis not learned yet, is forward.
+forward, -1.29 in reverse; off 1 as OBD reads low speeds late and coarsely). The car is taken to
+reverse when s <= -``REVERSE_SLOPE``, and until the odometer reads zero again: a car stops to
+change direction. Anything else, and an axis not learned yet, is forward.
 
 The IMU's forward axis in its horizontal plane (the plane normal to the mount's up,
 ``core.mount``) is learned from the drive. As complex numbers in a basis (e1, e2 = up x e1) of
