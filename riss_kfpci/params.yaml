@@ -65,8 +65,9 @@ riss_kfpci_node:
     # IMU yaw in the vehicle frame (deg; does not change the yaw rate); NaN: see
     # imu_mount_roll_deg; range [-180.0, 180.0]
     imu_mount_yaw_deg: .nan
-    # an odometer that never reads negative (OBD-II) is unsigned: tell reversing from the
-    # accelerometer at each pull-away (core.direction; needs linear_acceleration)
+    # an odometer that never reads negative (OBD-II) is unsigned: tell reversing from the GPS
+    # velocity, and in outages from the accelerometer at each pull-away (core.direction; needs
+    # linear_acceleration)
     detect_reversing: true
     # when the odometer falls to zero (OBD-II reads 0 under a few km/h) and the stop test sees no
     # stop, carry the speed on from the forward force of the accelerometer, within the cut-off,

@@ -188,7 +188,8 @@ class EngineConfig:
 
     detect_reversing: bool = param(
         True, 'an odometer that never reads negative (OBD-II) is unsigned: tell reversing from '
-        'the accelerometer at each pull-away (core.direction; needs linear_acceleration)')
+        'the GPS velocity, and in outages from the accelerometer at each pull-away '
+        '(core.direction; needs linear_acceleration)')
 
     estimate_creep_speed: bool = param(
         True, 'when the odometer falls to zero (OBD-II reads 0 under a few km/h) and the stop '

@@ -211,8 +211,9 @@ class TravelDirection:
         magnitude = abs(speed_mps)
         last = self._last_speed
         if last is not None:
-            self.axis.end_interval(last[1], magnitude, (stamp_ns - last[0]) / NS_PER_S)
-            self._observe_creep(last, stamp_ns, magnitude)
+            dt_s = (stamp_ns - last[0]) / NS_PER_S
+            self.axis.end_interval(last[1], magnitude, dt_s)
+            self._observe_creep(last, stamp_ns, magnitude, dt_s)
         self._last_speed = (stamp_ns, magnitude)
         if magnitude <= STANDSTILL_SPEED_MPS:
             if self._pull_away is not None:
@@ -238,7 +239,8 @@ class TravelDirection:
                 or pull_away.readings >= DECISION_READINGS):
             self._decide()
 
-    def _observe_creep(self, last: tuple[int, float], stamp_ns: int, magnitude: float) -> None:
+    def _observe_creep(self, last: tuple[int, float], stamp_ns: int, magnitude: float,
+                       dt_s: float) -> None:
         """The force offset while driving; where the odometer fell under its cut-off."""
         moving_before = last[1] > STANDSTILL_SPEED_MPS
         if magnitude > STANDSTILL_SPEED_MPS:
@@ -251,7 +253,6 @@ class TravelDirection:
             self._creep = (t0_ns, last[1], integral0)
             return
         t1_ns, integral1 = self._integral_at(stamp_ns - lag_ns)
-        dt_s = (stamp_ns - last[0]) / NS_PER_S
         if t1_ns <= t0_ns or not 0.0 < dt_s <= MAX_INTERVAL_S:
             return
         offset = ((integral1 - integral0) / ((t1_ns - t0_ns) / NS_PER_S)
