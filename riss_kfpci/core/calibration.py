@@ -17,6 +17,12 @@ only in the direction that keeps the filter honest:
   seen at rest lacks what the bias state absorbs while driving (the rate-dependent errors the
   model does not have); on a gyro with a strong rate nonlinearity the tightened bias model
   cost one 120 s outage 79.6 m instead of 27.9 m (README).
+- ``CourseBias``: the Gauss-Markov bias std the GPS courses say while driving, by maximum
+  likelihood over a bank of heading-error filters, one per candidate std. Each sees the same
+  data, the gyro integrated without any correction against the GPS course, so what the bias
+  state has to absorb while driving (rate-dependent errors too) is in it. Applied to tighten
+  only, with a margin (``COURSE_BIAS_MARGIN``): the defaults are a MEMS gyro's, and a tactical
+  gyro held to them lets its azimuth follow the GPS velocity noise.
 - ``InnovationScale``: the mean normalized innovation squared per dimension (NIS / m) of the
   accepted GPS position and velocity updates. Above 1 the receiver claims too much: its std is
   scaled up by sqrt(mean) (at most ``MAX_GNSS_NOISE_SCALE``). Below 1 nothing changes: GPS errors
@@ -35,6 +41,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from riss_kfpci.core.config import EngineConfig
+from riss_kfpci.core.smoother import course_std_rad
 
 LAG_STEP_S = 0.05
 LAG_GRID_S = np.round(np.arange(-1.0, 1.0 + 1e-9, LAG_STEP_S), 10)
@@ -55,6 +62,21 @@ NOISE_UPDATE_FRACTION = 0.1     # a learned noise this far (relative) replaces t
 BIAS_MIN_PAIRS = 8              # consecutive pairs of confirmed stops before sigma_b is used
 BIAS_MAX_PAIRS = 200            # the newest pairs kept
 BIAS_MIN_STOP_S = 3.0           # a shorter stop's mean rate is too noisy to compare
+
+# The bank's candidate bias stds (rad/s): 0.0004 (1.4 deg/h) to 0.1 deg/s, a factor 10^0.2 apart.
+COURSE_BIAS_GRID_RADPS = np.radians(np.logspace(-3.4, -1.0, 13))
+COURSE_MIN_SPEED_MPS = 3.0      # a slower car's course is too noisy (and may be reversing)
+COURSE_GATE_SIGMA = 5.0         # a course further off than this counts as one at the gate
+COURSE_MIN_EPOCHS = 300         # courses used before the estimate is decided on
+COURSE_MIN_SPAN_S = 600.0       # and the time they span (the bias wanders over minutes)
+# The upper bound of the std: the likelihood ratio test at 95 % (chi-square, 1 degree of
+# freedom: 2 dLL = 3.84). A tactical gyro's courses cannot tell 1 deg/h from 5: the bound, not
+# the flat maximum, is what they say.
+COURSE_BIAS_LOG_RATIO = 1.92
+# The KF's bias state absorbs more than the bias the courses show (OBD errors, a turn's scale
+# error): it is given this many times the bound, and never more than the prior.
+COURSE_BIAS_MARGIN = 2.0
+COURSE_BIAS_UPDATE_FRACTION = 0.25  # a learned std this far (relative) replaces the one in use
 
 NIS_MEMORY_UPDATES = 300        # the innovation statistics' time constant (accepted updates)
 NIS_MIN_UPDATES = 100           # updates before the scale is used
@@ -186,6 +208,156 @@ class BiasInstability:
         return math.sqrt(max(variance, 0.0))
 
 
+class CourseBias:
+    """
+    The gyro bias std the GPS courses say, by maximum likelihood over a bank of filters.
+
+    Every candidate sigma of ``COURSE_BIAS_GRID_RADPS`` has a filter of the error e of the
+    azimuth integrated from the raw yaw rate (no bias compensation, no KF correction), with a
+    constant bias b0 and a first-order Gauss-Markov bias g (eq. 5, the configured tau):
+
+        e_k = e_(k-1) + (b0 + g_(k-1)) dt,  g_k = phi g_(k-1) + w,  var(w) = sigma^2 (1 - phi^2),
+
+    plus the angle random walk N^2 dt in e. Its measurement is z = A_free - A_GPS at each GPS
+    velocity above ``COURSE_MIN_SPEED_MPS`` whose course is a heading (``course_std_rad``: not
+    in a turn). The log likelihood of the courses (the innovations' normal density, a course
+    beyond the gate counting as one at it) ranks the candidates; a parabola in log sigma
+    through the best and its neighbours refines the maximum.
+    """
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything (a clock step back)."""
+        n = COURSE_BIAS_GRID_RADPS.size
+        self._azimuth_rad = 0.0     # the raw yaw rate integrated (azimuth sense: clockwise)
+        self._epoch_turn_rad = 0.0  # since the last GPS velocity
+        self._epoch_s: float | None = None  # of the last GPS velocity
+        self._time_s: float | None = None  # of the last course used
+        self._state: np.ndarray | None = None  # e, b0, g per candidate: (3, n)
+        self._cov = np.zeros((3, 3, n))
+        self.log_likelihood = np.zeros(n)
+        self.epochs = 0
+        self._first_s = math.nan
+
+    def observe_gyro(self, rate_radps: float, dt_s: float) -> None:
+        """An admitted gyro sample's yaw rate (counter-clockwise about up) over dt_s."""
+        self.observe_rotation(rate_radps * dt_s)
+
+    def observe_rotation(self, rotation_rad: float) -> None:
+        """The yaw rate integrated over some interval (rad, counter-clockwise about up)."""
+        self._azimuth_rad -= rotation_rad
+        self._epoch_turn_rad -= rotation_rad
+
+    def observe_course(self, time_s: float, v_east_mps: float, v_north_mps: float,
+                       velocity_std_mps: float, noise: EngineConfig) -> None:
+        """
+        A GPS velocity (s on any fixed origin) with its std.
+
+        ``noise`` gives the ARW, tau and the initial bias std. Slow or turning epochs only
+        carry the integration on.
+        """
+        previous, last = self._epoch_s, self._time_s
+        if previous is not None and time_s <= previous:
+            if time_s < previous:
+                self.reset()
+            return
+        turn, self._epoch_s, self._epoch_turn_rad = self._epoch_turn_rad, time_s, 0.0
+        speed = math.hypot(v_east_mps, v_north_mps)
+        if previous is None or speed < COURSE_MIN_SPEED_MPS:
+            return
+        rate = turn / (time_s - previous)
+        std = float(course_std_rad(np.array(velocity_std_mps), np.array(speed),
+                                   np.array(rate)))
+        if not math.isfinite(std):
+            return
+        z = self._azimuth_rad - math.atan2(v_east_mps, v_north_mps)
+        if self._state is None:
+            self._start(z, std, noise)
+            self._first_s = time_s
+        else:
+            assert last is not None
+            self._predict(time_s - last, noise)
+            self._update(z, std)
+        self._time_s = time_s
+        self.epochs += 1
+
+    def _start(self, z_rad: float, std_rad: float, noise: EngineConfig) -> None:
+        n = COURSE_BIAS_GRID_RADPS.size
+        self._state = np.zeros((3, n))
+        self._state[0] = z_rad
+        self._cov = np.zeros((3, 3, n))
+        self._cov[0, 0] = std_rad ** 2
+        self._cov[1, 1] = noise.gyro_bias_init_std_radps ** 2
+        self._cov[2, 2] = COURSE_BIAS_GRID_RADPS ** 2
+
+    def _predict(self, dt_s: float, noise: EngineConfig) -> None:
+        phi = math.exp(-dt_s / noise.gyro_bias_corr_time_s)
+        x, P = self._state, self._cov
+        assert x is not None
+        F = np.array([[1.0, dt_s, dt_s], [0.0, 1.0, 0.0], [0.0, 0.0, phi]])
+        x[:] = F @ x
+        P[:] = np.einsum('ij,jkn,lk->iln', F, P, F)
+        P[0, 0] += noise.gyro_noise_radps ** 2 * dt_s
+        P[2, 2] += COURSE_BIAS_GRID_RADPS ** 2 * (1.0 - phi * phi)
+
+    def _update(self, z_rad: float, std_rad: float) -> None:
+        x, P = self._state, self._cov
+        assert x is not None
+        innovation = (z_rad - x[0] + math.pi) % (2.0 * math.pi) - math.pi
+        s = P[0, 0] + std_rad ** 2
+        ratio = innovation * innovation / s
+        gate = COURSE_GATE_SIGMA ** 2
+        self.log_likelihood -= 0.5 * (np.minimum(ratio, gate) + np.log(2.0 * math.pi * s))
+        inside = ratio <= gate
+        gain = P[:, 0] / s  # (3, n)
+        x += np.where(inside, gain * innovation, 0.0)
+        P -= np.where(inside, np.einsum('in,jn->ijn', gain, P[0]), 0.0)
+
+    def estimate_radps(self) -> float | None:
+        """The maximum-likelihood bias std (rad/s), or None until enough courses are seen."""
+        if self.epochs < COURSE_MIN_EPOCHS or self._time_s is None or not (
+                self._time_s - self._first_s >= COURSE_MIN_SPAN_S):
+            return None
+        ll = self.log_likelihood
+        best = int(np.argmax(ll))
+        log_sigma = math.log(COURSE_BIAS_GRID_RADPS[best])
+        if 0 < best < ll.size - 1:
+            left, mid, right = (float(v) for v in ll[best - 1:best + 2])
+            curvature = left - 2.0 * mid + right
+            if curvature < 0.0:
+                step = math.log(COURSE_BIAS_GRID_RADPS[1] / COURSE_BIAS_GRID_RADPS[0])
+                log_sigma += 0.5 * step * (left - right) / curvature
+        return math.exp(log_sigma)
+
+    def upper_bound_radps(self) -> float | None:
+        """
+        The largest bias std the courses do not reject (rad/s), or None.
+
+        Where the log likelihood falls ``COURSE_BIAS_LOG_RATIO`` below its maximum above it
+        (linear in log sigma between the candidates); None before the estimate or when it is
+        above the grid.
+        """
+        if self.estimate_radps() is None:
+            return None
+        ll = self.log_likelihood
+        floor = float(ll.max()) - COURSE_BIAS_LOG_RATIO
+        log_grid = np.log(COURSE_BIAS_GRID_RADPS)
+        for i in range(int(np.argmax(ll)), ll.size - 1):
+            if ll[i + 1] < floor:
+                fraction = (ll[i] - floor) / (ll[i] - ll[i + 1])
+                return math.exp(log_grid[i] + fraction * (log_grid[i + 1] - log_grid[i]))
+        return None
+
+    def tightened_radps(self, prior_radps: float) -> float | None:
+        """The bias std to use in place of the prior (margin times the bound), or None."""
+        bound = self.upper_bound_radps()
+        if bound is None or COURSE_BIAS_MARGIN * bound >= prior_radps:
+            return None
+        return COURSE_BIAS_MARGIN * bound
+
+
 class InnovationScale:
     """Mean NIS per dimension of accepted updates (an exponential mean) and the R scale."""
 
@@ -219,6 +391,9 @@ class LearnedValues:
     gyro_noise_radps: float | None = None
     gyro_bias_std_radps: float | None = None
     bias_stop_pairs: int = 0
+    course_bias_std_radps: float | None = None    # the GPS courses' maximum likelihood
+    course_bias_bound_radps: float | None = None  # and its 95 % upper bound
+    course_epochs: int = 0
     rest_noise_radps: float = math.nan
     rest_noise_blocks: int = 0
     gnss_position_variance_scale: float = 1.0
@@ -239,6 +414,7 @@ class OnlineCalibration:
     def __init__(self) -> None:
         self.lag = OdometerLag()
         self.bias = BiasInstability()
+        self.courses = CourseBias()
         self.position_nis = InnovationScale()
         self.velocity_nis = InnovationScale()
         self.position_scale = 1.0  # in use: variance multiplier of the GPS fixes
@@ -246,6 +422,7 @@ class OnlineCalibration:
         self._lag_s: float | None = None
         self._gyro_noise: float | None = None
         self._bias_std: float | None = None
+        self._course_bias: float | None = None
         self.rest_noise_radps = math.nan
         self.rest_noise_blocks = 0
 
@@ -275,6 +452,12 @@ class OnlineCalibration:
             if abs(noise - current) > NOISE_UPDATE_FRACTION * current:
                 changes['gyro_noise_radps'] = noise
         self._bias_std = self.bias.estimate_radps(prior.gyro_bias_corr_time_s)  # reported
+        if self.courses.estimate_radps() is not None:
+            self._course_bias = self.courses.tightened_radps(prior.gyro_bias_std_radps)
+            bias = self._course_bias or prior.gyro_bias_std_radps
+            current = in_use.gyro_bias_std_radps
+            if abs(bias - current) > COURSE_BIAS_UPDATE_FRACTION * current:
+                changes['gyro_bias_std_radps'] = bias
         for name, stats in (('position', self.position_nis), ('velocity', self.velocity_nis)):
             in_use_scale = getattr(self, f'{name}_scale')
             scale = stats.variance_scale(in_use_scale)
@@ -291,6 +474,8 @@ class OnlineCalibration:
             changes['odo_lag_s'] = self._lag_s
         if self._gyro_noise is not None:
             changes['gyro_noise_radps'] = self._gyro_noise
+        if self._course_bias is not None:
+            changes['gyro_bias_std_radps'] = min(self._course_bias, prior.gyro_bias_std_radps)
         return prior.replace(**changes) if changes else prior
 
     def learned(self) -> LearnedValues:
@@ -298,7 +483,10 @@ class OnlineCalibration:
         return LearnedValues(
             odo_lag_s=self._lag_s, lag_epochs=self.lag.epochs,
             gyro_noise_radps=self._gyro_noise, gyro_bias_std_radps=self._bias_std,
-            bias_stop_pairs=self.bias.pairs, rest_noise_radps=self.rest_noise_radps,
+            bias_stop_pairs=self.bias.pairs,
+            course_bias_std_radps=self.courses.estimate_radps(),
+            course_bias_bound_radps=self.courses.upper_bound_radps(),
+            course_epochs=self.courses.epochs, rest_noise_radps=self.rest_noise_radps,
             rest_noise_blocks=self.rest_noise_blocks,
             gnss_position_variance_scale=self.position_scale,
             gnss_velocity_variance_scale=self.velocity_scale,
@@ -309,6 +497,7 @@ class OnlineCalibration:
         """What a restart needs (JSON-able): the values in use, not the raw statistics."""
         return {'version': CALIBRATION_FILE_VERSION, 'odo_lag_s': self._lag_s,
                 'gyro_noise_radps': self._gyro_noise, 'gyro_bias_std_radps': self._bias_std,
+                'gyro_bias_std_from_courses_radps': self._course_bias,
                 'gnss_position_variance_scale': self.position_scale,
                 'gnss_velocity_variance_scale': self.velocity_scale}
 
@@ -323,11 +512,14 @@ class OnlineCalibration:
             raise ValueError(f'not a calibration state of version {CALIBRATION_FILE_VERSION}')
         lag, noise = state.get('odo_lag_s'), state.get('gyro_noise_radps')
         bias = state.get('gyro_bias_std_radps')
+        course_bias = state.get('gyro_bias_std_from_courses_radps')
         scales = [state.get('gnss_position_variance_scale', 1.0),
                   state.get('gnss_velocity_variance_scale', 1.0)]
         for name, value, low, high in (('odo_lag_s', lag, LAG_GRID_S[0], LAG_GRID_S[-1]),
                                        ('gyro_noise_radps', noise, 0.0, 1.0),
-                                       ('gyro_bias_std_radps', bias, 0.0, 1.0)):
+                                       ('gyro_bias_std_radps', bias, 0.0, 1.0),
+                                       ('gyro_bias_std_from_courses_radps', course_bias,
+                                        0.0, 1.0)):
             if value is not None and not (isinstance(value, (int, float))
                                           and low <= value <= high):
                 raise ValueError(f'{name}: {value!r} is not a value in [{low:g}, {high:g}]')
@@ -338,6 +530,7 @@ class OnlineCalibration:
         self._lag_s = None if lag is None else float(lag)
         self._gyro_noise = None if noise is None else float(noise)
         self._bias_std = None if bias is None else float(bias)
+        self._course_bias = None if course_bias is None else float(course_bias)
         self.position_scale, self.velocity_scale = (float(v) for v in scales)
 
 

@@ -355,6 +355,8 @@ class NavigationEngine:
             elif dt_s is GyroAdmission.FIRST:
                 return self._solution()  # a fix may have come first
             return None
+        if cfg.self_calibration:
+            self.calibration.courses.observe_gyro(rate_radps, dt_s)
         if mount.detecting and mount.observe(sample, dt_s, self._at_rest(sample.stamp_ns)):
             rate_radps = mount.yaw_rate(sample)
             self._direction.set_up(mount.up)
@@ -472,6 +474,11 @@ class NavigationEngine:
             self._last_velocity_ns = velocity.stamp_ns
             self._velocity_from_fixes = False
             self.calibration.lag.observe_gnss_speed(velocity.stamp_ns / NS_PER_S, gnss_speed)
+            if cfg.self_calibration and self._direction.sign > 0.0:
+                self.calibration.courses.observe_course(
+                    velocity.stamp_ns / NS_PER_S, velocity.v_east_mps, velocity.v_north_mps,
+                    _std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
+                                    cfg.gnss_velocity_std_floor_mps), cfg)
         self._stops.observe_gnss_speed(velocity.stamp_ns, gnss_speed)
         kf, odometer = self._filter, self._gate.odometer
         if kf.nav is None:
@@ -708,7 +715,8 @@ class NavigationEngine:
         if learned is not None:
             changed = ', '.join(f'{name} {getattr(self.config, name):.6g} -> '
                                 f'{getattr(learned, name):.6g}'
-                                for name in ('odo_lag_s', 'gyro_noise_radps')
+                                for name in ('odo_lag_s', 'gyro_noise_radps',
+                                             'gyro_bias_std_radps')
                                 if getattr(learned, name) != getattr(self.config, name))
             _LOG.info('self-calibration: %s', changed)
             self._catch_up()

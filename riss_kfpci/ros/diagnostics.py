@@ -97,6 +97,10 @@ def _format(value: Any) -> str:
     return str(value)
 
 
+def _deg_per_h(radps: float | None) -> float | str:
+    return 'learning' if radps is None else math.degrees(radps) * 3600.0
+
+
 def _status(level: bytes, name: str, message: str,
             values: Sequence[tuple[str, Any]]) -> DiagnosticStatus:
     return DiagnosticStatus(level=level, name=name, message=message, hardware_id=PACKAGE,
@@ -222,6 +226,9 @@ class NodeDiagnostics:
             ('rest_noise_windows', learned.rest_noise_blocks),
             ('gyro_noise_deg_per_sqrt_h_in_use', math.degrees(config.gyro_noise_radps) * 60.0),
             ('bias_stop_pairs', learned.bias_stop_pairs),
+            ('course_bias_deg_per_h', _deg_per_h(learned.course_bias_std_radps)),
+            ('course_bias_bound_deg_per_h', _deg_per_h(learned.course_bias_bound_radps)),
+            ('course_epochs', learned.course_epochs),
             ('gyro_bias_std_deg_per_h_in_use',
              math.degrees(config.gyro_bias_std_radps) * 3600.0),
             ('gnss_position_nis_per_dim', learned.gnss_position_nis),
@@ -250,7 +257,8 @@ def _calibration_summary(status: 'EngineStatus', config: EngineConfig) -> str:
     vetoed = sum(v for k, v in decisions.items() if k != 'stopped')
     line = (f'stopped {decisions.get("stopped", 0)} gyro samples, odometer zero but moving '
             f'{vetoed}; odometer lag {config.odo_lag_s:.2f} s, gyro noise '
-            f'{math.degrees(config.gyro_noise_radps) * 60.0:.2f} deg/sqrt(h)')
+            f'{math.degrees(config.gyro_noise_radps) * 60.0:.2f} deg/sqrt(h), gyro bias '
+            f'{math.degrees(config.gyro_bias_std_radps) * 3600.0:.3g} deg/h')
     if not config.self_calibration:
         line += ' (self-calibration off)'
     return line

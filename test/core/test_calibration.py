@@ -9,6 +9,9 @@ import pytest
 from riss_kfpci.core.calibration import (
     BIAS_MIN_PAIRS,
     BiasInstability,
+    COURSE_BIAS_MARGIN,
+    COURSE_MIN_EPOCHS,
+    CourseBias,
     DRIVING_NOISE_FACTOR,
     InnovationScale,
     LAG_MIN_EPOCHS,
@@ -23,6 +26,7 @@ from riss_kfpci.core.config import DEG, EngineConfig
 from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.samples import GnssVelocity
 from riss_kfpci.io.bags import read_bag
+from riss_kfpci.io.simulator import simulate_drive, SimulationConfig
 
 
 def speed_profile(t_s: np.ndarray) -> np.ndarray:
@@ -139,6 +143,94 @@ def test_the_bias_instability_is_reported_not_applied():
     assert calibration.decide(prior, prior) is None
     assert calibration.learned().gyro_bias_std_radps == pytest.approx(0.003 * DEG, rel=0.4)
     assert calibration.effective(prior).gyro_bias_std_radps == prior.gyro_bias_std_radps
+
+
+def drive_courses(courses: CourseBias, sigma_b_dps: float, duration_s: float, seed: int,
+                  start_s: float = 0.0, turn_dps: float = 0.0) -> None:
+    """
+    A car at 12 m/s, straight with a 90 deg turn every 60 s (or turning at ``turn_dps``).
+
+    10 Hz gyro with a constant bias, a Gauss-Markov bias (300 s) and an ARW of
+    0.5 deg/sqrt(h); 1 Hz GPS velocity (0.05 m/s noise) of the true course.
+    """
+    rng = np.random.default_rng(seed)
+    config = EngineConfig(gyro_noise_radps=0.5 * DEG / 60.0)
+    sigma, tau, dt = sigma_b_dps * DEG, 300.0, 0.1
+    keep = math.exp(-dt / tau)
+    constant, bias, azimuth = 0.2 * DEG, sigma * rng.standard_normal(), 0.0
+    for step in range(round(duration_s / dt)):
+        t = start_s + step * dt
+        true_rate = turn_dps * DEG if turn_dps else (9.0 * DEG if t % 60.0 >= 50.0 else 0.0)
+        bias = keep * bias + sigma * math.sqrt(1.0 - keep * keep) * rng.standard_normal()
+        noise = config.gyro_noise_radps / math.sqrt(dt) * rng.standard_normal()
+        courses.observe_gyro(true_rate + constant + bias + noise, dt)
+        azimuth -= true_rate * dt
+        if step % 10 == 9:
+            v_east, v_north = 12.0 * math.sin(azimuth), 12.0 * math.cos(azimuth)
+            courses.observe_course(t + dt, v_east + 0.05 * rng.standard_normal(),
+                                   v_north + 0.05 * rng.standard_normal(), 0.05, config)
+
+
+@pytest.mark.parametrize('sigma_b_dps', [0.01, 0.03, 0.06])
+def test_the_course_bias_std_of_a_mems_gyro_is_found_and_not_tightened(sigma_b_dps):
+    courses = CourseBias()
+    drive_courses(courses, sigma_b_dps, 2400.0, seed=12)
+    assert courses.estimate_radps() == pytest.approx(sigma_b_dps * DEG, rel=0.5)
+    bound = courses.upper_bound_radps()
+    assert bound is not None and courses.estimate_radps() < bound < 2.5 * sigma_b_dps * DEG
+    assert courses.tightened_radps(sigma_b_dps * DEG) is None  # a prior at the truth stays
+
+
+def test_a_tactical_gyros_courses_bound_its_bias_and_tighten_the_mems_prior():
+    """1 deg/h: the courses cannot resolve it, their 95 % bound is a few deg/h."""
+    courses = CourseBias()
+    drive_courses(courses, 1.0 / 3600.0, 2400.0, seed=13)
+    bound = courses.upper_bound_radps()
+    assert bound is not None and 1.0 / 3600.0 * DEG < bound < 0.005 * DEG
+    prior = EngineConfig().gyro_bias_std_radps
+    assert courses.tightened_radps(prior) == pytest.approx(COURSE_BIAS_MARGIN * bound)
+
+
+def test_no_course_bias_before_enough_courses_nor_from_turns_and_a_step_back_restarts():
+    courses = CourseBias()
+    drive_courses(courses, 0.03, 500.0, seed=14)  # 500 epochs, but under 600 s
+    assert courses.epochs >= COURSE_MIN_EPOCHS and courses.estimate_radps() is None
+    turning = CourseBias()
+    drive_courses(turning, 0.03, 900.0, seed=15, turn_dps=10.0)
+    assert turning.epochs == 0  # a course 10 deg/s into a turn is not the heading
+    drive_courses(courses, 0.03, 100.0, seed=16, start_s=-1000.0)
+    assert courses.epochs < 100
+
+
+def test_the_course_bias_is_applied_to_tighten_only_and_saved():
+    prior = EngineConfig()
+    calibration = OnlineCalibration()
+    drive_courses(calibration.courses, 1.0 / 3600.0, 2400.0, seed=13)
+    learned = calibration.decide(prior, prior)
+    assert learned is not None and learned.gyro_bias_std_radps < prior.gyro_bias_std_radps / 3
+    assert calibration.effective(prior) == learned
+    again = OnlineCalibration()
+    again.restore(json.loads(json.dumps(calibration.state())))
+    assert again.effective(prior).gyro_bias_std_radps == learned.gyro_bias_std_radps
+    # A smaller prior than the courses' bound is kept.
+    small = prior.replace(gyro_bias_std_radps=learned.gyro_bias_std_radps / 2)
+    assert again.effective(small) == small
+    mems = OnlineCalibration()
+    drive_courses(mems.courses, 0.03, 2400.0, seed=12)
+    assert mems.decide(prior, prior) is None and mems.learned().course_bias_std_radps
+
+
+def test_the_engine_tightens_the_bias_model_of_a_tactical_gyro_only():
+    """Simulated drives: a tactical gyro's bias std tightened, a MEMS gyro's prior kept."""
+    stds = {}
+    for grade in ('tactical', 'mems'):
+        drive = simulate_drive(seed=21, duration_s=1800.0,
+                               config=SimulationConfig(gyro_profile=grade))
+        engine = run_engine(drive.samples(), EngineConfig())
+        stds[grade] = engine.config.gyro_bias_std_radps
+        assert engine.status().learned.course_epochs > COURSE_MIN_EPOCHS
+    prior = EngineConfig().gyro_bias_std_radps
+    assert stds['tactical'] < prior / 3 and stds['mems'] == prior
 
 
 def test_a_saved_state_restores_and_a_bad_one_is_refused():

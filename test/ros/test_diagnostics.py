@@ -36,7 +36,10 @@ def engine_status(**changes) -> SimpleNamespace:
                   reversing=True,
                   direction_decisions={'forward': 12, 'reverse': 2, 'undecided': 1},
                   learned=LearnedValues(odo_lag_s=0.21, lag_epochs=150,
-                                        rest_noise_radps=0.004 * DEG, rest_noise_blocks=35))
+                                        rest_noise_radps=0.004 * DEG, rest_noise_blocks=35,
+                                        course_bias_std_radps=1.5 / 3600.0 * DEG,
+                                        course_bias_bound_radps=2.0 / 3600.0 * DEG,
+                                        course_epochs=900))
     values.update(changes)
     return SimpleNamespace(**values)
 
@@ -212,5 +215,10 @@ def test_the_calibration_status_shows_stop_decisions_and_learned_values():
     assert shown['stop_gyro_mean'] == '3' and shown['stop_gnss_speed'] == '1'
     assert shown['pull_away_reverse'] == '2' and shown['pull_away_undecided'] == '1'
     assert values(navigation)['reversing'] == 'True'
+    assert float(shown['course_bias_deg_per_h']) == pytest.approx(1.5)
+    assert float(shown['course_bias_bound_deg_per_h']) == pytest.approx(2.0)
+    assert shown['course_epochs'] == '900'
+    assert calibration.message.endswith('gyro bias 108 deg/h')  # the default's 0.03 deg/s
     drive.report(engine_status(learned=LearnedValues()))
     assert values(drive.calibration)['odometer_lag_s'] == 'learning'
+    assert values(drive.calibration)['course_bias_deg_per_h'] == 'learning'
