@@ -81,9 +81,15 @@ def test_simulated_gyro_figures_are_recovered(tmp_path, capsys, grade, seed):
     calibrated = load_parameters(output).engine
     spec = GYRO_SPECS[grade]
     assert calibrated.gyro_noise_radps == pytest.approx(spec.arw_rad_per_sqrt_s, rel=0.1)
-    # The bias instability from short stops is an upper bound, never far below the truth.
-    assert 0.7 * spec.bias_instability_radps <= calibrated.gyro_bias_std_radps \
-        <= 5.0 * spec.bias_instability_radps
+    # The bias instability from short stops is an upper bound, never far below the truth;
+    # what is written is what the GPS courses allow the KF, between that and the prior.
+    at_rest = float(re.search(r'at least the figure at rest ([0-9.e+-]+) deg/s',
+                              output.read_text()).group(1)) * DEG
+    assert 0.7 * spec.bias_instability_radps <= at_rest <= 5.0 * spec.bias_instability_radps
+    written = calibrated.gyro_bias_std_radps  # beside at_rest as printed, to 4 digits
+    assert 0.999 * at_rest <= written <= 1.001 * max(at_rest, EngineConfig().gyro_bias_std_radps)
+    if grade == 'tactical':  # the courses cannot resolve 1 deg/h: what they allow, 2-20 x
+        assert 2.0 * at_rest < written < 20.0 * at_rest
     constant_bias = abs(drive.gyro_errors.constant_bias_radps)
     assert calibrated.gyro_bias_init_std_radps >= 0.8 * constant_bias
     assert calibrated.odo_lag_s == pytest.approx(SimulationConfig().odo_lag_s, abs=0.05)

@@ -4,6 +4,8 @@ riss_kfpci_calibrate's analysis: a drive's inputs -> sensor figures -> engine pa
 ``DriveRecorder`` keeps the inputs of one pass over a bag as compact arrays (never the
 reference track); ``calibrate`` finds the stretches at rest (``core.drive_fits``), the gyro's
 Allan deviation over them and its noise terms (``core.allan``), the bias drift between stops,
+the bias std the GPS courses allow while driving (``core.calibration.CourseBias``, the engine's
+own online estimate over the whole drive),
 the odometer's lag and scale against GPS velocity, and the GPS noise, and turns them into
 ``EngineConfig`` values, each with the sentence saying where it came from, clamped to the
 field's range. ``params_yaml`` writes them in the ROS 2 parameter-file form.
@@ -32,6 +34,12 @@ from riss_kfpci.core.allan import (
     BiasDrift,
     fit_noise,
     NoiseFit,
+)
+from riss_kfpci.core.calibration import (
+    COURSE_BIAS_GRID_RADPS,
+    COURSE_BIAS_MARGIN,
+    CourseBias,
+    DRIVING_NOISE_FACTOR,
 )
 from riss_kfpci.core.config import DEG, EngineConfig
 from riss_kfpci.core.constants import NODE_NAME, NS_PER_S
@@ -193,6 +201,7 @@ class Calibration:
     velocity_noise_mps: float
     velocity_epochs: int
     position: PositionNoise | None
+    course_bias: CourseBias | None  # the GPS courses' bias std (None: no GPS velocity)
     reported_position_std_m: float
     reported_velocity_std_mps: float
     entries: Mapping[str, Entry]
@@ -287,9 +296,40 @@ def calibrate(drive: Drive, config: EngineConfig) -> Calibration:
         curve=curve, noise=noise, drift=drift,
         bias_at_rest_max_radps=float(np.max(np.abs(means - earth))),
         lag=lag, velocity_noise_mps=velocity_noise, velocity_epochs=velocity_epochs,
-        position=position, reported_position_std_m=_median(drive.fix_std_m),
+        position=position, course_bias=_course_bias(drive, yaw, config, white),
+        reported_position_std_m=_median(drive.fix_std_m),
         reported_velocity_std_mps=_median(drive.vel_std_mps), entries={})
     return _with_entries(calibration, config, white)
+
+
+def _course_bias(drive: Drive, yaw_radps: np.ndarray, config: EngineConfig,
+                 white_radps: float) -> CourseBias | None:
+    """
+    The engine's ``CourseBias`` over the whole drive, or None.
+
+    None without GPS velocity or when too little is seen. The yaw rate integrated
+    (trapezoid) between the GPS velocity epochs; the driving noise as the engine learns it
+    (``DRIVING_NOISE_FACTOR`` times the white noise).
+    """
+    if drive.vel_t.size < 2:
+        return None
+    courses = CourseBias()
+    noise = config.replace(gyro_noise_radps=DRIVING_NOISE_FACTOR * white_radps)
+    turned = np.concatenate(([0.0], np.cumsum(0.5 * (yaw_radps[1:] + yaw_radps[:-1])
+                                                * np.diff(drive.gyro_t))))
+    inside = (drive.vel_t >= drive.gyro_t[0]) & (drive.vel_t <= drive.gyro_t[-1])
+    at_epochs = np.interp(drive.vel_t[inside], drive.gyro_t, turned)
+    std = np.where(np.isfinite(drive.vel_std_mps[inside]),
+                   np.maximum(drive.vel_std_mps[inside], config.gnss_velocity_std_floor_mps),
+                   max(config.gnss_velocity_std_default_mps, config.gnss_velocity_std_floor_mps))
+    previous = 0.0
+    for t, turn, east, north, sigma in zip(drive.vel_t[inside], at_epochs,
+                                           drive.vel_east_mps[inside],
+                                           drive.vel_north_mps[inside], std):
+        courses.observe_rotation(float(turn - previous))
+        previous = float(turn)
+        courses.observe_course(float(t), float(east), float(north), float(sigma), noise)
+    return courses if courses.estimate_radps() is not None else None
 
 
 def _velocity_noise(drive: Drive, segments: list[tuple[int, int]]) -> tuple[float, int]:
@@ -374,6 +414,22 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
         reason = ('too few stops, or too close, for the drift between stops' if not usable
                   else 'no drift between stops beyond their noise')
         put('gyro_bias_std_radps', bound, f'{allan} (an upper bound; {reason})')
+    courses = cal.course_bias
+    if courses is not None:
+        at_rest = entries['gyro_bias_std_radps']
+        estimate = courses.estimate_radps() or math.nan
+        upper = courses.upper_bound_radps()
+        above = upper is None
+        bound = float(COURSE_BIAS_GRID_RADPS[-1]) if upper is None else upper
+        prior = config.gyro_bias_std_radps
+        put('gyro_bias_std_radps',
+            min(max(COURSE_BIAS_MARGIN * bound, at_rest.value), max(prior, at_rest.value)),
+            f'the GPS courses of {courses.epochs} epochs against the gyro integrated while '
+            f'driving: maximum likelihood {_deg(estimate)}, 95 % upper bound '
+            f'{"above " if above else ""}{_deg(bound)}, times {COURSE_BIAS_MARGIN:g} (what the '
+            f'bias state absorbs while driving), at least the figure at rest '
+            f'{_deg(at_rest.value)}, at most the prior {_deg(prior)} unless the figure at rest '
+            f'is larger (as the engine tightens its prior online)')
     bias_std = entries['gyro_bias_std_radps'].value
     put('gyro_bias_init_std_radps', max(cal.bias_at_rest_max_radps, bias_std),
         f'the largest bias seen at rest, Earth rate removed ({_deg(cal.bias_at_rest_max_radps)}'

@@ -93,6 +93,14 @@ def markdown(cal: Calibration, bag: str, params: str | None) -> str:
                         'resolved; at the long end the drift is linear and q is what it tells)'))
     parts.append(f'- largest bias at rest (Earth rate removed): '
                  f'{_g(cal.bias_at_rest_max_radps / DEG)} deg/s')
+    courses = cal.course_bias
+    if courses is not None:
+        bound = courses.upper_bound_radps()
+        parts.append(f'- while driving, the GPS courses of {courses.epochs} epochs against the '
+                     f'gyro integrated: bias std (Gauss-Markov) maximum likelihood '
+                     f'{_g((courses.estimate_radps() or math.nan) / DEG_PER_H)} deg/h, 95 % '
+                     f'upper bound ' + (f'{_g(bound / DEG_PER_H)} deg/h' if bound is not None
+                                        else 'above the candidates'))
     parts += ['', '![allan](allan.png)', '', '## Odometer against GPS velocity', '']
     if lag is None:
         parts.append('- no GPS velocity above 2 m/s beside the odometer: lag and scale not '
