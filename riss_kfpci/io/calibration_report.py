@@ -28,9 +28,11 @@ def plot_allan(cal: Calibration, path: Path) -> Path:
     ax.plot(dense, noise.adev(dense) / DEG_PER_H, 'k-', lw=1, label='fit')
     ax.plot(dense, cal.entries['gyro_noise_radps'].value / np.sqrt(dense) / DEG_PER_H, '--',
             label=f'N = {_g(noise.white_radps / DEG * 60.0, 3)} deg/sqrt(h) (-1/2 slope)')
-    bias = cal.entries['gyro_bias_std_radps'].value
-    ax.axhline(FLICKER_FLOOR * bias / DEG_PER_H, ls=':', color='C3',
-               label=f'0.664 B, B = {_g(bias / DEG_PER_H, 3)} deg/h (written)')
+    bias = cal.entries['gyro_bias_std_radps']
+    where = (', from the GPS courses while driving'
+             if bias.source.startswith('the GPS courses') else '')
+    ax.axhline(FLICKER_FLOOR * bias.value / DEG_PER_H, ls=':', color='C3',
+               label=f'0.664 B, B = {_g(bias.value / DEG_PER_H, 3)} deg/h (written{where})')
     if noise.random_walk > 0.0:
         ax.plot(dense, noise.random_walk * np.sqrt(dense / 3.0) / DEG_PER_H, '-.', color='C2',
                 label='K (+1/2 slope)')
