@@ -73,8 +73,9 @@ riss_kfpci_node:
     # stop, carry the speed on from the forward force of the accelerometer, within the cut-off,
     # until a stop (core.direction; needs linear_acceleration)
     estimate_creep_speed: true
-    # learn the odometer lag, the gyro noise (from stops) and the GPS noise scale (from the
-    # innovations) while driving, the values above as the prior
+    # learn the odometer lag, the gyro noise (from stops), the gyro bias std the GPS courses allow
+    # (tightening only) and the GPS noise scale (from the innovations) while driving, the values
+    # above as the prior
     self_calibration: true
     # lower bound of the GPS position std (m); range [0.01, 1000.0]
     gnss_position_std_floor_m: 1.0

@@ -198,8 +198,9 @@ class EngineConfig:
 
     # Online self-calibration (core.calibration).
     self_calibration: bool = param(
-        True, 'learn the odometer lag, the gyro noise (from stops) and the GPS noise scale '
-        '(from the innovations) while driving, the values above as the prior')
+        True, 'learn the odometer lag, the gyro noise (from stops), the gyro bias std the GPS '
+        'courses allow (tightening only) and the GPS noise scale (from the innovations) while '
+        'driving, the values above as the prior')
 
     # GPS measurements.
     gnss_position_std_floor_m: float = param(
