@@ -67,6 +67,9 @@ BIAS_MIN_STOP_S = 3.0           # a shorter stop's mean rate is too noisy to com
 COURSE_BIAS_GRID_RADPS = np.radians(np.logspace(-3.4, -1.0, 13))
 COURSE_MIN_SPEED_MPS = 3.0      # a slower car's course is too noisy (and may be reversing)
 COURSE_GATE_SIGMA = 5.0         # a course further off than this counts as one at the gate
+# At most one course a second: a 5-20 Hz receiver's velocity errors are correlated over
+# fractions of a second, and counted as independent they would narrow the bound.
+COURSE_MIN_INTERVAL_S = 0.95
 COURSE_MIN_EPOCHS = 300         # courses used before the estimate is decided on
 COURSE_MIN_SPAN_S = 600.0       # and the time they span (the bias wanders over minutes)
 # The upper bound of the std: the likelihood ratio test at 95 % (chi-square, 1 degree of
@@ -220,7 +223,7 @@ class CourseBias:
 
     plus the angle random walk N^2 dt in e. Its measurement is z = A_free - A_GPS at each GPS
     velocity above ``COURSE_MIN_SPEED_MPS`` whose course is a heading (``course_std_rad``: not
-    in a turn). The log likelihood of the courses (the innovations' normal density, a course
+    in a turn), at most one a second. The log likelihood of the courses (the innovations' normal density, a course
     beyond the gate counting as one at it) ranks the candidates; a parabola in log sigma
     through the best and its neighbours refines the maximum.
     """
@@ -265,7 +268,8 @@ class CourseBias:
             return
         turn, self._epoch_s, self._epoch_turn_rad = self._epoch_turn_rad, time_s, 0.0
         speed = math.hypot(v_east_mps, v_north_mps)
-        if previous is None or speed < COURSE_MIN_SPEED_MPS:
+        if previous is None or speed < COURSE_MIN_SPEED_MPS or (
+                last is not None and time_s - last < COURSE_MIN_INTERVAL_S):
             return
         rate = turn / (time_s - previous)
         std = float(course_std_rad(np.array(velocity_std_mps), np.array(speed),

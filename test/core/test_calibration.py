@@ -146,12 +146,13 @@ def test_the_bias_instability_is_reported_not_applied():
 
 
 def drive_courses(courses: CourseBias, sigma_b_dps: float, duration_s: float, seed: int,
-                  start_s: float = 0.0, turn_dps: float = 0.0) -> None:
+                  start_s: float = 0.0, turn_dps: float = 0.0, gps_hz: int = 1) -> None:
     """
     A car at 12 m/s, straight with a 90 deg turn every 60 s (or turning at ``turn_dps``).
 
     10 Hz gyro with a constant bias, a Gauss-Markov bias (300 s) and an ARW of
-    0.5 deg/sqrt(h); 1 Hz GPS velocity (0.05 m/s noise) of the true course.
+    0.5 deg/sqrt(h); GPS velocity (0.05 m/s noise, 1 Hz or every gyro sample) of the true
+    course.
     """
     rng = np.random.default_rng(seed)
     config = EngineConfig(gyro_noise_radps=0.5 * DEG / 60.0)
@@ -165,7 +166,7 @@ def drive_courses(courses: CourseBias, sigma_b_dps: float, duration_s: float, se
         noise = config.gyro_noise_radps / math.sqrt(dt) * rng.standard_normal()
         courses.observe_gyro(true_rate + constant + bias + noise, dt)
         azimuth -= true_rate * dt
-        if step % 10 == 9:
+        if step % (10 // gps_hz) == 10 // gps_hz - 1:
             v_east, v_north = 12.0 * math.sin(azimuth), 12.0 * math.cos(azimuth)
             courses.observe_course(t + dt, v_east + 0.05 * rng.standard_normal(),
                                    v_north + 0.05 * rng.standard_normal(), 0.05, config)
@@ -189,6 +190,14 @@ def test_a_tactical_gyros_courses_bound_its_bias_and_tighten_the_mems_prior():
     assert bound is not None and 1.0 / 3600.0 * DEG < bound < 0.005 * DEG
     prior = EngineConfig().gyro_bias_std_radps
     assert courses.tightened_radps(prior) == pytest.approx(COURSE_BIAS_MARGIN * bound)
+
+
+def test_a_fast_receiver_gives_one_course_a_second():
+    once, fast = CourseBias(), CourseBias()
+    drive_courses(once, 1.0 / 3600.0, 1200.0, seed=17)
+    drive_courses(fast, 1.0 / 3600.0, 1200.0, seed=17, gps_hz=10)
+    assert fast.epochs == pytest.approx(once.epochs, abs=5)
+    assert fast.upper_bound_radps() == pytest.approx(once.upper_bound_radps(), rel=0.3)
 
 
 def test_no_course_bias_before_enough_courses_nor_from_turns_and_a_step_back_restarts():
