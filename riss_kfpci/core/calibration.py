@@ -223,9 +223,9 @@ class CourseBias:
 
     plus the angle random walk N^2 dt in e. Its measurement is z = A_free - A_GPS at each GPS
     velocity above ``COURSE_MIN_SPEED_MPS`` whose course is a heading (``course_std_rad``: not
-    in a turn), at most one a second. The log likelihood of the courses (the innovations' normal density, a course
-    beyond the gate counting as one at it) ranks the candidates; a parabola in log sigma
-    through the best and its neighbours refines the maximum.
+    in a turn), at most one a second. The log likelihood of the courses (the innovations'
+    normal density, a course beyond the gate counting as one at it) ranks the candidates; a
+    parabola in log sigma through the best and its neighbours refines the maximum.
     """
 
     def __init__(self) -> None:
