@@ -245,6 +245,10 @@ def test_replay_learns_the_odometer_lag_and_saves_it_at_shutdown(replay_run):
     last = diagnostic_values(diagnostic_status(replay_run['/diagnostics'][-1], 'calibration'))
     assert float(last['odometer_lag_s']) == pytest.approx(0.2, abs=0.05)  # bags/README.md
     assert int(last['stop_stopped']) > 0
+    # The GPS courses' bias std (the embedded gyro's bound, 140 deg/h, is above the prior's
+    # 108 deg/h: nothing tightened).
+    assert int(last['course_epochs']) > 300 and float(last['course_bias_deg_per_h']) > 30.0
+    assert float(last['gyro_bias_std_deg_per_h_in_use']) == pytest.approx(108.0)
     saved = json.loads(replay_run['calibration_path'].read_text())
     assert saved['odo_lag_s'] == pytest.approx(0.2, abs=0.05)
     assert 'self-calibration saved to' in replay_run['node_output']
