@@ -319,10 +319,15 @@ class CourseBias:
         x += np.where(inside, gain * innovation, 0.0)
         P -= np.where(inside, np.einsum('in,jn->ijn', gain, P[0]), 0.0)
 
+    @property
+    def ready(self) -> bool:
+        """Enough courses seen, over long enough, to decide on."""
+        return (self.epochs >= COURSE_MIN_EPOCHS and self._time_s is not None
+                and self._time_s - self._first_s >= COURSE_MIN_SPAN_S)
+
     def estimate_radps(self) -> float | None:
         """The maximum-likelihood bias std (rad/s), or None until enough courses are seen."""
-        if self.epochs < COURSE_MIN_EPOCHS or self._time_s is None or not (
-                self._time_s - self._first_s >= COURSE_MIN_SPAN_S):
+        if not self.ready:
             return None
         ll = self.log_likelihood
         best = int(np.argmax(ll))
@@ -343,7 +348,7 @@ class CourseBias:
         (linear in log sigma between the candidates); None before the estimate or when it is
         above the grid.
         """
-        if self.estimate_radps() is None:
+        if not self.ready:
             return None
         ll = self.log_likelihood
         floor = float(ll.max()) - COURSE_BIAS_LOG_RATIO
@@ -456,7 +461,7 @@ class OnlineCalibration:
             if abs(noise - current) > NOISE_UPDATE_FRACTION * current:
                 changes['gyro_noise_radps'] = noise
         self._bias_std = self.bias.estimate_radps(prior.gyro_bias_corr_time_s)  # reported
-        if self.courses.estimate_radps() is not None:
+        if self.courses.ready:
             self._course_bias = self.courses.tightened_radps(prior.gyro_bias_std_radps)
             bias = self._course_bias or prior.gyro_bias_std_radps
             current = in_use.gyro_bias_std_radps

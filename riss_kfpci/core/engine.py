@@ -470,6 +470,8 @@ class NavigationEngine:
         if not self._gate.admit_velocity(velocity):
             return
         gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
+        std = _std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
+                              cfg.gnss_velocity_std_floor_mps)
         if not from_fixes:
             self._last_velocity_ns = velocity.stamp_ns
             self._velocity_from_fixes = False
@@ -477,14 +479,11 @@ class NavigationEngine:
             if cfg.self_calibration and self._direction.sign > 0.0:
                 self.calibration.courses.observe_course(
                     velocity.stamp_ns / NS_PER_S, velocity.v_east_mps, velocity.v_north_mps,
-                    _std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
-                                    cfg.gnss_velocity_std_floor_mps), cfg)
+                    std, cfg)
         self._stops.observe_gnss_speed(velocity.stamp_ns, gnss_speed)
         kf, odometer = self._filter, self._gate.odometer
         if kf.nav is None:
             return
-        std = _std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
-                              cfg.gnss_velocity_std_floor_mps)
         if not kf.heading_initialized:
             odometer_mps = odometer.at(velocity.stamp_ns)
             if (not from_fixes and gnss_speed >= cfg.heading_init_min_speed_mps

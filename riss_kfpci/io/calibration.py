@@ -329,7 +329,7 @@ def _course_bias(drive: Drive, yaw_radps: np.ndarray, config: EngineConfig,
         courses.observe_rotation(float(turn - previous))
         previous = float(turn)
         courses.observe_course(float(t), float(east), float(north), float(sigma), noise)
-    return courses if courses.estimate_radps() is not None else None
+    return courses if courses.ready else None
 
 
 def _velocity_noise(drive: Drive, segments: list[tuple[int, int]]) -> tuple[float, int]:
