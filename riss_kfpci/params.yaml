@@ -136,32 +136,34 @@ riss_kfpci_node:
     max_gyro_gap_s: 1.0
     # PCI formulation: physical or rate (gated), paper or paper_feed_forward (eqs. 11-13, not
     # gated); see core.training; one of: paper, paper_feed_forward, rate, physical
-    pci_input: 'rate'
+    pci_input: 'physical'
     # PCI linear element memory R (GPS epochs); range [0, 100]
     pci_memory_length: 8
     # PCI static polynomial degree D; range [1, 12]
     pci_polynomial_degree: 3
-    # most PCI cascades per model (fewer are chosen on held-out data); range [1, 200]
-    pci_max_cascades: 10
+    # most PCI cascades per model (fewer are chosen on held-out data; more fit the noise of a 30
+    # min window); range [1, 200]
+    pci_max_cascades: 3
     # train a new model every this much GPS time (s); range [1.0, 100000.0]
     pci_train_interval_s: 120.0
     # training window: the most recent GPS epochs kept (s); range [60.0, 100000.0]
     pci_window_s: 1800.0
     # GPS epochs needed before the first training (s); range [20.0, 100000.0]
-    pci_min_train_s: 900.0
+    pci_min_train_s: 450.0
     # newest fraction of the window held out to score the model; range [0.05, 0.9]
     pci_holdout_fraction: 0.3
     # length of the held-out shadow outages that score a model (s); range [5.0, 1000.0]
     pci_shadow_length_s: 60.0
-    # a rate or physical model is used only if it cut the held-out shadow cross-track SSE by this
-    # fraction; range [0.0, 1.0]
+    # a rate model is used only if it cut the held-out shadow cross-track SSE by this fraction
+    # (physical: its held-out errors made must be predicted, core.training); range [0.0, 1.0]
     pci_min_score: 0.3
     # nor if it made one held-out shadow outage in ten (or more) this many times worse (max error);
     # range [1.0, 100.0]
     pci_max_shadow_ratio: 1.5
     # the largest fraction of the correction of a rate or physical model applied (its gain is the
-    # least-squares scale on the held-out shadows, at most this): where the structured error had
-    # offset the bias drift, a full correction doubles single outages; range [0.05, 1.0]
+    # least-squares scale on the held-out shadows, or of the held-out errors made for physical, at
+    # most this): where the structured error had offset the bias drift, a full correction doubles
+    # single outages; range [0.05, 1.0]
     pci_max_gain: 0.5
     # bound of the model's gyro error, as a fraction of the turn rate; range [0.0, 1.0]
     pci_max_rate_error_fraction: 0.1

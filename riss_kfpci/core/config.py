@@ -268,33 +268,36 @@ class EngineConfig:
 
     # KF-PCI (method kfpci): training and the safety gate.
     pci_input: PciInput = param(
-        PciInput.RATE, 'PCI formulation: physical or rate (gated), paper or paper_feed_forward '
-        '(eqs. 11-13, not gated); see core.training')
+        PciInput.PHYSICAL, 'PCI formulation: physical or rate (gated), paper or '
+        'paper_feed_forward (eqs. 11-13, not gated); see core.training')
     pci_memory_length: int = param(
         8, 'PCI linear element memory R (GPS epochs)', 0, 100)
     pci_polynomial_degree: int = param(
         3, 'PCI static polynomial degree D', 1, 12)
     pci_max_cascades: int = param(
-        10, 'most PCI cascades per model (fewer are chosen on held-out data)', 1, 200)
+        3, 'most PCI cascades per model (fewer are chosen on held-out data; more fit the noise '
+        'of a 30 min window)', 1, 200)
     pci_train_interval_s: float = param(
         120.0, 'train a new model every this much GPS time (s)', 1.0, 1.0e5)
     pci_window_s: float = param(
         1800.0, 'training window: the most recent GPS epochs kept (s)', 60.0, 1.0e5)
     pci_min_train_s: float = param(
-        900.0, 'GPS epochs needed before the first training (s)', 20.0, 1.0e5)
+        450.0, 'GPS epochs needed before the first training (s)', 20.0, 1.0e5)
     pci_holdout_fraction: float = param(
         0.3, 'newest fraction of the window held out to score the model', 0.05, 0.9)
     pci_shadow_length_s: float = param(
         60.0, 'length of the held-out shadow outages that score a model (s)', 5.0, 1000.0)
     pci_min_score: float = param(
-        0.3, 'a rate or physical model is used only if it cut the held-out shadow cross-track '
-        'SSE by this fraction', 0.0, 1.0)
+        0.3, 'a rate model is used only if it cut the held-out shadow cross-track SSE by this '
+        'fraction (physical: its held-out errors made must be predicted, core.training)',
+        0.0, 1.0)
     pci_max_shadow_ratio: float = param(
         1.5, 'nor if it made one held-out shadow outage in ten (or more) this many times worse '
         '(max error)', 1.0, 100.0)
     pci_max_gain: float = param(
         0.5, 'the largest fraction of the correction of a rate or physical model applied (its '
-        'gain is the least-squares scale on the held-out shadows, at most this): where the '
+        'gain is the least-squares scale on the held-out shadows, or of the held-out errors '
+        'made for physical, at most this): where the '
         'structured error had offset the bias drift, a full correction doubles single outages',
         0.05, 1.0)
     pci_max_rate_error_fraction: float = param(

@@ -23,17 +23,18 @@ curve). The forward pass is a Kalman filter with a chi-square gate on z; the bac
 made in epoch k is then e_k - e_(k-1) (smoothed): a turn's error where the turn was, instead of
 spread over the epochs after it as the filter's corrections are.
 
-The turn fraction f is what the smoother lets a turn change the error by. Too small, and a
-turn's error is shrunk towards zero and spread out; too large, and the course noise passes
-through. It is a property of the gyro (0.1 % for a tactical one, several % for an automotive
-yaw-rate sensor or a strongly nonlinear MEMS), so ``smooth_with_likelihood`` takes it from the
-data: the f of ``TURN_ERROR_FRACTIONS`` with the largest likelihood of the courses (the
-forward pass's innovations).
+The turn fraction f is what the smoother lets a turn change the error by. It is wide
+(``TURN_ERROR_FRACTION``, 10 % of the turn): a turn's error is then what the courses before and
+after it say, not shrunk towards zero. The smoothed errors made are the targets of a
+regression, and a tight f biases them: with f = 1 % (what the courses' likelihood chose on a
+simulated MEMS drive whose turn errors are 1-2 % of the turn) the errors made in turns came out
+at half their true size (regression slope 0.5 on the true structured error, 1.0 with f = 3 %,
+1.2 with 10 % or 100 %), and so did the models fitted to them (README).
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 import math
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -48,7 +49,7 @@ COURSE_LEVER_ARM_M = 2.0
 COURSE_LATENCY_S = 0.1
 COURSE_TURN_OFFSET_MAX_RAD = math.radians(0.2)
 COURSE_STD_FLOOR_RAD = math.radians(0.1)  # sideslip, vibration
-TURN_ERROR_FRACTIONS = (0.003, 0.01, 0.03, 0.1)  # the turn fractions f tried
+TURN_ERROR_FRACTION = 0.1  # f: a turn's error from the courses around it (see above)
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,7 @@ class SmootherNoise:
     arw_rad_per_sqrt_s: float
     bias_std_radps: float
     bias_corr_time_s: float
-    turn_error_fraction: float = TURN_ERROR_FRACTIONS[1]
+    turn_error_fraction: float = TURN_ERROR_FRACTION
     initial_error_std_rad: float = math.radians(10.0)
 
 
@@ -76,18 +77,16 @@ def course_std_rad(velocity_std_mps: np.ndarray, speed_mps: np.ndarray,
 
 
 class Smoothed(NamedTuple):
-    """The smoother's estimates at every epoch's end and the likelihood of the courses."""
+    """The smoother's estimates at every epoch's end."""
 
     error_rad: np.ndarray   # e_k
     bias_radps: np.ndarray  # beta_k
-    log_likelihood: float   # of the courses used, from the forward pass's innovations
 
 
 class _Forward(NamedTuple):
     filtered: list[tuple[float, ...]]   # e, beta, P_ee, P_eb, P_bb after each epoch's course
     predicted: list[tuple[float, ...]]  # the same before it
     transition: list[tuple[float, float]]  # t_k, phi_k of the step into epoch k
-    log_likelihood: float
 
 
 def _forward(heading_time_s: np.ndarray, duration_s: np.ndarray, turn_rad: np.ndarray,
@@ -102,7 +101,6 @@ def _forward(heading_time_s: np.ndarray, duration_s: np.ndarray, turn_rad: np.nd
     filt: list[tuple[float, ...]] = []
     pred: list[tuple[float, ...]] = []
     transition = [(0.0, 1.0)] * n
-    log_likelihood = 0.0
     e, b = 0.0, 0.0
     pee, peb, pbb = noise.initial_error_std_rad ** 2, 0.0, sigma2
     times, durations, turns = heading_time_s.tolist(), duration_s.tolist(), turn_rad.tolist()
@@ -123,15 +121,12 @@ def _forward(heading_time_s: np.ndarray, duration_s: np.ndarray, turn_rad: np.nd
         if not math.isnan(z) and course_stds[k] < math.inf:
             s = pee + course_stds[k] ** 2
             innovation = z - e
-            # A course outside the gate counts as one at the gate (a robust likelihood).
-            log_likelihood -= 0.5 * (min(innovation * innovation / s, gate2)
-                                     + math.log(2.0 * math.pi * s))
             if innovation * innovation <= gate2 * s:
                 ke, kb = pee / s, peb / s
                 e, b = e + ke * innovation, b + kb * innovation
                 pee, peb, pbb = (1.0 - ke) * pee, (1.0 - ke) * peb, pbb - kb * peb
         filt.append((e, b, pee, peb, pbb))
-    return _Forward(filt, pred, transition, log_likelihood)
+    return _Forward(filt, pred, transition)
 
 
 def filter_heading_error(heading_time_s: np.ndarray, duration_s: np.ndarray,
@@ -156,9 +151,9 @@ def smooth_heading_error(heading_time_s: np.ndarray, duration_s: np.ndarray,
     n = len(z_rad)
     out, out_bias = np.zeros(n), np.zeros(n)
     if n == 0:
-        return Smoothed(out, out_bias, 0.0)
-    filt, pred, transition, log_likelihood = _forward(heading_time_s, duration_s, turn_rad,
-                                                      z_rad, z_std_rad, noise)
+        return Smoothed(out, out_bias)
+    filt, pred, transition = _forward(heading_time_s, duration_s, turn_rad, z_rad, z_std_rad,
+                                      noise)
     # Backward pass: x_s(k) = x_f(k) + C_k (x_s(k+1) - x_p(k+1)), C_k = P_f(k) F^T P_p(k+1)^-1.
     se, sb = filt[n - 1][0], filt[n - 1][1]
     out[n - 1], out_bias[n - 1] = se, sb
@@ -178,23 +173,5 @@ def smooth_heading_error(heading_time_s: np.ndarray, duration_s: np.ndarray,
             se = fe + (a11 * i11 + a12 * i12) * de + (a11 * i12 + a12 * i22) * db
             sb = fb + (a21 * i11 + a22 * i12) * de + (a21 * i12 + a22 * i22) * db
         out[k], out_bias[k] = se, sb
-    return Smoothed(out, out_bias, log_likelihood)
+    return Smoothed(out, out_bias)
 
-
-SegmentArrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-
-
-def smooth_with_likelihood(segments: Sequence[SegmentArrays], noise: SmootherNoise
-                           ) -> tuple[list[Smoothed], float]:
-    """
-    Smooth every segment with the turn fraction of largest likelihood over all of them.
-
-    :param segments: the arguments of ``smooth_heading_error`` before ``noise``, per segment.
-    :return: the smoothed segments and the turn fraction used.
-    """
-    def trial(fraction: float) -> tuple[float, list[Smoothed], float]:
-        noise_f = replace(noise, turn_error_fraction=fraction)
-        smoothed = [smooth_heading_error(*segment, noise_f) for segment in segments]
-        return sum(part.log_likelihood for part in smoothed), smoothed, fraction
-
-    return max((trial(f) for f in TURN_ERROR_FRACTIONS), key=lambda t: t[0])[1:]

@@ -45,12 +45,20 @@ The gate: shadow outages every ``shadow_spacing_epochs`` epochs of held-out data
 the newest ``holdout_fraction`` of the window, a model fitted on the rest is used only if its
 held-out score (the cross-track SSE it removes) reaches ``min_score``, the shadows are not worse
 on average and the improvement is ``RATE_MIN_SIGNIFICANCE`` standard errors or more.
-``physical``: over the held-out shadows of every fold, the score must reach ``min_score``, the
-shadows must not be worse on average (mean of the per-shadow max error), the improvement must
-be ``MIN_SIGNIFICANCE`` standard errors or more, and not more than one shadow in ten may have
-its max error grown by ``max_shadow_ratio`` or more.
-The correction is scaled by the gain, the least-squares scale on the held-out shadows, at most
-``max_gain`` (``shadow_result``).
+``physical``: each of three contiguous folds is held out in turn from a fit on the others; the
+errors made in the held-out folds (smoothed, summed over blocks of about a turn) must be
+predicted by the fold models, the t statistic of their regression on the predictions
+``MIN_SIGNIFICANCE`` or more (``held_out_fit``); that regression's slope is the gain. The
+held-out shadows, with the correction at that gain, must not be worse on average (mean of the
+per-shadow max error), and not more than one shadow in ten may have its max error grown by
+``max_shadow_ratio`` or more.
+Why not the shadows' cross-track SSE for ``physical`` as for ``rate``: a shadow's error is mostly
+the bias drift no model can predict, so even the exact structured error of a simulated MEMS gyro
+removes 21-32 % of the SSE of 50-110 held-out shadows at gain 0.5, with the mean max reduction
+at 0.9-1.7 standard errors: that gate refused every model of it. The errors made are what the
+model predicts; the fitted models predict them at 3-16 standard errors there (README).
+The correction is scaled by the gain (``rate``: the least-squares scale on the held-out shadows),
+at most ``max_gain`` (``shadow_result``).
 Not the worst shadow: even the exact model of the structured error makes single outages worse,
 where the structured error had cancelled the bias drift (the worst of some 50 held-out shadows
 2-5x for the exact error of a simulated nonlinear gyro; the worst of 10 real outages 1.6-2.9x
@@ -79,7 +87,7 @@ from riss_kfpci.core.config import EngineConfig, PciInput
 from riss_kfpci.core.smoother import (
     course_std_rad,
     filter_heading_error,
-    smooth_with_likelihood,
+    smooth_heading_error,
     SmootherNoise,
 )
 
@@ -122,14 +130,19 @@ class TrainingSettings:
 
 
 SHADOW_SPACING_EPOCHS = 10  # held-out shadow outages start this many epochs apart
-MIN_SIGNIFICANCE = 2.0      # standard errors of the held-out reduction a model must show
-RATE_MIN_SIGNIFICANCE = 0.7  # the same for ``rate``, judged on the newest part alone (README)
+ERROR_BLOCK_EPOCHS = 10     # physical: held-out errors made are compared summed over blocks
+MIN_SIGNIFICANCE = 3.0      # physical: t statistic of the held-out errors made on the model
+RATE_MIN_SIGNIFICANCE = 0.7  # rate: standard errors of its held-out shadows' reduction (README)
 MIN_HELD_OUT_EPOCHS = 10    # fewer held-out epochs cannot say whether a model helps
 
 
 @dataclass(frozen=True)
 class ShadowResult:
-    """What a model did to the held-out shadow outages (gain applied)."""
+    """
+    What a model did to the held-out shadow outages (gain applied).
+
+    For ``physical`` models, score, gain and significance are those of ``held_out_fit``.
+    """
 
     score: float              # 1 - cross-track SSE with / without
     gain: float               # the least-squares scale of the correction, in [0, max_gain]
@@ -358,10 +371,8 @@ def smoothed_errors(data: TrainingData, settings: TrainingSettings
     epoch the drift of the smoothed residual bias (nothing before it is known).
     """
     made, error = np.zeros(len(data)), np.zeros(len(data))
-    parts = _segments(data)
-    smoothed, _ = smooth_with_likelihood([_course_arrays(data, part) for part in parts],
-                                         settings.smoother_noise)
-    for part, segment in zip(parts, smoothed):
+    for part in _segments(data):
+        segment = smooth_heading_error(*_course_arrays(data, part), settings.smoother_noise)
         error[part] = segment.error_rad
         made[part] = np.concatenate(([segment.bias_radps[0] * data.heading_time_s[part][0]],
                                      np.diff(segment.error_rad)))
@@ -453,7 +464,8 @@ def shadow_cross_track(data: TrainingData, made_rad: np.ndarray, correction_rad:
 
 
 def shadow_result(without: np.ndarray, removed: np.ndarray,
-                  independence: float = 1.0, max_gain: float = 1.0) -> ShadowResult:
+                  independence: float = 1.0, max_gain: float = 1.0,
+                  fixed_gain: float | None = None) -> ShadowResult:
     """
     The gain, score and per-shadow figures of a correction on the shadow outages.
 
@@ -466,15 +478,16 @@ def shadow_result(without: np.ndarray, removed: np.ndarray,
     also helps in most shadows (median per-shadow reduction > 0). The significance is the mean
     reduction of the per-shadow max error over its standard error, the shadows counted as
     ``independence`` times as many independent ones (overlapping shadows share their errors).
+    A ``fixed_gain`` (chosen elsewhere, ``held_out_fit``) is applied as it is.
     """
     energy = float(np.sum(removed * removed))
     sse_without = float(np.sum(without * without))
-    gain = 0.0
-    if energy > 0.0 and sse_without > 0.0:
+    gain = 0.0 if fixed_gain is None else fixed_gain
+    if fixed_gain is None and energy > 0.0 and sse_without > 0.0:
         gain = min(max(float(np.sum(without * removed)) / energy, 0.0), max_gain)
     residual = without - gain * removed
     helped = np.sum(residual * residual, axis=1) < np.sum(without * without, axis=1)
-    if gain <= 0.0 or np.mean(helped) <= 0.5:
+    if fixed_gain is None and (gain <= 0.0 or np.mean(helped) <= 0.5):
         gain = 0.0
         residual = without
     score = 1.0 - float(np.sum(residual * residual)) / sse_without if gain > 0.0 else 0.0
@@ -526,11 +539,56 @@ def error_rate(model: pci.PciModel, inputs: np.ndarray, settings: TrainingSettin
     return np.clip(model.predict(inputs) - rest, -limit, limit)
 
 
-def _gate(shadows: ShadowResult, settings: TrainingSettings) -> str | None:
-    """Why a ``physical`` model is not used (``_rate_gate``, then its ratio)."""
-    why_not = _rate_gate(shadows, settings, MIN_SIGNIFICANCE)
-    if why_not is not None:
-        return why_not
+class HeldOutFit(NamedTuple):
+    """How well fold models predict the errors made in their held-out folds (``held_out_fit``)."""
+
+    gain: float          # the least-squares scale of the predictions, in [0, max_gain]
+    score: float         # 1 - SSE(errors made - gain * predicted) / SSE(errors made)
+    significance: float  # the unclipped scale over its standard error
+
+
+def held_out_fit(made_rad: np.ndarray, corrections_rad: Sequence[np.ndarray],
+                 folds: Sequence[slice], max_gain: float) -> HeldOutFit:
+    """
+    The smoothed errors made in each held-out fold against its fold model's prediction.
+
+    Both summed over blocks of ``ERROR_BLOCK_EPOCHS`` epochs (the smoother moves an error
+    between neighbouring epochs; a block is about one turn), then the regression through the
+    origin of the errors made on the predictions over all held-out blocks: its slope is the
+    gain, its t statistic the significance. A model of what the gyro does in turns predicts
+    the smoothed errors made with a slope near 1 and a t statistic of 3-16 on a MEMS drive
+    (README); a model of noise predicts nothing held out.
+    """
+    made, predicted = [], []
+    for fold, correction in zip(folds, corrections_rad):
+        count = (fold.stop - fold.start) // ERROR_BLOCK_EPOCHS * ERROR_BLOCK_EPOCHS
+        made.append(made_rad[fold][:count].reshape(-1, ERROR_BLOCK_EPOCHS).sum(axis=1))
+        predicted.append(correction[fold][:count].reshape(-1, ERROR_BLOCK_EPOCHS).sum(axis=1))
+    errors, prediction = np.concatenate(made), np.concatenate(predicted)
+    energy, total = float(prediction @ prediction), float(errors @ errors)
+    if energy <= 0.0 or total <= 0.0 or errors.size < 3:
+        return HeldOutFit(0.0, 0.0, 0.0)
+    slope = float(errors @ prediction) / energy
+    residual = errors - slope * prediction
+    standard_error = math.sqrt(float(residual @ residual) / (errors.size - 1) / energy)
+    gain = min(max(slope, 0.0), max_gain)
+    score = 1.0 - float(np.sum((errors - gain * prediction) ** 2)) / total
+    return HeldOutFit(gain, score, slope / standard_error if standard_error > 0.0 else math.inf)
+
+
+def _physical_gate(shadows: ShadowResult, settings: TrainingSettings) -> str | None:
+    """
+    Why a ``physical`` model is not used, or None.
+
+    ``shadows`` carries the held-out fit's gain, score and significance (``held_out_fit``) and
+    the held-out shadows of the correction at that gain.
+    """
+    if shadows.gain <= 0.0 or shadows.significance < MIN_SIGNIFICANCE:
+        return (f'held-out errors made not predicted ({shadows.significance:.1f} standard '
+                f'errors < {MIN_SIGNIFICANCE:g})')
+    if shadows.mean_max_with_m > shadows.mean_max_without_m:
+        return (f'held-out shadows worse on average ({shadows.mean_max_without_m:.2f} -> '
+                f'{shadows.mean_max_with_m:.2f} m)')
     if shadows.ratio_p90 > settings.max_shadow_ratio:
         return (f'one held-out shadow in ten {shadows.ratio_p90:.2f}x worse or more '
                 f'(> {settings.max_shadow_ratio})')
@@ -574,9 +632,8 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
     ``rate``: fitted on the older part, judged on the newest ``holdout_fraction`` of the window
     (``_newest_part_gate``). ``physical``: the window is cut into contiguous folds of about
     ``holdout_fraction`` of it; each is held out in turn from a fit on the others, and the
-    shadow outages of all the held-out folds together choose the number of cascades and the
-    gain and decide the gate (three folds see three times the shadows of one held-out part,
-    and a choice among the cascade counts is not made on the few shadows it is judged by).
+    errors made in all the held-out folds together choose the number of cascades and the
+    gain (``held_out_fit``); with their shadow outages they decide the gate.
     The model used is fitted on the whole window. ``paper`` kinds are fitted on the whole
     window and never gated (the paper has no gate); their shadows on the newest fold (in
     sample) are reported.
@@ -625,7 +682,8 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
     except pci.PciError as error:
         return result(None, False, f'PCI fit failed: {error}')
 
-    def held_out_shadows(corrections: list[np.ndarray]) -> ShadowResult:
+    def held_out_shadows(corrections: list[np.ndarray],
+                         fixed_gain: float | None = None) -> ShadowResult:
         """The shadows of every fold, each with its fold model's correction (rad/epoch)."""
         without, removed = [], []
         for fold, correction in zip(folds, corrections):
@@ -633,7 +691,7 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
             without.append(w)
             removed.append(r)
         return shadow_result(np.concatenate(without), np.concatenate(removed), independence,
-                             settings.max_gain)
+                             settings.max_gain, fixed_gain)
 
     zero = held_out_shadows([np.zeros(n)] * n_folds)
     if zero.n_shadows == 0:
@@ -641,10 +699,12 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
     best: tuple[int, ShadowResult] | None = None
     best_rejected = (0, zero, 'no cascade')
     for k in range(1, max(m.n_cascades for m in fold_models) + 1):
-        shadows = held_out_shadows([
-            error_rate(_truncated(m, k), data.inputs, settings) * data.duration_s
-            for m in fold_models])
-        why_not = _gate(shadows, settings)
+        corrections = [error_rate(_truncated(m, k), data.inputs, settings) * data.duration_s
+                       for m in fold_models]
+        fit = held_out_fit(made, corrections, folds, settings.max_gain)
+        shadows = replace(held_out_shadows(corrections, fit.gain), score=fit.score,
+                          gain=fit.gain, significance=fit.significance)
+        why_not = _physical_gate(shadows, settings)
         if why_not is None:
             if best is None or shadows.score > best[1].score:
                 best = (k, shadows)

@@ -50,7 +50,7 @@ def feed_epochs(pci: KfPci, count: int, rate_radps: float, made_error_rad: float
 
 
 def test_rate_targets_are_the_error_made_in_each_epoch_as_a_rate():
-    config = EngineConfig(pci_min_train_s=20.0)
+    config = EngineConfig(pci_min_train_s=20.0, pci_input=PciInput.RATE)
     trainer = RecordingTrainer(training.settings_from_config(config))
     pci = KfPci(config, trainer)
     feed_epochs(pci, 25, rate_radps=0.2, made_error_rad=0.003)
@@ -77,7 +77,7 @@ def test_paper_targets_are_eq_12():
 
 
 def test_slow_or_gated_epochs_break_the_training_segment():
-    config = EngineConfig(pci_min_train_s=20.0)
+    config = EngineConfig(pci_min_train_s=20.0, pci_input=PciInput.RATE)
     trainer = RecordingTrainer(training.settings_from_config(config))
     pci = KfPci(config, trainer)
     for second in range(1, 31):
@@ -88,7 +88,7 @@ def test_slow_or_gated_epochs_break_the_training_segment():
 
 
 def test_a_usable_model_corrects_mechanization_ii_in_one_second_epochs():
-    config = EngineConfig(pci_min_train_s=200.0)
+    config = EngineConfig(pci_min_train_s=200.0, pci_input=PciInput.RATE)
     settings = training.settings_from_config(config)
     rng = np.random.default_rng(6)
     n = 1200
@@ -211,7 +211,7 @@ def test_feed_forward_azimuth_error_is_what_mechanization_i_was_corrected_by():
 
 
 def test_gate_and_decisions_are_reported():
-    config = EngineConfig(pci_min_train_s=20.0)
+    config = EngineConfig(pci_min_train_s=20.0, pci_input=PciInput.RATE)
     pci = KfPci(config, training.InlineTrainer(training.settings_from_config(config)))
     assert dict(pci.gate())['pci_models_trained'] == 0
     feed_epochs(pci, 25, rate_radps=0.2, made_error_rad=0.003)

@@ -9,6 +9,7 @@ from riss_kfpci.core.smoother import (
     course_std_rad,
     smooth_heading_error,
     SmootherNoise,
+    TURN_ERROR_FRACTION,
 )
 
 NOISE = SmootherNoise(arw_rad_per_sqrt_s=math.radians(0.05), bias_std_radps=math.radians(0.03),
@@ -56,7 +57,7 @@ def test_equals_the_batch_posterior_mean_of_its_model():
     heading_time, duration, turn, z_std = drive_epochs(rng, n)
     z = np.cumsum(rng.normal(0.0, 0.002, n)) + rng.normal(0.0, 1.0, n) * z_std
     z[rng.random(n) < 0.3] = math.nan
-    smoothed, _, _ = smooth_heading_error(heading_time, duration, turn, z, z_std, NOISE)
+    smoothed, _ = smooth_heading_error(heading_time, duration, turn, z, z_std, NOISE)
     expected = batch_posterior_mean(heading_time, duration, turn, z, z_std, NOISE)
     np.testing.assert_allclose(smoothed, expected, rtol=0.0, atol=1e-9)
 
@@ -72,7 +73,7 @@ def test_a_turn_error_is_placed_at_the_turn():
     truth = np.where(np.arange(n) >= 200, math.radians(0.5), 0.0) + math.radians(1.0)
     z_std = np.full(n, math.radians(0.5))
     z = truth + rng.normal(0.0, 1.0, n) * z_std
-    smoothed, _, _ = smooth_heading_error(duration, duration, turn, z, z_std, NOISE)
+    smoothed, _ = smooth_heading_error(duration, duration, turn, z, z_std, NOISE)
     steps = np.diff(smoothed)
     assert np.sum(steps[195:205]) == pytest.approx(math.radians(0.5), abs=math.radians(0.12))
     assert np.max(np.abs(smoothed - truth)) < math.radians(0.25)
@@ -80,13 +81,40 @@ def test_a_turn_error_is_placed_at_the_turn():
     assert np.max(np.abs(np.delete(steps, 199))) < 0.1 * steps[199]
 
 
+def test_the_default_turn_fraction_does_not_shrink_the_errors_made_in_turns():
+    # Turn errors of 1.5 % of turns of +-30..120 deg every 12 s, 1 deg courses between them: the
+    # errors made there, as a regression target, keep their size with the default (wide)
+    # fraction (slope 1.00); a tight one (1 %) halves them (0.49).
+    rng = np.random.default_rng(3)
+    n = 2000
+    duration = np.ones(n)
+    turn = np.zeros(n)
+    turns_at = np.arange(6, n, 12)
+    turn[turns_at] = rng.choice((-1.0, 1.0), turns_at.size) * np.radians(
+        rng.uniform(30.0, 120.0, turns_at.size))
+    made = 0.015 * np.abs(turn)
+    z_std = np.where(turn == 0.0, math.radians(1.0), math.inf)
+    z = np.cumsum(made) + rng.normal(0.0, 1.0, n) * np.where(turn == 0.0, z_std, 0.0)
+    z[turn != 0.0] = math.nan
+
+    def slope(noise: SmootherNoise) -> float:
+        smoothed, _ = smooth_heading_error(duration, duration, turn, z, z_std, noise)
+        steps = np.diff(smoothed, prepend=0.0)[turns_at]
+        return float(steps @ made[turns_at] / (made[turns_at] @ made[turns_at]))
+
+    default = SmootherNoise(NOISE.arw_rad_per_sqrt_s, NOISE.bias_std_radps,
+                            NOISE.bias_corr_time_s)
+    assert default.turn_error_fraction == TURN_ERROR_FRACTION
+    assert slope(default) == pytest.approx(1.0, abs=0.1)
+    assert slope(NOISE) < 0.6
+
+
 def test_an_outlying_course_is_not_used():
     n = 100
     ones = np.ones(n)
     z = np.full(n, 0.01)
     z[50] = math.radians(30.0)
-    smoothed, bias, _ = smooth_heading_error(ones, ones, np.zeros(n), z, np.full(n, 0.005),
-                                          NOISE)
+    smoothed, bias = smooth_heading_error(ones, ones, np.zeros(n), z, np.full(n, 0.005), NOISE)
     np.testing.assert_allclose(smoothed, 0.01, atol=1e-5)
     np.testing.assert_allclose(bias, 0.0, atol=1e-7)
     assert smooth_heading_error(ones[:0], ones[:0], ones[:0], ones[:0], ones[:0],

@@ -15,7 +15,10 @@ from riss_kfpci.core.gnss import OutageWindow
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.io.simulator import simulate_drive
 
-SETTINGS = training.settings_from_config(EngineConfig(pci_min_train_s=200.0))
+# The rate formulation as its README figures were measured (10 cascades).
+SETTINGS = training.settings_from_config(EngineConfig(pci_min_train_s=200.0,
+                                                      pci_input=PciInput.RATE,
+                                                      pci_max_cascades=10))
 N_EPOCHS = 1200
 
 
@@ -68,11 +71,29 @@ def test_a_held_out_gain_within_its_noise_is_refused():
     assert training._rate_gate(shadows, SETTINGS, training.RATE_MIN_SIGNIFICANCE) is None
     why_not = training._rate_gate(below, SETTINGS, training.RATE_MIN_SIGNIFICANCE)
     assert why_not is not None and 'not significant' in why_not
-    # physical is judged on three folds' shadows and asks for more
-    assert training.MIN_SIGNIFICANCE > training.RATE_MIN_SIGNIFICANCE
-    assert 'not significant' in training._gate(shadows, SETTINGS)
-    assert training._gate(dataclasses.replace(
-        shadows, significance=training.MIN_SIGNIFICANCE), SETTINGS) is None
+    # physical: the significance is that of the held-out errors made (held_out_fit)
+    fit = dataclasses.replace(shadows, significance=training.MIN_SIGNIFICANCE)
+    assert training._physical_gate(fit, SETTINGS) is None
+    weak = dataclasses.replace(shadows, significance=0.9 * training.MIN_SIGNIFICANCE)
+    assert 'not predicted' in training._physical_gate(weak, SETTINGS)
+    worse = dataclasses.replace(fit, ratio_p90=1.01 * SETTINGS.max_shadow_ratio)
+    assert 'one held-out shadow in ten' in training._physical_gate(worse, SETTINGS)
+
+
+def test_held_out_fit_of_the_errors_made():
+    """The slope of the held-out errors made on the predictions, its t statistic, the score."""
+    rng = np.random.default_rng(6)
+    n = 600
+    folds = [slice(0, 200), slice(200, 400), slice(400, 600)]
+    structured = coloured_rates(rng, n) * 0.01
+    made = structured + rng.normal(0.0, 0.5 * structured.std(), n)
+    exact = training.held_out_fit(made, [structured] * 3, folds, max_gain=1.0)
+    assert exact.gain == pytest.approx(1.0, abs=0.1)
+    assert exact.significance > 10.0 and exact.score > 0.5
+    assert training.held_out_fit(made, [structured] * 3, folds, max_gain=0.5).gain == 0.5
+    unrelated = training.held_out_fit(made, [rng.permutation(structured)] * 3, folds, 1.0)
+    assert abs(unrelated.significance) < training.MIN_SIGNIFICANCE
+    assert training.held_out_fit(made, [np.zeros(n)] * 3, folds, 1.0) == (0.0, 0.0, 0.0)
 
 
 def test_too_few_epochs_give_no_model():
@@ -360,7 +381,8 @@ def test_training_works_at_the_edges_of_every_pci_range(name, value):
 
 def test_a_window_shorter_than_the_shadow_outages_is_scored_on_what_there_is():
     settings = training.settings_from_config(EngineConfig(pci_window_s=60.0,
-                                                          pci_min_train_s=60.0))
+                                                          pci_min_train_s=60.0,
+                                                          pci_input=PciInput.RATE))
     rng = np.random.default_rng(13)
     rates = coloured_rates(rng, 60)
     model = training.train_model(epochs(0.01 * rates ** 2, rates), settings, version=1)
@@ -400,18 +422,20 @@ def test_a_physical_model_learns_scale_factor_and_g_sensitivity_from_noisy_cours
     data, structured = physical_epochs(rng, N_EPOCHS, 0.01, math.radians(0.05))
     capped = training.train_model(data, PHYSICAL, version=1)  # the default gain cap
     assert capped.usable and 0.0 < capped.gain <= PHYSICAL.max_gain, capped.reason
-    # What the fit itself explains: the score of the best scale of the model, uncapped.
+    # What the fit itself explains: the held-out errors made at the best scale, uncapped.
     model = training.train_model(data, dataclasses.replace(PHYSICAL, max_gain=1.0), version=1)
     assert model.usable, model.reason
-    assert model.score > 0.5 and 0.0 < model.gain <= 1.0
+    assert model.score > 0.3 and 0.0 < model.gain <= 1.0
     shadows = model.shadows
+    assert shadows.significance >= training.MIN_SIGNIFICANCE
     assert shadows.mean_max_with_m < shadows.mean_max_without_m
     assert shadows.ratio_p90 <= PHYSICAL.max_shadow_ratio
     predicted = training.error_rate(model.pci_model, data.inputs, PHYSICAL)
-    # Measured over 3 data seeds: held-out score 0.51-0.61, correlation 0.83-0.92 (0.83 here);
-    # one of the 3 is refused (a tenth of its shadows 1.63x worse: its bias drift, no longer
-    # cancelled by the structured error in them, shows).
-    assert np.corrcoef(predicted, structured)[0, 1] > 0.8
+    # Measured over 3 data seeds: all usable at the default cap; uncapped, held-out score
+    # 0.34-0.47 at 7.8-10.4 standard errors, two of the 3 refused (a tenth of their shadows
+    # 1.62x, 1.83x worse: their bias drift, no longer cancelled by the structured error in
+    # them, shows); correlation 0.72 here.
+    assert np.corrcoef(predicted, structured)[0, 1] > 0.7
     at_rest = data.inputs.copy()
     at_rest[:, :2] = 0.0  # no turn, no acceleration: no correction (the bias is the KF's)
     np.testing.assert_allclose(training.error_rate(model.pci_model, at_rest, PHYSICAL), 0.0,
@@ -435,6 +459,8 @@ def test_filter_shadows_of_the_exact_correction_remove_the_structured_error():
     assert exact.score > 0.5 and exact.gain > 0.8
     none = training.filter_shadows(data, error, np.zeros(600), slice(400, 600), PHYSICAL)[1]
     assert np.all(none == 0.0)
-    # The smoother's errors made follow the structured error (with the bias drift and the
-    # angle random walk on top): correlation measured 0.60-0.75 over 3 seeds, 0.75 here.
-    assert np.corrcoef(made, structured)[0, 1] > 0.7
+    # The smoother's errors made follow the structured error at its size (with the bias drift
+    # and the angle random walk on top): over 4 seeds correlation 0.28-0.63 (0.63 here) and
+    # regression slope 0.36-1.26 (1.26 here; 0.21-0.54 with a tight 1 % turn fraction).
+    assert np.corrcoef(made, structured)[0, 1] > 0.6
+    assert 0.8 < made @ structured / (structured @ structured) < 1.4
