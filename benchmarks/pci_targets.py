@@ -7,15 +7,19 @@ physical] [--set pci_max_gain=1.0 ...] [--kingston]``.
 
 Each simulated drive ``PROFILE_SEED`` is ``riss_kfpci_simulate OUT --seed SEED --duration 3600
 --gyro-errors PROFILE`` (with the simulator's default extra rate nonlinearity, the structure a
-PCI can learn) and its oracle the same realization with only the unpredictable terms of the gyro
-error (``--gyro-error-terms bias_instability white_noise``). Every figure comes from
-``riss_kfpci_evaluate BAG --durations 60 120 --count 10`` (outage placement seed 0), the KF with
-the shipped defaults, KF-PCI with ``pci_input`` set per formulation plus the ``--set`` values;
-``--kingston`` adds the Kingston bags of ``out/`` (``make kingston``'s imports; no oracle).
+PCI can learn) and two oracles, the same realization with only the unpredictable terms of the
+gyro error (``--gyro-error-terms bias_instability white_noise``) and without the terms that go
+with the motion (``constant_bias bias_instability white_noise thermal_drift``: no scale factor,
+nonlinearity or g-sensitivity, what a PCI of the rate and the acceleration can remove). Every
+figure comes from ``riss_kfpci_evaluate BAG --durations 60 120 --count 10`` (outage placement
+seed 0), the KF with the shipped defaults, KF-PCI with ``pci_input`` set per formulation plus
+the ``--set`` values; ``--kingston`` adds the Kingston bags of ``out/`` (``make kingston``'s
+imports; no oracle).
 
 Printed per drive and duration: the KF's mean of the per-outage max error; each formulation's, its
 improvement 1 - KF-PCI / KF, the largest per-outage KF-PCI / KF ratio and the models used of
-those trained; the oracle's; the headroom taken, (KF - KF-PCI) / (KF - oracle).
+those trained; the oracles'; the headroom taken, (KF - KF-PCI) / (KF - oracle), of the motion
+oracle.
 """
 
 import argparse
@@ -34,17 +38,19 @@ DEFAULT_DRIVES = ('mems_21', 'mems_22', 'automotive_21', 'automotive_22', 'adi_2
                   'tactical_21')
 KINGSTON = {'kingston_none': ROOT / 'out' / 'kingston_none',
             'kingston_adi': ROOT / 'out' / 'kingston_adi'}
-ORACLE_TERMS = ('bias_instability', 'white_noise')
+ORACLES = {'oracle': ('bias_instability', 'white_noise'),
+           'motion_oracle': ('constant_bias', 'bias_instability', 'white_noise',
+                             'thermal_drift')}
 DURATIONS_S = ('60', '120')
 
 
-def simulated_bag(work: Path, drive: str, oracle: bool) -> Path:
-    """Write the drive's bag (or its oracle's) into ``work``."""
+def simulated_bag(work: Path, drive: str, oracle: str | None) -> Path:
+    """Write the drive's bag (or an oracle's, ``ORACLES``) into ``work``."""
     profile, seed = drive.rsplit('_', 1)
-    bag = work / (drive + ('_oracle' if oracle else ''))
+    bag = work / (drive + ('_' + oracle if oracle else ''))
     argv = [str(bag), '--seed', seed, '--duration', '3600', '--gyro-errors', profile, '-q']
     if oracle:
-        argv += ['--gyro-error-terms', *ORACLE_TERMS]
+        argv += ['--gyro-error-terms', *ORACLES[oracle]]
     if simulate.main(argv) != 0:
         raise RuntimeError(f'riss_kfpci_simulate failed for {bag}')
     return bag
@@ -54,7 +60,7 @@ def evaluated(job: tuple[str, str, str, str]) -> tuple[str, str, dict]:
     """One evaluate run: (drive, label, {duration: (per-outage maxima, models used, trained)})."""
     drive, label, bag, params = job
     report = Path(tempfile.mkdtemp(prefix='pci_targets_')) / 'report'
-    method = 'kf' if label in ('kf', 'oracle') else 'kfpci'
+    method = 'kf' if label == 'kf' or label in ORACLES else 'kfpci'
     argv = [bag, '--durations', *DURATIONS_S, '--count', '10', '--methods', method,
             '--report', str(report), '--no-plots', '-q']
     if params:
@@ -101,48 +107,49 @@ def main(argv: list[str] | None = None) -> int:
         path = work / f'{kind}.yaml'
         path.write_text(f'pci_input: {kind}\n{extra}', encoding='utf-8')
         params[kind] = str(path)
-    bags: dict[str, tuple[str, str | None]] = {}
+    bags: dict[str, dict[str, str]] = {}  # drive: {'kf' or an oracle: bag}
     with ProcessPoolExecutor(2) as pool:
         futures = {(drive, oracle): pool.submit(simulated_bag, work, drive, oracle)
-                   for drive in args.drives for oracle in (False, True)}
+                   for drive in args.drives for oracle in (None, *ORACLES)}
         for drive in args.drives:
-            bags[drive] = (str(futures[drive, False].result()),
-                           str(futures[drive, True].result()))
+            bags[drive] = {oracle or 'kf': str(futures[drive, oracle].result())
+                           for oracle in (None, *ORACLES)}
     if args.kingston:
         for name, kingston_bag in KINGSTON.items():
             if not (kingston_bag / 'metadata.yaml').exists():
                 parser.error(f'{kingston_bag} is missing: run make kingston first')
-            bags[name] = (str(kingston_bag), None)
+            bags[name] = {'kf': str(kingston_bag)}
     jobs = []
-    for drive, (bag, oracle) in bags.items():
-        jobs.append((drive, 'kf', bag, ''))
-        jobs += [(drive, kind, bag, params[kind]) for kind in args.inputs]
-        if oracle is not None:
-            jobs.append((drive, 'oracle', oracle, ''))
+    for drive, drive_bags in bags.items():
+        jobs.append((drive, 'kf', drive_bags['kf'], ''))
+        jobs += [(drive, kind, drive_bags['kf'], params[kind]) for kind in args.inputs]
+        jobs += [(drive, oracle, drive_bags[oracle], '') for oracle in ORACLES
+                 if oracle in drive_bags]
     with ProcessPoolExecutor(2) as pool:
         results = {(drive, label): out for drive, label, out in pool.map(evaluated, jobs)}
     print(f'KF-PCI with: pci_input per column{", " + ", ".join(args.set) if args.set else ""}')
     print('| drive | outages | KF (m) | ' + ' | '.join(f'KF-PCI `{k}`' for k in args.inputs)
-          + ' | oracle | headroom taken (' + ', '.join(args.inputs) + ') |')
-    print('| --- | --- | --- | ' + ' | '.join('---' for _ in args.inputs) + ' | --- | --- |')
+          + ' | oracle | motion oracle | headroom taken (' + ', '.join(args.inputs) + ') |')
+    print('| --- | --- | --- | ' + ' | '.join('---' for _ in args.inputs)
+          + ' | --- | --- | --- |')
     for drive in bags:
         for case in (f'outages_{d}s' for d in DURATIONS_S):
             kf = results[drive, 'kf'][case][0]
             mean_kf = sum(kf) / len(kf)
             cells = [cell(kf, results[drive, k][case][0], results[drive, k][case][1:])
                      for k in args.inputs]
-            oracle_cell, headroom = '-', '-'
+            oracle_cells, headroom = ['-', '-'], '-'
             if (drive, 'oracle') in results:
-                oracle = results[drive, 'oracle'][case][0]
-                mean_oracle = sum(oracle) / len(oracle)
-                oracle_cell = cell(kf, oracle, None)
-                gap = mean_kf - mean_oracle
+                oracle_cells = [cell(kf, results[drive, oracle][case][0], None)
+                                for oracle in ORACLES]
+                motion = results[drive, 'motion_oracle'][case][0]
+                gap = mean_kf - sum(motion) / len(motion)
                 taken = [mean_kf - sum(results[drive, k][case][0]) / len(kf)
                          for k in args.inputs]
                 headroom = (', '.join(f'{100.0 * t / gap:.0f} %' for t in taken) if gap > 0.0
-                            else 'none (the oracle is not better)')
+                            else 'none (the motion oracle is not better)')
             print(f'| {drive} | {case[8:]} | {mean_kf:.2f} | ' + ' | '.join(cells)
-                  + f' | {oracle_cell} | {headroom} |')
+                  + f' | {" | ".join(oracle_cells)} | {headroom} |')
     return 0
 
 

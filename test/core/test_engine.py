@@ -857,9 +857,9 @@ def test_kfpci_beats_the_kf_on_a_strongly_nonlinear_gyro():
     model it, PCI on the gyro rate can.
 
     Measured (seed 7, 3600 s, 8 x 120 s outages, with the online self-calibration): mean
-    per-outage max error 19.6 m (KF) -> 15.1 m (KF-PCI); about 10 m with the exact
-    nonlinearity as the model or without the nonlinearity in the gyro (before the
-    self-calibration).
+    per-outage max error 19.6 m (KF) -> 13.1 m (KF-PCI, the default ``physical``; 15.1 m with
+    ``rate``); about 10 m with the exact nonlinearity as the model or without the
+    nonlinearity in the gyro (before the self-calibration).
     """
     drive = simulate_drive(seed=SEED, duration_s=3600.0, config=SimulationConfig(
         gyro_quadratic_at_30dps_radps=math.radians(1.0),
