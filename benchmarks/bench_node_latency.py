@@ -11,11 +11,11 @@ callback. Cases, each in a fresh node process:
 - floor: a bare rclpy relay (subscribes to the IMU, publishes an Odometry with its stamp),
   spun by the node's own loop: the two hops and the executors without any navigation work;
 - ``riss_kfpci_node`` with method kf;
-- ``riss_kfpci_node`` with method kfpci and its background trainer fitting a new model every
-  second of drive time (GPS at 10 Hz gives 10 training epochs a second, so the trainer works
-  on windows of hundreds to thousands of epochs as in a long drive);
-- the same with ``pci_input`` physical (four inputs, the smoother, three folds: the heaviest
-  training).
+- ``riss_kfpci_node`` with method kfpci (``pci_input`` physical, the default: four inputs,
+  the smoother, three folds, the heaviest training) and its background trainer fitting a new
+  model every second of drive time (GPS at 10 Hz gives 10 training epochs a second, so the
+  trainer works on windows of hundreds to thousands of epochs as in a long drive);
+- the same with ``pci_input`` rate.
 
 Latencies are counted after the first ``--warm-up`` seconds (initialization and the first
 training window). Prints p50 / p99 / p99.9 / max per case and how many PCI models were trained,
@@ -304,7 +304,7 @@ def main() -> int:
     parser.add_argument('--duration', type=float, default=90.0, help='drive length (s)')
     parser.add_argument('--warm-up', type=float, default=25.0,
                         help='seconds left out at the start (initialization, first window)')
-    keys = ('floor', 'kf', 'kfpci', 'kfpci_physical')
+    keys = ('floor', 'kf', 'kfpci', 'kfpci_rate')
     parser.add_argument('--cases', nargs='+', default=keys, choices=keys)
     parser.add_argument('--gil', action='store_true',
                         help='only the in-process wake-up lateness while PCI fits')
@@ -327,11 +327,11 @@ def main() -> int:
     cases = {
         'floor: bare rclpy relay': lambda ros: start_script(ros, BARE_RELAY, 'relay'),
         'riss_kfpci_node, kf': lambda ros: ros.node(*NODE_DIAGNOSTICS, name='node_kf'),
-        'riss_kfpci_node, kfpci, training every 1 s':
+        'riss_kfpci_node, kfpci (physical), training every 1 s':
             lambda ros: ros.node(*NODE_DIAGNOSTICS, *KFPCI_TRAINING, name='node_kfpci'),
-        'riss_kfpci_node, kfpci physical, training every 1 s':
+        'riss_kfpci_node, kfpci rate, training every 1 s':
             lambda ros: ros.node(*NODE_DIAGNOSTICS, *KFPCI_TRAINING, '-p',
-                                 'pci_input:=physical', name='node_kfpci_physical'),
+                                 'pci_input:=rate', name='node_kfpci_rate'),
     }
     chosen = dict(zip(keys, cases.items()))
     print(f'{args.duration:g} s drive, IMU 100 Hz, GPS 10 Hz, first {args.warm_up:g} s left '
