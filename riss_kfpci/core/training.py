@@ -618,6 +618,13 @@ def _rate_gate(shadows: ShadowResult, settings: TrainingSettings,
     return None
 
 
+def _describe_physical(shadows: ShadowResult) -> str:
+    return (f'held-out errors made: score {shadows.score:.3f}, {shadows.significance:.1f} '
+            f'standard errors; {shadows.n_shadows} held-out shadows, mean max '
+            f'{shadows.mean_max_without_m:.2f} -> {shadows.mean_max_with_m:.2f} m, ratio p90 '
+            f'{shadows.ratio_p90:.2f}, worst {shadows.worst_ratio:.2f}')
+
+
 def _describe(shadows: ShadowResult) -> str:
     return (f'held-out score {shadows.score:.3f} on {shadows.n_shadows} shadows, mean max '
             f'{shadows.mean_max_without_m:.2f} -> {shadows.mean_max_with_m:.2f} m '
@@ -713,12 +720,13 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
     if best is None or model.n_cascades == 0:
         k, shadows, why_not = best_rejected
         return result(None, False, f'{why_not} (best of {n_folds} folds x up to '
-                      f'{model.n_cascades} cascades: {k}; {_describe(shadows)})', shadows)
+                      f'{model.n_cascades} cascades: {k}; {_describe_physical(shadows)})',
+                      shadows)
     k, shadows = best
     k = min(k, model.n_cascades)
     return result(_truncated(model, k), True,
                   f'{k} of {model.n_cascades} cascades, gain {shadows.gain:.2f}, '
-                  f'{_describe(shadows)}', shadows, shadows.gain)
+                  f'{_describe_physical(shadows)}', shadows, shadows.gain)
 
 
 def _newest_part_gate(model: pci.PciModel, data: TrainingData, newest: slice,

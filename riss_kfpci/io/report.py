@@ -268,8 +268,9 @@ def markdown_case(case: EvaluationCase, images: Sequence[str] = ()) -> str:
     parts += [f'- {line}' for line in improvement_lines(case)]
     parts.append('')
     if case.pci_models:
-        parts += ['KF-PCI models and the safety gate (held-out shadow outages; a model is used '
-                  'only if it passed):', '', markdown_grid(PCI_HEADER, pci_model_rows(case)),
+        parts += ['KF-PCI models and the safety gate (held-out shadow outages; the held-out '
+                  'score is of the errors made for physical, of the shadows for rate; a model is '
+                  'used only if it passed):', '', markdown_grid(PCI_HEADER, pci_model_rows(case)),
                   '', f'- {pci_summary_line(case)}', '']
     parts += [f'![{Path(image).stem}]({image})' for image in images]
     return '\n'.join(parts) + '\n'
