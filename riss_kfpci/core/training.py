@@ -391,7 +391,9 @@ def _course_arrays(data: TrainingData, part: slice, correction_rad: np.ndarray |
 
 
 def filter_shadows(data: TrainingData, error_rad: np.ndarray, correction_rad: np.ndarray,
-                   epochs: slice, settings: TrainingSettings) -> tuple[np.ndarray, np.ndarray]:
+                   epochs: slice, settings: TrainingSettings,
+                   uncorrected: Sequence[tuple[np.ndarray, np.ndarray]] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """
     Cross-track errors of shadow outages of an emulated KF, without and from a correction.
 
@@ -404,19 +406,21 @@ def filter_shadows(data: TrainingData, error_rad: np.ndarray, correction_rad: np
     epoch s (inside ``epochs``, every ``shadow_spacing_epochs``, within one segment) keeps the
     emulated KF's heading and bias of epoch s; its heading error then grows as the error of
     the (corrected) heading less the frozen estimates, and the cross-track error as the sum
-    of speed * duration * heading error. L = ``shadow_length_epochs``.
+    of speed * duration * heading error. L = ``shadow_length_epochs``. ``uncorrected``: the
+    emulated KF on the uncorrected heading, per segment (``emulated_kf``), when already known.
     :return: (shadows x L) cross-track error without the correction, and the part it removes.
     """
-    noise = replace(settings.smoother_noise, turn_error_fraction=0.0)
+    noise = _emulated_kf_noise(settings)
     length = settings.shadow_length_epochs
     without, removed = [], []
-    for part in _segments(data):
+    parts = _segments(data)
+    for part, plain in zip(parts, uncorrected or emulated_kf(data, settings)):
         first, last = max(part.start, epochs.start), min(part.stop, epochs.stop)
         if last - first <= length:
             continue
         offset = part.start
         corrected = np.cumsum(correction_rad[part])
-        plain_error, plain_bias = filter_heading_error(*_course_arrays(data, part), noise)
+        plain_error, plain_bias = plain
         model_error, model_bias = filter_heading_error(
             *_course_arrays(data, part, correction_rad), noise)
         heading_time = np.cumsum(data.heading_time_s[part])
@@ -431,6 +435,19 @@ def filter_shadows(data: TrainingData, error_rad: np.ndarray, correction_rad: np
             without.append(np.cumsum(along[window] * error_without))
             removed.append(np.cumsum(along[window] * (error_without - error_with)))
     return np.array(without).reshape(-1, length), np.array(removed).reshape(-1, length)
+
+
+def _emulated_kf_noise(settings: TrainingSettings) -> SmootherNoise:
+    """The engine KF's gyro model: the smoother's without the turn term."""
+    return replace(settings.smoother_noise, turn_error_fraction=0.0)
+
+
+def emulated_kf(data: TrainingData, settings: TrainingSettings
+                ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The emulated KF's heading error and bias on the uncorrected heading, per segment."""
+    noise = _emulated_kf_noise(settings)
+    return [filter_heading_error(*_course_arrays(data, part), noise)
+            for part in _segments(data)]
 
 
 def shadow_cross_track(data: TrainingData, made_rad: np.ndarray, correction_rad: np.ndarray,
@@ -680,6 +697,7 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
             model = pci.fit(data.inputs[older], data.targets[older], config, rng, memory)
             return _newest_part_gate(model, data, folds[-1], settings, independence, result)
         heading_error, made = smoothed_errors(data, settings)
+        uncorrected = emulated_kf(data, settings)
         targets = made / data.duration_s
         fold_models = []
         for fold in folds:
@@ -694,7 +712,7 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
         """The shadows of every fold, each with its fold model's correction (rad/epoch)."""
         without, removed = [], []
         for fold, correction in zip(folds, corrections):
-            w, r = filter_shadows(data, heading_error, correction, fold, settings)
+            w, r = filter_shadows(data, heading_error, correction, fold, settings, uncorrected)
             without.append(w)
             removed.append(r)
         return shadow_result(np.concatenate(without), np.concatenate(removed), independence,
