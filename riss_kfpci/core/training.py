@@ -583,8 +583,9 @@ def held_out_fit(made_rad: np.ndarray, corrections_rad: Sequence[np.ndarray],
         predicted.append(correction[fold][:count].reshape(-1, ERROR_BLOCK_EPOCHS).sum(axis=1))
     errors, prediction = np.concatenate(made), np.concatenate(predicted)
     energy, total = float(prediction @ prediction), float(errors @ errors)
-    if energy <= 0.0 or total <= 0.0 or errors.size < 3:
-        return HeldOutFit(0.0, 0.0, 0.0)
+    if not (math.isfinite(energy) and math.isfinite(total)) or energy <= 0.0 or total <= 0.0 \
+            or errors.size < 3:
+        return HeldOutFit(0.0, 0.0, 0.0)  # nothing to scale, or not a number: no model
     slope = float(errors @ prediction) / energy
     residual = errors - slope * prediction
     standard_error = math.sqrt(float(residual @ residual) / (errors.size - 1) / energy)

@@ -94,6 +94,9 @@ def test_held_out_fit_of_the_errors_made():
     unrelated = training.held_out_fit(made, [rng.permutation(structured)] * 3, folds, 1.0)
     assert abs(unrelated.significance) < training.MIN_SIGNIFICANCE
     assert training.held_out_fit(made, [np.zeros(n)] * 3, folds, 1.0) == (0.0, 0.0, 0.0)
+    broken = structured.copy()
+    broken[5] = math.nan  # never a NaN gain: the model is not used
+    assert training.held_out_fit(made, [broken] * 3, folds, 1.0) == (0.0, 0.0, 0.0)
 
 
 def test_too_few_epochs_give_no_model():
