@@ -174,4 +174,3 @@ def smooth_heading_error(heading_time_s: np.ndarray, duration_s: np.ndarray,
             sb = fb + (a21 * i11 + a22 * i12) * de + (a21 * i12 + a22 * i22) * db
         out[k], out_bias[k] = se, sb
     return Smoothed(out, out_bias)
-
