@@ -297,9 +297,8 @@ class EngineConfig:
     pci_max_gain: float = param(
         0.5, 'the largest fraction of the correction of a rate or physical model applied (its '
         'gain is the least-squares scale on the held-out shadows, or of the held-out errors '
-        'made for physical, at most this): where the '
-        'structured error had offset the bias drift, a full correction doubles single outages',
-        0.05, 1.0)
+        'made for physical, at most this): where the structured error had offset the bias '
+        'drift, a full correction doubles single outages', 0.05, 1.0)
     pci_max_rate_error_fraction: float = param(
         0.1, "bound of the model's gyro error, as a fraction of the turn rate", 0.0, 1.0)
     pci_max_accel_error_radps_per_mps2: float = param(
