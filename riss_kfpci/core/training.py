@@ -56,7 +56,7 @@ Why not the shadows' cross-track SSE for ``physical`` as for ``rate``: a shadow'
 the bias drift no model can predict, so even the exact structured error of a simulated MEMS gyro
 removes 21-32 % of the SSE of 50-110 held-out shadows at gain 0.5, with the mean max reduction
 at 0.9-1.7 standard errors: that gate refused every model of it. The errors made are what the
-model predicts; the fitted models predict them at 3-16 standard errors there (README).
+model predicts; the models used predict them at 3-17 standard errors there (README).
 The correction is scaled by the gain (``rate``: the least-squares scale on the held-out shadows),
 at most ``max_gain`` (``shadow_result``).
 Not the worst shadow: even the exact model of the structured error makes single outages worse,
@@ -573,7 +573,7 @@ def held_out_fit(made_rad: np.ndarray, corrections_rad: Sequence[np.ndarray],
     between neighbouring epochs; a block is about one turn), then the regression through the
     origin of the errors made on the predictions over all held-out blocks: its slope is the
     gain, its t statistic the significance. A model of what the gyro does in turns predicts
-    the smoothed errors made with a slope near 1 and a t statistic of 3-16 on a MEMS drive
+    the smoothed errors made with a slope near 1 and a t statistic of 3-17 on a MEMS drive
     (README); a model of noise predicts nothing held out.
     """
     made, predicted = [], []
