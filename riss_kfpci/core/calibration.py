@@ -41,6 +41,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from riss_kfpci.core.config import EngineConfig
+from riss_kfpci.core.frames import wrap_pi
 from riss_kfpci.core.smoother import course_std_rad
 
 LAG_STEP_S = 0.05
@@ -309,7 +310,7 @@ class CourseBias:
     def _update(self, z_rad: float, std_rad: float) -> None:
         x, P = self._state, self._cov
         assert x is not None
-        innovation = (z_rad - x[0] + math.pi) % (2.0 * math.pi) - math.pi
+        innovation = wrap_pi(z_rad - x[0])
         s = P[0, 0] + std_rad ** 2
         ratio = innovation * innovation / s
         gate = COURSE_GATE_SIGMA ** 2
