@@ -421,8 +421,8 @@ def filter_shadows(data: TrainingData, error_rad: np.ndarray, correction_rad: np
         offset = part.start
         corrected = np.cumsum(correction_rad[part])
         plain_error, plain_bias = plain
-        model_error, model_bias = filter_heading_error(
-            *_course_arrays(data, part, correction_rad), noise)
+        model_error, model_bias = plain if not np.any(correction_rad[part]) else (
+            filter_heading_error(*_course_arrays(data, part, correction_rad), noise))
         heading_time = np.cumsum(data.heading_time_s[part])
         along = data.speed_mps[part] * data.duration_s[part]
         error = error_rad[part]
