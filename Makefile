@@ -40,6 +40,7 @@ constraints: venv
 venv: $(VENV)/.installed
 
 demo: venv
+	mkdir -p $(dir $(REPORT))
 	$(VENV)/bin/riss_kfpci_evaluate bags/sim_urban --durations 60 120 --count 4 --report $(REPORT)
 
 test: venv
