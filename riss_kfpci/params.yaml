@@ -28,8 +28,8 @@ riss_kfpci_node:
     # 2.0]
     odo_lag_s: 0.0
     # added to every odometer reading above zero (m/s; negative readings: subtracted): an odometer
-    # that truncates to whole units reads about half a unit low; riss_kfpci_calibrate measures it
-    # (not learned online); range [-2.0, 2.0]
+    # that truncates to whole units reads about half a unit low; riss_kfpci_calibrate measures it;
+    # the prior of the online estimate (self_calibration); range [-2.0, 2.0]
     odo_offset_mps: 0.0
     # odometer speed noise (m/s); range [0.0, 10.0]
     speed_noise_mps: 0.15
@@ -73,9 +73,9 @@ riss_kfpci_node:
     # stop, carry the speed on from the forward force of the accelerometer, within the cut-off,
     # until a stop (core.direction; needs linear_acceleration)
     estimate_creep_speed: true
-    # learn the odometer lag, the gyro noise (from stops), the gyro bias std the GPS courses allow
-    # (tightening only) and the GPS noise scale (from the innovations) while driving, the values
-    # above as the prior
+    # learn the odometer lag and offset, the gyro noise (from stops), the gyro bias std the GPS
+    # courses allow (tightening only) and the GPS noise scale (from the innovations) while driving,
+    # the values above as the prior
     self_calibration: true
     # lower bound of the GPS position std (m); range [0.01, 1000.0]
     gnss_position_std_floor_m: 1.0

@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--obd-cutoff-kmh', type=float, default=0.0, metavar='KMH',
                         help='the odometer reads 0 below this speed, as OBD-II does below a few '
                              'km/h (default: %(default)g: no cut-off)')
+    parser.add_argument('--obd-truncate', action='store_true',
+                        help='the odometer truncates to whole km/h instead of rounding: it reads '
+                             '0.5 km/h low at every speed, as some OBD-II loggers do')
     parser.add_argument('--creep-probability', type=float, default=0.0, metavar='P',
                         help='probability that the car creeps and turns slowly under the cut-off '
                              'before a stop (default: %(default)g)')
@@ -84,6 +87,7 @@ def _simulate(args: argparse.Namespace) -> int:
             gyro_quadratic_at_30dps_radps=math.radians(args.gyro_quadratic),
             gyro_cubic_at_30dps_radps=math.radians(args.gyro_cubic),
             odo_zero_below_mps=args.obd_cutoff_kmh / 3.6,
+            odo_truncate=args.obd_truncate,
             creep_probability=args.creep_probability,
             accelerometer=args.accelerometer,
             reverse_probability=args.reverse_probability))

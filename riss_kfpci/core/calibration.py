@@ -7,6 +7,12 @@ only in the direction that keeps the filter honest:
 - ``OdometerLag``: the odometer's latency against the GPS speed (least squares over a grid of
   lags), once enough epochs where the speed changes were seen; the odometer scale itself is a
   state of the filter.
+- ``OdometerOffset``: an additive odometer error (GPS speed = k (odometer + offset)), from the
+  steady epochs at speed, one point per 1 km/h cell of the odometer speed. OBD-II reports
+  whole km/h; one that truncates reads 0.5 km/h (0.14 m/s) low at every speed, which the scale
+  state cannot take: a 120 s outage of stop-and-go loses metres along the track. Applied at its
+  lower confidence bound (estimate less two standard errors) while four standard errors away
+  from zero.
 - ``gyro_noise``: the white noise density at rest (``stops.RestNoise``, from GPS-confirmed
   stops) times ``DRIVING_NOISE_FACTOR`` (vibration and the unmodelled errors of driving), kept
   within [prior / 10, 10 prior].
@@ -54,6 +60,17 @@ LAG_MIN_EPOCHS = 100            # accelerating epochs before the lag is used
 LAG_MEMORY_EPOCHS = 3000        # older epochs fade (forgetting factor 1 - 1/memory)
 LAG_MIN_SSE_GAIN = 0.02         # the best lag must cut SSE(prior lag) by this fraction
 LAG_UPDATE_S = 0.05             # a learned lag this far from the one in use replaces it
+
+OFFSET_CELL_MPS = 1.0 / 3.6     # odometer speed cells: OBD-II reports whole km/h
+OFFSET_MAX_CHANGE_MPS = 0.4     # a steady epoch: the odometer moves less over the lag grid's 2 s
+OFFSET_MAX_RESIDUAL_MPS = 0.5   # plus OFFSET_MAX_RESIDUAL_FRACTION of the speed: a GPS speed
+OFFSET_MAX_RESIDUAL_FRACTION = 0.05  # further off the odometer is an outlier, not an offset
+OFFSET_MIN_CELL_EPOCHS = 3      # epochs in a cell before it counts
+OFFSET_MIN_CELLS = 10           # cells before the offset is estimated
+OFFSET_MIN_SIGNIFICANCE = 4.0   # standard errors from zero while it is used (looked at often)
+OFFSET_SHRINK_SIGMAS = 2.0      # used at its lower bound: the estimate less this many std
+MAX_OFFSET_MPS = 0.5            # learned within +-this
+OFFSET_UPDATE_MPS = 0.02        # a learned offset this far from the one in use replaces it
 
 DRIVING_NOISE_FACTOR = 2.0      # the gyro noise while driving over its density at rest
 NOISE_MIN_BLOCKS = 30           # confirmed stop windows before the rest noise is used
@@ -108,6 +125,8 @@ class OdometerLag:
         self._readings: deque[tuple[float, float]] = deque()  # (s, |m/s|), the last few s
         self._pending: deque[tuple[float, float]] = deque()   # GPS epochs waiting: (s, m/s)
         self.epochs = 0  # epochs used while the speed changed (where a lag shows)
+        self.lag_in_use_s = 0.0  # where ``offset`` reads the odometer
+        self.offset = OdometerOffset()  # fed the steady epochs
 
     def observe_odometer(self, time_s: float, speed_mps: float) -> None:
         """An odometer reading (s on any fixed origin); a step back in time starts over."""
@@ -153,8 +172,12 @@ class OdometerLag:
         self._sxy = keep * self._sxy + predicted * gnss_mps
         self._syy = keep * self._syy + gnss_mps * gnss_mps
         step_s = float(LAG_GRID_S[-1] - LAG_GRID_S[0])
-        if abs(predicted[-1] - predicted[0]) >= LAG_MIN_ACCEL_MPS2 * step_s:
+        change = abs(predicted[-1] - predicted[0])
+        if change >= LAG_MIN_ACCEL_MPS2 * step_s:
             self.epochs += 1
+        elif change < OFFSET_MAX_CHANGE_MPS:
+            self.offset.observe(float(np.interp(self.lag_in_use_s, LAG_GRID_S, predicted)),
+                                gnss_mps)
 
     def sse(self) -> np.ndarray:
         """SSE(L) over ``LAG_GRID_S`` with each lag's least-squares scale."""
@@ -177,6 +200,71 @@ class OdometerLag:
         if not prior_sse > 0.0 or float(sse[best]) > (1.0 - LAG_MIN_SSE_GAIN) * prior_sse:
             return None
         return lag
+
+
+@dataclass(frozen=True)
+class OffsetEstimate:
+    """GPS speed = k (odometer + offset_mps) over ``cells`` cells of the odometer speed."""
+
+    offset_mps: float
+    std_mps: float
+    cells: int
+
+    @property
+    def significant(self) -> bool:
+        return abs(self.offset_mps) >= OFFSET_MIN_SIGNIFICANCE * self.std_mps
+
+    @property
+    def lower_bound_mps(self) -> float:
+        """The offset less ``OFFSET_SHRINK_SIGMAS`` standard errors, toward zero, bounded."""
+        size = min(abs(self.offset_mps) - OFFSET_SHRINK_SIGMAS * self.std_mps, MAX_OFFSET_MPS)
+        return math.copysign(max(size, 0.0), self.offset_mps)
+
+
+class OdometerOffset:
+    """
+    An additive odometer error by least squares over the cell means of steady epochs.
+
+    Each steady epoch at speed (odometer x, GPS speed y) goes to the 1 km/h cell of x. A cell's
+    mean (x, y) is one point: the epochs of one cruise share their quantization error, the
+    cells do not. Over the cells, y = a + b x; the offset is a / b, its standard error from the
+    cells' scatter. An odometer that rounds gives about zero; one that truncates, 0.14 m/s.
+    """
+
+    def __init__(self) -> None:
+        self._cells: dict[int, list[float]] = {}  # cell: [epochs, sum x, sum y]
+
+    def observe(self, odometer_mps: float, gnss_mps: float) -> None:
+        """A steady epoch at speed; a GPS speed too far from the odometer is skipped."""
+        limit = OFFSET_MAX_RESIDUAL_MPS + OFFSET_MAX_RESIDUAL_FRACTION * odometer_mps
+        if not abs(gnss_mps - odometer_mps) < limit:
+            return
+        sums = self._cells.setdefault(int(odometer_mps // OFFSET_CELL_MPS), [0.0, 0.0, 0.0])
+        sums[0] += 1.0
+        sums[1] += odometer_mps
+        sums[2] += gnss_mps
+
+    @property
+    def mean_speed_mps(self) -> float:
+        """The mean odometer speed of the steady epochs seen (nan: none)."""
+        epochs = sum(v[0] for v in self._cells.values())
+        return sum(v[1] for v in self._cells.values()) / epochs if epochs else math.nan
+
+    def estimate(self) -> OffsetEstimate | None:
+        """The offset and its standard error, or None until enough cells."""
+        sums = np.array([v for v in self._cells.values() if v[0] >= OFFSET_MIN_CELL_EPOCHS])
+        if sums.shape[0] < OFFSET_MIN_CELLS:
+            return None
+        x, y = sums[:, 1] / sums[:, 0], sums[:, 2] / sums[:, 0]
+        design = np.column_stack((np.ones_like(x), x))
+        (intercept, slope), *_ = np.linalg.lstsq(design, y, rcond=None)
+        residual = y - design @ (intercept, slope)
+        variance = float(residual @ residual) / (x.size - 2)
+        intercept_var = variance * float(np.linalg.inv(design.T @ design)[0, 0])
+        if not slope > 0.0:
+            return None
+        return OffsetEstimate(float(intercept / slope), math.sqrt(intercept_var) / float(slope),
+                              int(x.size))
 
 
 class BiasInstability:
@@ -398,6 +486,8 @@ class LearnedValues:
 
     odo_lag_s: float | None = None
     lag_epochs: int = 0
+    odo_offset_mps: float | None = None            # in use (the estimate's lower bound)
+    odo_offset_estimate: OffsetEstimate | None = None
     gyro_noise_radps: float | None = None
     gyro_bias_std_radps: float | None = None
     bias_stop_pairs: int = 0
@@ -430,6 +520,7 @@ class OnlineCalibration:
         self.position_scale = 1.0  # in use: variance multiplier of the GPS fixes
         self.velocity_scale = 1.0  # and of the GPS velocities
         self._lag_s: float | None = None
+        self._offset_mps: float | None = None
         self._gyro_noise: float | None = None
         self._bias_std: float | None = None
         self._course_bias: float | None = None
@@ -453,6 +544,13 @@ class OnlineCalibration:
             self._lag_s = lag
             if abs(lag - in_use.odo_lag_s) >= LAG_UPDATE_S:
                 changes['odo_lag_s'] = lag
+        self.lag.lag_in_use_s = changes.get('odo_lag_s', in_use.odo_lag_s)
+        offset = self.lag.offset.estimate()
+        if offset is not None:  # back to the prior when no longer significant
+            self._offset_mps = offset.lower_bound_mps if offset.significant else None
+            value = prior.odo_offset_mps if self._offset_mps is None else self._offset_mps
+            if abs(value - in_use.odo_offset_mps) >= OFFSET_UPDATE_MPS:
+                changes['odo_offset_mps'] = value
         if self.rest_noise_blocks >= NOISE_MIN_BLOCKS and math.isfinite(self.rest_noise_radps):
             bound = prior.gyro_noise_radps
             noise = min(max(DRIVING_NOISE_FACTOR * self.rest_noise_radps,
@@ -482,6 +580,8 @@ class OnlineCalibration:
         changes: dict[str, float] = {}
         if self._lag_s is not None:
             changes['odo_lag_s'] = self._lag_s
+        if self._offset_mps is not None:
+            changes['odo_offset_mps'] = self._offset_mps
         if self._gyro_noise is not None:
             changes['gyro_noise_radps'] = self._gyro_noise
         if self._course_bias is not None:
@@ -492,6 +592,7 @@ class OnlineCalibration:
         """A snapshot of what was learned."""
         return LearnedValues(
             odo_lag_s=self._lag_s, lag_epochs=self.lag.epochs,
+            odo_offset_mps=self._offset_mps, odo_offset_estimate=self.lag.offset.estimate(),
             gyro_noise_radps=self._gyro_noise, gyro_bias_std_radps=self._bias_std,
             bias_stop_pairs=self.bias.pairs,
             course_bias_std_radps=self.courses.estimate_radps(),
@@ -506,6 +607,7 @@ class OnlineCalibration:
     def state(self) -> dict[str, float | int | None]:
         """What a restart needs (JSON-able): the values in use, not the raw statistics."""
         return {'version': CALIBRATION_FILE_VERSION, 'odo_lag_s': self._lag_s,
+                'odo_offset_mps': self._offset_mps,
                 'gyro_noise_radps': self._gyro_noise, 'gyro_bias_std_radps': self._bias_std,
                 'gyro_bias_std_from_courses_radps': self._course_bias,
                 'gnss_position_variance_scale': self.position_scale,
@@ -521,11 +623,14 @@ class OnlineCalibration:
         if not isinstance(state, Mapping) or state.get('version') != CALIBRATION_FILE_VERSION:
             raise ValueError(f'not a calibration state of version {CALIBRATION_FILE_VERSION}')
         lag, noise = state.get('odo_lag_s'), state.get('gyro_noise_radps')
+        offset = state.get('odo_offset_mps')  # absent from files written before it was learned
         bias = state.get('gyro_bias_std_radps')
         course_bias = state.get('gyro_bias_std_from_courses_radps')
         scales = [state.get('gnss_position_variance_scale', 1.0),
                   state.get('gnss_velocity_variance_scale', 1.0)]
         for name, value, low, high in (('odo_lag_s', lag, LAG_GRID_S[0], LAG_GRID_S[-1]),
+                                       ('odo_offset_mps', offset, -MAX_OFFSET_MPS,
+                                        MAX_OFFSET_MPS),
                                        ('gyro_noise_radps', noise, 0.0, 1.0),
                                        ('gyro_bias_std_radps', bias, 0.0, 1.0),
                                        ('gyro_bias_std_from_courses_radps', course_bias,
@@ -538,6 +643,7 @@ class OnlineCalibration:
                 raise ValueError(f'a GPS noise scale {value!r} is not in '
                                  f'[1, {MAX_GNSS_NOISE_SCALE:g}]')
         self._lag_s = None if lag is None else float(lag)
+        self._offset_mps = None if offset is None else float(offset)
         self._gyro_noise = None if noise is None else float(noise)
         self._bias_std = None if bias is None else float(bias)
         self._course_bias = None if course_bias is None else float(course_bias)

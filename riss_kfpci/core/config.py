@@ -140,7 +140,7 @@ class EngineConfig:
     odo_offset_mps: float = param(
         0.0, 'added to every odometer reading above zero (m/s; negative readings: subtracted): '
         'an odometer that truncates to whole units reads about half a unit low; '
-        'riss_kfpci_calibrate measures it (not learned online)',
+        'riss_kfpci_calibrate measures it; the prior of the online estimate (self_calibration)',
         -2.0, 2.0)
     speed_noise_mps: float = param(
         0.15, 'odometer speed noise (m/s)', 0.0, 10.0)
@@ -198,9 +198,9 @@ class EngineConfig:
 
     # Online self-calibration (core.calibration).
     self_calibration: bool = param(
-        True, 'learn the odometer lag, the gyro noise (from stops), the gyro bias std the GPS '
-        'courses allow (tightening only) and the GPS noise scale (from the innovations) while '
-        'driving, the values above as the prior')
+        True, 'learn the odometer lag and offset, the gyro noise (from stops), the gyro bias std '
+        'the GPS courses allow (tightening only) and the GPS noise scale (from the innovations) '
+        'while driving, the values above as the prior')
 
     # GPS measurements.
     gnss_position_std_floor_m: float = param(

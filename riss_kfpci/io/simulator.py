@@ -20,7 +20,8 @@ Sensors (each error source from its own seeded stream):
   (seeded signs): what a linear KF error model cannot represent;
 - odometer (OBD-II), 1 Hz: (1 + s_od) v(t - 0.2 s) quantized to 1 km/h, s_od ~ U(-1.2 %, -0.8 %),
   reported as zero below ``odo_zero_below_mps`` (real OBD reads 0 below a few km/h; off by
-  default);
+  default); rounded, or truncated with ``odo_truncate`` (0.5 km/h low at every speed, as the
+  Kingston drive's CarChip logger reads against its reference);
 - GPS position, 1 Hz: per axis a Gauss-Markov error (sigma 1.2 m, tau 30 s) plus 0.3 m white,
   and multipath jumps (Poisson, one per 120 s on average, lasting 2-8 s, 10-40 m in a random
   direction) during which the reported std rises only to 4 m; reported std 1.3 m otherwise,
@@ -110,6 +111,7 @@ class SimulationConfig:
     odo_scale_error: tuple[float, float] = (-0.012, -0.008)
     odo_quantum_mps: float = KMH
     odo_zero_below_mps: float = 0.0
+    odo_truncate: bool = False
     creep_probability: float = 0.0
     creep_speed_mps: tuple[float, float] = (0.3, 1.0)
     creep_duration_s: tuple[float, float] = (5.0, 15.0)
@@ -437,7 +439,8 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     lagged = np.interp(sec_t - cfg.odo_lag_s, truth_t, node_speed, left=0.0)
     if not cfg.odo_signed:
         lagged = np.abs(lagged)  # OBD-II: the speed's magnitude
-    odo = np.round((1.0 + odo_scale) * lagged / cfg.odo_quantum_mps) * cfg.odo_quantum_mps
+    quantize = np.trunc if cfg.odo_truncate else np.round
+    odo = quantize((1.0 + odo_scale) * lagged / cfg.odo_quantum_mps) * cfg.odo_quantum_mps
     odo[np.abs(odo) < cfg.odo_zero_below_mps] = 0.0
 
     # Truth at whole seconds (reference and GPS epochs).

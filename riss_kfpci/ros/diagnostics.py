@@ -16,6 +16,7 @@ from typing import Any, Sequence, TYPE_CHECKING
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 
+from riss_kfpci.core.calibration import OffsetEstimate
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NODE_NAME, NS_PER_S
 from riss_kfpci.core.problems import Problem, ProblemLog, Severity
@@ -222,6 +223,8 @@ class NodeDiagnostics:
             ('odometer_lag_s', learned.odo_lag_s if learned.odo_lag_s is not None
              else 'learning'), ('odometer_lag_epochs', learned.lag_epochs),
             ('odo_lag_s_in_use', config.odo_lag_s),
+            ('odometer_offset_mps', _offset_of(learned.odo_offset_estimate)),
+            ('odo_offset_mps_in_use', config.odo_offset_mps),
             ('rest_noise_deg_per_sqrt_h', math.degrees(learned.rest_noise_radps) * 60.0),
             ('rest_noise_windows', learned.rest_noise_blocks),
             ('gyro_noise_deg_per_sqrt_h_in_use', math.degrees(config.gyro_noise_radps) * 60.0),
@@ -251,12 +254,21 @@ class NodeDiagnostics:
         return array
 
 
+def _offset_of(estimate: OffsetEstimate | None) -> str:
+    """The odometer offset estimate, its standard error and cell count, or 'learning'."""
+    if estimate is None:
+        return 'learning'
+    return (f'{estimate.offset_mps:+.3f} +- {estimate.std_mps:.3f} ({estimate.cells} cells'
+            f'{", used" if estimate.significant else ""})')
+
+
 def _calibration_summary(status: 'EngineStatus', config: EngineConfig) -> str:
     """One line: the stop decisions and the learned values in use."""
     decisions = status.stop_decisions
     vetoed = sum(v for k, v in decisions.items() if k != 'stopped')
     line = (f'stopped {decisions.get("stopped", 0)} gyro samples, odometer zero but moving '
-            f'{vetoed}; odometer lag {config.odo_lag_s:.2f} s, gyro noise '
+            f'{vetoed}; odometer lag {config.odo_lag_s:.2f} s, offset '
+            f'{config.odo_offset_mps:+.2f} m/s, gyro noise '
             f'{math.degrees(config.gyro_noise_radps) * 60.0:.2f} deg/sqrt(h), gyro bias '
             f'{math.degrees(config.gyro_bias_std_radps) * 3600.0:.3g} deg/h')
     if not config.self_calibration:

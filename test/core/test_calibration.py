@@ -16,10 +16,15 @@ from riss_kfpci.core.calibration import (
     InnovationScale,
     LAG_MIN_EPOCHS,
     MAX_GNSS_NOISE_SCALE,
+    MAX_OFFSET_MPS,
     NIS_MIN_UPDATES,
     NOISE_BOUND_FACTOR,
     NOISE_MIN_BLOCKS,
     OdometerLag,
+    OdometerOffset,
+    OFFSET_MIN_CELLS,
+    OFFSET_SHRINK_SIGMAS,
+    OffsetEstimate,
     OnlineCalibration,
 )
 from riss_kfpci.core.config import DEG, EngineConfig
@@ -75,6 +80,75 @@ def test_a_lag_no_better_than_the_prior_is_not_taken():
     lag = OdometerLag()
     feed_lag(lag, 0.2, 600.0, seed=5)
     assert lag.estimate_s(prior_s=0.2) is None  # the prior is the minimum already
+
+
+KMH = 1.0 / 3.6
+
+
+def cruises(seed: int, count: int = 150) -> tuple[np.ndarray, np.ndarray]:
+    """1 Hz speeds: cruises of 20 s at random speeds of 3-15 m/s with 1 m/s^2 ramps."""
+    rng = np.random.default_rng(seed)
+    speeds = [3.0]
+    for target in rng.uniform(3.0, 15.0, count):
+        ramp = np.linspace(speeds[-1], target, int(abs(target - speeds[-1])) + 2)[1:]
+        speeds += list(ramp) + [target] * 20
+    return np.arange(len(speeds), dtype=float), np.array(speeds)
+
+
+def feed_quantized(lag: OdometerLag, quantize, seed: int) -> None:
+    """A whole-km/h odometer (no lag) and a GPS speed with 0.1 m/s noise."""
+    rng = np.random.default_rng(seed + 100)
+    for t, v in zip(*cruises(seed)):
+        lag.observe_gnss_speed(t, float(v + 0.1 * rng.standard_normal()))
+        lag.observe_odometer(t, float(quantize(v / KMH) * KMH))
+
+
+@pytest.mark.parametrize('seed', [1, 2, 3])
+def test_a_truncating_odometers_offset_is_found_and_a_rounding_one_has_none(seed):
+    truncating, rounding = OdometerLag(), OdometerLag()
+    feed_quantized(truncating, np.trunc, seed)
+    feed_quantized(rounding, np.round, seed)
+    found = truncating.offset.estimate()
+    assert found is not None and found.cells >= OFFSET_MIN_CELLS and found.significant
+    assert found.offset_mps == pytest.approx(KMH / 2, abs=3.0 * found.std_mps)
+    assert 0.0 < found.lower_bound_mps < found.offset_mps
+    none = rounding.offset.estimate()
+    assert none is not None and not none.significant
+    assert abs(none.offset_mps) < 3.0 * none.std_mps
+
+
+def test_no_offset_from_few_cells_nor_from_gps_outliers():
+    offset = OdometerOffset()
+    for v in np.linspace(5.0, 6.0, 50):  # four cells only
+        offset.observe(float(v), float(v + 0.14))
+    assert offset.estimate() is None
+    outliers = OdometerOffset()
+    for v in np.linspace(3.0, 15.0, 500):
+        outliers.observe(float(v), float(v))
+        outliers.observe(float(v), float(v + 3.0))  # a GPS speed jump: skipped
+    assert outliers.estimate() is not None
+    assert outliers.estimate().offset_mps == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_offset_is_used_at_its_lower_bound_and_dropped_when_no_longer_significant():
+    assert OffsetEstimate(0.15, 0.03, 40).lower_bound_mps == pytest.approx(
+        0.15 - OFFSET_SHRINK_SIGMAS * 0.03)
+    assert OffsetEstimate(-9.0, 0.1, 40).lower_bound_mps == -MAX_OFFSET_MPS
+    calibration = OnlineCalibration()
+    feed_quantized(calibration.lag, np.trunc, seed=1)
+    prior = EngineConfig()
+    learned = calibration.decide(prior, prior)
+    bound = calibration.lag.offset.estimate().lower_bound_mps
+    assert learned is not None and learned.odo_offset_mps == pytest.approx(bound)
+    assert calibration.effective(prior).odo_offset_mps == pytest.approx(bound)
+    feed_quantized(calibration.lag, np.round, seed=2)  # a wheel change: what it says now
+    for seed in range(3, 12):
+        if not calibration.lag.offset.estimate().significant:
+            break
+        feed_quantized(calibration.lag, np.round, seed=seed)
+    again = calibration.decide(learned, prior)
+    assert again is not None and again.odo_offset_mps == prior.odo_offset_mps
+    assert calibration.effective(prior) == prior
 
 
 def test_gps_noise_scale_only_grows_and_is_bounded():
@@ -242,14 +316,31 @@ def test_the_engine_tightens_the_bias_model_of_a_tactical_gyro_only():
     assert stds['tactical'] < prior / 3 and stds['mems'] == prior
 
 
+@pytest.mark.parametrize('truncate', [True, False])
+def test_the_engine_learns_the_offset_of_a_truncating_odometer_only(truncate):
+    """Simulated MEMS drives: OBD truncating whole km/h (0.14 m/s low) or rounding them."""
+    drive = simulate_drive(seed=21, duration_s=1800.0, config=SimulationConfig(
+        gyro_profile='mems', odo_truncate=truncate))
+    engine = run_engine(drive.samples(), EngineConfig())
+    estimate = engine.status().learned.odo_offset_estimate
+    assert estimate is not None
+    if truncate:
+        assert 0.05 < engine.config.odo_offset_mps < KMH / 2
+        assert estimate.offset_mps == pytest.approx(KMH / 2, abs=3.0 * estimate.std_mps)
+    else:
+        assert engine.config.odo_offset_mps == 0.0 and not estimate.significant
+
+
 def test_a_saved_state_restores_and_a_bad_one_is_refused():
     calibration = OnlineCalibration()
     calibration.observe_rest_noise(0.01 * DEG, NOISE_MIN_BLOCKS)
+    feed_quantized(calibration.lag, np.trunc, seed=1)
     calibration.decide(EngineConfig(), EngineConfig())
     again = OnlineCalibration()
     again.restore(json.loads(json.dumps(calibration.state())))
     assert again.effective(EngineConfig()) == calibration.effective(EngineConfig())
-    for bad in ({}, {'version': 1, 'odo_lag_s': 7.0},
+    assert again.effective(EngineConfig()).odo_offset_mps > 0.0
+    for bad in ({}, {'version': 1, 'odo_lag_s': 7.0}, {'version': 1, 'odo_offset_mps': 1.0},
                 {'version': 1, 'gnss_position_variance_scale': 0.5}):
         with pytest.raises(ValueError):
             OnlineCalibration().restore(bad)

@@ -175,9 +175,19 @@ def test_bag_round_trip(tmp_path, drive):
     assert np.max(np.abs(azimuth_error)) < 1e-12
 
 
+def test_a_truncating_odometer_reads_half_a_km_h_low():
+    truncated = simulate_drive(seed=3, duration_s=600.0,
+                               config=SimulationConfig(odo_truncate=True))
+    quantum = 1.0 / 3.6
+    lagged = np.interp(truncated.speed_t_s - 0.2, truncated.truth_t_s, truncated.truth_speed_mps)
+    residual = (truncated.speed_mps - (1 + truncated.odo_scale_error) * lagged)[lagged > 1.0]
+    assert np.all((residual <= 1e-9) & (residual > -quantum - 1e-9))
+    assert np.mean(residual) == pytest.approx(-quantum / 2, abs=0.03)
+
+
 def test_cli(tmp_path, capsys):
     out = tmp_path / 'cli_sim'
-    assert cli.main([str(out), '--seed', '2', '--duration', '60']) == 0
+    assert cli.main([str(out), '--seed', '2', '--duration', '60', '--obd-truncate']) == 0
     data = bags.read_bag(out)
     assert sum(isinstance(s, GyroSample) for s in data.samples) == 600
     assert sum(isinstance(s, GnssFix) for s in data.samples) == 61

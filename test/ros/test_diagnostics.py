@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import NavSatFix
 
-from riss_kfpci.core.calibration import LearnedValues
+from riss_kfpci.core.calibration import LearnedValues, OffsetEstimate
 from riss_kfpci.core.config import DEG, EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.problems import Problem, ProblemLog
@@ -36,6 +36,8 @@ def engine_status(**changes) -> SimpleNamespace:
                   reversing=True,
                   direction_decisions={'forward': 12, 'reverse': 2, 'undecided': 1},
                   learned=LearnedValues(odo_lag_s=0.21, lag_epochs=150,
+                                        odo_offset_mps=0.09,
+                                        odo_offset_estimate=OffsetEstimate(0.15, 0.03, 40),
                                         rest_noise_radps=0.004 * DEG, rest_noise_blocks=35,
                                         course_bias_std_radps=1.5 / 3600.0 * DEG,
                                         course_bias_bound_radps=2.0 / 3600.0 * DEG,
@@ -211,6 +213,7 @@ def test_the_calibration_status_shows_stop_decisions_and_learned_values():
     assert calibration.message.startswith('stopped 40 gyro samples, odometer zero but moving 6')
     shown = values(calibration)
     assert shown['odometer_lag_s'] == '0.21' and shown['odometer_lag_epochs'] == '150'
+    assert shown['odometer_offset_mps'] == '+0.150 +- 0.030 (40 cells, used)'
     assert float(shown['rest_noise_deg_per_sqrt_h']) == pytest.approx(0.24)
     assert shown['stop_gyro_mean'] == '3' and shown['stop_gnss_speed'] == '1'
     assert shown['pull_away_reverse'] == '2' and shown['pull_away_undecided'] == '1'
