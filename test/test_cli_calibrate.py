@@ -12,8 +12,9 @@ import yaml
 from riss_kfpci.cli import calibrate, replay
 from riss_kfpci.core.config import DEG, EngineConfig
 from riss_kfpci.core.constants import NODE_NAME
-from riss_kfpci.core.samples import GnssFix
+from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample
 from riss_kfpci.io.bags import write_samples_bag
+from riss_kfpci.io.calibration import DriveRecorder
 from riss_kfpci.io.gyro_errors import GYRO_SPECS
 from riss_kfpci.io.params import load_parameters
 from riss_kfpci.io.simulator import KMH, simulate_drive, SimulationConfig, write_drive_bag
@@ -148,6 +149,19 @@ def test_no_valid_gps_is_a_one_line_error(tmp_path, capsys):
     write_samples_bag(bag, samples)
     code, err = run([bag, '--output', tmp_path / 'p.yaml'], capsys)
     assert code == 2 and 'no valid GPS fix' in err.splitlines()[-1]
+
+
+def test_the_drive_keeps_the_gps_the_engine_would_take():
+    """A velocity with a covariance the engine refuses, a fix out of range: not recorded."""
+    recorder = DriveRecorder()
+    recorder.add(GyroSample(0, 0.0))
+    recorder.add(GnssVelocity(1_000_000_000, 3.0, 4.0, std_mps=-1.0))   # refused
+    recorder.add(GnssVelocity(2_000_000_000, 3.0, 4.0))                 # no std: kept
+    recorder.add(GnssFix(1_000_000_000, 0.8, 7.0, 80.0))                # longitude > pi
+    recorder.add(GnssFix(2_000_000_000, 0.8, -1.3, 80.0, std_east_m=2.0, std_north_m=2.0))
+    drive = recorder.drive()
+    assert drive.vel_t.tolist() == [2.0] and math.isnan(drive.vel_std_mps[0])
+    assert drive.fix_t.tolist() == [2.0]
 
 
 def test_too_short_is_a_one_line_error(tmp_path, capsys):

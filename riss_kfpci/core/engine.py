@@ -34,7 +34,7 @@ from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.direction import TravelDirection
 from riss_kfpci.core.error_model import IDX, make_error_model
-from riss_kfpci.core.gnss import GatedFixes, ReturningFixes
+from riss_kfpci.core.gnss import GatedFixes, ReturningFixes, std_or_default
 from riss_kfpci.core.inputs import (
     GyroAdmission,
     InputGate,
@@ -379,9 +379,9 @@ class NavigationEngine:
         cfg = self.config
         if not self._gate.admit_fix(fix):
             return
-        std_north = _std_or_default(fix.std_north_m, cfg.gnss_position_std_default_m,
+        std_north = std_or_default(fix.std_north_m, cfg.gnss_position_std_default_m,
                                     cfg.gnss_position_std_floor_m)
-        std_east = _std_or_default(fix.std_east_m, cfg.gnss_position_std_default_m,
+        std_east = std_or_default(fix.std_east_m, cfg.gnss_position_std_default_m,
                                    cfg.gnss_position_std_floor_m)
         kf = self._filter
         if not math.isfinite(fix.alt_m):
@@ -470,7 +470,7 @@ class NavigationEngine:
         if not self._gate.admit_velocity(velocity):
             return
         gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
-        std = _std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
+        std = std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
                               cfg.gnss_velocity_std_floor_mps)
         if not from_fixes:
             self._last_velocity_ns = velocity.stamp_ns
@@ -763,8 +763,3 @@ def _mount_of(config: EngineConfig) -> ImuMount:
     return ImuMount(up_from_rpy(rpy[0], rpy[1]) if rpy is not None else None)
 
 
-def _std_or_default(std: float, default: float, floor: float) -> float:
-    """The reported std (floored), or the default when none was reported."""
-    if math.isnan(std):
-        return max(default, floor)
-    return max(std, floor)

@@ -63,6 +63,13 @@ def fix_problem(fix: GnssFix) -> Problem | None:
     return None
 
 
+def std_or_default(std: float, default: float, floor: float) -> float:
+    """A reported std (floored), or the default (floored) when the receiver reported none."""
+    if math.isnan(std):
+        return max(default, floor)
+    return max(std, floor)
+
+
 def velocity_problem(velocity: GnssVelocity) -> Problem | None:
     """Why a GPS velocity cannot be used, or None when it is usable."""
     if not (math.isfinite(velocity.v_east_mps) and math.isfinite(velocity.v_north_mps)):

@@ -54,6 +54,7 @@ from riss_kfpci.core.drive_fits import (
     stationary_segments,
 )
 from riss_kfpci.core.earth import EARTH_RATE_RADPS, LocalTangentPlane
+from riss_kfpci.core.gnss import fix_problem, std_or_default, velocity_problem
 from riss_kfpci.core.inputs import STANDSTILL_SPEED_MPS
 from riss_kfpci.core.mount import (
     MAX_GRAVITY_MPS2,
@@ -138,7 +139,9 @@ class _Columns:
 
 class DriveRecorder:
     """
-    Collects one pass of input samples (valid fixes only) into a ``Drive``.
+    Collects one pass of input samples into a ``Drive``.
+
+    Fixes and GPS velocities only where the engine would take them (``core.gnss``).
 
     About 60 bytes per gyro sample: a 3 h drive at 200 Hz takes 130 MB.
     """
@@ -158,10 +161,10 @@ class DriveRecorder:
         elif isinstance(sample, SpeedSample):
             self.odo.add(sample.stamp_ns, sample.speed_mps)
         elif isinstance(sample, GnssFix):
-            if sample.status >= 0:
+            if fix_problem(sample) is None:  # what the engine would take
                 self.fixes.add(sample.stamp_ns, sample.lat_rad, sample.lon_rad,
                                0.5 * (sample.std_east_m + sample.std_north_m))
-        elif isinstance(sample, GnssVelocity):
+        elif isinstance(sample, GnssVelocity) and velocity_problem(sample) is None:
             self.velocities.add(sample.stamp_ns, sample.v_east_mps, sample.v_north_mps,
                                 sample.std_mps)
 
@@ -319,9 +322,8 @@ def _course_bias(drive: Drive, yaw_radps: np.ndarray, config: EngineConfig,
                                                 * np.diff(drive.gyro_t))))
     inside = (drive.vel_t >= drive.gyro_t[0]) & (drive.vel_t <= drive.gyro_t[-1])
     at_epochs = np.interp(drive.vel_t[inside], drive.gyro_t, turned)
-    std = np.where(np.isfinite(drive.vel_std_mps[inside]),
-                   np.maximum(drive.vel_std_mps[inside], config.gnss_velocity_std_floor_mps),
-                   max(config.gnss_velocity_std_default_mps, config.gnss_velocity_std_floor_mps))
+    std = [std_or_default(float(s), config.gnss_velocity_std_default_mps,
+                          config.gnss_velocity_std_floor_mps) for s in drive.vel_std_mps[inside]]
     previous = 0.0
     for t, turn, east, north, sigma in zip(drive.vel_t[inside], at_epochs,
                                            drive.vel_east_mps[inside],
