@@ -272,7 +272,8 @@ class NavigationNode(Node):
             return
         learned = self._engine.status().learned
         self.get_logger().info(f'self-calibration loaded from {path}: odometer lag '
-                               f'{learned.odo_lag_s}, gyro noise {learned.gyro_noise_radps}')
+                               f'{learned.odo_lag_s}, offset {learned.odo_offset_mps}, gyro '
+                               f'noise {learned.gyro_noise_radps}')
 
     def _save_calibration(self) -> None:
         path = self._calibration_path
