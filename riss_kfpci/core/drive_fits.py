@@ -20,6 +20,8 @@ import math
 
 import numpy as np
 
+from riss_kfpci.core.calibration import OdometerOffset, OFFSET_MAX_CHANGE_MPS, OffsetEstimate
+
 ROBUST_STD = 1.4826  # std / median absolute deviation of a normal
 BLOCK_S = 1.0
 STEADY_SIGMAS = 5.0
@@ -115,8 +117,7 @@ class LagFit:
     epochs: int
     grid_s: np.ndarray
     cost: np.ndarray        # mean squared residual per grid lag (m/s)^2
-    offset_mps: float = 0.0      # GPS speed = k (odometer + offset), with an intercept
-    offset_std_mps: float = math.inf  # its standard error (the epochs taken as independent)
+    offset: OffsetEstimate | None = None  # GPS speed = k (odometer + offset), as the engine
 
     @property
     def odometer_error(self) -> float:
@@ -162,29 +163,26 @@ def odometer_lag(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
             lag += 0.5 * step * (left - right) / curvature
     odo = np.interp(t + lag, odo_t, magnitude)
     scale = float(odo @ speed) / float(odo @ odo)
-    offset, offset_std = _odometer_offset(odo, speed)
     return LagFit(lag_s=lag, scale=scale, rms_mps=math.sqrt(float(cost[best])),
-                  epochs=int(t.size), grid_s=grid_s, cost=cost, offset_mps=offset,
-                  offset_std_mps=offset_std)
+                  epochs=int(t.size), grid_s=grid_s, cost=cost,
+                  offset=_odometer_offset(t, speed, odo, odo_t, magnitude))
 
 
-def _odometer_offset(odo_mps: np.ndarray, gps_mps: np.ndarray) -> tuple[float, float]:
+def _odometer_offset(t: np.ndarray, gps_mps: np.ndarray, odo_at_lag_mps: np.ndarray,
+                     odo_t: np.ndarray, odo_mps: np.ndarray) -> OffsetEstimate | None:
     """
-    GPS speed = k (odometer + offset) by least squares with an intercept: (offset, its std).
+    The engine's odometer offset (``core.calibration.OdometerOffset``) over the whole drive.
 
-    Only where the odometer moves too (an odometer that truncates to whole units reads about
-    half a unit low at every speed; a scale alone takes that for a scale at the mean speed).
+    Its steady epochs: the odometer at speed and changing less than OFFSET_MAX_CHANGE_MPS
+    from t - 1 s to t + 1 s; the odometer read at the lag.
     """
-    moving = odo_mps > MIN_GPS_SPEED_MPS
-    x, y = odo_mps[moving], gps_mps[moving]
-    if x.size < 10 or np.ptp(x) <= 0.0:
-        return 0.0, math.inf
-    design = np.column_stack([x, np.ones(x.size)])
-    (k, intercept), *_ = np.linalg.lstsq(design, y, rcond=None)
-    residual = y - design @ np.array([k, intercept])
-    variance = float(residual @ residual) / (x.size - 2)
-    covariance = variance * np.linalg.inv(design.T @ design)
-    return float(intercept / k), math.sqrt(float(covariance[1, 1])) / float(k)
+    before, after = np.interp(t - 1.0, odo_t, odo_mps), np.interp(t + 1.0, odo_t, odo_mps)
+    steady = ((np.abs(after - before) < OFFSET_MAX_CHANGE_MPS)
+              & (np.minimum(np.minimum(before, after), odo_at_lag_mps) >= MIN_GPS_SPEED_MPS))
+    offset = OdometerOffset()
+    for odo, gps in zip(odo_at_lag_mps[steady], gps_mps[steady]):
+        offset.observe(float(odo), float(gps))
+    return offset.estimate()
 
 
 @dataclass(frozen=True)

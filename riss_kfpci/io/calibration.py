@@ -76,9 +76,6 @@ MIN_DRIFT_STOPS = 4
 FEW_STOPS_S = 60.0          # less time at rest than this gives uncertain gyro figures
 MIN_DRIFT_SPAN_S = 300.0
 VELOCITY_PAIR_S = 0.05      # a GPS velocity this close to a fix is taken at the fix
-OFFSET_MIN_SIGMAS = 3.0     # an odometer offset is written at this many standard errors,
-OFFSET_MIN_MPS = 0.05       # above this (0.5 % at 10 m/s; a truncated 1 km/h step: 0.14 m/s)
-MAX_OFFSET_MPS = 0.5        # and within +-this
 
 
 class CalibrationError(ValueError):
@@ -452,12 +449,13 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
             f'odometer against GPS speed at {lag.epochs} epochs above 2 m/s: least-squares scale'
             f' per lag, lags -1..1 s, parabola through the best three (residual '
             f'{lag.rms_mps:.3g} m/s)')
-        if (abs(lag.offset_mps) >= OFFSET_MIN_SIGMAS * lag.offset_std_mps
-                and abs(lag.offset_mps) >= OFFSET_MIN_MPS):
-            put('odo_offset_mps', max(min(lag.offset_mps, MAX_OFFSET_MPS), -MAX_OFFSET_MPS),
-                f'GPS speed = k (odometer + offset) at {lag.epochs} epochs, the odometer '
-                f'moving: {lag.offset_mps:+.3f} +- {lag.offset_std_mps:.3f} m/s (the odometer '
-                f'reads that much low at every speed: whole units truncated)')
+        offset = lag.offset
+        if offset is not None and offset.significant:
+            put('odo_offset_mps', offset.lower_bound_mps,
+                f'GPS speed = k (odometer + offset) over {offset.cells} cells of 1 km/h of the '
+                f'odometer at steady epochs, as the engine learns it: {offset.offset_mps:+.3f} '
+                f'+- {offset.std_mps:.3f} m/s, less two std (the odometer reads that much low '
+                f'at every speed: whole units truncated)')
         error = lag.odometer_error
         put('odo_scale_init_std', max(2.0 * abs(error), 0.005),
             f'the odometer reads {100 * error:+.2f} % against GPS speed: twice that (at least '

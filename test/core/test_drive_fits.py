@@ -29,18 +29,25 @@ def test_odometer_lag_and_scale_of_a_late_high_odometer():
 
 
 def test_the_offset_of_an_odometer_that_truncates_whole_km_per_h():
+    """Cruises at 150 random speeds: the engine's estimator over the whole drive."""
     rng = np.random.default_rng(2)
-    t = np.arange(0.0, 1800.0, 1.0)
-    speed = 9.0 + 7.0 * np.sin(2.0 * math.pi * t / 53.0)
+    speed = [3.0]
+    for target in rng.uniform(3.0, 15.0, 150):
+        speed += list(np.linspace(speed[-1], target, int(abs(target - speed[-1])) + 2)[1:])
+        speed += [target] * 20
+    speed = np.array(speed)
+    t = np.arange(float(speed.size))
     kmh = 1.0 / 3.6
     truncated = np.floor(1.01 * speed / kmh) * kmh  # 1 % high, then whole km/h truncated
     gps = speed + 0.05 * rng.standard_normal(t.size)
     fit = odometer_lag(t, truncated, t, gps, max_gap_s=1.5)
-    assert fit.offset_mps == pytest.approx(0.5 * kmh, abs=0.02)  # half a step low
-    assert fit.offset_std_mps < 0.01
+    offset = fit.offset
+    assert offset is not None and offset.significant and offset.cells >= 20
+    assert offset.offset_mps == pytest.approx(0.5 * kmh / 1.01, abs=3.0 * offset.std_mps)
+    assert offset.std_mps < 0.03
     assert fit.odometer_error == pytest.approx(0.01 - 0.5 * kmh / 9.0, abs=0.01)
-    rounded = odometer_lag(t, np.round(1.01 * speed / kmh) * kmh, t, gps, max_gap_s=1.5)
-    assert abs(rounded.offset_mps) < 3.0 * rounded.offset_std_mps + 0.01
+    rounded = odometer_lag(t, np.round(1.01 * speed / kmh) * kmh, t, gps, max_gap_s=1.5).offset
+    assert rounded is not None and not rounded.significant
 
 
 def test_odometer_lag_needs_moving_epochs():
