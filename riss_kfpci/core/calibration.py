@@ -212,6 +212,7 @@ class OffsetEstimate:
 
     @property
     def significant(self) -> bool:
+        """At least ``OFFSET_MIN_SIGNIFICANCE`` standard errors from zero: used."""
         return abs(self.offset_mps) >= OFFSET_MIN_SIGNIFICANCE * self.std_mps
 
     @property

@@ -380,9 +380,9 @@ class NavigationEngine:
         if not self._gate.admit_fix(fix):
             return
         std_north = std_or_default(fix.std_north_m, cfg.gnss_position_std_default_m,
-                                    cfg.gnss_position_std_floor_m)
-        std_east = std_or_default(fix.std_east_m, cfg.gnss_position_std_default_m,
                                    cfg.gnss_position_std_floor_m)
+        std_east = std_or_default(fix.std_east_m, cfg.gnss_position_std_default_m,
+                                  cfg.gnss_position_std_floor_m)
         kf = self._filter
         if not math.isfinite(fix.alt_m):
             # 2D navigation: keep the previous altitude (it only scales the Earth radii).
@@ -471,7 +471,7 @@ class NavigationEngine:
             return
         gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
         std = std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,
-                              cfg.gnss_velocity_std_floor_mps)
+                             cfg.gnss_velocity_std_floor_mps)
         if not from_fixes:
             self._last_velocity_ns = velocity.stamp_ns
             self._velocity_from_fixes = False
@@ -761,5 +761,3 @@ def _mount_of(config: EngineConfig) -> ImuMount:
     """The IMU mount of the mount parameters, or one to learn from gravity."""
     rpy = config.imu_mount_rpy_rad
     return ImuMount(up_from_rpy(rpy[0], rpy[1]) if rpy is not None else None)
-
-
