@@ -64,7 +64,8 @@ def test_embedded_bag_gives_a_params_file_the_tools_take(tmp_path, capsys, caplo
     assert 'Allan deviation of' in output.read_text()
     text = (report / 'report.md').read_text()
     assert 'Allan deviation at rest' in text and 'odo_lag_s' in text
-    for image in ('allan.png', 'odometer_lag.png'):
+    assert 'additive offset' in text
+    for image in ('allan.png', 'odometer_lag.png', 'odometer_offset.png'):
         assert (report / image).read_bytes().startswith(PNG_SIGNATURE)
     replayed = tmp_path / 'replayed'
     assert replay.main([str(SIM_URBAN), '--output', str(replayed), '--params', str(output),

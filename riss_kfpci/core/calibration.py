@@ -209,6 +209,7 @@ class OffsetEstimate:
     offset_mps: float
     std_mps: float
     cells: int
+    scale: float = 1.0  # k
 
     @property
     def significant(self) -> bool:
@@ -251,12 +252,18 @@ class OdometerOffset:
         epochs = sum(v[0] for v in self._cells.values())
         return sum(v[1] for v in self._cells.values()) / epochs if epochs else math.nan
 
+    def cell_means(self) -> tuple[np.ndarray, np.ndarray]:
+        """The mean odometer and GPS speed of each cell with enough epochs (m/s)."""
+        sums = np.array([v for v in self._cells.values() if v[0] >= OFFSET_MIN_CELL_EPOCHS])
+        if sums.size == 0:
+            return np.empty(0), np.empty(0)
+        return sums[:, 1] / sums[:, 0], sums[:, 2] / sums[:, 0]
+
     def estimate(self) -> OffsetEstimate | None:
         """The offset and its standard error, or None until enough cells."""
-        sums = np.array([v for v in self._cells.values() if v[0] >= OFFSET_MIN_CELL_EPOCHS])
-        if sums.shape[0] < OFFSET_MIN_CELLS:
+        x, y = self.cell_means()
+        if x.size < OFFSET_MIN_CELLS:
             return None
-        x, y = sums[:, 1] / sums[:, 0], sums[:, 2] / sums[:, 0]
         design = np.column_stack((np.ones_like(x), x))
         (intercept, slope), *_ = np.linalg.lstsq(design, y, rcond=None)
         residual = y - design @ (intercept, slope)
@@ -265,7 +272,7 @@ class OdometerOffset:
         if not slope > 0.0:
             return None
         return OffsetEstimate(float(intercept / slope), math.sqrt(intercept_var) / float(slope),
-                              int(x.size))
+                              int(x.size), float(slope))
 
 
 class BiasInstability:

@@ -117,7 +117,8 @@ class LagFit:
     epochs: int
     grid_s: np.ndarray
     cost: np.ndarray        # mean squared residual per grid lag (m/s)^2
-    offset: OffsetEstimate | None = None  # GPS speed = k (odometer + offset), as the engine
+    offset: OffsetEstimate | None  # GPS speed = k (odometer + offset), as the engine learns it
+    offset_cells_mps: tuple[np.ndarray, np.ndarray]  # its points: cell means, odometer and GPS
 
     @property
     def odometer_error(self) -> float:
@@ -163,15 +164,16 @@ def odometer_lag(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
             lag += 0.5 * step * (left - right) / curvature
     odo = np.interp(t + lag, odo_t, magnitude)
     scale = float(odo @ speed) / float(odo @ odo)
+    offset = _odometer_offset(t, speed, odo, odo_t, magnitude)
     return LagFit(lag_s=lag, scale=scale, rms_mps=math.sqrt(float(cost[best])),
-                  epochs=int(t.size), grid_s=grid_s, cost=cost,
-                  offset=_odometer_offset(t, speed, odo, odo_t, magnitude))
+                  epochs=int(t.size), grid_s=grid_s, cost=cost, offset=offset.estimate(),
+                  offset_cells_mps=offset.cell_means())
 
 
 def _odometer_offset(t: np.ndarray, gps_mps: np.ndarray, odo_at_lag_mps: np.ndarray,
-                     odo_t: np.ndarray, odo_mps: np.ndarray) -> OffsetEstimate | None:
+                     odo_t: np.ndarray, odo_mps: np.ndarray) -> OdometerOffset:
     """
-    The engine's odometer offset (``core.calibration.OdometerOffset``) over the whole drive.
+    The engine's odometer offset statistics (``core.calibration``) over the whole drive.
 
     Its steady epochs: the odometer at speed and changing less than OFFSET_MAX_CHANGE_MPS
     from t - 1 s to t + 1 s; the odometer read at the lag.
@@ -182,7 +184,7 @@ def _odometer_offset(t: np.ndarray, gps_mps: np.ndarray, odo_at_lag_mps: np.ndar
     offset = OdometerOffset()
     for odo, gps in zip(odo_at_lag_mps[steady], gps_mps[steady]):
         offset.observe(float(odo), float(gps))
-    return offset.estimate()
+    return offset
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The calibrate tool's report: report.md with its figures, allan.png and odometer_lag.png."""
+"""The calibrate tool's report: report.md with its figures (allan, odometer lag and offset)."""
 
 import math
 from pathlib import Path
@@ -60,6 +60,27 @@ def plot_lag(cal: Calibration, path: Path) -> Path | None:
     return save_figure(figure, path)
 
 
+def plot_offset(cal: Calibration, path: Path) -> Path | None:
+    """GPS less odometer speed per 1 km/h cell of steady epochs, and the line fitted."""
+    if cal.lag is None or cal.lag.offset is None:
+        return None
+    odometer, gnss = cal.lag.offset_cells_mps
+    offset = cal.lag.offset
+    figure, (ax,) = new_figure()
+    ax.plot(odometer, gnss - odometer, 'o', ms=4, label='cell means (steady epochs)')
+    line = np.array([0.0, float(odometer.max())])
+    ax.plot(line, (offset.scale - 1.0) * line + offset.scale * offset.offset_mps, 'C3--',
+            label=f'k (odometer {"-" if offset.offset_mps < 0.0 else "+"} '
+                  f'{abs(offset.offset_mps):.3f} +- {offset.std_mps:.3f} m/s), '
+                  f'k = {offset.scale:.4f}')
+    ax.axhline(0.0, color='0.5', lw=0.8)
+    ax.set_xlabel('odometer speed, at the lag (m/s)')
+    ax.set_ylabel('GPS speed - odometer (m/s)')
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return save_figure(figure, path)
+
+
 def markdown(cal: Calibration, bag: str, params: str | None) -> str:
     """report.md: the figures, how each was found, and the parameters written."""
     noise, drift, lag, position = cal.noise, cal.drift, cal.lag, cal.position
@@ -111,7 +132,17 @@ def markdown(cal: Calibration, bag: str, params: str | None) -> str:
         parts += [f'- lag {lag.lag_s:.3f} s (positive: the odometer lags), scale k = '
                   f'{lag.scale:.4f} (the odometer reads {100 * lag.odometer_error:+.2f} %), '
                   f'residual {lag.rms_mps:.3g} m/s at {lag.epochs} epochs', '',
-                  '![odometer lag](odometer_lag.png)']
+                  '![odometer lag](odometer_lag.png)', '']
+        offset = lag.offset
+        if offset is None:
+            parts.append('- additive offset: too few 1 km/h cells of steady epochs to tell')
+        else:
+            parts += [f'- additive offset (GPS speed = k (odometer + offset) over the means of '
+                      f'{offset.cells} cells of 1 km/h of steady epochs, as the engine learns '
+                      f'it): {offset.offset_mps:+.3f} +- {offset.std_mps:.3f} m/s, '
+                      + ('written less two std' if offset.significant
+                         else 'not written (under four std)'), '',
+                      '![odometer offset](odometer_offset.png)']
     parts += ['', '## GPS noise', '',
               '- method: inputs only. Velocity: std of the GPS velocity at rest (assumes its '
               'noise is the same while moving). Position: the fixes against the GPS velocity '
@@ -145,9 +176,10 @@ def write_calibration_report(out_dir: Path, cal: Calibration, bag: str,
     """report.md and the plots into ``out_dir`` (created); the files written."""
     out_dir.mkdir()
     files = [plot_allan(cal, out_dir / 'allan.png')]
-    lag_plot = plot_lag(cal, out_dir / 'odometer_lag.png')
-    if lag_plot is not None:
-        files.append(lag_plot)
+    for plot in (plot_lag(cal, out_dir / 'odometer_lag.png'),
+                 plot_offset(cal, out_dir / 'odometer_offset.png')):
+        if plot is not None:
+            files.append(plot)
     report = out_dir / 'report.md'
     report.write_text(markdown(cal, bag, params), encoding='utf-8')
     return [report, *files]
