@@ -160,6 +160,17 @@ def main(argv=None) -> int:
         a, b = out[60.0], out[120.0]
         print(f'| {name} | {label} | {a[0]:.2f} / {a[1]:.2f} | {100 * a[2]:.1f} % | '
               f'{b[0]:.2f} / {b[1]:.2f} | {100 * b[2]:.1f} % |')
+    print()
+    print("Per grade over the seeds: mean of the drives' means / worst of their worsts (m)")
+    print('| grade | params | 60 s | 120 s |')
+    print('| --- | --- | --- | --- |')
+    for grade in args.grades:
+        for label in args.sets:
+            outs = [out for name, set_label, out in results
+                    if set_label == label and name.rsplit('_', 1)[0] == grade]
+            cells = [f'{sum(o[d][0] for o in outs) / len(outs):.2f} / '
+                     f'{max(o[d][1] for o in outs):.2f}' for d in (60.0, 120.0)]
+            print(f'| {grade} (x{len(outs)}) | {label} | {cells[0]} | {cells[1]} |')
     return 0
 
 
