@@ -275,6 +275,21 @@ class OdometerOffset:
                               int(x.size), float(slope))
 
 
+def scale_error_after_offset(scale_error: float, mean_speed_mps: float, old_mps: float,
+                             new_mps: float) -> float:
+    """
+    The odometer scale error s' that keeps the speed at the mean speed v across an offset change.
+
+    The scale state took what it could of the offset before it was known: (1 + s) (v + old) =
+    (1 + s') (v + new), or the two would count it twice until GPS pulls s back (Kingston, seeds
+    0-3, without this: 4.24 / 5.75 m at 60 / 120 s, with it 3.63 / 4.55). Unchanged without a
+    mean speed.
+    """
+    if new_mps == old_mps or not mean_speed_mps > 0.0:
+        return scale_error
+    return (1.0 + scale_error) * (mean_speed_mps + old_mps) / (mean_speed_mps + new_mps) - 1.0
+
+
 class BiasInstability:
     """Pairs of consecutive GPS-confirmed stops: (Dt s, d^2, noise variance of d)."""
 

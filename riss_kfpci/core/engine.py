@@ -29,6 +29,7 @@ from riss_kfpci.core.calibration import (
     OnlineCalibration,
     rest_noise_of,
     save_state,
+    scale_error_after_offset,
 )
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
@@ -719,22 +720,11 @@ class NavigationEngine:
                                 if getattr(learned, name) != getattr(self.config, name))
             _LOG.info('self-calibration: %s', changed)
             self._catch_up()
-            self._hand_offset_to_scale(self.config.odo_offset_mps, learned.odo_offset_mps)
+            kf = self._filter
+            kf.odometer_scale_error = scale_error_after_offset(
+                kf.odometer_scale_error, self.calibration.lag.offset.mean_speed_mps,
+                self.config.odo_offset_mps, learned.odo_offset_mps)
             self._configure(learned)
-
-    def _hand_offset_to_scale(self, old_mps: float, new_mps: float) -> None:
-        """
-        Keep the speed at the drive's mean speed v across an odometer offset change.
-
-        The scale state took what it could of the offset before it was known: (1 + s) (v +
-        old) = (1 + s') (v + new), or the two would count it twice until GPS pulls s back.
-        """
-        mean_mps = self.calibration.lag.offset.mean_speed_mps
-        if new_mps == old_mps or not mean_mps > 0.0:
-            return
-        kf = self._filter
-        kf.odometer_scale_error = ((1.0 + kf.odometer_scale_error) * (mean_mps + old_mps)
-                                   / (mean_mps + new_mps) - 1.0)
 
     def _time_since_gnss_s(self) -> float:
         if self._last_gnss_ns is None or self._gate.stamp_ns is None:

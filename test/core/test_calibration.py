@@ -26,6 +26,7 @@ from riss_kfpci.core.calibration import (
     OFFSET_SHRINK_SIGMAS,
     OffsetEstimate,
     OnlineCalibration,
+    scale_error_after_offset,
 )
 from riss_kfpci.core.config import DEG, EngineConfig
 from riss_kfpci.core.engine import NavigationEngine
@@ -149,6 +150,13 @@ def test_the_offset_is_used_at_its_lower_bound_and_dropped_when_no_longer_signif
     again = calibration.decide(learned, prior)
     assert again is not None and again.odo_offset_mps == prior.odo_offset_mps
     assert calibration.effective(prior) == prior
+
+
+def test_an_offset_change_keeps_the_speed_at_the_mean_speed():
+    scale = scale_error_after_offset(-0.012, 9.0, 0.0, 0.14)
+    assert (1.0 + scale) * (9.0 + 0.14) == pytest.approx((1.0 - 0.012) * 9.0, rel=1e-12)
+    assert scale_error_after_offset(scale, 9.0, 0.14, 0.0) == pytest.approx(-0.012, rel=1e-12)
+    assert scale_error_after_offset(0.01, math.nan, 0.0, 0.14) == 0.01  # no steady epoch yet
 
 
 def test_gps_noise_scale_only_grows_and_is_bounded():
