@@ -224,4 +224,5 @@ def test_the_calibration_status_shows_stop_decisions_and_learned_values():
     assert calibration.message.endswith('gyro bias 108 deg/h')  # the default's 0.03 deg/s
     drive.report(engine_status(learned=LearnedValues()))
     assert values(drive.calibration)['odometer_lag_s'] == 'learning'
+    assert values(drive.calibration)['odometer_offset_mps'] == 'learning'
     assert values(drive.calibration)['course_bias_deg_per_h'] == 'learning'

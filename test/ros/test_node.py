@@ -249,8 +249,12 @@ def test_replay_learns_the_odometer_lag_and_saves_it_at_shutdown(replay_run):
     # 108 deg/h: nothing tightened).
     assert int(last['course_epochs']) > 300 and float(last['course_bias_deg_per_h']) > 30.0
     assert float(last['gyro_bias_std_deg_per_h_in_use']) == pytest.approx(108.0)
+    # The embedded drive's odometer rounds whole km/h: an offset estimated, not used.
+    assert last['odometer_offset_mps'].endswith(' cells)')
+    assert float(last['odo_offset_mps_in_use']) == 0.0
     saved = json.loads(replay_run['calibration_path'].read_text())
     assert saved['odo_lag_s'] == pytest.approx(0.2, abs=0.05)
+    assert saved['odo_offset_mps'] is None
     assert 'self-calibration saved to' in replay_run['node_output']
 
 
