@@ -729,7 +729,7 @@ def train_model(data: TrainingData, settings: TrainingSettings, version: int) ->
                        for m in fold_models]
         fit = held_out_fit(made, corrections, folds, settings.max_gain)
         shadows = replace(held_out_shadows(corrections, fit.gain), score=fit.score,
-                          gain=fit.gain, significance=fit.significance)
+                          significance=fit.significance)  # the gain: fit.gain already
         why_not = _physical_gate(shadows, settings)
         if why_not is None:
             if best is None or shadows.score > best[1].score:
