@@ -3,7 +3,7 @@ Issue 14's table: the KF against KF-PCI per formulation and against the oracle, 
 
 Run from the repository root:
 ``PYTHONPATH=. .venv/bin/python benchmarks/pci_targets.py [--drives mems_21 ...] [--inputs rate
-physical] [--set pci_max_gain=1.0 ...] [--kingston]``.
+physical] [--set pci_max_gain=1.0 ...] [--kingston] [--kingston-gyros adi_0 mems_3 ...]``.
 
 Each simulated drive ``PROFILE_SEED`` is ``riss_kfpci_simulate OUT --seed SEED --duration 3600
 --gyro-errors PROFILE`` (with the simulator's default extra rate nonlinearity, the structure a
@@ -14,7 +14,10 @@ nonlinearity or g-sensitivity, what a PCI of the rate and the acceleration can r
 figure comes from ``riss_kfpci_evaluate BAG --durations 60 120 --count 10`` (outage placement
 seed 0), the KF with the shipped defaults, KF-PCI with ``pci_input`` set per formulation plus
 the ``--set`` values; ``--kingston`` adds the Kingston bags of ``out/`` (``make kingston``'s
-imports; no oracle).
+imports; no oracle); ``--kingston-gyros PROFILE_SEED`` imports the real Kingston drive with that
+gyro profile and seed (``riss_kfpci_import_navinst --gyro-errors PROFILE --seed SEED``: the
+real trajectory, OBD and GPS, a simulated gyro error on the real gyro) and its two oracles
+(``--gyro-error-terms``), rows ``kingston_PROFILE_SEED``.
 
 Printed per drive and duration: the KF's mean of the per-outage max error; each formulation's, its
 improvement 1 - KF-PCI / KF, the largest per-outage KF-PCI / KF ratio and the models used of
@@ -31,8 +34,8 @@ from pathlib import Path
 import sys
 import tempfile
 
-from common import machine_line, ROOT
-from riss_kfpci.cli import evaluate, simulate
+from common import KINGSTON_DATASET, machine_line, ROOT
+from riss_kfpci.cli import evaluate, import_navinst, simulate
 
 DEFAULT_DRIVES = ('mems_21', 'mems_22', 'automotive_21', 'automotive_22', 'adi_21',
                   'tactical_21')
@@ -53,6 +56,18 @@ def simulated_bag(work: Path, drive: str, oracle: str | None) -> Path:
         argv += ['--gyro-error-terms', *ORACLES[oracle]]
     if simulate.main(argv) != 0:
         raise RuntimeError(f'riss_kfpci_simulate failed for {bag}')
+    return bag
+
+
+def kingston_import(work: Path, drive: str, oracle: str | None) -> Path:
+    """Import Kingston with the gyro errors of ``drive`` (PROFILE_SEED), or an oracle's."""
+    profile, seed = drive.rsplit('_', 1)
+    bag = work / ('kingston_' + drive + ('_' + oracle if oracle else ''))
+    argv = [str(KINGSTON_DATASET), str(bag), '--gyro-errors', profile, '--seed', seed, '-q']
+    if oracle:
+        argv += ['--gyro-error-terms', *ORACLES[oracle]]
+    if import_navinst.main(argv) != 0:
+        raise RuntimeError(f'riss_kfpci_import_navinst failed for {bag}')
     return bag
 
 
@@ -90,15 +105,21 @@ def cell(kf: list[float], other: list[float], models: tuple[int, int] | None) ->
 def main(argv: list[str] | None = None) -> int:
     """Print the table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--drives', nargs='+', default=list(DEFAULT_DRIVES),
-                        help='simulated drives PROFILE_SEED (default: %(default)s)')
+    parser.add_argument('--drives', nargs='*', default=list(DEFAULT_DRIVES),
+                        help='simulated drives PROFILE_SEED, none if given no value '
+                             '(default: %(default)s)')
     parser.add_argument('--inputs', nargs='+', default=['rate', 'physical'],
                         choices=['rate', 'physical', 'paper', 'paper_feed_forward'])
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                         help='an engine parameter for every KF-PCI run (repeatable)')
     parser.add_argument('--kingston', action='store_true',
                         help='also the Kingston bags of out/ (make kingston)')
+    parser.add_argument('--kingston-gyros', nargs='+', default=[], metavar='PROFILE_SEED',
+                        help='also the Kingston drive imported with these gyro errors, with '
+                             'oracles (e.g. adi_0 mems_3)')
     args = parser.parse_args(argv)
+    if args.kingston_gyros and not KINGSTON_DATASET.is_dir():
+        parser.error(f'{KINGSTON_DATASET} is missing: --kingston-gyros imports from it')
     print(machine_line())
     work = Path(tempfile.mkdtemp(prefix='pci_targets_'))
     extra = ''.join(f'{item.split("=", 1)[0]}: {item.split("=", 1)[1]}\n' for item in args.set)
@@ -111,7 +132,10 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(2) as pool:
         futures = {(drive, oracle): pool.submit(simulated_bag, work, drive, oracle)
                    for drive in args.drives for oracle in (None, *ORACLES)}
-        for drive in args.drives:
+        futures |= {('kingston_' + drive, oracle):
+                    pool.submit(kingston_import, work, drive, oracle)
+                    for drive in args.kingston_gyros for oracle in (None, *ORACLES)}
+        for drive in [*args.drives, *('kingston_' + d for d in args.kingston_gyros)]:
             bags[drive] = {oracle or 'kf': str(futures[drive, oracle].result())
                            for oracle in (None, *ORACLES)}
     if args.kingston:
@@ -150,7 +174,24 @@ def main(argv: list[str] | None = None) -> int:
                             else 'none (the motion oracle is not better)')
             print(f'| {drive} | {case[8:]} | {mean_kf:.2f} | ' + ' | '.join(cells)
                   + f' | {" | ".join(oracle_cells)} | {headroom} |')
+    print_means(results, list(bags), [*args.inputs, *ORACLES])
     return 0
+
+
+def print_means(results: dict, drives: list[str], labels: list[str]) -> None:
+    """Per duration and column: the mean over the drives of 1 - mean / KF's mean, worst ratio."""
+    for case in (f'outages_{d}s' for d in DURATIONS_S):
+        parts = []
+        for label in labels:
+            pairs = [(results[d, 'kf'][case][0], results[d, label][case][0]) for d in drives
+                     if (d, label) in results]
+            if not pairs:
+                continue
+            gains = [1.0 - sum(other) / sum(kf) for kf, other in pairs]
+            ratio = max(b / a for kf, other in pairs for a, b in zip(kf, other))
+            parts.append(f'{label} {100.0 * sum(gains) / len(gains):+.1f} % ({ratio:.2f}x, '
+                         f'{len(pairs)} drives)')
+        print(f'Mean over the drives, {case[8:]}: ' + '; '.join(parts))
 
 
 if __name__ == '__main__':
