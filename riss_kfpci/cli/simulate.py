@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--obd-truncate', action='store_true',
                         help='the odometer truncates to whole km/h instead of rounding: it reads '
                              '0.5 km/h low at every speed, as some OBD-II loggers do')
+    parser.add_argument('--obd-clock-drift-ppm', type=float, default=0.0, metavar='PPM',
+                        help="the odometer's lag grows by this many microseconds per second, a "
+                             "logger's clock drifting against the GPS (default: %(default)g)")
     parser.add_argument('--creep-probability', type=float, default=0.0, metavar='P',
                         help='probability that the car creeps and turns slowly under the cut-off '
                              'before a stop (default: %(default)g)')
@@ -88,6 +91,7 @@ def _simulate(args: argparse.Namespace) -> int:
             gyro_cubic_at_30dps_radps=math.radians(args.gyro_cubic),
             odo_zero_below_mps=args.obd_cutoff_kmh / 3.6,
             odo_truncate=args.obd_truncate,
+            odo_clock_drift_ppm=args.obd_clock_drift_ppm,
             creep_probability=args.creep_probability,
             accelerometer=args.accelerometer,
             reverse_probability=args.reverse_probability))

@@ -21,7 +21,9 @@ Sensors (each error source from its own seeded stream):
 - odometer (OBD-II), 1 Hz: (1 + s_od) v(t - 0.2 s) quantized to 1 km/h, s_od ~ U(-1.2 %, -0.8 %),
   reported as zero below ``odo_zero_below_mps`` (real OBD reads 0 below a few km/h; off by
   default); rounded, or truncated with ``odo_truncate`` (0.5 km/h low at every speed, as the
-  Kingston drive's CarChip logger reads against its reference);
+  Kingston drive's CarChip logger reads against its reference); with ``odo_clock_drift_ppm``
+  the lag changes by that many microseconds per second of the drive (a logger's clock drifting
+  against the GPS: Kingston's lag goes from -0.5 s to 0 s over the hour, about 140 ppm);
 - GPS position, 1 Hz: per axis a Gauss-Markov error (sigma 1.2 m, tau 30 s) plus 0.3 m white,
   and multipath jumps (Poisson, one per 120 s on average, lasting 2-8 s, 10-40 m in a random
   direction) during which the reported std rises only to 4 m; reported std 1.3 m otherwise,
@@ -112,6 +114,7 @@ class SimulationConfig:
     odo_quantum_mps: float = KMH
     odo_zero_below_mps: float = 0.0
     odo_truncate: bool = False
+    odo_clock_drift_ppm: float = 0.0
     creep_probability: float = 0.0
     creep_speed_mps: tuple[float, float] = (0.3, 1.0)
     creep_duration_s: tuple[float, float] = (5.0, 15.0)
@@ -436,7 +439,8 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     sec_t = np.arange(int(math.floor(duration_s)) + 1, dtype=np.float64)
     sec_t = sec_t[sec_t <= truth_t[-1]]
     odo_scale = rng_odo.uniform(*cfg.odo_scale_error)
-    lagged = np.interp(sec_t - cfg.odo_lag_s, truth_t, node_speed, left=0.0)
+    lag_s = cfg.odo_lag_s + 1e-6 * cfg.odo_clock_drift_ppm * sec_t
+    lagged = np.interp(sec_t - lag_s, truth_t, node_speed, left=0.0)
     if not cfg.odo_signed:
         lagged = np.abs(lagged)  # OBD-II: the speed's magnitude
     quantize = np.trunc if cfg.odo_truncate else np.round

@@ -185,6 +185,17 @@ def test_a_truncating_odometer_reads_half_a_km_h_low():
     assert np.mean(residual) == pytest.approx(-quantum / 2, abs=0.03)
 
 
+def test_an_odometer_clock_that_drifts_grows_the_lag():
+    drifting = simulate_drive(seed=3, duration_s=600.0,
+                              config=SimulationConfig(odo_clock_drift_ppm=500.0))
+    late = drifting.speed_t_s > 300.0
+    lag_s = 0.2 + 500e-6 * drifting.speed_t_s[late]
+    lagged = np.interp(drifting.speed_t_s[late] - lag_s, drifting.truth_t_s,
+                       drifting.truth_speed_mps)
+    residual = drifting.speed_mps[late] - (1 + drifting.odo_scale_error) * lagged
+    assert np.max(np.abs(residual)) <= 0.5 / 3.6 + 1e-9  # rounding only, at the drifted lag
+
+
 def test_cli(tmp_path, capsys):
     out = tmp_path / 'cli_sim'
     assert cli.main([str(out), '--seed', '2', '--duration', '60', '--obd-truncate']) == 0
