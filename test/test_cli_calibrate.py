@@ -65,6 +65,8 @@ def test_embedded_bag_gives_a_params_file_the_tools_take(tmp_path, capsys, caplo
     text = (report / 'report.md').read_text()
     assert 'Allan deviation at rest' in text and 'odo_lag_s' in text
     assert 'additive offset' in text
+    assert 'lag per 900 s of the drive: 0-900 s +0.2' in text  # a lag of its own, steady
+    assert 'lag drifts' not in text and 'lag drifts' not in caplog.text
     for image in ('allan.png', 'odometer_lag.png', 'odometer_offset.png'):
         assert (report / image).read_bytes().startswith(PNG_SIGNATURE)
     replayed = tmp_path / 'replayed'
@@ -130,6 +132,17 @@ def test_a_foreign_bag_with_its_topics(tmp_path, capsys, caplog):
     assert loaded.engine.odo_lag_s == EngineConfig().odo_lag_s  # no GPS velocity: not estimated
     assert 'odo_lag_s and odo_scale_init_std not estimated' in caplog.text
     assert 's at rest: the gyro figures are uncertain' in caplog.text
+
+
+def test_an_odometer_clock_that_drifts_is_reported(tmp_path, capsys, caplog):
+    """The lag 0.2 s at the start, 300 ppm less every second: -0.4 s after 2000 s."""
+    bag, output = tmp_path / 'bag', tmp_path / 'params.yaml'
+    write_drive_bag(bag, simulate_drive(9, 2000.0, SimulationConfig(odo_clock_drift_ppm=-300.0)))
+    code, err = run([bag, '--output', output, '--report', tmp_path / 'report'], capsys)
+    assert code == 0, err
+    assert re.search(r'the odometer lag drifts over the drive \(\+0\.0[5-8] s from 0 s, '
+                     r'-0\.2[0-3] s from 900 s', caplog.text), caplog.text
+    assert load_parameters(output).engine.odo_lag_s == pytest.approx(-0.1, abs=0.05)
 
 
 def test_no_stops_is_a_one_line_error(tmp_path, capsys):

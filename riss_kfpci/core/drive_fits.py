@@ -28,6 +28,8 @@ STEADY_SIGMAS = 5.0
 EDGE_S = 1.0  # trimmed from each end of a stretch at rest (the odometer's and GPS's latency)
 LAG_GRID_S = np.round(np.arange(-1.0, 1.0001, 0.05), 10)
 MIN_GPS_SPEED_MPS = 2.0
+LAG_DRIFT_WINDOW_S = 900.0    # the drive cut into windows of GPS time for the lag's drift
+LAG_DRIFT_MIN_EPOCHS = 200    # epochs at speed in a window before its lag counts
 BASELINES_S = (1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 60.0)
 
 
@@ -168,6 +170,38 @@ def odometer_lag(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
     return LagFit(lag_s=lag, scale=scale, rms_mps=math.sqrt(float(cost[best])),
                   epochs=int(t.size), grid_s=grid_s, cost=cost, offset=offset.estimate(),
                   offset_cells_mps=offset.cell_means())
+
+
+@dataclass(frozen=True)
+class LagWindow:
+    """The odometer lag over one window of the drive (``lag_drift``)."""
+
+    start_s: float
+    end_s: float
+    lag_s: float
+    epochs: int
+
+
+def lag_drift(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
+              gps_speed_mps: np.ndarray, max_gap_s: float,
+              window_s: float = LAG_DRIFT_WINDOW_S) -> tuple[LagWindow, ...]:
+    """
+    ``odometer_lag`` over consecutive windows of ``window_s`` of GPS time.
+
+    Only windows with at least LAG_DRIFT_MIN_EPOCHS epochs at speed count. An odometer
+    logger's clock that drifts against the GPS makes the lag change over a drive (Kingston's:
+    -0.50 s in its first 15 min, 0.00 s in its last), which one lag for the whole drive averages.
+    """
+    if gps_t.size == 0:
+        return ()
+    out = []
+    for start in np.arange(float(gps_t[0]), float(gps_t[-1]), window_s):
+        inside = (gps_t >= start) & (gps_t < start + window_s)
+        fit = odometer_lag(odo_t, odo_mps, gps_t[inside], gps_speed_mps[inside], max_gap_s)
+        if fit is not None and fit.epochs >= LAG_DRIFT_MIN_EPOCHS:
+            out.append(LagWindow(float(start), float(min(start + window_s, gps_t[-1])),
+                                 fit.lag_s, fit.epochs))
+    return tuple(out)
 
 
 def _odometer_offset(t: np.ndarray, gps_mps: np.ndarray, odo_at_lag_mps: np.ndarray,

@@ -46,7 +46,10 @@ from riss_kfpci.core.constants import NODE_NAME, NS_PER_S
 from riss_kfpci.core.drive_fits import (
     at_rest_mask,
     EDGE_S,
+    lag_drift,
+    LAG_DRIFT_WINDOW_S,
     LagFit,
+    LagWindow,
     odometer_lag,
     position_noise,
     PositionNoise,
@@ -76,6 +79,7 @@ MIN_DRIFT_STOPS = 4
 FEW_STOPS_S = 60.0          # less time at rest than this gives uncertain gyro figures
 MIN_DRIFT_SPAN_S = 300.0
 VELOCITY_PAIR_S = 0.05      # a GPS velocity this close to a fix is taken at the fix
+LAG_DRIFT_WARN_S = 0.15      # windowed lags this far apart: the clocks drift (a warning)
 
 
 class CalibrationError(ValueError):
@@ -198,6 +202,7 @@ class Calibration:
     drift: BiasDrift | None
     bias_at_rest_max_radps: float
     lag: LagFit | None
+    lag_windows: tuple[LagWindow, ...]  # the lag per window of the drive (its drift)
     velocity_noise_mps: float
     velocity_epochs: int
     position: PositionNoise | None
@@ -224,6 +229,15 @@ class Calibration:
                          'odo_scale_init_std not estimated')
         if self.position is None:
             found.append('no GPS velocity at the fixes: the GPS position noise not measured')
+        lags = [w.lag_s for w in self.lag_windows]
+        if lags and max(lags) - min(lags) >= LAG_DRIFT_WARN_S:
+            first, last = self.lag_windows[0], self.lag_windows[-1]
+            found.append(f'the odometer lag drifts over the drive ({first.lag_s:+.2f} s from '
+                         f'{first.start_s:.0f} s, {last.lag_s:+.2f} s from {last.start_s:.0f} s;'
+                         f' {min(lags):+.2f} .. {max(lags):+.2f} s per {LAG_DRIFT_WINDOW_S:.0f}'
+                         ' s): the clocks of the odometer and the GPS drift apart; odo_lag_s is'
+                         " the whole drive's, the engine follows the drift only with "
+                         'self_calibration true')
         return found
 
 
@@ -285,9 +299,12 @@ def calibrate(drive: Drive, config: EngineConfig) -> Calibration:
     if len(segments) >= 3:
         drift = bias_drift(times, means, white ** 2 / lengths)
     lag = None
+    lag_windows: tuple[LagWindow, ...] = ()
     if has_velocity and drive.odo_t.size:
         lag = odometer_lag(drive.odo_t, drive.odo_mps, drive.vel_t, vel_speed,
                            max_gap_s=READING_AGE_S)
+        lag_windows = lag_drift(drive.odo_t, drive.odo_mps, drive.vel_t, vel_speed,
+                                max_gap_s=READING_AGE_S)
     velocity_noise, velocity_epochs = _velocity_noise(drive, segments)
     position = _position_noise(drive, velocity_noise)
     calibration = Calibration(
@@ -295,7 +312,8 @@ def calibrate(drive: Drive, config: EngineConfig) -> Calibration:
         segments_s=tuple((float(drive.gyro_t[a]), (b - a) * dt) for a, b in segments),
         curve=curve, noise=noise, drift=drift,
         bias_at_rest_max_radps=float(np.max(np.abs(means - earth))),
-        lag=lag, velocity_noise_mps=velocity_noise, velocity_epochs=velocity_epochs,
+        lag=lag, lag_windows=lag_windows, velocity_noise_mps=velocity_noise,
+        velocity_epochs=velocity_epochs,
         position=position, course_bias=_course_bias(drive, yaw, config, white),
         reported_position_std_m=_median(drive.fix_std_m),
         reported_velocity_std_mps=_median(drive.vel_std_mps), entries={})

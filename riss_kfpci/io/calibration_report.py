@@ -7,6 +7,7 @@ import numpy as np
 
 from riss_kfpci.core.allan import FLICKER_FLOOR
 from riss_kfpci.core.config import DEG, EngineConfig
+from riss_kfpci.core.drive_fits import LAG_DRIFT_WINDOW_S
 from riss_kfpci.io.calibration import Calibration, yaml_value
 from riss_kfpci.io.report import markdown_grid, new_figure, save_figure
 
@@ -133,6 +134,12 @@ def markdown(cal: Calibration, bag: str, params: str | None) -> str:
                   f'{lag.scale:.4f} (the odometer reads {100 * lag.odometer_error:+.2f} %), '
                   f'residual {lag.rms_mps:.3g} m/s at {lag.epochs} epochs', '',
                   '![odometer lag](odometer_lag.png)', '']
+        if cal.lag_windows:
+            parts += [f'- lag per {LAG_DRIFT_WINDOW_S:.0f} s of the drive: '
+                      + ', '.join(f'{w.start_s:.0f}-{w.end_s:.0f} s {w.lag_s:+.2f} s'
+                                  for w in cal.lag_windows)
+                      + ' (it changes where the clocks of the odometer and the GPS drift apart)',
+                      '']
         offset = lag.offset
         if offset is None:
             parts.append('- additive offset: too few 1 km/h cells of steady epochs to tell')

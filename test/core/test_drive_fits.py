@@ -7,6 +7,7 @@ import pytest
 
 from riss_kfpci.core.drive_fits import (
     at_rest_mask,
+    lag_drift,
     odometer_lag,
     position_noise,
     robust_std,
@@ -113,3 +114,20 @@ def test_robust_std_ignores_outliers():
     values = rng.standard_normal(10_000)
     values[:200] = 50.0
     assert robust_std(values) == pytest.approx(1.0, rel=0.06)
+
+
+def test_the_lag_of_an_odometer_whose_clock_drifts():
+    """-0.5 s at the start, 0 at the end of an hour (170 ppm): each window finds its own lag."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 3600.0, 1.0)
+    speed = lambda s: 10.0 + 5.0 * np.sin(2.0 * math.pi * s / 37.0)  # noqa: E731
+    lag = -0.5 + 0.5 * t / 3600.0
+    gps = speed(t) + 0.05 * rng.standard_normal(t.size)
+    windows = lag_drift(t, speed(t - lag), t, gps, max_gap_s=1.5)
+    assert len(windows) == 4
+    for window in windows:
+        middle = 0.5 * (window.start_s + window.end_s)
+        assert window.lag_s == pytest.approx(-0.5 + 0.5 * middle / 3600.0, abs=0.03)
+    steady = lag_drift(t, speed(t - 0.2), t, gps, max_gap_s=1.5)
+    assert all(w.lag_s == pytest.approx(0.2, abs=0.03) for w in steady)
+    assert lag_drift(t[:100], speed(t[:100]), t[:100], gps[:100], max_gap_s=1.5) == ()
