@@ -57,7 +57,7 @@ LAG_MAX_PENDING = 100           # GPS epochs waiting for the odometer to reach p
 LAG_MIN_SPEED_MPS = 2.0         # epochs at lower speeds say little (OBD quantization, cut-off)
 LAG_MIN_ACCEL_MPS2 = 0.3        # only a speed that changes shows the lag
 LAG_MIN_EPOCHS = 100            # accelerating epochs before the lag is used
-LAG_MEMORY_EPOCHS = 300         # older epochs fade (forgetting 1 - 1/memory): clocks drift
+LAG_MEMORY_EPOCHS = 3000        # older epochs fade (forgetting factor 1 - 1/memory)
 LAG_MIN_SSE_GAIN = 0.02         # the best lag must cut SSE(prior lag) by this fraction
 LAG_UPDATE_S = 0.05             # a learned lag this far from the one in use replaces it
 

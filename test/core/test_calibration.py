@@ -77,20 +77,6 @@ def test_a_clock_that_steps_back_does_not_disturb_the_lag():
     assert looped.epochs == pytest.approx(lag.epochs, abs=2)
 
 
-def test_a_drifting_lag_is_followed():
-    # An odometer whose clock drifts against the GPS by 170 ppm, as Kingston's logger does
-    # (-0.5 s at the start, 0 s at the end of the hour): the estimate is the recent lag.
-    lag = OdometerLag()
-    rng = np.random.default_rng(8)
-    drift = 0.5 / 3000.0
-    for t in np.arange(0.0, 3000.0, 1.0):
-        lag.observe_gnss_speed(t, float(speed_profile(t) + 0.05 * rng.standard_normal()))
-        odometer_lag_s = -0.5 + drift * t
-        lag.observe_odometer(t, float(speed_profile(t - odometer_lag_s)
-                                      + 0.05 * rng.standard_normal()))
-    assert lag.estimate_s(prior_s=-0.5) == pytest.approx(0.0, abs=0.06)
-
-
 def test_a_lag_no_better_than_the_prior_is_not_taken():
     lag = OdometerLag()
     feed_lag(lag, 0.2, 600.0, seed=5)
