@@ -40,6 +40,7 @@ from riss_kfpci.core.calibration import (
     COURSE_BIAS_MARGIN,
     CourseBias,
     DRIVING_NOISE_FACTOR,
+    LAG_MEMORY_EPOCHS,
 )
 from riss_kfpci.core.config import DEG, EngineConfig
 from riss_kfpci.core.constants import NODE_NAME, NS_PER_S
@@ -236,8 +237,9 @@ class Calibration:
                          f'{first.start_s:.0f} s, {last.lag_s:+.2f} s from {last.start_s:.0f} s;'
                          f' {min(lags):+.2f} .. {max(lags):+.2f} s per {LAG_DRIFT_WINDOW_S:.0f}'
                          ' s): the clocks of the odometer and the GPS drift apart; odo_lag_s is'
-                         " the whole drive's, the engine follows the drift only with "
-                         'self_calibration true')
+                         " the whole drive's mean (with self_calibration true the engine's "
+                         f'online estimate follows a drift, slowly: it forgets over '
+                         f'{LAG_MEMORY_EPOCHS} epochs)')
         return found
 
 
