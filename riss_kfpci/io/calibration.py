@@ -80,7 +80,7 @@ MIN_DRIFT_STOPS = 4
 FEW_STOPS_S = 60.0          # less time at rest than this gives uncertain gyro figures
 MIN_DRIFT_SPAN_S = 300.0
 VELOCITY_PAIR_S = 0.05      # a GPS velocity this close to a fix is taken at the fix
-LAG_DRIFT_WARN_S = 0.15      # windowed lags this far apart: the clocks drift (a warning)
+LAG_DRIFT_WARN_S = 0.15     # windowed lags this far apart: the clocks drift (a warning)
 
 
 class CalibrationError(ValueError):

@@ -117,7 +117,7 @@ def test_robust_std_ignores_outliers():
 
 
 def test_the_lag_of_an_odometer_whose_clock_drifts():
-    """-0.5 s at the start, 0 at the end of an hour (170 ppm): each window finds its own lag."""
+    """-0.5 s at the start, 0 at the end of an hour (139 ppm): each window finds its own lag."""
     rng = np.random.default_rng(3)
     t = np.arange(0.0, 3600.0, 1.0)
     speed = lambda s: 10.0 + 5.0 * np.sin(2.0 * math.pi * s / 37.0)  # noqa: E731
