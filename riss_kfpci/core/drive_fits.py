@@ -20,14 +20,19 @@ import math
 
 import numpy as np
 
-from riss_kfpci.core.calibration import OdometerOffset, OFFSET_MAX_CHANGE_MPS, OffsetEstimate
+from riss_kfpci.core.calibration import (
+    LAG_MIN_SPEED_MPS,
+    OdometerOffset,
+    OFFSET_MAX_CHANGE_MPS,
+    OffsetEstimate,
+)
 
 ROBUST_STD = 1.4826  # std / median absolute deviation of a normal
 BLOCK_S = 1.0
 STEADY_SIGMAS = 5.0
 EDGE_S = 1.0  # trimmed from each end of a stretch at rest (the odometer's and GPS's latency)
 LAG_GRID_S = np.round(np.arange(-1.0, 1.0001, 0.05), 10)
-MIN_GPS_SPEED_MPS = 2.0
+MIN_GPS_SPEED_MPS = LAG_MIN_SPEED_MPS  # the engine's: slower epochs say little
 LAG_DRIFT_WINDOW_S = 900.0    # the drive cut into windows of GPS time for the lag's drift
 LAG_DRIFT_MIN_EPOCHS = 200    # epochs at speed in a window before its lag counts
 BASELINES_S = (1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 60.0)
@@ -138,6 +143,23 @@ def odometer_lag(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
     ``max_gap_s`` apart), at the GPS epochs above MIN_GPS_SPEED_MPS whose t + L lies inside the
     odometer's record for every L of the grid (the same epochs for every L).
     """
+    search = _lag_search(odo_t, odo_mps, gps_t, gps_speed_mps, max_gap_s, grid_s)
+    if search is None:
+        return None
+    t, speed, lag, cost = search
+    magnitude = np.abs(odo_mps)
+    odo = np.interp(t + lag, odo_t, magnitude)
+    scale = float(odo @ speed) / float(odo @ odo)
+    offset = _odometer_offset(t, speed, odo, odo_t, magnitude)
+    return LagFit(lag_s=lag, scale=scale, rms_mps=math.sqrt(float(np.min(cost))),
+                  epochs=int(t.size), grid_s=grid_s, cost=cost, offset=offset.estimate(),
+                  offset_cells_mps=offset.cell_means())
+
+
+def _lag_search(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
+                gps_speed_mps: np.ndarray, max_gap_s: float, grid_s: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray] | None:
+    """``odometer_lag``'s epochs (t, GPS speed), lag and cost per grid lag; None: too few."""
     fast = gps_speed_mps > MIN_GPS_SPEED_MPS
     t, speed = gps_t[fast], gps_speed_mps[fast]
     usable = np.ones(t.size, dtype=bool)
@@ -151,11 +173,9 @@ def odometer_lag(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
         return None
     magnitude = np.abs(odo_mps)
     cost = np.empty(grid_s.size)
-    scales = np.empty(grid_s.size)
     for k, lag in enumerate(grid_s):
         odo = np.interp(t + lag, odo_t, magnitude)
-        scales[k] = float(odo @ speed) / float(odo @ odo)
-        cost[k] = float(np.mean((speed - scales[k] * odo) ** 2))
+        cost[k] = float(np.mean((speed - float(odo @ speed) / float(odo @ odo) * odo) ** 2))
     best = int(np.argmin(cost))
     lag = float(grid_s[best])
     if 0 < best < grid_s.size - 1:
@@ -164,12 +184,7 @@ def odometer_lag(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
         if curvature > 0.0:
             step = float(grid_s[1] - grid_s[0])
             lag += 0.5 * step * (left - right) / curvature
-    odo = np.interp(t + lag, odo_t, magnitude)
-    scale = float(odo @ speed) / float(odo @ odo)
-    offset = _odometer_offset(t, speed, odo, odo_t, magnitude)
-    return LagFit(lag_s=lag, scale=scale, rms_mps=math.sqrt(float(cost[best])),
-                  epochs=int(t.size), grid_s=grid_s, cost=cost, offset=offset.estimate(),
-                  offset_cells_mps=offset.cell_means())
+    return t, speed, lag, cost
 
 
 @dataclass(frozen=True)
@@ -197,10 +212,11 @@ def lag_drift(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
     out = []
     for start in np.arange(float(gps_t[0]), float(gps_t[-1]), window_s):
         inside = (gps_t >= start) & (gps_t < start + window_s)
-        fit = odometer_lag(odo_t, odo_mps, gps_t[inside], gps_speed_mps[inside], max_gap_s)
-        if fit is not None and fit.epochs >= LAG_DRIFT_MIN_EPOCHS:
+        search = _lag_search(odo_t, odo_mps, gps_t[inside], gps_speed_mps[inside], max_gap_s,
+                             LAG_GRID_S)
+        if search is not None and search[0].size >= LAG_DRIFT_MIN_EPOCHS:
             out.append(LagWindow(float(start), float(min(start + window_s, gps_t[-1])),
-                                 fit.lag_s, fit.epochs))
+                                 search[2], int(search[0].size)))
     return tuple(out)
 
 
