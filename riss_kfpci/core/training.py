@@ -38,8 +38,9 @@ heading error over the whole window (``core.smoother``): the error the mechaniza
 each epoch, where it made it, estimated from the GPS courses before and after it; epochs without
 a usable course (slow, stopped, gated) stay in the sequence. Used as ``rate``: gated by the
 shadow outages, every epoch with GPS and in outages; its correction is zero without rate and
-acceleration (the bias and its drift are the KF's), bounded by a fraction of the turn plus a
-g-sensitivity bound times the acceleration.
+acceleration (the bias and its drift are the KF's), of the turn only the part odd in the rate
+(``error_rate``), bounded by a fraction of the turn plus a g-sensitivity bound times the
+acceleration.
 
 The gate: shadow outages every ``shadow_spacing_epochs`` epochs of held-out data. ``rate``: on
 the newest ``holdout_fraction`` of the window, a model fitted on the rest is used only if its
@@ -540,9 +541,14 @@ def error_rate(model: pci.PciModel, inputs: np.ndarray, settings: TrainingSettin
     The model's output for a car that does not turn (``rate``) or turns and accelerates not
     (``physical``: the same speed and time, zero rate and acceleration) is removed: an error
     without them is the gyro bias, which the KF estimates; PCI corrects what depends on the
-    motion (scale factor, nonlinearity, g-sensitivity, their dynamics). The error is at most
-    ``max_rate_error_fraction`` of the rate, plus for ``physical``
-    ``max_accel_error_radps_per_mps2`` times the acceleration.
+    motion (scale factor, nonlinearity, g-sensitivity, their dynamics). ``physical`` keeps of
+    the turn only the part odd in the rate (half the output less that of the mirrored turn),
+    and adds what the acceleration alone gives: the same error for a left and a right turn is
+    not the gyro's (a scale factor is odd, and a rate nonlinearity of 0.1 % of full scale is
+    0.003 deg/s at 20 deg/s), yet the smoothed errors made of the real drive carry one of
+    0.3-0.7 % of every turn where the reference shows a few tenths of a percent of either sign
+    (README). The error is at most ``max_rate_error_fraction`` of the rate, plus for
+    ``physical`` ``max_accel_error_radps_per_mps2`` times the acceleration.
     """
     inputs = np.asarray(inputs, dtype=float).reshape(len(inputs), -1)
     rates = inputs[:, RATE_INPUT]
@@ -551,7 +557,12 @@ def error_rate(model: pci.PciModel, inputs: np.ndarray, settings: TrainingSettin
         at_rest = inputs.copy()
         at_rest[:, (RATE_INPUT, ACCEL_INPUT)] = 0.0
         limit = limit + settings.max_accel_error_radps_per_mps2 * np.abs(inputs[:, ACCEL_INPUT])
-        return np.clip(model.predict(inputs) - model.predict(at_rest), -limit, limit)
+        mirrored, no_turn = inputs.copy(), inputs.copy()
+        mirrored[:, RATE_INPUT] *= -1.0
+        no_turn[:, RATE_INPUT] = 0.0
+        odd_in_rate = 0.5 * (model.predict(inputs) - model.predict(mirrored))
+        accel_alone = model.predict(no_turn) - model.predict(at_rest)
+        return np.clip(odd_in_rate + accel_alone, -limit, limit)
     rest = float(model.predict(np.zeros(model.memory_length + 1))[-1])
     return np.clip(model.predict(inputs) - rest, -limit, limit)
 

@@ -426,22 +426,32 @@ def test_a_physical_model_learns_scale_factor_and_g_sensitivity_from_noisy_cours
     capped = training.train_model(data, PHYSICAL, version=1)  # the default gain cap
     assert capped.usable and 0.0 < capped.gain <= PHYSICAL.max_gain, capped.reason
     # What the fit itself explains: the held-out errors made at the best scale, uncapped.
-    model = training.train_model(data, dataclasses.replace(PHYSICAL, max_gain=1.0), version=1)
-    assert model.usable, model.reason
-    assert model.score > 0.3 and 0.0 < model.gain <= 1.0
-    shadows = model.shadows
+    uncapped = training.train_model(data, dataclasses.replace(PHYSICAL, max_gain=1.0), 1)
+    assert uncapped.score > 0.3
+    shadows = uncapped.shadows
     assert shadows.significance >= training.MIN_SIGNIFICANCE
     assert shadows.mean_max_with_m < shadows.mean_max_without_m
-    assert shadows.ratio_p90 <= PHYSICAL.max_shadow_ratio
-    predicted = training.error_rate(model.pci_model, data.inputs, PHYSICAL)
     # Measured over 3 data seeds: all usable at the default cap; uncapped, held-out score
-    # 0.34-0.47 at 7.8-10.4 standard errors, two of the 3 refused (a tenth of their shadows
-    # 1.62x, 1.83x worse: their bias drift, no longer cancelled by the structured error in
-    # them, shows); correlation 0.72 here.
-    assert np.corrcoef(predicted, structured)[0, 1] > 0.7
+    # 0.34-0.47 at 7.8-10.4 standard errors, most refused by the ratio test (a tenth of their
+    # shadows 1.57x here, 1.62x, 1.83x worse: their bias drift, no longer cancelled by the
+    # structured error in them, shows). The capped model follows the structured error with
+    # a correlation of 0.89.
+    assert uncapped.usable or 'one held-out shadow in ten' in uncapped.reason
+    model = capped
+    predicted = training.error_rate(model.pci_model, data.inputs, PHYSICAL)
+    assert np.corrcoef(predicted, structured)[0, 1] > 0.8
     at_rest = data.inputs.copy()
     at_rest[:, :2] = 0.0  # no turn, no acceleration: no correction (the bias is the KF's)
     np.testing.assert_allclose(training.error_rate(model.pci_model, at_rest, PHYSICAL), 0.0,
+                               atol=1e-15)
+    # Of the turn only the part odd in the rate: the mirrored turn without acceleration gets
+    # the opposite correction; with acceleration the two differ by twice the turn's part.
+    turning = data.inputs.copy()
+    turning[:, 1] = 0.0
+    mirrored = turning.copy()
+    mirrored[:, 0] *= -1.0
+    np.testing.assert_allclose(training.error_rate(model.pci_model, mirrored, PHYSICAL),
+                               -training.error_rate(model.pci_model, turning, PHYSICAL),
                                atol=1e-15)
 
 
