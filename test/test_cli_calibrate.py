@@ -67,6 +67,7 @@ def test_embedded_bag_gives_a_params_file_the_tools_take(tmp_path, capsys, caplo
     assert 'additive offset' in text
     assert 'lag per 900 s of the drive: 0-900 s +0.2' in text  # a lag of its own, steady
     assert 'lag drifts' not in text and 'lag drifts' not in caplog.text
+    assert not loaded.self_calibration  # a steady lag: the measured values are kept
     for image in ('allan.png', 'odometer_lag.png', 'odometer_offset.png'):
         assert (report / image).read_bytes().startswith(PNG_SIGNATURE)
     replayed = tmp_path / 'replayed'
@@ -142,7 +143,9 @@ def test_an_odometer_clock_that_drifts_is_reported(tmp_path, capsys, caplog):
     assert code == 0, err
     assert re.search(r'the odometer lag drifts over the drive \(\+0\.0[5-8] s from 0 s, '
                      r'-0\.2[0-3] s from 900 s', caplog.text), caplog.text
-    assert load_parameters(output).engine.odo_lag_s == pytest.approx(-0.1, abs=0.05)
+    written = load_parameters(output).engine
+    assert written.odo_lag_s == pytest.approx(-0.1, abs=0.05)
+    assert written.self_calibration  # one lag cannot follow a drift: the engine learns on
 
 
 def test_no_stops_is_a_one_line_error(tmp_path, capsys):

@@ -60,6 +60,14 @@ LAG_MIN_EPOCHS = 100            # accelerating epochs before the lag is used
 LAG_MEMORY_EPOCHS = 3000        # older epochs fade (forgetting factor 1 - 1/memory)
 LAG_MIN_SSE_GAIN = 0.02         # the best lag must cut SSE(prior lag) by this fraction
 LAG_UPDATE_S = 0.05             # a learned lag this far from the one in use replaces it
+# A drifting clock (the odometer's logger and the GPS receiver apart by ~100 ppm: Kingston's
+# lag goes from -0.50 s to 0.00 s over the hour) moves the lag linearly in time: the lag of
+# each chunk of the drive, a straight line through them, its value now.
+LAG_CHUNK_S = 300.0             # the drive is cut into chunks this long
+LAG_CHUNK_MIN_EPOCHS = 10       # accelerating epochs before a chunk's lag counts
+LAG_DRIFT_MIN_CHUNKS = 3        # chunks before a drift is fitted (a line and its spread)
+LAG_DRIFT_MAX_CHUNKS = 12       # the newest kept (an hour)
+LAG_DRIFT_QUANTILE = 0.995      # a slope inside this two-sided Student t interval is no drift
 
 OFFSET_CELL_MPS = 1.0 / 3.6     # odometer speed cells: OBD-II reports whole km/h
 OFFSET_MAX_CHANGE_MPS = 0.4     # a steady epoch: the odometer moves less over the lag grid's 2 s
@@ -127,6 +135,10 @@ class OdometerLag:
         self.epochs = 0  # epochs used while the speed changed (where a lag shows)
         self.lag_in_use_s = 0.0  # where ``offset`` reads the odometer
         self.offset = OdometerOffset()  # fed the steady epochs
+        self._chunk = _LagChunk(n)
+        self._chunks: deque[_LagChunk] = deque(maxlen=LAG_DRIFT_MAX_CHUNKS)  # closed ones
+        self.drift_s_per_s = 0.0  # the lag's drift in use (0: none found)
+        self.latest_s = 0.0  # the newest epoch used
 
     def observe_odometer(self, time_s: float, speed_mps: float) -> None:
         """An odometer reading (s on any fixed origin); a step back in time starts over."""
@@ -134,6 +146,8 @@ class OdometerLag:
         if readings and time_s <= readings[-1][0]:
             readings.clear()
             self._pending.clear()
+            self._chunk = _LagChunk(LAG_GRID_S.size)
+            self._chunks.clear()
         readings.append((time_s, abs(speed_mps)))
         while readings[0][0] < time_s - LAG_WINDOW_S:
             readings.popleft()
@@ -173,33 +187,139 @@ class OdometerLag:
         self._syy = keep * self._syy + gnss_mps * gnss_mps
         step_s = float(LAG_GRID_S[-1] - LAG_GRID_S[0])
         change = abs(predicted[-1] - predicted[0])
+        self._add_to_chunk(time_s, predicted, gnss_mps)
         if change >= LAG_MIN_ACCEL_MPS2 * step_s:
             self.epochs += 1
+            self._chunk.epochs += 1
         elif change < OFFSET_MAX_CHANGE_MPS:
             self.offset.observe(float(np.interp(self.lag_in_use_s, LAG_GRID_S, predicted)),
                                 gnss_mps)
 
+    def _add_to_chunk(self, time_s: float, predicted: np.ndarray, gnss_mps: float) -> None:
+        """The epoch into the current chunk; a chunk that is full is closed first."""
+        chunk = self._chunk
+        if chunk.start_s is not None and time_s - chunk.start_s >= LAG_CHUNK_S:
+            if chunk.epochs >= LAG_CHUNK_MIN_EPOCHS:
+                chunk.lag_s = _grid_minimum(chunk.sse())
+                self._chunks.append(chunk)
+            chunk = self._chunk = _LagChunk(LAG_GRID_S.size)
+        chunk.add(time_s, predicted, gnss_mps)
+        self.latest_s = time_s
+
     def sse(self) -> np.ndarray:
         """SSE(L) over ``LAG_GRID_S`` with each lag's least-squares scale."""
-        safe = np.where(self._sxx > 0.0, self._sxx, 1.0)
-        return self._syy - np.where(self._sxx > 0.0, self._sxy ** 2 / safe, 0.0)
+        return _sse(self._sxx, self._sxy, self._syy)
+
+    def drift(self) -> tuple[float, float] | None:
+        """
+        The lag now and its drift (s, s/s) from the closed chunks' lags, or None (no drift).
+
+        The weighted (by accelerating epochs) least-squares line through the chunks' lags,
+        at the newest epoch; None with fewer than ``LAG_DRIFT_MIN_CHUNKS`` chunks, a slope
+        inside its ``LAG_DRIFT_QUANTILE`` Student t interval, or one that moved the lag by
+        less than ``LAG_UPDATE_S`` over the chunks' span.
+        """
+        if len(self._chunks) < LAG_DRIFT_MIN_CHUNKS:
+            return None
+        times = np.array([chunk.mean_time_s for chunk in self._chunks])
+        lags = np.array([chunk.lag_s for chunk in self._chunks])
+        weights = np.array([chunk.epochs for chunk in self._chunks], dtype=float)
+        weights /= np.sum(weights)
+        centre = float(weights @ times)
+        dt = times - centre
+        sxx = float(weights @ dt ** 2)
+        if not sxx > 0.0:
+            return None
+        mean = float(weights @ lags)
+        slope = float(weights @ (dt * (lags - mean))) / sxx
+        residual = lags - mean - slope * dt
+        n_effective = 1.0 / float(weights @ weights)
+        dof = len(lags) - 2
+        standard_error = math.sqrt(float(weights @ residual ** 2) / dof / (sxx * n_effective))
+        if abs(slope) * float(np.ptp(times)) < LAG_UPDATE_S:
+            return None  # a drift too small to change the lag in use
+        from scipy.special import stdtrit  # here: the node's --help imports this module
+        if abs(slope) < float(stdtrit(dof, LAG_DRIFT_QUANTILE)) * standard_error:
+            return None
+        now = mean + slope * (self.latest_s - centre)
+        return min(max(now, float(LAG_GRID_S[0])), float(LAG_GRID_S[-1])), slope
 
     def estimate_s(self, prior_s: float) -> float | None:
-        """The lag (s), or None until enough is seen or when it does not beat the prior."""
+        """
+        The lag (s), or None until enough is seen or when it does not beat the prior.
+
+        With a drift (``drift``) the drift line's lag now, if the line beats the prior over
+        the chunks (``LAG_MIN_SSE_GAIN``); else the best lag of the forgetting sums, if that
+        beats the prior there.
+        """
+        self.drift_s_per_s = 0.0
         if self.epochs < LAG_MIN_EPOCHS:
             return None
+        drift = self.drift()
+        if drift is not None:
+            now, slope = drift
+            at_line = at_prior = 0.0
+            for chunk in self._chunks:
+                sse = chunk.sse()
+                line_s = now + slope * (chunk.mean_time_s - self.latest_s)
+                at_line += float(np.interp(line_s, LAG_GRID_S, sse))
+                at_prior += float(np.interp(prior_s, LAG_GRID_S, sse))
+            if _beats(at_line, at_prior):
+                self.drift_s_per_s = slope
+                return now
         sse = self.sse()
-        best = int(np.argmin(sse))
-        lag = float(LAG_GRID_S[best])
-        if 0 < best < sse.size - 1:  # a parabola through the minimum and its neighbours
-            left, mid, right = (float(v) for v in sse[best - 1:best + 2])
-            curvature = left - 2.0 * mid + right
-            if curvature > 0.0:
-                lag += 0.5 * LAG_STEP_S * (left - right) / curvature
-        prior_sse = float(np.interp(prior_s, LAG_GRID_S, sse))
-        if not prior_sse > 0.0 or float(sse[best]) > (1.0 - LAG_MIN_SSE_GAIN) * prior_sse:
+        if not _beats(float(np.min(sse)), float(np.interp(prior_s, LAG_GRID_S, sse))):
             return None
-        return lag
+        return _grid_minimum(sse)
+
+
+def _beats(sse_s2: float, prior_sse_s2: float) -> bool:
+    """A lag's SSE at least ``LAG_MIN_SSE_GAIN`` below the prior lag's."""
+    return prior_sse_s2 > 0.0 and sse_s2 <= (1.0 - LAG_MIN_SSE_GAIN) * prior_sse_s2
+
+
+class _LagChunk:
+    """The lag sums of one chunk of the drive (``LAG_CHUNK_S``), without forgetting."""
+
+    def __init__(self, n: int) -> None:
+        self.sxx, self.sxy, self.syy = np.zeros(n), np.zeros(n), 0.0
+        self.start_s: float | None = None
+        self.time_sum_s, self.count, self.epochs = 0.0, 0, 0
+        self.lag_s = math.nan  # its best lag, once closed
+
+    def add(self, time_s: float, predicted: np.ndarray, gnss_mps: float) -> None:
+        if self.start_s is None:
+            self.start_s = time_s
+        self.sxx = self.sxx + predicted * predicted
+        self.sxy = self.sxy + predicted * gnss_mps
+        self.syy += gnss_mps * gnss_mps
+        self.time_sum_s += time_s
+        self.count += 1
+
+    @property
+    def mean_time_s(self) -> float:
+        return self.time_sum_s / self.count
+
+    def sse(self) -> np.ndarray:
+        return _sse(self.sxx, self.sxy, self.syy)
+
+
+def _sse(sxx: np.ndarray, sxy: np.ndarray, syy: float) -> np.ndarray:
+    """SSE(L) = Syy - Sxy(L)^2 / Sxx(L): the residual with each lag's least-squares scale."""
+    safe = np.where(sxx > 0.0, sxx, 1.0)
+    return syy - np.where(sxx > 0.0, sxy ** 2 / safe, 0.0)
+
+
+def _grid_minimum(sse: np.ndarray) -> float:
+    """The lag of the least SSE(L), refined by a parabola through its neighbours."""
+    best = int(np.argmin(sse))
+    lag = float(LAG_GRID_S[best])
+    if 0 < best < sse.size - 1:
+        left, mid, right = (float(v) for v in sse[best - 1:best + 2])
+        curvature = left - 2.0 * mid + right
+        if curvature > 0.0:
+            lag += 0.5 * LAG_STEP_S * (left - right) / curvature
+    return lag
 
 
 @dataclass(frozen=True)
@@ -509,6 +629,7 @@ class LearnedValues:
 
     odo_lag_s: float | None = None
     lag_epochs: int = 0
+    lag_drift_ppm: float = 0.0                     # the lag's drift in use (0: none found)
     odo_offset_mps: float | None = None            # in use (the estimate's lower bound)
     odo_offset_estimate: OffsetEstimate | None = None
     gyro_noise_radps: float | None = None
@@ -615,6 +736,7 @@ class OnlineCalibration:
         """A snapshot of what was learned."""
         return LearnedValues(
             odo_lag_s=self._lag_s, lag_epochs=self.lag.epochs,
+            lag_drift_ppm=1e6 * self.lag.drift_s_per_s,
             odo_offset_mps=self._offset_mps, odo_offset_estimate=self.lag.offset.estimate(),
             gyro_noise_radps=self._gyro_noise, gyro_bias_std_radps=self._bias_std,
             bias_stop_pairs=self.bias.pairs,

@@ -40,7 +40,7 @@ from riss_kfpci.core.calibration import (
     COURSE_BIAS_MARGIN,
     CourseBias,
     DRIVING_NOISE_FACTOR,
-    LAG_MEMORY_EPOCHS,
+    LAG_CHUNK_S,
 )
 from riss_kfpci.core.config import DEG, EngineConfig
 from riss_kfpci.core.constants import NODE_NAME, NS_PER_S
@@ -216,6 +216,12 @@ class Calibration:
     def stop_time_s(self) -> float:
         return float(sum(length for _, length in self.segments_s))
 
+    @property
+    def lag_drifts(self) -> bool:
+        """The lag per window of the drive differs by ``LAG_DRIFT_WARN_S`` or more."""
+        lags = [w.lag_s for w in self.lag_windows]
+        return bool(lags) and max(lags) - min(lags) >= LAG_DRIFT_WARN_S
+
     def warnings(self) -> list[str]:
         """What the drive could not tell well, or at all (the defaults stay for those)."""
         found = []
@@ -231,15 +237,15 @@ class Calibration:
         if self.position is None:
             found.append('no GPS velocity at the fixes: the GPS position noise not measured')
         lags = [w.lag_s for w in self.lag_windows]
-        if lags and max(lags) - min(lags) >= LAG_DRIFT_WARN_S:
+        if self.lag_drifts:
             first, last = self.lag_windows[0], self.lag_windows[-1]
             found.append(f'the odometer lag drifts over the drive ({first.lag_s:+.2f} s from '
                          f'{first.start_s:.0f} s, {last.lag_s:+.2f} s from {last.start_s:.0f} s;'
                          f' {min(lags):+.2f} .. {max(lags):+.2f} s per {LAG_DRIFT_WINDOW_S:.0f}'
                          ' s): the clocks of the odometer and the GPS drift apart; odo_lag_s is'
-                         " the whole drive's mean (with self_calibration true the engine's "
-                         f'online estimate follows a drift, slowly: it forgets over '
-                         f'{LAG_MEMORY_EPOCHS} epochs)')
+                         " the whole drive's mean, and self_calibration is true: the engine "
+                         f'follows the drift (a line through the lags of its {LAG_CHUNK_S:.0f} s '
+                         'chunks)')
         return found
 
 
@@ -499,9 +505,15 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
         if math.isfinite(reported) and reported < OVERCONFIDENT * measured:
             put('gnss_position_std_floor_m', measured,
                 f'the receiver reports {reported:.3g} m, less than half the measured')
-    entries['self_calibration'] = Entry(
-        False, 'the values above were measured on this drive: the engine keeps them (true: it '
-        'goes on learning the lag and the gyro noise online, these as its priors)')
+    if cal.lag_drifts:
+        entries['self_calibration'] = Entry(
+            True, 'the odometer lag drifts over this drive (the clocks of the odometer and the '
+            'GPS apart), which one odo_lag_s cannot follow: the engine goes on learning the lag '
+            '(and the gyro noise) online, the values above as its priors')
+    else:
+        entries['self_calibration'] = Entry(
+            False, 'the values above were measured on this drive: the engine keeps them (true: '
+            'it goes on learning the lag and the gyro noise online, these as its priors)')
     EngineConfig.from_mapping({k: e.value for k, e in entries.items()})  # ranges hold
     return replace(cal, entries=entries)
 

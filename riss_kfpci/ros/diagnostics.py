@@ -222,6 +222,7 @@ class NodeDiagnostics:
             ('self_calibration', config.self_calibration),
             ('odometer_lag_s', learned.odo_lag_s if learned.odo_lag_s is not None
              else 'learning'), ('odometer_lag_epochs', learned.lag_epochs),
+            ('odometer_lag_drift_ppm', learned.lag_drift_ppm),
             ('odo_lag_s_in_use', config.odo_lag_s),
             ('odometer_offset_mps', _offset_of(learned.odo_offset_estimate)),
             ('odo_offset_mps_in_use', config.odo_offset_mps),

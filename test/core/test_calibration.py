@@ -14,6 +14,8 @@ from riss_kfpci.core.calibration import (
     CourseBias,
     DRIVING_NOISE_FACTOR,
     InnovationScale,
+    LAG_CHUNK_S,
+    LAG_DRIFT_MIN_CHUNKS,
     LAG_MIN_EPOCHS,
     MAX_GNSS_NOISE_SCALE,
     MAX_OFFSET_MPS,
@@ -41,12 +43,17 @@ def speed_profile(t_s: np.ndarray) -> np.ndarray:
 
 
 def feed_lag(lag: OdometerLag, true_lag_s: float, duration_s: float, seed: int,
-             profile=speed_profile) -> None:
-    """1 Hz odometer reporting the speed of true_lag_s earlier, 1 Hz GPS speed, both noisy."""
+             profile=speed_profile, drift_ppm: float = 0.0) -> None:
+    """
+    1 Hz odometer reporting the speed of true_lag_s earlier, 1 Hz GPS speed, both noisy.
+
+    With ``drift_ppm`` the lag grows by that much of the time (a drifting clock).
+    """
     rng = np.random.default_rng(seed)
     for t in np.arange(0.0, duration_s, 1.0):
+        lag_s = true_lag_s + 1e-6 * drift_ppm * t
         lag.observe_gnss_speed(t, float(profile(t) + 0.05 * rng.standard_normal()))
-        lag.observe_odometer(t, float(profile(t - true_lag_s) + 0.05 * rng.standard_normal()))
+        lag.observe_odometer(t, float(profile(t - lag_s) + 0.05 * rng.standard_normal()))
 
 
 @pytest.mark.parametrize('true_lag_s', [-0.3, 0.0, 0.2, 0.45])
@@ -75,6 +82,32 @@ def test_a_clock_that_steps_back_does_not_disturb_the_lag():
     feed_lag(looped, 0.2, 200.0, seed=7)  # the same clock again from 0 (a bag played twice)
     assert looped.estimate_s(0.0) == pytest.approx(0.2, abs=0.03)
     assert looped.epochs == pytest.approx(lag.epochs, abs=2)
+
+
+@pytest.mark.parametrize('drift_ppm', [200.0, -150.0])
+def test_a_drifting_lag_is_followed(drift_ppm):
+    # -0.3 s at the start, 0.72 s later after an hour at +200 ppm: the chunks' line gives
+    # the lag now within 0.05 s and the drift within 15 %; the forgetting sums alone lag
+    # behind by about half the drive's drift.
+    duration_s = 3600.0
+    lag = OdometerLag()
+    feed_lag(lag, -0.3, duration_s, seed=8, drift_ppm=drift_ppm)
+    now_s = -0.3 + 1e-6 * drift_ppm * (duration_s - 1.0)
+    assert lag.estimate_s(prior_s=0.0) == pytest.approx(now_s, abs=0.05)
+    assert lag.drift_s_per_s == pytest.approx(1e-6 * drift_ppm, rel=0.15)
+    assert lag.drift() is not None
+    early = OdometerLag()
+    feed_lag(early, -0.3, LAG_CHUNK_S * LAG_DRIFT_MIN_CHUNKS, seed=8, drift_ppm=drift_ppm)
+    assert early.drift() is None  # not before enough chunks are closed
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_a_constant_lag_finds_no_drift(seed):
+    lag = OdometerLag()
+    feed_lag(lag, 0.2, 3600.0, seed=seed)
+    assert lag.drift() is None
+    assert lag.estimate_s(prior_s=0.0) == pytest.approx(0.2, abs=0.03)
+    assert lag.drift_s_per_s == 0.0
 
 
 def test_a_lag_no_better_than_the_prior_is_not_taken():

@@ -35,7 +35,7 @@ def engine_status(**changes) -> SimpleNamespace:
                                   'gnss_speed': 1},
                   reversing=True,
                   direction_decisions={'forward': 12, 'reverse': 2, 'undecided': 1},
-                  learned=LearnedValues(odo_lag_s=0.21, lag_epochs=150,
+                  learned=LearnedValues(odo_lag_s=0.21, lag_epochs=150, lag_drift_ppm=140.0,
                                         odo_offset_mps=0.09,
                                         odo_offset_estimate=OffsetEstimate(0.15, 0.03, 40),
                                         rest_noise_radps=0.004 * DEG, rest_noise_blocks=35,
@@ -213,6 +213,7 @@ def test_the_calibration_status_shows_stop_decisions_and_learned_values():
     assert calibration.message.startswith('stopped 40 gyro samples, odometer zero but moving 6')
     shown = values(calibration)
     assert shown['odometer_lag_s'] == '0.21' and shown['odometer_lag_epochs'] == '150'
+    assert shown['odometer_lag_drift_ppm'] == '140'
     assert shown['odometer_offset_mps'] == '+0.150 +- 0.030 (40 cells, used)'
     assert float(shown['rest_noise_deg_per_sqrt_h']) == pytest.approx(0.24)
     assert shown['stop_gyro_mean'] == '3' and shown['stop_gnss_speed'] == '1'
