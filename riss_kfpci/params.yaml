@@ -77,6 +77,9 @@ riss_kfpci_node:
     # courses allow (tightening only) and the GPS noise scale (from the innovations) while driving,
     # the values above as the prior
     self_calibration: true
+    # with self_calibration false: learn the odometer lag (and its drift: clocks that run apart)
+    # online all the same, odo_lag_s as the prior; riss_kfpci_calibrate sets it when the lag drifts
+    learn_odo_lag: false
     # lower bound of the GPS position std (m); range [0.01, 1000.0]
     gnss_position_std_floor_m: 1.0
     # GPS position std when the receiver gives no covariance (m); range [0.01, 1000.0]

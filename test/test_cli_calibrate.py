@@ -67,7 +67,7 @@ def test_embedded_bag_gives_a_params_file_the_tools_take(tmp_path, capsys, caplo
     assert 'additive offset' in text
     assert 'lag per 900 s of the drive: 0-900 s +0.2' in text  # a lag of its own, steady
     assert 'lag drifts' not in text and 'lag drifts' not in caplog.text
-    assert not loaded.self_calibration  # a steady lag: the measured values are kept
+    assert not loaded.self_calibration and not loaded.learn_odo_lag  # a steady lag: kept
     for image in ('allan.png', 'odometer_lag.png', 'odometer_offset.png'):
         assert (report / image).read_bytes().startswith(PNG_SIGNATURE)
     replayed = tmp_path / 'replayed'
@@ -145,7 +145,8 @@ def test_an_odometer_clock_that_drifts_is_reported(tmp_path, capsys, caplog):
                      r'-0\.2[0-3] s from 900 s', caplog.text), caplog.text
     written = load_parameters(output).engine
     assert written.odo_lag_s == pytest.approx(-0.1, abs=0.05)
-    assert written.self_calibration  # one lag cannot follow a drift: the engine learns on
+    # One lag cannot follow a drift: the engine learns the lag on, the rest stays.
+    assert written.learn_odo_lag and not written.self_calibration
 
 
 def test_no_stops_is_a_one_line_error(tmp_path, capsys):

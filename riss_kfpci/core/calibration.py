@@ -680,7 +680,8 @@ class OnlineCalibration:
         Decide on what was learned: a new effective configuration, or None if nothing moved.
 
         ``in_use``: the effective configuration now; ``prior``: the user's, whose values are
-        the priors and bound the learned ones. The GPS noise scales change in place.
+        the priors and bound the learned ones. The GPS noise scales change in place. With
+        ``prior.self_calibration`` false (and ``learn_odo_lag``) the odometer lag alone.
         """
         changes: dict[str, float] = {}
         lag = self.lag.estimate_s(prior.odo_lag_s)
@@ -689,6 +690,8 @@ class OnlineCalibration:
             if abs(lag - in_use.odo_lag_s) >= LAG_UPDATE_S:
                 changes['odo_lag_s'] = lag
         self.lag.lag_in_use_s = changes.get('odo_lag_s', in_use.odo_lag_s)
+        if not prior.self_calibration:  # learn_odo_lag: the lag alone
+            return in_use.replace(**changes) if changes else None
         offset = self.lag.offset.estimate()
         if offset is not None:  # back to the prior when no longer significant
             self._offset_mps = offset.lower_bound_mps if offset.significant else None
@@ -724,6 +727,8 @@ class OnlineCalibration:
         changes: dict[str, float] = {}
         if self._lag_s is not None:
             changes['odo_lag_s'] = self._lag_s
+        if not prior.self_calibration:  # learn_odo_lag: the lag alone
+            return prior.replace(**changes) if changes else prior
         if self._offset_mps is not None:
             changes['odo_offset_mps'] = self._offset_mps
         if self._gyro_noise is not None:

@@ -201,6 +201,10 @@ class EngineConfig:
         True, 'learn the odometer lag and offset, the gyro noise (from stops), the gyro bias std '
         'the GPS courses allow (tightening only) and the GPS noise scale (from the innovations) '
         'while driving, the values above as the prior')
+    learn_odo_lag: bool = param(
+        False, 'with self_calibration false: learn the odometer lag (and its drift: clocks that '
+        'run apart) online all the same, odo_lag_s as the prior; riss_kfpci_calibrate sets it '
+        'when the lag drifts')
 
     # GPS measurements.
     gnss_position_std_floor_m: float = param(

@@ -243,7 +243,7 @@ class Calibration:
                          f'{first.start_s:.0f} s, {last.lag_s:+.2f} s from {last.start_s:.0f} s;'
                          f' {min(lags):+.2f} .. {max(lags):+.2f} s per {LAG_DRIFT_WINDOW_S:.0f}'
                          ' s): the clocks of the odometer and the GPS drift apart; odo_lag_s is'
-                         " the whole drive's mean, and self_calibration is true: the engine "
+                         " the whole drive's mean, and learn_odo_lag is true: the engine "
                          f'follows the drift (a line through the lags of its {LAG_CHUNK_S:.0f} s '
                          'chunks)')
         return found
@@ -505,15 +505,14 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
         if math.isfinite(reported) and reported < OVERCONFIDENT * measured:
             put('gnss_position_std_floor_m', measured,
                 f'the receiver reports {reported:.3g} m, less than half the measured')
+    entries['self_calibration'] = Entry(
+        False, 'the values above were measured on this drive: the engine keeps them (true: it '
+        'goes on learning the lag and the gyro noise online, these as its priors)')
     if cal.lag_drifts:
-        entries['self_calibration'] = Entry(
+        entries['learn_odo_lag'] = Entry(
             True, 'the odometer lag drifts over this drive (the clocks of the odometer and the '
-            'GPS apart), which one odo_lag_s cannot follow: the engine goes on learning the lag '
-            '(and the gyro noise) online, the values above as its priors')
-    else:
-        entries['self_calibration'] = Entry(
-            False, 'the values above were measured on this drive: the engine keeps them (true: '
-            'it goes on learning the lag and the gyro noise online, these as its priors)')
+            'GPS apart), which one odo_lag_s cannot follow: the engine learns the lag and its '
+            'drift online, odo_lag_s as the prior')
     EngineConfig.from_mapping({k: e.value for k, e in entries.items()})  # ranges hold
     return replace(cal, entries=entries)
 

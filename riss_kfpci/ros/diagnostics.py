@@ -220,6 +220,7 @@ class NodeDiagnostics:
         decisions = status.stop_decisions
         calibration = [
             ('self_calibration', config.self_calibration),
+            ('learn_odo_lag', config.learn_odo_lag),
             ('odometer_lag_s', learned.odo_lag_s if learned.odo_lag_s is not None
              else 'learning'), ('odometer_lag_epochs', learned.lag_epochs),
             ('odometer_lag_drift_ppm', learned.lag_drift_ppm),
@@ -273,5 +274,6 @@ def _calibration_summary(status: 'EngineStatus', config: EngineConfig) -> str:
             f'{math.degrees(config.gyro_noise_radps) * 60.0:.2f} deg/sqrt(h), gyro bias '
             f'{math.degrees(config.gyro_bias_std_radps) * 3600.0:.3g} deg/h')
     if not config.self_calibration:
-        line += ' (self-calibration off)'
+        line += (' (self-calibration off but for the odometer lag)' if config.learn_odo_lag
+                 else ' (self-calibration off)')
     return line

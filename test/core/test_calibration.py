@@ -432,3 +432,23 @@ def test_without_self_calibration_the_configuration_stays(embedded_samples):
     engine = run_engine(embedded_samples, EngineConfig(self_calibration=False))
     assert engine.config == engine.prior_config == EngineConfig(self_calibration=False)
     assert engine.status().learned.odo_lag_s is None
+
+
+def test_learn_odo_lag_alone_learns_the_lag_and_keeps_the_rest(embedded_samples):
+    prior = EngineConfig(self_calibration=False, learn_odo_lag=True)
+    engine = run_engine(embedded_samples, prior)
+    assert engine.config.odo_lag_s == pytest.approx(0.2, abs=0.05)  # bags/README.md: 0.2 s
+    assert engine.config == prior.replace(odo_lag_s=engine.config.odo_lag_s)
+    assert engine.calibration.position_scale == engine.calibration.velocity_scale == 1.0
+
+
+def test_a_drifting_odometer_clock_is_followed_by_the_engine():
+    # A simulated MEMS drive whose odometer clock runs 300 ppm slow against the GPS: the lag
+    # goes 0.2 s -> -0.34 s over the 30 min; the engine's lag at the end is near the drive's.
+    drift_ppm = -300.0
+    drive = simulate_drive(seed=12, duration_s=1800.0, config=SimulationConfig(
+        gyro_profile='mems', odo_clock_drift_ppm=drift_ppm))
+    engine = run_engine(drive.samples(), EngineConfig())
+    learned = engine.status().learned
+    assert learned.lag_drift_ppm == pytest.approx(drift_ppm, rel=0.3)
+    assert engine.config.odo_lag_s == pytest.approx(0.2 + 1e-6 * drift_ppm * 1800.0, abs=0.08)
