@@ -319,6 +319,11 @@ class EngineConfig:
         validate_fields(self, ConfigError)
 
     @property
+    def learns_online(self) -> bool:
+        """The engine learns online: everything (``self_calibration``) or the odometer lag."""
+        return self.self_calibration or self.learn_odo_lag
+
+    @property
     def imu_mount_rpy_rad(self) -> tuple[float, float, float] | None:
         """The mount parameters (roll, pitch, yaw; unset ones 0), or None when none is set."""
         angles = (self.imu_mount_roll_deg, self.imu_mount_pitch_deg, self.imu_mount_yaw_deg)

@@ -205,7 +205,7 @@ class NavigationEngine:
         the PCI training again, with a trainer from ``make_trainer`` (default: inline).
         """
         self.prior_config = config
-        if config.self_calibration or config.learn_odo_lag:
+        if config.learns_online:
             config = self.calibration.effective(config)
         self._configure(config, method, make_trainer)
 
@@ -334,7 +334,7 @@ class NavigationEngine:
         density, blocks = rest_noise_of(state)
         if density is not None:
             self._stops.rest_noise.restore(density, blocks)
-        if self.prior_config.self_calibration or self.prior_config.learn_odo_lag:
+        if self.prior_config.learns_online:
             self._configure(self.calibration.effective(self.prior_config))
 
     def close(self) -> None:
@@ -701,7 +701,7 @@ class NavigationEngine:
         self._outage.end()
         self._last_gnss_ns = stamp_ns
         self._distance_since_gnss_m = 0.0
-        if self.config.self_calibration or self.config.learn_odo_lag:
+        if self.config.learns_online:
             self._calibrate(stamp_ns)
 
     def _calibrate(self, stamp_ns: int) -> None:
