@@ -310,6 +310,11 @@ class EngineConfig:
         'm/s^2 of forward acceleration (rad/s per m/s^2; 0.5 deg/s/g, 5 times a MEMS '
         'g-sensitivity)', 0.0, 1.0)
 
+    pci_even_rate_part: bool = param(
+        False, 'physical: also use the part of the model even in the rate (the same error for '
+        'a left and a right turn): a gyro with a strong rate nonlinearity (k w^2) needs it; '
+        'off, as on the real drive that part was what the GPS courses around its turns carry, '
+        'not the gyro, and it made single outages 3.5x worse')
     pci_max_total_correction_rad: float = param(
         5.0 * DEG, 'bound of the accumulated PCI azimuth correction in one outage (rad)',
         0.0, math.pi)

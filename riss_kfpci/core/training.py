@@ -39,8 +39,8 @@ each epoch, where it made it, estimated from the GPS courses before and after it
 a usable course (slow, stopped, gated) stay in the sequence. Used as ``rate``: gated by the
 shadow outages, every epoch with GPS and in outages; its correction is zero without rate and
 acceleration (the bias and its drift are the KF's), of the turn only the part odd in the rate
-(``error_rate``), bounded by a fraction of the turn plus a g-sensitivity bound times the
-acceleration.
+unless ``pci_even_rate_part`` (``error_rate``), bounded by a fraction of the turn plus a
+g-sensitivity bound times the acceleration.
 
 The gate: shadow outages every ``shadow_spacing_epochs`` epochs of held-out data. ``rate``: on
 the newest ``holdout_fraction`` of the window, a model fitted on the rest is used only if its
@@ -121,6 +121,7 @@ class TrainingSettings:
     max_total_correction_rad: float
     smoother_noise: SmootherNoise
     seed: int
+    even_rate_part: bool = False  # physical: the model's part even in the rate used too
 
     @property
     def memory_lengths(self) -> tuple[int, ...]:
@@ -341,6 +342,7 @@ def settings_from_config(config: EngineConfig) -> TrainingSettings:
             bias_std_radps=config.gyro_bias_std_radps,
             bias_corr_time_s=config.gyro_bias_corr_time_s),
         seed=config.pci_seed,
+        even_rate_part=config.pci_even_rate_part,
     )
 
 
@@ -543,12 +545,13 @@ def error_rate(model: pci.PciModel, inputs: np.ndarray, settings: TrainingSettin
     without them is the gyro bias, which the KF estimates; PCI corrects what depends on the
     motion (scale factor, nonlinearity, g-sensitivity, their dynamics). ``physical`` keeps of
     the turn only the part odd in the rate (half the output less that of the mirrored turn),
-    and adds what the acceleration alone gives: the same error for a left and a right turn is
-    not the gyro's (a scale factor is odd, and a rate nonlinearity of 0.1 % of full scale is
-    0.003 deg/s at 20 deg/s), yet the smoothed errors made of the real drive carry one of
-    0.3-0.7 % of every turn where the reference shows a few tenths of a percent of either sign
-    (README). The error is at most ``max_rate_error_fraction`` of the rate, plus for
-    ``physical`` ``max_accel_error_radps_per_mps2`` times the acceleration.
+    and adds what the acceleration alone gives, unless ``even_rate_part``: an error the same
+    for a left and a right turn is a gyro's only with a strong rate nonlinearity (a scale
+    factor is odd; 0.1 % of full scale is 0.003 deg/s at 20 deg/s), yet the smoothed errors
+    made of the real drive carry one of 0.3-0.7 % of every turn where the reference shows a few
+    tenths of a percent of either sign (README). The error is at most
+    ``max_rate_error_fraction`` of the rate, plus for ``physical``
+    ``max_accel_error_radps_per_mps2`` times the acceleration.
     """
     inputs = np.asarray(inputs, dtype=float).reshape(len(inputs), -1)
     rates = inputs[:, RATE_INPUT]
@@ -557,6 +560,8 @@ def error_rate(model: pci.PciModel, inputs: np.ndarray, settings: TrainingSettin
         at_rest = inputs.copy()
         at_rest[:, (RATE_INPUT, ACCEL_INPUT)] = 0.0
         limit = limit + settings.max_accel_error_radps_per_mps2 * np.abs(inputs[:, ACCEL_INPUT])
+        if settings.even_rate_part:
+            return np.clip(model.predict(inputs) - model.predict(at_rest), -limit, limit)
         mirrored, no_turn = inputs.copy(), inputs.copy()
         mirrored[:, RATE_INPUT] *= -1.0
         no_turn[:, RATE_INPUT] = 0.0

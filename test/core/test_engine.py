@@ -857,9 +857,10 @@ def test_kfpci_beats_the_kf_on_a_strongly_nonlinear_gyro():
     model it, PCI on the gyro rate can.
 
     Measured (seed 7, 3600 s, 8 x 120 s outages, with the online self-calibration): mean
-    per-outage max error 19.6 m (KF) -> 13.1 m (KF-PCI, the default ``physical``; 15.1 m with
-    ``rate``); about 10 m with the exact nonlinearity as the model or without the
-    nonlinearity in the gyro (before the self-calibration).
+    per-outage max error 19.6 m (KF) -> 13.1 m (KF-PCI, ``physical`` with
+    ``pci_even_rate_part``, which a quadratic error needs; 18.1 m with the default odd part
+    alone; 15.1 m with ``rate``); about 10 m with the exact nonlinearity as the model or
+    without the nonlinearity in the gyro (before the self-calibration).
     """
     drive = simulate_drive(seed=SEED, duration_s=3600.0, config=SimulationConfig(
         gyro_quadratic_at_30dps_radps=math.radians(1.0),
@@ -870,7 +871,8 @@ def test_kfpci_beats_the_kf_on_a_strongly_nonlinear_gyro():
                             np.array([s.speed_mps for s in speeds]), samples[0].stamp_ns,
                             samples[-1].stamp_ns,
                             PlacementRule(120.0, 8, seed=0, warmup_s=600.0)).windows
-    runs = {method: replay(drive, None, method, outages) for method in (Method.KF, Method.KFPCI)}
+    config = EngineConfig(pci_even_rate_part=True)
+    runs = {method: replay(drive, config, method, outages) for method in (Method.KF, Method.KFPCI)}
 
     def outage_maxima(run: Run) -> np.ndarray:
         starts_s = [(window.start_ns - drive.start_ns) / NS_PER_S for window in outages]

@@ -453,6 +453,12 @@ def test_a_physical_model_learns_scale_factor_and_g_sensitivity_from_noisy_cours
     np.testing.assert_allclose(training.error_rate(model.pci_model, mirrored, PHYSICAL),
                                -training.error_rate(model.pci_model, turning, PHYSICAL),
                                atol=1e-15)
+    # pci_even_rate_part: the whole output less that at rest.
+    both = dataclasses.replace(PHYSICAL, even_rate_part=True)
+    whole = model.pci_model.predict(turning) - model.pci_model.predict(at_rest)
+    limit = PHYSICAL.max_rate_error_fraction * np.abs(turning[:, 0])
+    np.testing.assert_allclose(training.error_rate(model.pci_model, turning, both),
+                               np.clip(whole, -limit, limit), atol=1e-15)
 
 
 def test_a_gyro_without_structured_error_gets_no_physical_model():
