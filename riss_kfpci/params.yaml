@@ -175,8 +175,8 @@ riss_kfpci_node:
     pci_max_accel_error_radps_per_mps2: 0.000889870267621629
     # physical: also use the part of the model even in the rate (the same error for a left and a
     # right turn): a gyro with a strong rate nonlinearity (k w^2) needs it; off, as on the real
-    # drive that part was what the GPS courses around its turns carry, not the gyro, and it made
-    # single outages 3.5x worse
+    # drive that part was not the gyro error (the reference shows none of it) and made single
+    # outages 3.5x worse
     pci_even_rate_part: false
     # bound of the accumulated PCI azimuth correction in one outage (rad); range [0.0,
     # 3.141592653589793]

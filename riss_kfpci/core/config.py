@@ -313,8 +313,8 @@ class EngineConfig:
     pci_even_rate_part: bool = param(
         False, 'physical: also use the part of the model even in the rate (the same error for '
         'a left and a right turn): a gyro with a strong rate nonlinearity (k w^2) needs it; '
-        'off, as on the real drive that part was what the GPS courses around its turns carry, '
-        'not the gyro, and it made single outages 3.5x worse')
+        'off, as on the real drive that part was not the gyro error (the reference shows none '
+        'of it) and made single outages 3.5x worse')
     pci_max_total_correction_rad: float = param(
         5.0 * DEG, 'bound of the accumulated PCI azimuth correction in one outage (rad)',
         0.0, math.pi)
