@@ -126,16 +126,13 @@ class OdometerLag:
     """
 
     def __init__(self) -> None:
-        n = LAG_GRID_S.size
-        self._sxx = np.zeros(n)
-        self._sxy = np.zeros(n)
-        self._syy = 0.0
+        self._sums = _LagSums()  # forgetting over LAG_MEMORY_EPOCHS
         self._readings: deque[tuple[float, float]] = deque()  # (s, |m/s|), the last few s
         self._pending: deque[tuple[float, float]] = deque()   # GPS epochs waiting: (s, m/s)
         self.epochs = 0  # epochs used while the speed changed (where a lag shows)
         self.lag_in_use_s = 0.0  # where ``offset`` reads the odometer
         self.offset = OdometerOffset()  # fed the steady epochs
-        self._chunk = _LagChunk(n)
+        self._chunk = _LagChunk()
         self._chunks: deque[_LagChunk] = deque(maxlen=LAG_DRIFT_MAX_CHUNKS)  # closed ones
         self.drift_s_per_s = 0.0  # the lag's drift in use (0: none found)
         self.latest_s = 0.0  # the newest epoch used
@@ -146,7 +143,7 @@ class OdometerLag:
         if readings and time_s <= readings[-1][0]:
             readings.clear()
             self._pending.clear()
-            self._chunk = _LagChunk(LAG_GRID_S.size)
+            self._chunk = _LagChunk()
             self._chunks.clear()
         readings.append((time_s, abs(speed_mps)))
         while readings[0][0] < time_s - LAG_WINDOW_S:
@@ -181,10 +178,7 @@ class OdometerLag:
         predicted = np.interp(time_s + LAG_GRID_S, times, speeds)
         if predicted.min() < LAG_MIN_SPEED_MPS:
             return
-        keep = 1.0 - 1.0 / LAG_MEMORY_EPOCHS
-        self._sxx = keep * self._sxx + predicted * predicted
-        self._sxy = keep * self._sxy + predicted * gnss_mps
-        self._syy = keep * self._syy + gnss_mps * gnss_mps
+        self._sums.add(predicted, gnss_mps, keep=1.0 - 1.0 / LAG_MEMORY_EPOCHS)
         step_s = float(LAG_GRID_S[-1] - LAG_GRID_S[0])
         change = abs(predicted[-1] - predicted[0])
         self._add_to_chunk(time_s, predicted, gnss_mps)
@@ -200,15 +194,15 @@ class OdometerLag:
         chunk = self._chunk
         if chunk.start_s is not None and time_s - chunk.start_s >= LAG_CHUNK_S:
             if chunk.epochs >= LAG_CHUNK_MIN_EPOCHS:
-                chunk.lag_s = _grid_minimum(chunk.sse())
+                chunk.lag_s = parabola_minimum(LAG_GRID_S, chunk.sse())
                 self._chunks.append(chunk)
-            chunk = self._chunk = _LagChunk(LAG_GRID_S.size)
-        chunk.add(time_s, predicted, gnss_mps)
+            chunk = self._chunk = _LagChunk()
+        chunk.add_epoch(time_s, predicted, gnss_mps)
         self.latest_s = time_s
 
     def sse(self) -> np.ndarray:
         """SSE(L) over ``LAG_GRID_S`` with each lag's least-squares scale."""
-        return _sse(self._sxx, self._sxy, self._syy)
+        return self._sums.sse()
 
     def drift(self) -> tuple[float, float] | None:
         """
@@ -270,7 +264,7 @@ class OdometerLag:
         sse = self.sse()
         if not _beats(float(np.min(sse)), float(np.interp(prior_s, LAG_GRID_S, sse))):
             return None
-        return _grid_minimum(sse)
+        return parabola_minimum(LAG_GRID_S, sse)
 
 
 def _beats(sse_s2: float, prior_sse_s2: float) -> bool:
@@ -278,21 +272,37 @@ def _beats(sse_s2: float, prior_sse_s2: float) -> bool:
     return prior_sse_s2 > 0.0 and sse_s2 <= (1.0 - LAG_MIN_SSE_GAIN) * prior_sse_s2
 
 
-class _LagChunk:
+class _LagSums:
+    """Sxx(L), Sxy(L) and Syy of the lag fit (``OdometerLag``), optionally forgetting."""
+
+    def __init__(self) -> None:
+        self.sxx, self.sxy, self.syy = np.zeros(LAG_GRID_S.size), np.zeros(LAG_GRID_S.size), 0.0
+
+    def add(self, predicted: np.ndarray, gnss_mps: float, keep: float = 1.0) -> None:
+        """One epoch: the odometer at each grid lag and the GPS speed; older sums times keep."""
+        self.sxx = keep * self.sxx + predicted * predicted
+        self.sxy = keep * self.sxy + predicted * gnss_mps
+        self.syy = keep * self.syy + gnss_mps * gnss_mps
+
+    def sse(self) -> np.ndarray:
+        """SSE(L) = Syy - Sxy(L)^2 / Sxx(L): the residual with each lag's least-squares scale."""
+        safe = np.where(self.sxx > 0.0, self.sxx, 1.0)
+        return self.syy - np.where(self.sxx > 0.0, self.sxy ** 2 / safe, 0.0)
+
+
+class _LagChunk(_LagSums):
     """The lag sums of one chunk of the drive (``LAG_CHUNK_S``), without forgetting."""
 
-    def __init__(self, n: int) -> None:
-        self.sxx, self.sxy, self.syy = np.zeros(n), np.zeros(n), 0.0
+    def __init__(self) -> None:
+        super().__init__()
         self.start_s: float | None = None
         self.time_sum_s, self.count, self.epochs = 0.0, 0, 0
         self.lag_s = math.nan  # its best lag, once closed
 
-    def add(self, time_s: float, predicted: np.ndarray, gnss_mps: float) -> None:
+    def add_epoch(self, time_s: float, predicted: np.ndarray, gnss_mps: float) -> None:
         if self.start_s is None:
             self.start_s = time_s
-        self.sxx = self.sxx + predicted * predicted
-        self.sxy = self.sxy + predicted * gnss_mps
-        self.syy += gnss_mps * gnss_mps
+        self.add(predicted, gnss_mps)
         self.time_sum_s += time_s
         self.count += 1
 
@@ -300,25 +310,16 @@ class _LagChunk:
     def mean_time_s(self) -> float:
         return self.time_sum_s / self.count
 
-    def sse(self) -> np.ndarray:
-        return _sse(self.sxx, self.sxy, self.syy)
 
-
-def _sse(sxx: np.ndarray, sxy: np.ndarray, syy: float) -> np.ndarray:
-    """SSE(L) = Syy - Sxy(L)^2 / Sxx(L): the residual with each lag's least-squares scale."""
-    safe = np.where(sxx > 0.0, sxx, 1.0)
-    return syy - np.where(sxx > 0.0, sxy ** 2 / safe, 0.0)
-
-
-def _grid_minimum(sse: np.ndarray) -> float:
-    """The lag of the least SSE(L), refined by a parabola through its neighbours."""
-    best = int(np.argmin(sse))
-    lag = float(LAG_GRID_S[best])
-    if 0 < best < sse.size - 1:
-        left, mid, right = (float(v) for v in sse[best - 1:best + 2])
+def parabola_minimum(grid_s: np.ndarray, cost: np.ndarray) -> float:
+    """The grid lag of the least cost, refined by a parabola through it and its neighbours."""
+    best = int(np.argmin(cost))
+    lag = float(grid_s[best])
+    if 0 < best < cost.size - 1:
+        left, mid, right = (float(v) for v in cost[best - 1:best + 2])
         curvature = left - 2.0 * mid + right
         if curvature > 0.0:
-            lag += 0.5 * LAG_STEP_S * (left - right) / curvature
+            lag += 0.5 * float(grid_s[1] - grid_s[0]) * (left - right) / curvature
     return lag
 
 

@@ -25,6 +25,7 @@ from riss_kfpci.core.calibration import (
     OdometerOffset,
     OFFSET_MAX_CHANGE_MPS,
     OffsetEstimate,
+    parabola_minimum,
 )
 
 ROBUST_STD = 1.4826  # std / median absolute deviation of a normal
@@ -176,15 +177,7 @@ def _lag_search(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
     for k, lag in enumerate(grid_s):
         odo = np.interp(t + lag, odo_t, magnitude)
         cost[k] = float(np.mean((speed - float(odo @ speed) / float(odo @ odo) * odo) ** 2))
-    best = int(np.argmin(cost))
-    lag = float(grid_s[best])
-    if 0 < best < grid_s.size - 1:
-        left, centre, right = cost[best - 1:best + 2]
-        curvature = left - 2.0 * centre + right
-        if curvature > 0.0:
-            step = float(grid_s[1] - grid_s[0])
-            lag += 0.5 * step * (left - right) / curvature
-    return t, speed, lag, cost
+    return t, speed, parabola_minimum(grid_s, cost), cost
 
 
 @dataclass(frozen=True)

@@ -236,8 +236,8 @@ class Calibration:
                          'odo_scale_init_std not estimated')
         if self.position is None:
             found.append('no GPS velocity at the fixes: the GPS position noise not measured')
-        lags = [w.lag_s for w in self.lag_windows]
         if self.lag_drifts:
+            lags = [w.lag_s for w in self.lag_windows]
             first, last = self.lag_windows[0], self.lag_windows[-1]
             found.append(f'the odometer lag drifts over the drive ({first.lag_s:+.2f} s from '
                          f'{first.start_s:.0f} s, {last.lag_s:+.2f} s from {last.start_s:.0f} s;'
