@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from riss_kfpci.core.calibration import (
+    LAG_GRID_S,
     LAG_MIN_SPEED_MPS,
     OdometerOffset,
     OFFSET_MAX_CHANGE_MPS,
@@ -32,7 +33,6 @@ ROBUST_STD = 1.4826  # std / median absolute deviation of a normal
 BLOCK_S = 1.0
 STEADY_SIGMAS = 5.0
 EDGE_S = 1.0  # trimmed from each end of a stretch at rest (the odometer's and GPS's latency)
-LAG_GRID_S = np.round(np.arange(-1.0, 1.0001, 0.05), 10)
 MIN_GPS_SPEED_MPS = LAG_MIN_SPEED_MPS  # the engine's: slower epochs say little
 LAG_DRIFT_WINDOW_S = 900.0    # the drive cut into windows of GPS time for the lag's drift
 LAG_DRIFT_MIN_EPOCHS = 200    # epochs at speed in a window before its lag counts
