@@ -187,6 +187,7 @@ class KfPci:
         self._epoch_accel_integral = 0.0
         self._epoch_correction_rad = 0.0  # the KF's azimuth corrections in the epoch
         self._outage_corrector: training.AzimuthCorrector | None = None
+        self._in_outage = False
         self.applied_correction_rad = 0.0
         self._gps_heading_residual_rad: float | None = None  # A_KF+ - A_GPS, last epoch
         self._gnss_corrector: training.AzimuthCorrector | None = None  # with GPS
@@ -366,6 +367,7 @@ class KfPci:
     def start_outage(self) -> None:
         """Mechanization II starts: a usable model corrects it from now on."""
         self.applied_correction_rad = 0.0
+        self._in_outage = True
         self._reset_epoch()
         self._break()
         model = self._model
@@ -389,7 +391,17 @@ class KfPci:
         return step
 
     def end_outage(self) -> None:
-        """GPS is back: mechanization II and its correction end."""
+        """
+        GPS is back: mechanization II and its correction end, and so does the outage's epoch.
+
+        Without a usable model nothing closed 1 s epochs in the outage: the first training
+        epoch after it would span the whole outage, its error made the residual bias times
+        60-120 s, 1-3.5 deg against 0.05 deg rms (on a simulated MEMS drive, 120 s outages);
+        such epochs dominated the held-out fits, which then refused the models.
+        """
+        if self._in_outage:
+            self._reset_epoch()
+        self._in_outage = False
         self._outage_corrector = None
         self.applied_correction_rad = 0.0
 

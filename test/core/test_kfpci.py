@@ -172,6 +172,39 @@ def test_physical_epochs_keep_slow_ones_and_the_uncorrected_heading():
     assert np.isnan(data.targets).all()  # the smoother makes them
 
 
+def test_an_outage_without_a_model_is_no_training_epoch():
+    """
+    The first training epoch after an outage lasts 1 s and starts a new segment.
+
+    Nothing closes 1 s epochs in an outage without a usable model: the outage's time is
+    dropped at its end (spanning it, the epoch's error made was the residual bias times 120 s).
+    """
+    config = EngineConfig(pci_min_train_s=20.0, pci_input=PciInput.PHYSICAL)
+    trainer = RecordingTrainer(training.settings_from_config(config))
+    pci = KfPci(config, trainer)
+    course = 1.0
+
+    def epoch(second: int) -> None:
+        pci.gyro_step(0.05, 0.04, 1.0, SPEED, 0.0, False)
+        pci.close_gnss_epoch(velocity_at(second, course), SPEED, True, course, 0.0, course,
+                             0.0)
+
+    for second in range(1, 26):
+        epoch(second)
+    pci.start_outage()
+    for _ in range(120):
+        pci.gyro_step(0.05, 0.04, 1.0, SPEED, 0.0, False)
+        assert pci.outage_step() is None
+    pci.end_outage()
+    for second in range(146, 271):  # the next training after 120 s
+        epoch(second)
+    data, _ = trainer.jobs[-1]
+    after = data.inputs[:, 3] > 145.0  # time since start
+    np.testing.assert_allclose(data.duration_s, 1.0)
+    assert after.sum() >= 120 and len(set(data.segment[after])) == 1
+    assert set(data.segment[after]).isdisjoint(data.segment[~after])
+
+
 def test_feed_forward_azimuth_error_is_what_mechanization_i_was_corrected_by():
     """
     dA_KF = A_free - A_KF, the feed-forward KF's azimuth error of a free mechanization.
