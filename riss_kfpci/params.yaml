@@ -155,8 +155,10 @@ riss_kfpci_node:
     pci_min_train_s: 450.0
     # newest fraction of the window held out to score the model; range [0.05, 0.9]
     pci_holdout_fraction: 0.3
-    # length of the held-out shadow outages that score a model (s); range [5.0, 1000.0]
-    pci_shadow_length_s: 60.0
+    # length of the held-out shadow outages that score a model (s): the longest outage it must not
+    # make worse (with 60 s shadows, models that passed made 120 s outages of a simulated MEMS
+    # drive 2x worse); rate does better with 60; range [5.0, 1000.0]
+    pci_shadow_length_s: 120.0
     # a rate model is used only if it cut the held-out shadow cross-track SSE by this fraction
     # (physical: its held-out errors made must be predicted, core.training); range [0.0, 1.0]
     pci_min_score: 0.3

@@ -290,7 +290,9 @@ class EngineConfig:
     pci_holdout_fraction: float = param(
         0.3, 'newest fraction of the window held out to score the model', 0.05, 0.9)
     pci_shadow_length_s: float = param(
-        60.0, 'length of the held-out shadow outages that score a model (s)', 5.0, 1000.0)
+        120.0, 'length of the held-out shadow outages that score a model (s): the longest '
+        'outage it must not make worse (with 60 s shadows, models that passed made 120 s '
+        'outages of a simulated MEMS drive 2x worse); rate does better with 60', 5.0, 1000.0)
     pci_min_score: float = param(
         0.3, 'a rate model is used only if it cut the held-out shadow cross-track SSE by this '
         'fraction (physical: its held-out errors made must be predicted, core.training)',

@@ -857,10 +857,11 @@ def test_kfpci_beats_the_kf_on_a_strongly_nonlinear_gyro():
     model it, PCI on the gyro rate can.
 
     Measured (seed 7, 3600 s, 8 x 120 s outages, with the online self-calibration): mean
-    per-outage max error 19.6 m (KF) -> 13.1 m (KF-PCI, ``physical`` with
-    ``pci_even_rate_part``, which a quadratic error needs; 18.1 m with the default odd part
-    alone; 15.1 m with ``rate``); about 10 m with the exact nonlinearity as the model or
-    without the nonlinearity in the gyro (before the self-calibration).
+    per-outage max error 19.6 m (KF) -> 13.5 m (KF-PCI, ``physical`` with
+    ``pci_even_rate_part``, which a quadratic error needs; 18.2 m with the default odd part
+    alone; 17.9 m with ``rate``, 16.9 m with its shadows 60 s long); about 10 m with the exact
+    nonlinearity as the model or without the nonlinearity in the gyro (before the
+    self-calibration).
     """
     drive = simulate_drive(seed=SEED, duration_s=3600.0, config=SimulationConfig(
         gyro_quadratic_at_30dps_radps=math.radians(1.0),
