@@ -394,10 +394,9 @@ class KfPci:
         """
         GPS is back: mechanization II and its correction end, and so does the outage's epoch.
 
-        Without a usable model nothing closed 1 s epochs in the outage: the first training
-        epoch after it would span the whole outage, its error made the residual bias times
-        60-120 s, 1-3.5 deg against 0.05 deg rms (on a simulated MEMS drive, 120 s outages);
-        such epochs dominated the held-out fits, which then refused the models.
+        Without a usable model nothing closed 1 s epochs in the outage; kept, the first training
+        epoch after it would span the outage, its error made the residual bias times its length
+        (1-3.5 deg against 0.05 deg rms after 120 s outages: README).
         """
         if self._in_outage:
             self._reset_epoch()
