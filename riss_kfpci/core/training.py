@@ -498,8 +498,11 @@ def shadow_result(without: np.ndarray, removed: np.ndarray,
     also helps in most shadows (median per-shadow reduction > 0). The significance is the mean
     reduction of the per-shadow max error over its standard error, the shadows counted as
     ``independence`` times as many independent ones (overlapping shadows share their errors).
-    A ``fixed_gain`` (chosen elsewhere, ``held_out_fit``) is applied as it is.
+    A ``fixed_gain`` (chosen elsewhere, ``held_out_fit``) is applied as it is. No shadows: no
+    gain, NaN means.
     """
+    if len(without) == 0:
+        return ShadowResult(0.0, 0.0, 0, math.nan, math.nan, 1.0, 1.0, 0.0)
     energy = float(np.sum(removed * removed))
     sse_without = float(np.sum(without * without))
     gain = 0.0 if fixed_gain is None else fixed_gain

@@ -5,6 +5,7 @@ import logging
 import math
 import os
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -120,6 +121,15 @@ def test_shadow_score_of_the_exact_error_is_one_and_of_nothing_zero():
         data, data.kf_correction_rad, np.zeros(300), SETTINGS))
     assert (nothing.score, nothing.gain, nothing.worst_ratio) == (0.0, 0.0, 1.0)
     assert nothing.mean_max_with_m == nothing.mean_max_without_m > 0.0
+
+
+def test_no_shadows_give_no_gain_and_no_warning():
+    empty = np.zeros((0, 60))
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        none = training.shadow_result(empty, empty, fixed_gain=0.5)
+    assert (none.n_shadows, none.gain, none.score, none.worst_ratio) == (0, 0.0, 0.0, 1.0)
+    assert math.isnan(none.mean_max_without_m) and math.isnan(none.mean_max_with_m)
 
 
 def test_the_gain_is_capped_at_max_gain():
