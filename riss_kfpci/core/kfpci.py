@@ -187,7 +187,6 @@ class KfPci:
         self._epoch_accel_integral = 0.0
         self._epoch_correction_rad = 0.0  # the KF's azimuth corrections in the epoch
         self._outage_corrector: training.AzimuthCorrector | None = None
-        self._in_outage = False
         self.applied_correction_rad = 0.0
         self._gps_heading_residual_rad: float | None = None  # A_KF+ - A_GPS, last epoch
         self._gnss_corrector: training.AzimuthCorrector | None = None  # with GPS
@@ -367,7 +366,6 @@ class KfPci:
     def start_outage(self) -> None:
         """Mechanization II starts: a usable model corrects it from now on."""
         self.applied_correction_rad = 0.0
-        self._in_outage = True
         self._reset_epoch()
         self._break()
         model = self._model
@@ -398,9 +396,7 @@ class KfPci:
         epoch after it would span the outage, its error made the residual bias times its length
         (1-3.5 deg against 0.05 deg rms after 120 s outages: README).
         """
-        if self._in_outage:
-            self._reset_epoch()
-        self._in_outage = False
+        self._reset_epoch()
         self._outage_corrector = None
         self.applied_correction_rad = 0.0
 

@@ -67,6 +67,12 @@ class OutageSolver:
             self.secondary = riss.corrected(self.secondary, north_m, east_m, azimuth_rad)
 
     def end(self) -> None:
-        """GPS is back: the KF's own mechanization continues (its covariance describes it)."""
+        """
+        GPS is back: the KF's own mechanization continues (its covariance describes it).
+
+        Called at every GPS message; the PCI component hears of an outage's end only.
+        """
+        if self.secondary is None:
+            return
         self.secondary = None
         self.pci.end_outage()

@@ -16,9 +16,13 @@ class FixedStepPci(NoPci):
     def __init__(self, step_rad: float):
         self.step_rad = step_rad
         self.outages = 0
+        self.ends = 0
 
     def start_outage(self) -> None:
         self.outages += 1
+
+    def end_outage(self) -> None:
+        self.ends += 1
 
     def outage_step(self) -> float | None:
         return self.step_rad
@@ -46,6 +50,9 @@ def test_kfpci_runs_the_compensated_sensors_with_the_pci_step():
     assert pci.outages == 1
     solver.step(NAV, 0.05, 10.0, 0.0, 12.0, 0.1, False)
     assert pci.outages == 1  # one start per outage
+    solver.end()
+    solver.end()  # GPS messages after the outage's end
+    assert pci.ends == 1 and not solver.active
 
 
 def test_feedback_moves_mechanization_ii_of_kfpci_only():
