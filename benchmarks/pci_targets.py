@@ -7,16 +7,18 @@ physical] [--set pci_max_gain=1.0 ...] [--kingston] [--kingston-gyros adi_0 mems
 
 Each simulated drive ``PROFILE_SEED`` is ``riss_kfpci_simulate OUT --seed SEED --duration 3600
 --gyro-errors PROFILE`` (with the simulator's default extra rate nonlinearity, the structure a
-PCI can learn) and two oracles, the same realization with only the unpredictable terms of the
-gyro error (``--gyro-error-terms bias_instability white_noise``) and without the terms that go
+PCI can learn) and three oracles, the same realization with only the unpredictable terms of the
+gyro error (``--gyro-error-terms bias_instability white_noise``), without the terms that go
 with the motion (``constant_bias bias_instability white_noise thermal_drift``: no scale factor,
-nonlinearity or g-sensitivity, what a PCI of the rate and the acceleration can remove). Every
+nonlinearity or g-sensitivity, what a PCI of the rate and the acceleration can remove) and
+without the thermal drift alone (every other term: what the drift costs the KF, which the PCI
+leaves to it). Every
 figure comes from ``riss_kfpci_evaluate BAG --durations 60 120 --count 10`` (outage placement
 seed 0), the KF with the shipped defaults, KF-PCI with ``pci_input`` set per formulation plus
 the ``--set`` values; ``--kingston`` adds the Kingston bags of ``out/`` (``make kingston``'s
 imports; no oracle); ``--kingston-gyros PROFILE_SEED`` imports the real Kingston drive with that
 gyro profile and seed (``riss_kfpci_import_navinst --gyro-errors PROFILE --seed SEED``: the
-real trajectory, OBD and GPS, a simulated gyro error on the real gyro) and its two oracles
+real trajectory, OBD and GPS, a simulated gyro error on the real gyro) and its oracles
 (``--gyro-error-terms``), rows ``kingston_PROFILE_SEED``.
 
 Printed per drive and duration: the KF's mean of the per-outage max error; each formulation's, its
@@ -43,7 +45,9 @@ KINGSTON = {'kingston_none': ROOT / 'out' / 'kingston_none',
             'kingston_adi': ROOT / 'out' / 'kingston_adi'}
 ORACLES = {'oracle': ('bias_instability', 'white_noise'),
            'motion_oracle': ('constant_bias', 'bias_instability', 'white_noise',
-                             'thermal_drift')}
+                             'thermal_drift'),
+           'thermal_oracle': ('constant_bias', 'scale_factor', 'nonlinearity',
+                              'bias_instability', 'white_noise', 'g_sensitivity')}
 DURATIONS_S = ('60', '120')
 
 
@@ -153,16 +157,17 @@ def main(argv: list[str] | None = None) -> int:
         results = {(drive, label): out for drive, label, out in pool.map(evaluated, jobs)}
     print(f'KF-PCI with: pci_input per column{", " + ", ".join(args.set) if args.set else ""}')
     print('| drive | outages | KF (m) | ' + ' | '.join(f'KF-PCI `{k}`' for k in args.inputs)
-          + ' | oracle | motion oracle | headroom taken (' + ', '.join(args.inputs) + ') |')
-    print('| --- | --- | --- | ' + ' | '.join('---' for _ in args.inputs)
-          + ' | --- | --- | --- |')
+          + ' | ' + ' | '.join(oracle.replace('_', ' ') for oracle in ORACLES)
+          + ' | headroom taken (' + ', '.join(args.inputs) + ') |')
+    print('| --- | --- | --- | ' + ' | '.join('---' for _ in (*args.inputs, *ORACLES))
+          + ' | --- |')
     for drive in bags:
         for case in (f'outages_{d}s' for d in DURATIONS_S):
             kf = results[drive, 'kf'][case][0]
             mean_kf = sum(kf) / len(kf)
             cells = [cell(kf, results[drive, k][case][0], results[drive, k][case][1:])
                      for k in args.inputs]
-            oracle_cells, headroom = ['-', '-'], '-'
+            oracle_cells, headroom = ['-'] * len(ORACLES), '-'
             if (drive, 'oracle') in results:
                 oracle_cells = [cell(kf, results[drive, oracle][case][0], None)
                                 for oracle in ORACLES]
