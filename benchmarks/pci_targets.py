@@ -12,14 +12,13 @@ gyro error (``--gyro-error-terms bias_instability white_noise``), without the te
 with the motion (``constant_bias bias_instability white_noise thermal_drift``: no scale factor,
 nonlinearity or g-sensitivity, what a PCI of the rate and the acceleration can remove) and
 without the thermal drift alone (every other term: what the drift costs the KF, which the PCI
-leaves to it). Every
-figure comes from ``riss_kfpci_evaluate BAG --durations 60 120 --count 10`` (outage placement
-seed 0), the KF with the shipped defaults, KF-PCI with ``pci_input`` set per formulation plus
-the ``--set`` values; ``--kingston`` adds the Kingston bags of ``out/`` (``make kingston``'s
-imports; no oracle); ``--kingston-gyros PROFILE_SEED`` imports the real Kingston drive with that
-gyro profile and seed (``riss_kfpci_import_navinst --gyro-errors PROFILE --seed SEED``: the
-real trajectory, OBD and GPS, a simulated gyro error on the real gyro) and its oracles
-(``--gyro-error-terms``), rows ``kingston_PROFILE_SEED``.
+leaves to it). Every figure comes from ``riss_kfpci_evaluate BAG --durations 60 120 --count 10``
+(outage placement seed 0), the KF with the shipped defaults, KF-PCI with ``pci_input`` set per
+formulation plus the ``--set`` values; ``--kingston`` adds the Kingston bags of ``out/`` (``make
+kingston``'s imports; no oracle); ``--kingston-gyros PROFILE_SEED`` imports the real Kingston
+drive with that gyro profile and seed (``riss_kfpci_import_navinst --gyro-errors PROFILE --seed
+SEED``: the real trajectory, OBD and GPS, a simulated gyro error on the real gyro) and its
+oracles (``--gyro-error-terms``), rows ``kingston_PROFILE_SEED``.
 
 Printed per drive and duration: the KF's mean of the per-outage max error; each formulation's, its
 improvement 1 - KF-PCI / KF, the largest per-outage KF-PCI / KF ratio and the models used of
