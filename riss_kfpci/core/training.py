@@ -502,7 +502,9 @@ def shadow_result(without: np.ndarray, removed: np.ndarray,
     gain, NaN means.
     """
     if len(without) == 0:
-        return ShadowResult(0.0, 0.0, 0, math.nan, math.nan, 1.0, 1.0, 0.0)
+        return ShadowResult(score=0.0, gain=0.0, n_shadows=0, mean_max_without_m=math.nan,
+                            mean_max_with_m=math.nan, ratio_p90=1.0, worst_ratio=1.0,
+                            significance=0.0)
     energy = float(np.sum(removed * removed))
     sse_without = float(np.sum(without * without))
     gain = 0.0 if fixed_gain is None else fixed_gain
@@ -521,13 +523,12 @@ def shadow_result(without: np.ndarray, removed: np.ndarray,
     spread = float(np.std(reduction, ddof=1)) if reduction.size > 1 else 0.0
     n_independent = max(independence * reduction.size, 1.0)
     significance = 0.0
-    if reduction.size and gain > 0.0:
+    if gain > 0.0:
         significance = (math.inf if spread == 0.0
                         else float(np.mean(reduction)) / (spread / math.sqrt(n_independent)))
     return ShadowResult(score, gain, len(without), float(np.mean(max_without)),
                         float(np.mean(max_with)),
-                        float(np.percentile(ratios, 90.0)) if ratios.size else 1.0,
-                        float(np.max(ratios)) if ratios.size else 1.0, significance)
+                        float(np.percentile(ratios, 90.0)), float(np.max(ratios)), significance)
 
 
 def _truncated(model: pci.PciModel, n_cascades: int) -> pci.PciModel:
