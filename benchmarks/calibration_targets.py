@@ -140,8 +140,14 @@ def main(argv=None) -> int:
                              'profile), no self-calibration; calibrated: riss_kfpci_calibrate')
     args = parser.parse_args(argv)
     print(machine_line())
+    with tempfile.TemporaryDirectory(prefix='calibration_') as scratch:  # bags and params
+        print_tables(args, Path(scratch))
+    return 0
+
+
+def print_tables(args: argparse.Namespace, work: Path) -> None:
+    """Calibrate where asked (in ``work``), run every drive and set, print both tables."""
     jobs = []
-    work = Path(tempfile.mkdtemp(prefix='calibration_'))
     names = [f'{grade}_{seed}' for grade in args.grades for seed in args.seeds]
     names += args.kingston
     for name in names:
@@ -171,7 +177,6 @@ def main(argv=None) -> int:
             cells = [f'{sum(o[d][0] for o in outs) / len(outs):.2f} / '
                      f'{max(o[d][1] for o in outs):.2f}' for d in (60.0, 120.0)]
             print(f'| {grade} (x{len(outs)}) | {label} | {cells[0]} | {cells[1]} |')
-    return 0
 
 
 def calibrate_drive(name: str, params: Path, work: Path) -> None:

@@ -77,17 +77,18 @@ def kingston_import(work: Path, drive: str, oracle: str | None) -> Path:
 def evaluated(job: tuple[str, str, str, str]) -> tuple[str, str, dict]:
     """One evaluate run: (drive, label, {duration: (per-outage maxima, models used, trained)})."""
     drive, label, bag, params = job
-    report = Path(tempfile.mkdtemp(prefix='pci_targets_')) / 'report'
     method = 'kf' if label == 'kf' or label in ORACLES else 'kfpci'
-    argv = [bag, '--durations', *DURATIONS_S, '--count', '10', '--methods', method,
-            '--report', str(report), '--no-plots', '-q']
-    if params:
-        argv += ['--params', params]
-    with contextlib.redirect_stdout(io.StringIO()):  # its tables: the report has them
-        status = evaluate.main(argv)
-    if status != 0:
-        raise RuntimeError(f'riss_kfpci_evaluate failed: {" ".join(argv)}')
-    results = json.loads((report / 'results.json').read_text(encoding='utf-8'))
+    with tempfile.TemporaryDirectory(prefix='pci_targets_') as scratch:
+        report = Path(scratch) / 'report'
+        argv = [bag, '--durations', *DURATIONS_S, '--count', '10', '--methods', method,
+                '--report', str(report), '--no-plots', '-q']
+        if params:
+            argv += ['--params', params]
+        with contextlib.redirect_stdout(io.StringIO()):  # its tables: the report has them
+            status = evaluate.main(argv)
+        if status != 0:
+            raise RuntimeError(f'riss_kfpci_evaluate failed: {" ".join(argv)}')
+        results = json.loads((report / 'results.json').read_text(encoding='utf-8'))
     out = {}
     for case in results['cases']:
         maxima = [outage['max_m'] for outage in case['methods'][method]['outages']]
@@ -124,7 +125,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.kingston_gyros and not KINGSTON_DATASET.is_dir():
         parser.error(f'{KINGSTON_DATASET} is missing: --kingston-gyros imports from it')
     print(machine_line())
-    work = Path(tempfile.mkdtemp(prefix='pci_targets_'))
+    with tempfile.TemporaryDirectory(prefix='pci_targets_') as scratch:  # the bags
+        print_table(args, parser, Path(scratch))
+    return 0
+
+
+def print_table(args: argparse.Namespace, parser: argparse.ArgumentParser, work: Path) -> None:
+    """Write the bags into ``work``, evaluate every formulation and oracle, print the table."""
     extra = ''.join(f'{item.split("=", 1)[0]}: {item.split("=", 1)[1]}\n' for item in args.set)
     params = {}
     for kind in args.inputs:
@@ -179,7 +186,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f'| {drive} | {case[8:]} | {mean_kf:.2f} | ' + ' | '.join(cells)
                   + f' | {" | ".join(oracle_cells)} | {headroom} |')
     print_means(results, list(bags), [*args.inputs, *ORACLES])
-    return 0
 
 
 def print_means(results: dict, drives: list[str], labels: list[str]) -> None:
