@@ -14,6 +14,13 @@ riss_kfpci_node:
     gyro_bias_corr_time_s: 300.0
     # initial gyro bias uncertainty (rad/s); range [0.0, 1.0]
     gyro_bias_init_std_radps: 0.008726646259971648
+    # the gyro bias change per kelvin of the IMU temperature (rad/s/K), when known (a data sheet;
+    # riss_kfpci_calibrate); unset (NaN): with self_calibration, the one that earlier drives in the
+    # calibration state vouch for (core.thermal); range [-0.01, 0.01]
+    gyro_temperature_coefficient_radps_per_k: .nan
+    # a temperature reading older than this is none: the compensation is held (s); range [0.1,
+    # 3600.0]
+    temperature_timeout_s: 10.0
     # paper model: Gauss-Markov std of odometer acceleration error sigma_od; range [0.0, 10.0]
     odo_accel_std_mps2: 0.1
     # paper model: correlation time 1/gamma_od (s); range [0.01, 1000000.0]
@@ -206,6 +213,9 @@ riss_kfpci_node:
     # message type of gps_vel_topic; one of: TwistWithCovarianceStamped, TwistStamped; read-only
     # after start
     gps_vel_msg_type: 'TwistWithCovarianceStamped'
+    # sensor_msgs/Temperature of the IMU (deg C); optional: while it comes in the gyro's bias is
+    # compensated for it (gyro_temperature_coefficient_radps_per_k); read-only after start
+    temperature_topic: 'imu/temperature'
     # nav_msgs/Odometry output (local ENU around the datum); read-only after start
     odometry_topic: 'riss_kfpci/odometry'
     # sensor_msgs/NavSatFix output; read-only after start

@@ -149,6 +149,28 @@ def test_an_odometer_clock_that_drifts_is_reported(tmp_path, capsys, caplog):
     assert written.learn_odo_lag and not written.self_calibration
 
 
+@pytest.mark.slow
+def test_the_gyro_temperature_coefficient_is_written_when_the_drive_vouches_for_it(
+        tmp_path, capsys, caplog):
+    # seed 23 of the simulated MEMS gyro: 0.01 deg/s per K, its warm-up and a slow swing
+    config = SimulationConfig(gyro_profile='mems', temperature=True)
+    long_bag, short_bag = tmp_path / 'long', tmp_path / 'short'
+    write_drive_bag(long_bag, simulate_drive(23, 3000.0, config))
+    write_drive_bag(short_bag, simulate_drive(23, 900.0, config))
+    code, err = run([long_bag, '--output', tmp_path / 'long.yaml'], capsys)
+    assert code == 0, err
+    written = load_parameters(tmp_path / 'long.yaml').engine
+    assert written.gyro_temperature_coefficient_radps_per_k == pytest.approx(
+        config.temperature_coefficient_radps_per_k, rel=0.6)
+    assert "the engine's bias against the IMU temperature over" in (
+        tmp_path / 'long.yaml').read_text()
+    code, err = run([short_bag, '--output', tmp_path / 'short.yaml'], capsys)
+    assert code == 0, err
+    assert 'gyro_temperature_coefficient_radps_per_k not written' in caplog.text
+    assert math.isnan(
+        load_parameters(tmp_path / 'short.yaml').engine.gyro_temperature_coefficient_radps_per_k)
+
+
 def test_no_stops_is_a_one_line_error(tmp_path, capsys):
     drive = simulate_drive(4, 300.0, SimulationConfig(initial_stop_s=2.0, stop_probability=0.0))
     bag = tmp_path / 'bag'

@@ -21,7 +21,7 @@ import logging
 import math
 from pathlib import Path
 import sys
-from typing import Any, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 from riss_kfpci.cli.common import (
     check_bag_path,
@@ -35,6 +35,9 @@ from riss_kfpci.cli.common import (
     with_progress,
 )
 from riss_kfpci.core.config import EngineConfig
+from riss_kfpci.core.engine import EngineStatus
+from riss_kfpci.core.replay import iter_offline
+from riss_kfpci.core.samples import Sample
 from riss_kfpci.io.atomic import atomic_path
 from riss_kfpci.io.calibration import (
     calibrate,
@@ -105,10 +108,21 @@ def _calibrate(args) -> int:
     config, node = load_config(args.params, None)
     bag = open_inputs(args.bag, node)
     recorder = DriveRecorder()
-    for sample in with_progress(bag.samples(), bag.input_message_count, 'calibrate: reading'):
-        recorder.add(sample)
+
+    def recorded(samples: Iterable[Sample]) -> Iterator[Sample]:
+        for sample in samples:
+            recorder.add(sample)
+            yield sample
+
+    # One pass: the drive recorded for the fits, and the engine's KF over it (the gyro bias
+    # against the IMU temperature, core.thermal).
+    status: list[EngineStatus] = []
+    for _ in iter_offline(recorded(with_progress(bag.samples(), bag.input_message_count,
+                                                 'calibrate: reading')), config,
+                          final_status=status):
+        pass
     try:
-        cal = calibrate(recorder.drive(), config)
+        cal = calibrate(recorder.drive(), config, status[0].thermal)
     except CalibrationError as error:
         raise CliError(f'{args.bag}: {error}') from None
     _log_figures(cal)

@@ -27,13 +27,14 @@ from riss_kfpci.core.samples import (
     NavSolution,
     Sample,
     SpeedSample,
+    TemperatureSample,
 )
 from riss_kfpci.io.bags import TopicNames
 
 _LOG = logging.getLogger('riss_kfpci')
 
 ROLE_OF: dict[type, str] = {GyroSample: 'imu', SpeedSample: 'speed', GnssFix: 'gps_fix',
-                            GnssVelocity: 'gps_vel'}
+                            GnssVelocity: 'gps_vel', TemperatureSample: 'temperature'}
 # What the input gate rejects outright, per input role (the gates of the filter, gaps and
 # re-anchoring are events of the run, not rejected inputs).
 REJECTIONS: dict[str, tuple[Problem, ...]] = {
@@ -45,10 +46,13 @@ REJECTIONS: dict[str, tuple[Problem, ...]] = {
                 Problem.FIX_COVARIANCE_OUT_OF_RANGE),
     'gps_vel': (Problem.NON_FINITE_VELOCITY, Problem.VELOCITY_OUT_OF_RANGE,
                 Problem.BAD_VELOCITY_COVARIANCE),
+    'temperature': (Problem.NON_FINITE_TEMPERATURE, Problem.TEMPERATURE_OUT_OF_RANGE,
+                    Problem.OUT_OF_ORDER_TEMPERATURE),
 }
 WITHOUT = {'imu': 'no gyro: no solution', 'speed': 'the solution runs without odometer speed',
            'gps_fix': 'no GPS position: no solution',
-           'gps_vel': 'no GPS velocity: no heading from GPS'}
+           'gps_vel': 'no GPS velocity: no heading from GPS',
+           'temperature': 'no IMU temperature: no temperature compensation of the gyro'}
 _REJECTED = frozenset(p for problems in REJECTIONS.values() for p in problems)
 
 

@@ -76,6 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help='probability that the car backs up 5-25 m after a stop; the '
                              'odometer reports the magnitude, as OBD-II does '
                              '(default: %(default)g)')
+    parser.add_argument('--temperature', action='store_true',
+                        help="publish the IMU's temperature (sensor_msgs/Temperature at 1 Hz on "
+                             "/imu/temperature): the one that drives the profile's thermal "
+                             'drift, 0.01 deg/s per K, with 0.05 K noise and 1/16 K steps')
     add_storage_argument(parser)
     parser.add_argument('--quiet', '-q', action='store_true', help='log warnings only')
     return parser
@@ -94,7 +98,7 @@ def _simulate(args: argparse.Namespace) -> int:
             odo_clock_drift_ppm=args.obd_clock_drift_ppm,
             creep_probability=args.creep_probability,
             accelerometer=args.accelerometer,
-            reverse_probability=args.reverse_probability))
+            reverse_probability=args.reverse_probability, temperature=args.temperature))
     except ValueError as err:
         raise CliError(str(err)) from None
     counts = write_drive_bag(args.out_bag, drive, BagFormat(args.storage))

@@ -49,6 +49,7 @@ import numpy as np
 from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.frames import wrap_pi
 from riss_kfpci.core.smoother import course_std_rad
+from riss_kfpci.core.thermal import PooledSums
 
 LAG_STEP_S = 0.05
 LAG_GRID_S = np.round(np.arange(-1.0, 1.0 + 1e-9, LAG_STEP_S), 10)
@@ -818,6 +819,7 @@ def load_state(path: str | Path) -> dict[str, Any]:
     try:
         OnlineCalibration().restore(state)
         rest_noise_of(state)
+        PooledSums(state)  # the gyro temperature's sums (core.thermal)
     except ValueError as error:
         raise ValueError(f'{path}: {error}') from None
     return state

@@ -122,6 +122,14 @@ class EngineConfig:
         300.0, 'Gauss-Markov gyro bias correlation time 1/beta_z (s)', 1.0, 1.0e6)
     gyro_bias_init_std_radps: float = param(
         0.5 * DEG, 'initial gyro bias uncertainty (rad/s)', 0.0, 1.0)
+    gyro_temperature_coefficient_radps_per_k: float = param(
+        math.nan, 'the gyro bias change per kelvin of the IMU temperature (rad/s/K), when known '
+        '(a data sheet; riss_kfpci_calibrate); unset (NaN): with self_calibration, the one that '
+        'earlier drives in the calibration state vouch for (core.thermal)', -0.01, 0.01,
+        unset_nan=True)
+    temperature_timeout_s: float = param(
+        10.0, 'a temperature reading older than this is none: the compensation is held (s)',
+        0.1, 3600.0)
 
     # Odometer stochastic model.
     odo_accel_std_mps2: float = param(

@@ -61,8 +61,10 @@ from riss_kfpci.core.samples import (
     NavSolution,
     Sample,
     SpeedSample,
+    TemperatureSample,
 )
 from riss_kfpci.core.stops import StopDetector
+from riss_kfpci.core.thermal import GyroTemperature, PooledSums, THERMAL_FIELDS, ThermalState
 
 _LOG = logging.getLogger(__name__)
 
@@ -97,6 +99,7 @@ class EngineStatus:
     reversing: bool = False
     direction_decisions: Mapping[str, int] = field(default_factory=dict)  # DirectionCounts
     learned: LearnedValues = LearnedValues()
+    thermal: ThermalState | None = None  # None: no temperature read
 
 
 class NavigationEngine:
@@ -126,6 +129,7 @@ class NavigationEngine:
         self._pci = self._make_pci(method, trainer)
         self._outage = OutageSolver(method, self._pci)
         self._mount = _mount_of(config)
+        self._thermal = _thermal_of(config)
         self.reset()
 
     def _make_pci(self, method: Method, trainer: training.Trainer | None) -> PciComponent:
@@ -149,6 +153,7 @@ class NavigationEngine:
         self._direction = TravelDirection(self._mount.up, self.config.detect_reversing,
                                           self.config.estimate_creep_speed, self.config.odo_lag_s)
         self._pci.reset()
+        self._thermal.restart_clock()
         self._start_navigation()
 
     def _start_navigation(self) -> None:
@@ -187,6 +192,7 @@ class NavigationEngine:
         self._filter = RissKalmanFilter(self.config, self._model)
         self._filter.carry_sensor_errors(learned)
         self._stops.restart()
+        self._thermal.restart_clock()
         self._pci.break_segment()
         self._start_navigation()
         self.problems.report(problem, sample.stamp_ns)
@@ -227,6 +233,9 @@ class NavigationEngine:
         self._track.config = self._fix_velocity.config = self._rejected_fixes.config = config
         if config.imu_mount_rpy_rad != old.imu_mount_rpy_rad:
             self._mount = _mount_of(config)
+        if any(getattr(config, name) != getattr(old, name) for name in THERMAL_FIELDS):
+            thermal, self._thermal = self._thermal, _thermal_of(config)
+            self._thermal.carry_from(thermal)
         if config.gnss_reanchor_count != old.gnss_reanchor_count:
             self._gated_fixes = GatedFixes(config.gnss_reanchor_count)
         self._returning.count = config.gnss_return_agreeing_fixes
@@ -261,6 +270,10 @@ class NavigationEngine:
         elif isinstance(sample, GnssVelocity):
             self._on_velocity(sample)
             self._filter.refresh_stds()
+        elif isinstance(sample, TemperatureSample):
+            problem = self._thermal.observe_temperature(sample.stamp_ns, sample.temperature_c)
+            if problem is not None:
+                self.problems.report(problem, sample.stamp_ns)
         else:
             raise TypeError(f'not a sample: {sample!r}')
         return None
@@ -301,6 +314,7 @@ class NavigationEngine:
             reversing=self._direction.sign < 0.0,
             direction_decisions=asdict(self._direction.counts),
             learned=self.calibration.learned(),
+            thermal=self._thermal.state() if self._thermal.active else None,
         )
 
     def pci_decisions(self) -> list[dict[str, Any]]:
@@ -325,7 +339,7 @@ class NavigationEngine:
         """Save what the self-calibration learned (JSON; written whole or not at all; OSError)."""
         rest = self._stops.rest_noise
         save_state(path, {**self.calibration.state(), 'rest_noise_radps': rest.density,
-                          'rest_noise_blocks': rest.blocks})
+                          'rest_noise_blocks': rest.blocks, **self._thermal.pooled().state()})
 
     def load_calibration(self, path: str | Path) -> None:
         """Take a saved calibration and use it at once (ValueError if not one; OSError)."""
@@ -334,6 +348,7 @@ class NavigationEngine:
         density, blocks = rest_noise_of(state)
         if density is not None:
             self._stops.rest_noise.restore(density, blocks)
+        self._thermal.restore(PooledSums(state))
         if self.prior_config.learns_online:
             self._configure(self.calibration.effective(self.prior_config))
 
@@ -356,10 +371,12 @@ class NavigationEngine:
             elif dt_s is GyroAdmission.FIRST:
                 return self._solution()  # a fix may have come first
             return None
+        thermal_radps = self._thermal.compensation_at(sample.stamp_ns)
+        rate_radps -= thermal_radps
         if cfg.self_calibration:
             self.calibration.courses.observe_gyro(rate_radps, dt_s)
         if mount.detecting and mount.observe(sample, dt_s, self._at_rest(sample.stamp_ns)):
-            rate_radps = mount.yaw_rate(sample)
+            rate_radps = mount.yaw_rate(sample) - thermal_radps
             self._direction.set_up(mount.up)
             _LOG.info('IMU mount: %s', mount.describe())
         if self._direction.active:
@@ -701,6 +718,9 @@ class NavigationEngine:
         self._outage.end()
         self._last_gnss_ns = stamp_ns
         self._distance_since_gnss_m = 0.0
+        if self._filter.heading_initialized:
+            self._thermal.observe_bias(stamp_ns, self._filter.gyro_bias_radps,
+                                       self._filter.gyro_bias_variance)
         if self.config.learns_online:
             self._calibrate(stamp_ns)
 
@@ -745,6 +765,13 @@ class NavigationEngine:
                            nav.v_north_mps, nav.azimuth_rad, self._compensated_rate, std_east,
                            std_north, std_velocity, std_azimuth, self.mode,
                            self._stops.stationary, self._pci.applied_correction_rad)
+
+
+def _thermal_of(config: EngineConfig) -> GyroTemperature:
+    """The temperature compensation of ``config`` (core.thermal)."""
+    return GyroTemperature(config.gyro_temperature_coefficient_radps_per_k,
+                           config.self_calibration, config.gyro_bias_corr_time_s,
+                           config.gyro_bias_std_radps, config.temperature_timeout_s)
 
 
 def _mount_of(config: EngineConfig) -> ImuMount:

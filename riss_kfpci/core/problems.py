@@ -55,6 +55,10 @@ class Problem(enum.Enum):
     VELOCITY_OUT_OF_RANGE = 'velocity_out_of_range'
     BAD_VELOCITY_COVARIANCE = 'bad_velocity_covariance'
     GPS_VELOCITY_REJECTED_BY_GATE = 'gps_velocity_rejected_by_gate'
+    # IMU temperature
+    NON_FINITE_TEMPERATURE = 'non_finite_temperature'
+    TEMPERATURE_OUT_OF_RANGE = 'temperature_out_of_range'
+    OUT_OF_ORDER_TEMPERATURE = 'out_of_order_temperature'
     # GPS timing
     STALE_GNSS = 'stale_gnss'
     FUTURE_GNSS = 'future_gnss'

@@ -3,7 +3,7 @@
 from typing import Any, Iterable, Iterator, Sequence
 
 from riss_kfpci.core.config import EngineConfig, Method
-from riss_kfpci.core.engine import NavigationEngine
+from riss_kfpci.core.engine import EngineStatus, NavigationEngine
 from riss_kfpci.core.gnss import drop_gnss_in_outages, OutageWindow
 from riss_kfpci.core.ordering import StampOrderBuffer
 from riss_kfpci.core.problems import ProblemLog
@@ -13,7 +13,8 @@ from riss_kfpci.core.samples import NavSolution, Sample
 def iter_offline(samples: Iterable[Sample], config: EngineConfig | None = None,
                  method: Method = Method.KF, outages: Sequence[OutageWindow] = (),
                  problems: ProblemLog | None = None,
-                 pci_decisions: list[dict[str, Any]] | None = None) -> Iterator[NavSolution]:
+                 pci_decisions: list[dict[str, Any]] | None = None,
+                 final_status: list[EngineStatus] | None = None) -> Iterator[NavSolution]:
     """
     Run the engine over samples as a node receives them, GPS withheld inside ``outages``.
 
@@ -24,6 +25,7 @@ def iter_offline(samples: Iterable[Sample], config: EngineConfig | None = None,
     :param problems: the engine reports into this log (read its counts afterwards).
     :param pci_decisions: if given, extended at the end with the PCI models of the run and the
         gate's decision on each (``NavigationEngine.pci_decisions``).
+    :param final_status: if given, the engine's status at the end is appended to it.
     :return: one solution per gyro sample after initialization.
     """
     config = config or EngineConfig()
@@ -40,6 +42,8 @@ def iter_offline(samples: Iterable[Sample], config: EngineConfig | None = None,
             process(ordered)  # no gyro sample after them: no solution
         if pci_decisions is not None:
             pci_decisions.extend(engine.pci_decisions())
+        if final_status is not None:
+            final_status.append(engine.status())
     finally:
         engine.close()
 

@@ -67,6 +67,14 @@ class GnssVelocity:
 
 
 @dataclass(frozen=True)
+class TemperatureSample:
+    """The IMU's temperature (sensor_msgs/Temperature), deg C."""
+
+    stamp_ns: int
+    temperature_c: float
+
+
+@dataclass(frozen=True)
 class ReferencePose:
     """Ground-truth position (and azimuth, clockwise from north, where known) for evaluation."""
 
@@ -77,11 +85,13 @@ class ReferencePose:
     azimuth_rad: float = math.nan
 
 
-Sample = GyroSample | SpeedSample | GnssFix | GnssVelocity
+Sample = GyroSample | SpeedSample | GnssFix | GnssVelocity | TemperatureSample
 
-# The order of samples with equal stamps (that of core.constants.INPUT_ROLES): gyro, odometer,
-# fix, velocity; the offline replay and the node release samples in (stamp, rank) order.
-TIE_RANK: dict[type, int] = {GyroSample: 0, SpeedSample: 1, GnssFix: 2, GnssVelocity: 3}
+# The order of samples with equal stamps (that of core.constants.INPUT_ROLES): temperature,
+# gyro, odometer, fix, velocity; the offline replay and the node release samples in (stamp,
+# rank) order (a temperature first, so the gyro sample at its stamp is compensated with it).
+TIE_RANK: dict[type, int] = {TemperatureSample: -1, GyroSample: 0, SpeedSample: 1, GnssFix: 2,
+                             GnssVelocity: 3}
 
 
 class NavMode(enum.Enum):

@@ -39,6 +39,7 @@ from riss_kfpci.core.samples import (
     ReferencePose,
     Sample,
     SpeedSample,
+    TemperatureSample,
 )
 from riss_kfpci.io.atomic import atomic_path
 from riss_kfpci.io.converters import (
@@ -61,6 +62,7 @@ from riss_kfpci.io.messages import (
     reference_odometry_spec,
     rosbags_factory,
     speed_spec,
+    temperature_spec,
 )
 from riss_kfpci.io.msgtypes import (
     IMU,
@@ -100,6 +102,7 @@ class TopicNames:
     speed: str = '/vehicle/speed'
     gps_fix: str = '/gps/fix'
     gps_vel: str = '/gps/vel'
+    temperature: str = '/imu/temperature'
     reference_fix: str = '/reference/fix'
     reference_odometry: str = '/reference/odometry'
 
@@ -507,6 +510,8 @@ def sample_records(samples: Iterable[Sample], topics: TopicNames = TopicNames(),
             topic, spec = topics.gps_fix, fix_spec(sample)
         elif isinstance(sample, GnssVelocity):
             topic, spec = topics.gps_vel, gnss_velocity_spec(sample, gps_vel_msgtype)
+        elif isinstance(sample, TemperatureSample):
+            topic, spec = topics.temperature, temperature_spec(sample)
         else:
             raise BagError(f'not an input sample: {sample!r}')
         yield BagRecord(topic, spec, sample.stamp_ns)

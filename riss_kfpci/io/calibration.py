@@ -69,6 +69,7 @@ from riss_kfpci.core.mount import (
     Z_UP,
 )
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, Sample, SpeedSample
+from riss_kfpci.core.thermal import SlopeFit, ThermalState
 
 MIN_SPAN_S = 60.0           # a shorter bag cannot show stops and driving
 MIN_STOP_S = 5.0            # shortest stretch at rest used (after trimming its ends)
@@ -208,6 +209,7 @@ class Calibration:
     velocity_epochs: int
     position: PositionNoise | None
     course_bias: CourseBias | None  # the GPS courses' bias std (None: no GPS velocity)
+    temperature: SlopeFit | None  # the gyro bias on the IMU temperature (None: no temperature)
     reported_position_std_m: float
     reported_velocity_std_mps: float
     entries: Mapping[str, Entry]
@@ -246,6 +248,14 @@ class Calibration:
                          " the whole drive's mean, and learn_odo_lag is true: the engine "
                          f'follows the drift (a line through the lags of its {LAG_CHUNK_S:.0f} s '
                          'chunks)')
+        fit = self.temperature
+        if fit is not None and fit.coefficient_radps_per_k == 0.0:
+            found.append('the IMU temperature came in, but the gyro bias against it '
+                         + (f'(slope {_deg(fit.slope_radps_per_k)}/K, t {fit.t:.2g}) is not '
+                            'significant' if math.isfinite(fit.t) else
+                            f'is no slope yet ({fit.blocks} blocks of 60 s: about 40 min of GPS '
+                            'driving give one)')
+                         + ': gyro_temperature_coefficient_radps_per_k not written')
         return found
 
 
@@ -269,8 +279,14 @@ def _median(values: np.ndarray) -> float:
     return float(np.median(finite)) if finite.size else math.nan
 
 
-def calibrate(drive: Drive, config: EngineConfig) -> Calibration:
-    """The figures of a drive and the parameters they give (CalibrationError: cannot)."""
+def calibrate(drive: Drive, config: EngineConfig,
+              thermal: ThermalState | None = None) -> Calibration:
+    """
+    The figures of a drive and the parameters they give (CalibrationError: cannot).
+
+    :param thermal: the engine's gyro temperature state at the end of the drive (None: the bag
+        has no temperature).
+    """
     span = drive.span_s
     if drive.gyro_t.size < 2:
         raise CalibrationError('no gyro samples')
@@ -324,7 +340,8 @@ def calibrate(drive: Drive, config: EngineConfig) -> Calibration:
         velocity_epochs=velocity_epochs,
         position=position, course_bias=_course_bias(drive, yaw, config, white),
         reported_position_std_m=_median(drive.fix_std_m),
-        reported_velocity_std_mps=_median(drive.vel_std_mps), entries={})
+        reported_velocity_std_mps=_median(drive.vel_std_mps),
+        temperature=thermal.drive if thermal is not None else None, entries={})
     return _with_entries(calibration, config, white)
 
 
@@ -505,6 +522,12 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
         if math.isfinite(reported) and reported < OVERCONFIDENT * measured:
             put('gnss_position_std_floor_m', measured,
                 f'the receiver reports {reported:.3g} m, less than half the measured')
+    fit = cal.temperature
+    if fit is not None and fit.coefficient_radps_per_k != 0.0:
+        put('gyro_temperature_coefficient_radps_per_k', fit.coefficient_radps_per_k,
+            f"the engine's bias against the IMU temperature over {fit.blocks} blocks of 60 s: "
+            f'slope {_deg(fit.slope_radps_per_k)}/K, t {fit.t:.3g} with the blocks correlated '
+            f'over the bias correlation time, shrunk by (1 - (2 / t)^2)')
     entries['self_calibration'] = Entry(
         False, 'the values above were measured on this drive: the engine keeps them (true: it '
         'goes on learning the lag and the gyro noise online, these as its priors)')

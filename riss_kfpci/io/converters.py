@@ -22,6 +22,7 @@ from riss_kfpci.core.samples import (
     ReferencePose,
     Sample,
     SpeedSample,
+    TemperatureSample,
 )
 from riss_kfpci.io.msgtypes import (
     COVARIANCE_TYPE_UNKNOWN,
@@ -29,6 +30,7 @@ from riss_kfpci.io.msgtypes import (
     NAV_SAT_FIX,
     normalize_msgtype,
     ODOMETRY,
+    TEMPERATURE,
     TWIST_STAMPED,
     TWIST_WITH_COVARIANCE_STAMPED,
 )
@@ -190,6 +192,11 @@ def twist_stamped_to_gnss_velocity(msg: RosMessage) -> GnssVelocity:
     return GnssVelocity(header_stamp_ns(msg), float(linear.x), float(linear.y))
 
 
+def temperature_to_sample(msg: RosMessage) -> TemperatureSample:
+    """sensor_msgs/Temperature (the IMU's, deg C) -> TemperatureSample."""
+    return TemperatureSample(header_stamp_ns(msg), float(msg.temperature))
+
+
 def navsatfix_to_reference(msg: RosMessage) -> ReferencePose:
     """Convert a reference sensor_msgs/NavSatFix to ReferencePose (azimuth unknown)."""
     return ReferencePose(header_stamp_ns(msg), math.radians(float(msg.latitude)),
@@ -222,6 +229,7 @@ INPUT_CONVERTERS: Mapping[str, Mapping[str, Converter]] = {
         TWIST_WITH_COVARIANCE_STAMPED: twist_with_covariance_to_gnss_velocity,
         TWIST_STAMPED: twist_stamped_to_gnss_velocity,
     },
+    'temperature': {TEMPERATURE: temperature_to_sample},
     'reference_fix': {NAV_SAT_FIX: navsatfix_to_reference},
     'reference_odometry': {ODOMETRY: odometry_to_heading},
 }

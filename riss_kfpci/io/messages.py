@@ -21,7 +21,14 @@ from rosbags.typesys.store import Typestore
 
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.frames import azimuth_to_yaw, yaw_to_quaternion
-from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, ReferencePose, SpeedSample
+from riss_kfpci.core.samples import (
+    GnssFix,
+    GnssVelocity,
+    GyroSample,
+    ReferencePose,
+    SpeedSample,
+    TemperatureSample,
+)
 from riss_kfpci.io.converters import ConversionError, INPUT_CONVERTERS, UnsupportedMessageTypeError
 from riss_kfpci.io.msgtypes import (
     BASE_FRAME,
@@ -29,12 +36,14 @@ from riss_kfpci.io.msgtypes import (
     COVARIANCE_TYPE_DIAGONAL_KNOWN,
     COVARIANCE_TYPE_UNKNOWN,
     IMU,
+    IMU_FRAME,
     MAP_FRAME,
     NAV_SAT_FIX,
     normalize_msgtype,
     ODOMETRY,
     SERVICE_GPS,
     STATUS_FIX,
+    TEMPERATURE,
     TWIST_STAMPED,
     TWIST_WITH_COVARIANCE_STAMPED,
 )
@@ -212,6 +221,13 @@ def gnss_velocity_spec(sample: GnssVelocity, msgtype: str = TWIST_WITH_COVARIANC
         covariance = np.zeros(36)
     return MessageSpec(msgtype, {'header': header, 'twist': MessageSpec(
         'geometry_msgs/msg/TwistWithCovariance', {'twist': twist, 'covariance': covariance})})
+
+
+def temperature_spec(sample: TemperatureSample, frame_id: str = IMU_FRAME) -> MessageSpec:
+    """Describe a TemperatureSample as sensor_msgs/Temperature (variance 0: unknown)."""
+    return MessageSpec(TEMPERATURE, {'header': header_spec(sample.stamp_ns, frame_id),
+                                     'temperature': float(sample.temperature_c),
+                                     'variance': 0.0})
 
 
 def _pose_with_covariance(east_m: float, north_m: float, up_m: float, azimuth_rad: float,

@@ -40,7 +40,7 @@ _LOG = logging.getLogger(__name__)
 WILDCARD = '/**'
 # The node parameter naming each input role's topic, and its message type where it has one.
 TOPIC_PARAMETERS = {'imu': 'imu_topic', 'speed': 'speed_topic', 'gps_fix': 'gps_fix_topic',
-                    'gps_vel': 'gps_vel_topic'}
+                    'gps_vel': 'gps_vel_topic', 'temperature': 'temperature_topic'}
 MSG_TYPE_PARAMETERS = {'speed': ('speed_msg_type', SPEED_MSG_TYPES),
                        'gps_vel': ('gps_vel_msg_type', GPS_VEL_MSG_TYPES)}
 

@@ -66,6 +66,7 @@ from riss_kfpci.core.samples import (
     ReferencePose,
     Sample,
     SpeedSample,
+    TemperatureSample,
 )
 from riss_kfpci.io import bags
 from riss_kfpci.io.gyro_errors import (
@@ -140,6 +141,14 @@ class SimulationConfig:
     gps_jump_reported_std_m: float = 4.0
     gps_velocity_noise_mps: float = 0.07
     gps_velocity_reported_std_mps: float = 0.08
+    # The IMU's temperature (sensor_msgs/Temperature at 1 Hz), when ``temperature``: the one
+    # that drives the profile's thermal drift, ambient + drift / coefficient (the drift exactly
+    # linear in it: kinder than a real gyro's hysteresis), with noise and 1/16 K steps.
+    temperature: bool = False
+    temperature_coefficient_radps_per_k: float = 0.01 * DEG
+    temperature_ambient_c: float = 25.0
+    temperature_noise_c: float = 0.05
+    temperature_quantum_c: float = 1.0 / 16.0
 
 
 @dataclass(frozen=True)
@@ -187,6 +196,8 @@ class SimulatedDrive:
     ref_v_east_mps: np.ndarray
     ref_v_north_mps: np.ndarray
     gps_velocity_std_mps: float = 0.08
+    temperature_t_s: np.ndarray | None = None  # None: no temperature topic
+    temperature_c: np.ndarray | None = None
 
     def stamp_ns(self, t_s: float) -> int:
         """Convert simulated time (s) to a stamp (ns), rounded to the microsecond."""
@@ -210,6 +221,9 @@ class SimulatedDrive:
                                                  self.gps_std_m)]
         out += [GnssVelocity(self.stamp_ns(t), float(ve), float(vn), self.gps_velocity_std_mps)
                 for t, ve, vn in zip(self.gps_t_s, self.gps_v_east_mps, self.gps_v_north_mps)]
+        if self.temperature_t_s is not None and self.temperature_c is not None:
+            out += [TemperatureSample(self.stamp_ns(t), float(c))
+                    for t, c in zip(self.temperature_t_s, self.temperature_c)]
         return sorted(out, key=lambda s: s.stamp_ns)
 
     def references(self) -> list[ReferencePose]:
@@ -394,7 +408,7 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     if duration_s < cfg.initial_stop_s + 10.0:
         raise ValueError(f'duration must exceed {cfg.initial_stop_s + 10.0} s')
     check_profile(cfg.gyro_profile, cfg.gyro_error_terms)
-    streams = np.random.SeedSequence(seed).spawn(8)  # child i does not depend on the count
+    streams = np.random.SeedSequence(seed).spawn(9)  # child i does not depend on the count
     rng_profile, rng_odo, rng_gps, rng_vel = (np.random.default_rng(s) for s in streams[:4])
     gyro_seed = int(streams[4].generate_state(1)[0])
     rng_creep, rng_reverse, rng_accel = (np.random.default_rng(s) for s in streams[5:8])
@@ -467,6 +481,9 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
 
     # GPS velocity.
     vel_noise = cfg.gps_velocity_noise_mps * rng_vel.standard_normal((m, 2))
+    temperature = (_imu_temperature_c(sec_t, gyro_t, errors.thermal_drift_radps, cfg,
+                                      np.random.default_rng(streams[8]))
+                   if cfg.temperature else None)
 
     drive = SimulatedDrive(
         seed=seed, duration_s=float(duration_s), start_ns=START_NS,
@@ -483,11 +500,21 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
         ref_t_s=sec_t, ref_lat_rad=ref_lat, ref_lon_rad=ref_lon,
         ref_alt_m=np.full(m, cfg.alt_m), ref_azimuth_rad=ref_az,
         ref_v_east_mps=ref_ve, ref_v_north_mps=ref_vn,
-        gps_velocity_std_mps=cfg.gps_velocity_reported_std_mps)
+        gps_velocity_std_mps=cfg.gps_velocity_reported_std_mps,
+        temperature_t_s=sec_t if temperature is not None else None, temperature_c=temperature)
     _LOG.info('simulated %.0f s (seed %d): %.0f m driven, %d gyro, %d GPS epochs, %d in jumps',
               duration_s, seed, float(np.sum(speed) * cfg.truth_dt_s), gyro_t.size, m,
               int(jump_flag.sum()))
     return drive
+
+
+def _imu_temperature_c(t_s: np.ndarray, gyro_t_s: np.ndarray, thermal_drift_radps: np.ndarray,
+                       cfg: SimulationConfig, rng: np.random.Generator) -> np.ndarray:
+    """The temperature that drives the thermal drift, at ``t_s``, noisy and quantized (deg C)."""
+    drift = np.interp(t_s, gyro_t_s, thermal_drift_radps)
+    temperature = (cfg.temperature_ambient_c + drift / cfg.temperature_coefficient_radps_per_k
+                   + cfg.temperature_noise_c * rng.standard_normal(t_s.size))
+    return np.round(temperature / cfg.temperature_quantum_c) * cfg.temperature_quantum_c
 
 
 def write_drive_bag(out_path: Path | str, drive: SimulatedDrive,

@@ -21,6 +21,7 @@ from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NODE_NAME, NS_PER_S
 from riss_kfpci.core.problems import Problem, ProblemLog, Severity
 from riss_kfpci.core.samples import NavMode
+from riss_kfpci.core.thermal import ThermalState
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_UNKNOWN
 from riss_kfpci.ros.parameters import PACKAGE
 
@@ -243,6 +244,7 @@ class NodeDiagnostics:
         ] + [(f'stop_{name}', count) for name, count in decisions.items()]
         calibration += [(f'pull_away_{name}', count)
                         for name, count in status.direction_decisions.items()]
+        calibration += _thermal_values(status.thermal)
         array = DiagnosticArray()
         array.status = [
             _status(level, f'{self.node_name}: navigation', summary, navigation),
@@ -254,6 +256,25 @@ class NodeDiagnostics:
                     _calibration_summary(status, config), calibration),
         ]
         return array
+
+
+def _thermal_values(thermal: ThermalState | None) -> list[tuple[str, Any]]:
+    """The gyro's temperature compensation (core.thermal), or that there is no temperature."""
+    if thermal is None:
+        return [('gyro_temperature_compensation', 'no temperature')]
+    return [('gyro_temperature_compensation', thermal.source),
+            ('temperature_c', thermal.temperature_c),
+            ('gyro_temperature_coefficient_deg_s_per_k_in_use',
+             math.degrees(thermal.coefficient_radps_per_k)),
+            ('gyro_temperature_compensation_deg_s', math.degrees(thermal.compensation_radps)),
+            ('gyro_temperature_slope_this_drive_deg_s_per_k',
+             math.degrees(thermal.drive.slope_radps_per_k)),
+            ('gyro_temperature_slope_this_drive_t', thermal.drive.t),
+            ('gyro_temperature_slope_pooled_deg_s_per_k',
+             math.degrees(thermal.pooled.slope_radps_per_k)),
+            ('gyro_temperature_slope_pooled_t', thermal.pooled.t),
+            ('gyro_temperature_blocks', thermal.pooled.blocks),
+            ('gyro_temperature_drives', thermal.pooled.drives)]
 
 
 def _offset_of(estimate: OffsetEstimate | None) -> str:

@@ -30,7 +30,7 @@ from rclpy.exceptions import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
-from sensor_msgs.msg import Imu, NavSatFix
+from sensor_msgs.msg import Imu, NavSatFix, Temperature
 from std_srvs.srv import Trigger
 import yaml
 
@@ -48,7 +48,7 @@ from riss_kfpci.io.converters import (
     imu_cdr_to_gyro,
     input_converter,
 )
-from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX, STATUS_FIX
+from riss_kfpci.io.msgtypes import IMU, NAV_SAT_FIX, STATUS_FIX, TEMPERATURE
 from riss_kfpci.io.params import unknown_key_warning
 from riss_kfpci.io.serializer import (
     InvalidSolutionError,
@@ -193,7 +193,8 @@ class NavigationNode(Node):
         inputs = (('imu', Imu, IMU, values['imu_topic']),
                   ('speed', speed_class, speed_type, values['speed_topic']),
                   ('gps_fix', NavSatFix, NAV_SAT_FIX, values['gps_fix_topic']),
-                  ('gps_vel', vel_class, vel_type, values['gps_vel_topic']))
+                  ('gps_vel', vel_class, vel_type, values['gps_vel_topic']),
+                  ('temperature', Temperature, TEMPERATURE, values['temperature_topic']))
         self._inputs = []
         for role, msg_class, msgtype, topic in inputs:
             convert = input_converter(role, msgtype)

@@ -130,6 +130,10 @@ NODE_PARAMETERS = (
     ParameterSpec('gps_vel_msg_type', 'TwistWithCovarianceStamped',
                   'message type of gps_vel_topic', choices=tuple(GPS_VEL_MSG_TYPES),
                   read_only=True),
+    ParameterSpec('temperature_topic', 'imu/temperature',
+                  "sensor_msgs/Temperature of the IMU (deg C); optional: while it comes in the "
+                  "gyro's bias is compensated for it (gyro_temperature_coefficient_radps_per_k)",
+                  read_only=True),
     ParameterSpec('odometry_topic', 'riss_kfpci/odometry',
                   'nav_msgs/Odometry output (local ENU around the datum)', read_only=True),
     ParameterSpec('fix_topic', 'riss_kfpci/fix', 'sensor_msgs/NavSatFix output',
@@ -268,6 +272,8 @@ topics (defaults, relative to the node's namespace; set by the *_topic parameter
   in   gps/fix                sensor_msgs/NavSatFix (valid when status >= STATUS_FIX)
   in   gps/vel                geometry_msgs/TwistWithCovarianceStamped (or gps_vel_msg_type);
                               optional (heading and velocity from the fixes without it)
+  in   imu/temperature        sensor_msgs/Temperature of the IMU; optional (the gyro bias's
+                              temperature compensation, without it none)
   out  riss_kfpci/odometry    nav_msgs/Odometry (frame_id map, child base_link, ENU)
   out  riss_kfpci/fix         sensor_msgs/NavSatFix of the fused solution
   out  /diagnostics           diagnostic_msgs/DiagnosticArray every diagnostics_period_s

@@ -23,7 +23,14 @@ from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m, normal_r
 from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.gnss import drop_gnss_in_outages, OutageWindow
 from riss_kfpci.core.replay import run_offline
-from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, NavMode, SpeedSample
+from riss_kfpci.core.samples import (
+    GnssFix,
+    GnssVelocity,
+    GyroSample,
+    NavMode,
+    SpeedSample,
+    TemperatureSample,
+)
 from riss_kfpci.io import bags
 from riss_kfpci.io.metrics import error_series, track_from_poses
 from riss_kfpci.io.outages import place_outages, PlacementRule
@@ -918,3 +925,67 @@ def test_reconfiguring_mid_outage_keeps_the_solution_going(drive, changes, metho
         assert np.max(run.horizontal_m[run.between(RECOVERED_S + 10.0, DURATION_S)]) < 4.0
     if method is not None:
         assert engine.status().pci_state.startswith('collecting')
+
+
+# ---------------------------------------------------------------------------------------------
+# The IMU temperature (core.thermal)
+
+WARM_MEMS = SimulationConfig(gyro_profile='mems', temperature=True)
+K_TRUE_RADPS_PER_K = WARM_MEMS.temperature_coefficient_radps_per_k
+
+
+def outage_max_error_m(drive, config, start_s: float, duration_s: float = 120.0) -> float:
+    window = OutageWindow(drive.stamp_ns(start_s), round(duration_s * NS_PER_S))
+    run = truth_errors(drive, run_offline(drive.samples(), config, Method.KF, [window]))
+    return float(run.horizontal_m[run.between(start_s, start_s + duration_s)].max())
+
+
+@pytest.mark.slow
+def test_the_true_temperature_coefficient_lowers_the_warm_up_outages_on_average():
+    # a 120 s outage in the warm-up (0.1 deg/s over 600 s) of six seeds; measured 14.14 ->
+    # 11.97 m on average (13.9 -> 7.0 m on seed 1; seeds 5 and 6 worse by 2.3 and 1.3 m: the
+    # drift had offset other errors there, as the thermal oracle's own drives show)
+    plain, known = [], []
+    for seed in range(1, 7):
+        drive = simulate_drive(seed=seed, duration_s=560.0, config=WARM_MEMS)
+        plain.append(outage_max_error_m(drive, EngineConfig(), 400.0))
+        known.append(outage_max_error_m(drive, EngineConfig(
+            gyro_temperature_coefficient_radps_per_k=K_TRUE_RADPS_PER_K), 400.0))
+    assert np.mean(known) < 0.9 * np.mean(plain)
+
+
+def test_a_broken_temperature_is_named_and_the_last_good_one_kept():
+    engine = NavigationEngine(EngineConfig(gyro_temperature_coefficient_radps_per_k=1e-4))
+    engine.process(TemperatureSample(NS_PER_S, 30.0))
+    engine.process(TemperatureSample(2 * NS_PER_S, math.nan))
+    engine.process(TemperatureSample(3 * NS_PER_S, 900.0))
+    engine.process(TemperatureSample(NS_PER_S // 2, 31.0))
+    assert engine.problems.named_counts() == {'non_finite_temperature': 1,
+                                              'temperature_out_of_range': 1,
+                                              'out_of_order_temperature': 1}
+    thermal = engine.status().thermal
+    assert thermal is not None and thermal.temperature_c == 30.0
+    assert thermal.source == 'configured'
+    assert NavigationEngine().status().thermal is None  # no temperature: no compensation
+
+
+@pytest.mark.slow
+def test_the_coefficient_learned_on_a_drive_is_used_from_the_next_one(tmp_path):
+    drive = simulate_drive(seed=23, duration_s=3000.0, config=WARM_MEMS)
+    first = NavigationEngine(EngineConfig())
+    for sample in drive.samples():
+        first.process(sample)
+    learned = first.status().thermal
+    assert learned is not None and learned.source == 'none'  # measured, not used
+    assert learned.compensation_radps == 0.0
+    assert learned.drive.t > 2.0
+    assert learned.drive.slope_radps_per_k == pytest.approx(K_TRUE_RADPS_PER_K, rel=0.6)
+    first.save_calibration(tmp_path / 'calibration.json')
+    second = NavigationEngine(EngineConfig())
+    second.load_calibration(tmp_path / 'calibration.json')
+    second.process(TemperatureSample(drive.stamp_ns(0.0), 20.0))
+    used = second.status().thermal
+    assert used.source == 'earlier drives'
+    assert used.coefficient_radps_per_k == pytest.approx(
+        learned.drive.coefficient_radps_per_k, rel=1e-12)
+    assert used.pooled.drives == 1

@@ -15,6 +15,7 @@ from riss_kfpci.core.samples import (
     NavSolution,
     ReferencePose,
     SpeedSample,
+    TemperatureSample,
     TIE_RANK,
 )
 from riss_kfpci.io import bags
@@ -135,6 +136,18 @@ def test_missing_topic_error_lists_available_topics(tmp_path):
     assert "no speed topic '/vehicle/speed'" in text
     assert '/imu/data [sensor_msgs/msg/Imu]' in text
     assert '/gps/fix [sensor_msgs/msg/NavSatFix]' in text
+
+
+def test_the_imu_temperature_round_trips_on_its_topic(tmp_path):
+    temperatures = [TemperatureSample(ns(k + 0.55), 24.0 + 0.125 * k) for k in range(4)]
+    samples = in_stamp_order(make_samples() + temperatures)
+    bags.write_samples_bag(tmp_path / 'b', samples)
+    data = bags.read_bag(tmp_path / 'b')
+    assert data.topic_types['/imu/temperature'] == 'sensor_msgs/msg/Temperature'
+    assert_same_samples(data.samples, samples)
+    renamed = bags.TopicNames(temperature='/sensors/imu_temp')
+    bags.write_samples_bag(tmp_path / 'c', samples, topics=renamed)
+    assert_same_samples(bags.read_bag(tmp_path / 'c', renamed).samples, samples)
 
 
 def test_optional_topics_may_be_missing(tmp_path):

@@ -6,7 +6,14 @@ import struct
 import pytest
 
 from riss_kfpci.core.earth import LocalTangentPlane
-from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, ReferencePose, SpeedSample
+from riss_kfpci.core.samples import (
+    GnssFix,
+    GnssVelocity,
+    GyroSample,
+    ReferencePose,
+    SpeedSample,
+    TemperatureSample,
+)
 from riss_kfpci.io.converters import (
     ConversionError,
     header_stamp_ns,
@@ -20,6 +27,7 @@ from riss_kfpci.io.converters import (
     odometry_azimuth_rad,
     odometry_to_heading,
     ReferenceHeading,
+    temperature_to_sample,
     twist_stamped_to_gnss_velocity,
     twist_with_covariance_to_gnss_velocity,
     UnsupportedMessageTypeError,
@@ -32,6 +40,7 @@ from riss_kfpci.io.messages import (
     reference_fix_spec,
     reference_odometry_spec,
     speed_spec,
+    temperature_spec,
 )
 from riss_kfpci.io.msgtypes import (
     COVARIANCE_TYPE_DIAGONAL_KNOWN,
@@ -103,6 +112,13 @@ def test_gnss_velocity_round_trips(build):
     plain = build(gnss_velocity_spec(sample, TWIST_STAMPED))
     back = twist_stamped_to_gnss_velocity(plain)
     assert (back.v_east_mps, back.v_north_mps) == (3.0, -4.0) and math.isnan(back.std_mps)
+
+
+def test_temperature_round_trips(build):
+    msg = build(temperature_spec(TemperatureSample(STAMP_NS, 41.25)))
+    assert (msg.temperature, msg.variance, msg.header.frame_id) == (41.25, 0.0, 'imu_link')
+    assert temperature_to_sample(msg) == TemperatureSample(STAMP_NS, 41.25)
+    assert input_converter('temperature', 'sensor_msgs/Temperature') is temperature_to_sample
 
 
 def test_registry_accepts_ros1_names_and_rejects_others():

@@ -347,3 +347,20 @@ def test_cli_refuses_a_negative_seed_in_one_line(tmp_path, capsys):
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert line.startswith('riss_kfpci_simulate: error: argument --seed: expected an integer')
     assert not (tmp_path / 'out').exists()
+
+
+def test_the_imu_temperature_drives_the_thermal_drift():
+    config = SimulationConfig(gyro_profile='mems', temperature=True)
+    drive = simulate_drive(seed=3, duration_s=300.0, config=config)
+    assert simulate_drive(seed=3, duration_s=300.0).temperature_c is None  # off by default
+    assert np.array_equal(drive.temperature_t_s, np.arange(301.0))
+    drift = np.interp(drive.temperature_t_s, drive.gyro_t_s, drive.gyro_errors.thermal_drift_radps)
+    expected = config.temperature_ambient_c + drift / config.temperature_coefficient_radps_per_k
+    error = drive.temperature_c - expected
+    assert np.all(np.abs(error) < 5 * config.temperature_noise_c + config.temperature_quantum_c)
+    assert np.std(error) == pytest.approx(config.temperature_noise_c, rel=0.2)
+    assert np.all(np.mod(drive.temperature_c / config.temperature_quantum_c, 1.0) == 0.0)
+    # the other streams do not change with it
+    plain = simulate_drive(seed=3, duration_s=300.0, config=SimulationConfig(gyro_profile='mems'))
+    assert np.array_equal(plain.gyro_radps, drive.gyro_radps)
+    assert np.array_equal(plain.gps_lat_rad, drive.gps_lat_rad)

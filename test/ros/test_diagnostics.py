@@ -43,6 +43,7 @@ def engine_status(**changes) -> SimpleNamespace:
                                         course_bias_bound_radps=2.0 / 3600.0 * DEG,
                                         course_epochs=900))
     values.update(changes)
+    values.setdefault('thermal', None)
     return SimpleNamespace(**values)
 
 

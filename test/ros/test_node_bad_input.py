@@ -17,7 +17,13 @@ import pytest
 
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import horizontal_distance_m
-from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
+from riss_kfpci.core.samples import (
+    GnssFix,
+    GnssVelocity,
+    GyroSample,
+    SpeedSample,
+    TemperatureSample,
+)
 from riss_kfpci.io.converters import header_stamp_ns
 from riss_kfpci.io.msgtypes import COVARIANCE_TYPE_DIAGONAL_KNOWN, COVARIANCE_TYPE_UNKNOWN
 from ros_helpers import (
@@ -39,6 +45,7 @@ from test_node import INPUT_TOPICS, OUTPUTS, wait_for_node, wait_until_quiet
 
 pytestmark = pytest.mark.ros
 
+TEMPERATURE_TOPIC = '/imu/temperature'
 # Lossless inputs with a queue for any backlog: every injected fault reaches the node.
 RELIABLE_INPUTS = ('-p', 'input_reliability:=reliable', '-p', 'input_queue_depth:=20000')
 
@@ -90,8 +97,9 @@ def run_node(tmp: Path, drive: Drive, node_args=(), play_args=(), extra_records=
     try:
         node = ros.node('-p', 'diagnostics_period_s:=0.25', *node_args)
         wait_for_node(collector)
-        play = ros.play(bag, '--topics', *INPUT_TOPICS, '--wait-for-subscribers', '1',
-                        '--start-delay', '0.5', *play_args)
+        temperature = [TEMPERATURE_TOPIC] if drive.samples(TemperatureSample) else []
+        play = ros.play(bag, '--topics', *INPUT_TOPICS, *temperature,
+                        '--wait-for-subscribers', '1', '--start-delay', '0.5', *play_args)
         assert play.wait(300.0) == 0, play.output()
         wait_until_quiet(collector, '/riss_kfpci/odometry')
         collector.wait_for(lambda: 'imu_topic_silent' in diagnostic_status(
@@ -146,6 +154,17 @@ def with_duplicates(drive: Drive, kind: type, window_s: tuple[float, float]) -> 
     return Drive(records, drive.truth)
 
 
+def with_temperature(drive: Drive, broken: dict[float, float]) -> Drive:
+    """The IMU's temperature at 1 Hz (25 deg C + 0.05 K/s), ``broken`` readings at those s."""
+    records = list(drive.records)
+    for second in range(70):
+        reading = broken.get(float(second), 25.0 + 0.05 * second)
+        stamp = offset_ns(second + 0.5)
+        records.append((stamp, TemperatureSample(stamp, reading)))
+    records.sort(key=lambda record: record[0])
+    return Drive(records, drive.truth)
+
+
 def faulty_drive() -> tuple[Drive, list]:
     """Build a 70 s drive with the faults below; some fixes become raw NavSatFix records."""
     drive = simulate_drive(70.0, seed=5, imu_hz=50.0)
@@ -167,6 +186,7 @@ def faulty_drive() -> tuple[Drive, list]:
     drive = with_stamps_swapped(drive, GyroSample, 40.0, 3)
     drive = with_duplicates(drive, SpeedSample, (44.0, 44.05))
     drive = with_stale_stamp(drive, SpeedSample, 45.1, 44.5)
+    drive = with_temperature(drive, broken={50.0: nan, 52.0: 900.0})
     # Covariances no GnssFix can express: sent as raw NavSatFix fields instead.
     covariances = {21.0: {'position_covariance': np.zeros(9),
                           'position_covariance_type': COVARIANCE_TYPE_DIAGONAL_KNOWN},
@@ -306,3 +326,15 @@ def test_an_infinite_altitude_in_a_fix(tmp_path):
     assert run.exit_code == 0
     assert run.named('non_finite_altitude')
     assert run.output_offsets_s().max() > 24.0  # a 2D solution goes on without the altitude
+
+
+def test_a_broken_temperature_is_named_and_the_good_ones_are_read(faults_run):
+    counts = faults_run.final_counts()
+    assert counts['non_finite_temperature'] == 1 and counts['temperature_out_of_range'] == 1
+    calibration = diagnostic_values(diagnostic_status(faults_run.diagnostics[-1], 'calibration'))
+    # learning (no coefficient configured, none from earlier drives): read, not compensated
+    assert calibration['gyro_temperature_compensation'] == 'none'
+    assert float(calibration['temperature_c']) == pytest.approx(25.0 + 0.05 * 69)
+    assert float(calibration['gyro_temperature_compensation_deg_s']) == 0.0
+    inputs = diagnostic_values(diagnostic_status(faults_run.diagnostics[-1], 'inputs'))
+    assert int(inputs['received_temperature']) == 70
