@@ -49,6 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help='add only these terms of the profile, the others dropped from the '
                              'same realization (an ablation); one or more of '
                              f'{", ".join(ERROR_TERMS)} (default: all)')
+    parser.add_argument('--temperature', action='store_true',
+                        help="also the IMU temperature (sensor_msgs/Temperature at 1 Hz on "
+                             "/imu/temperature) that drives the profile's thermal drift, 0.01 "
+                             'deg/s per K (the dataset logs none)')
     add_storage_argument(parser)
     parser.add_argument('--quiet', '-q', action='store_true', help='log warnings only')
     return parser
@@ -59,7 +63,8 @@ def _import(args: argparse.Namespace) -> int:
     try:
         summary = import_navinst(args.directory, args.out_bag, args.gyro_errors, args.seed,
                                  storage=BagFormat(args.storage),
-                                 gyro_error_terms=tuple(args.gyro_error_terms))
+                                 gyro_error_terms=tuple(args.gyro_error_terms),
+                                 temperature=args.temperature)
     except NavinstError as err:
         raise CliError(str(err)) from None
     total = sum(summary.messages.values())

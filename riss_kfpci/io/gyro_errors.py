@@ -239,6 +239,32 @@ def gyro_error_components(stamp_s: np.ndarray, rate_radps: np.ndarray, profile: 
                     'g_lateral_radps_per_mps2': float(g_lateral)})
 
 
+# The IMU temperature that drives the thermal drift (``imu_temperature_c``): the drift exactly
+# linear in it, kinder than a real gyro's hysteresis.
+TEMPERATURE_COEFFICIENT_RADPS_PER_K = 0.01 * DEG
+TEMPERATURE_AMBIENT_C = 25.0
+TEMPERATURE_NOISE_C = 0.05
+TEMPERATURE_QUANTUM_C = 1.0 / 16.0
+
+
+def imu_temperature_c(t_s: np.ndarray, stamp_s: np.ndarray, thermal_drift_radps: np.ndarray,
+                      rng: np.random.Generator,
+                      coefficient_radps_per_k: float = TEMPERATURE_COEFFICIENT_RADPS_PER_K,
+                      ambient_c: float = TEMPERATURE_AMBIENT_C,
+                      noise_c: float = TEMPERATURE_NOISE_C,
+                      quantum_c: float = TEMPERATURE_QUANTUM_C) -> np.ndarray:
+    """
+    The temperature (deg C) at ``t_s`` whose change drives a realization's thermal drift.
+
+    ambient + drift / coefficient, the drift interpolated from its gyro ``stamp_s``, plus white
+    noise, quantized as a temperature sensor's register.
+    """
+    drift = np.interp(t_s, stamp_s, thermal_drift_radps)
+    temperature = (ambient_c + drift / coefficient_radps_per_k
+                   + noise_c * rng.standard_normal(np.size(t_s)))
+    return np.round(temperature / quantum_c) * quantum_c
+
+
 def apply_gyro_errors(stamp_s: np.ndarray, rate_radps: np.ndarray, profile: str,
                       seed: int, terms: Sequence[str] = ERROR_TERMS,
                       forward_accel_mps2: np.ndarray | None = None,

@@ -34,10 +34,21 @@ from numpy.typing import ArrayLike
 import scipy.io
 
 from riss_kfpci.core.earth import LocalTangentPlane
-from riss_kfpci.core.samples import GnssVelocity, ReferencePose, SpeedSample
+from riss_kfpci.core.samples import GnssVelocity, ReferencePose, SpeedSample, TemperatureSample
 from riss_kfpci.io import bags
-from riss_kfpci.io.gyro_errors import apply_gyro_errors, check_profile, ERROR_TERMS
-from riss_kfpci.io.messages import gnss_velocity_spec, imu_spec, navsatfix_spec, speed_spec
+from riss_kfpci.io.gyro_errors import (
+    check_profile,
+    ERROR_TERMS,
+    gyro_error_components,
+    imu_temperature_c,
+)
+from riss_kfpci.io.messages import (
+    gnss_velocity_spec,
+    imu_spec,
+    navsatfix_spec,
+    speed_spec,
+    temperature_spec,
+)
 from riss_kfpci.io.msgtypes import STATUS_FIX
 
 _LOG = logging.getLogger(__name__)
@@ -190,14 +201,20 @@ def reference_poses(data: NavinstData) -> list[ReferencePose]:
                                             data.ref_alt_m, data.ref_azimuth_deg)]
 
 
-def _imu_records(data: NavinstData, gyro_errors: str, seed: int, terms: tuple[str, ...],
-                 topic: str) -> Iterator[bags.BagRecord]:
-    rates = data.gyro_radps.copy()
-    # REP-103 body axes: x forward, y left (the g-sensitivity's specific forces).
-    rates[:, 2] = apply_gyro_errors(data.imu_sow, rates[:, 2], gyro_errors, seed, terms,
-                                    data.accel_mps2[:, 0], data.accel_mps2[:, 1])
+def _imu_records(data: NavinstData, rates: np.ndarray, topic: str) -> Iterator[bags.BagRecord]:
     for stamp, w, f in zip(gps_to_unix_ns(data.imu_sow), rates, data.accel_mps2):
         yield bags.BagRecord(topic, imu_spec(int(stamp), w, f), int(stamp))
+
+
+def _temperature_records(data: NavinstData, thermal_drift_radps: np.ndarray, seed: int,
+                         topic: str) -> Iterator[bags.BagRecord]:
+    """The IMU temperature at 1 Hz that drives the profile's thermal drift (gyro_errors)."""
+    t_s = np.arange(float(data.imu_sow[0]), float(data.imu_sow[-1]), 1.0)
+    celsius = imu_temperature_c(t_s, data.imu_sow, thermal_drift_radps,
+                                np.random.default_rng([seed, 2]))
+    for stamp, value in zip(gps_to_unix_ns(t_s), celsius):
+        sample = TemperatureSample(int(stamp), float(value))
+        yield bags.BagRecord(topic, temperature_spec(sample), int(stamp))
 
 
 def _speed_records(data: NavinstData, topic: str) -> Iterator[bags.BagRecord]:
@@ -224,11 +241,13 @@ def _velocity_records(data: NavinstData, topic: str) -> Iterator[bags.BagRecord]
 def import_navinst(directory: Path | str, out_path: Path | str, gyro_errors: str = 'none',
                    seed: int = 0, topics: bags.TopicNames = bags.TopicNames(),
                    storage: bags.BagFormat = bags.BagFormat.MCAP,
-                   gyro_error_terms: tuple[str, ...] = ERROR_TERMS) -> ImportSummary:
+                   gyro_error_terms: tuple[str, ...] = ERROR_TERMS,
+                   temperature: bool = False) -> ImportSummary:
     """
     Convert the dataset in ``directory`` to a new bag at ``out_path`` (see module docstring).
 
     ``gyro_error_terms``: the terms of the profile to add (all by default; a subset for ablations).
+    ``temperature``: also the IMU temperature that drives the profile's thermal drift.
     """
     try:
         check_profile(gyro_errors, gyro_error_terms)
@@ -244,13 +263,21 @@ def import_navinst(directory: Path | str, out_path: Path | str, gyro_errors: str
     references = reference_poses(data)
     first = references[0]
     datum = LocalTangentPlane(first.lat_rad, first.lon_rad, first.alt_m)
+    # REP-103 body axes: x forward, y left (the g-sensitivity's specific forces).
+    errors = gyro_error_components(data.imu_sow, data.gyro_radps[:, 2], gyro_errors, seed,
+                                   data.accel_mps2[:, 0], data.accel_mps2[:, 1])
+    rates = data.gyro_radps.copy()
+    rates[:, 2] += errors.sum_of(tuple(gyro_error_terms))
     streams = [
-        _imu_records(data, gyro_errors, seed, tuple(gyro_error_terms), topics.imu),
+        _imu_records(data, rates, topics.imu),
         _speed_records(data, topics.speed),
         _fix_records(data, topics.gps_fix),
         _velocity_records(data, topics.gps_vel),
         bags.reference_records(references, topics, data.ref_vel_enu_mps, datum),
     ]
+    if temperature:
+        streams.append(_temperature_records(data, errors.thermal_drift_radps, seed,
+                                            topics.temperature))
     _LOG.info('writing %s (gyro errors %s: %s, seed %d)', out, gyro_errors,
               ', '.join(gyro_error_terms), seed)
     counts = bags.write_records(out, heapq.merge(*streams, key=lambda r: r.log_time_ns),

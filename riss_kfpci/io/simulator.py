@@ -75,6 +75,11 @@ from riss_kfpci.io.gyro_errors import (
     ERROR_TERMS,
     gyro_error_components,
     GyroErrorComponents,
+    imu_temperature_c,
+    TEMPERATURE_AMBIENT_C,
+    TEMPERATURE_COEFFICIENT_RADPS_PER_K,
+    TEMPERATURE_NOISE_C,
+    TEMPERATURE_QUANTUM_C,
 )
 
 _LOG = logging.getLogger(__name__)
@@ -145,10 +150,10 @@ class SimulationConfig:
     # that drives the profile's thermal drift, ambient + drift / coefficient (the drift exactly
     # linear in it: kinder than a real gyro's hysteresis), with noise and 1/16 K steps.
     temperature: bool = False
-    temperature_coefficient_radps_per_k: float = 0.01 * DEG
-    temperature_ambient_c: float = 25.0
-    temperature_noise_c: float = 0.05
-    temperature_quantum_c: float = 1.0 / 16.0
+    temperature_coefficient_radps_per_k: float = TEMPERATURE_COEFFICIENT_RADPS_PER_K
+    temperature_ambient_c: float = TEMPERATURE_AMBIENT_C
+    temperature_noise_c: float = TEMPERATURE_NOISE_C
+    temperature_quantum_c: float = TEMPERATURE_QUANTUM_C
 
 
 @dataclass(frozen=True)
@@ -481,8 +486,11 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
 
     # GPS velocity.
     vel_noise = cfg.gps_velocity_noise_mps * rng_vel.standard_normal((m, 2))
-    temperature = (_imu_temperature_c(sec_t, gyro_t, errors.thermal_drift_radps, cfg,
-                                      np.random.default_rng(streams[8]))
+    temperature = (imu_temperature_c(sec_t, gyro_t, errors.thermal_drift_radps,
+                                     np.random.default_rng(streams[8]),
+                                     cfg.temperature_coefficient_radps_per_k,
+                                     cfg.temperature_ambient_c, cfg.temperature_noise_c,
+                                     cfg.temperature_quantum_c)
                    if cfg.temperature else None)
 
     drive = SimulatedDrive(
@@ -506,15 +514,6 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
               duration_s, seed, float(np.sum(speed) * cfg.truth_dt_s), gyro_t.size, m,
               int(jump_flag.sum()))
     return drive
-
-
-def _imu_temperature_c(t_s: np.ndarray, gyro_t_s: np.ndarray, thermal_drift_radps: np.ndarray,
-                       cfg: SimulationConfig, rng: np.random.Generator) -> np.ndarray:
-    """The temperature that drives the thermal drift, at ``t_s``, noisy and quantized (deg C)."""
-    drift = np.interp(t_s, gyro_t_s, thermal_drift_radps)
-    temperature = (cfg.temperature_ambient_c + drift / cfg.temperature_coefficient_radps_per_k
-                   + cfg.temperature_noise_c * rng.standard_normal(t_s.size))
-    return np.round(temperature / cfg.temperature_quantum_c) * cfg.temperature_quantum_c
 
 
 def write_drive_bag(out_path: Path | str, drive: SimulatedDrive,

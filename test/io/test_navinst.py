@@ -8,10 +8,22 @@ import pytest
 import scipy.io
 
 from riss_kfpci.cli import import_navinst as cli
-from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample
+from riss_kfpci.core.samples import (
+    GnssFix,
+    GnssVelocity,
+    GyroSample,
+    SpeedSample,
+    TemperatureSample,
+)
 from riss_kfpci.io import bags, navinst
 from riss_kfpci.io.converters import odometry_azimuth_rad
-from riss_kfpci.io.gyro_errors import apply_gyro_errors
+from riss_kfpci.io.gyro_errors import (
+    apply_gyro_errors,
+    gyro_error_components,
+    TEMPERATURE_AMBIENT_C,
+    TEMPERATURE_COEFFICIENT_RADPS_PER_K,
+    TEMPERATURE_NOISE_C,
+)
 
 DATASET = Path(__file__).resolve().parents[3] / 'shared' / 'datasets' / \
     'navinst-kingston-2008-06-23'
@@ -119,6 +131,23 @@ def test_cli_adds_seeded_gyro_errors(tmp_path, imported):
     assert np.array_equal(gyro, expected)
     clean_gyro = [s.rate_z_radps for s in clean.samples if isinstance(s, GyroSample)]
     assert np.mean(np.array(gyro) - clean_gyro) != 0.0
+
+
+def test_cli_adds_the_temperature_that_drives_the_thermal_drift(tmp_path):
+    out = tmp_path / 'mems'
+    assert cli.main([str(DATASET), str(out), '--gyro-errors', 'mems', '--seed', '3',
+                     '--temperature']) == 0
+    data = bags.read_bag(out)
+    temperatures = [s for s in data.samples if isinstance(s, TemperatureSample)]
+    mat = load(navinst.FILES['imu'])
+    errors = gyro_error_components(mat['IMU_second'], mat['w'].z, 'mems', 3)
+    assert len(temperatures) == math.ceil(mat['IMU_second'][-1] - mat['IMU_second'][0])
+    t_s = mat['IMU_second'][0] + np.arange(len(temperatures))
+    drift = np.interp(t_s, mat['IMU_second'], errors.thermal_drift_radps)
+    celsius = np.array([s.temperature_c for s in temperatures])
+    expected = TEMPERATURE_AMBIENT_C + drift / TEMPERATURE_COEFFICIENT_RADPS_PER_K
+    assert np.std(celsius - expected) == pytest.approx(TEMPERATURE_NOISE_C, rel=0.1)
+    assert np.ptp(expected) > 5.0  # the warm-up (0.1 deg/s) and the swing of the profile
 
 
 def test_cli_names_missing_files(tmp_path, capsys):
