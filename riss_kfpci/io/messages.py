@@ -36,7 +36,6 @@ from riss_kfpci.io.msgtypes import (
     COVARIANCE_TYPE_DIAGONAL_KNOWN,
     COVARIANCE_TYPE_UNKNOWN,
     IMU,
-    IMU_FRAME,
     MAP_FRAME,
     NAV_SAT_FIX,
     normalize_msgtype,
@@ -223,8 +222,12 @@ def gnss_velocity_spec(sample: GnssVelocity, msgtype: str = TWIST_WITH_COVARIANC
         'geometry_msgs/msg/TwistWithCovariance', {'twist': twist, 'covariance': covariance})})
 
 
-def temperature_spec(sample: TemperatureSample, frame_id: str = IMU_FRAME) -> MessageSpec:
-    """Describe a TemperatureSample as sensor_msgs/Temperature (variance 0: unknown)."""
+def temperature_spec(sample: TemperatureSample, frame_id: str = BASE_FRAME) -> MessageSpec:
+    """
+    Describe a TemperatureSample as sensor_msgs/Temperature (variance 0: unknown).
+
+    The frame, as ``gyro_spec``'s, is the IMU's: base_link for the IMUs written here.
+    """
     return MessageSpec(TEMPERATURE, {'header': header_spec(sample.stamp_ns, frame_id),
                                      'temperature': float(sample.temperature_c),
                                      'variance': 0.0})

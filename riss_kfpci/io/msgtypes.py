@@ -12,7 +12,6 @@ ODOMETRY = 'nav_msgs/msg/Odometry'
 TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'
 TWIST_WITH_COVARIANCE_STAMPED = 'geometry_msgs/msg/TwistWithCovarianceStamped'
 TEMPERATURE = 'sensor_msgs/msg/Temperature'
-IMU_FRAME = 'imu_link'  # the frame of the simulated IMU's temperature
 
 # The node's speed_msg_type and gps_vel_msg_type parameters: short name -> type.
 SPEED_MSG_TYPES = {'TwistStamped': TWIST_STAMPED,

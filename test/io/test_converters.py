@@ -116,7 +116,7 @@ def test_gnss_velocity_round_trips(build):
 
 def test_temperature_round_trips(build):
     msg = build(temperature_spec(TemperatureSample(STAMP_NS, 41.25)))
-    assert (msg.temperature, msg.variance, msg.header.frame_id) == (41.25, 0.0, 'imu_link')
+    assert (msg.temperature, msg.variance, msg.header.frame_id) == (41.25, 0.0, 'base_link')
     assert temperature_to_sample(msg) == TemperatureSample(STAMP_NS, 41.25)
     assert input_converter('temperature', 'sensor_msgs/Temperature') is temperature_to_sample
 
