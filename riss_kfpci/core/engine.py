@@ -64,7 +64,7 @@ from riss_kfpci.core.samples import (
     TemperatureSample,
 )
 from riss_kfpci.core.stops import StopDetector
-from riss_kfpci.core.thermal import GyroTemperature, PooledSums, THERMAL_FIELDS, ThermalState
+from riss_kfpci.core.thermal import GyroTemperature, PooledSums, ThermalState
 
 _LOG = logging.getLogger(__name__)
 
@@ -129,7 +129,7 @@ class NavigationEngine:
         self._pci = self._make_pci(method, trainer)
         self._outage = OutageSolver(method, self._pci)
         self._mount = _mount_of(config)
-        self._thermal = _thermal_of(config)
+        self._thermal = GyroTemperature(config)
         self.reset()
 
     def _make_pci(self, method: Method, trainer: training.Trainer | None) -> PciComponent:
@@ -233,9 +233,7 @@ class NavigationEngine:
         self._track.config = self._fix_velocity.config = self._rejected_fixes.config = config
         if config.imu_mount_rpy_rad != old.imu_mount_rpy_rad:
             self._mount = _mount_of(config)
-        if any(getattr(config, name) != getattr(old, name) for name in THERMAL_FIELDS):
-            thermal, self._thermal = self._thermal, _thermal_of(config)
-            self._thermal.carry_from(thermal)
+        self._thermal.reconfigure(self.prior_config)  # the user's, not the learned, figures
         if config.gnss_reanchor_count != old.gnss_reanchor_count:
             self._gated_fixes = GatedFixes(config.gnss_reanchor_count)
         self._returning.count = config.gnss_return_agreeing_fixes
@@ -765,13 +763,6 @@ class NavigationEngine:
                            nav.v_north_mps, nav.azimuth_rad, self._compensated_rate, std_east,
                            std_north, std_velocity, std_azimuth, self.mode,
                            self._stops.stationary, self._pci.applied_correction_rad)
-
-
-def _thermal_of(config: EngineConfig) -> GyroTemperature:
-    """The temperature compensation of ``config`` (core.thermal)."""
-    return GyroTemperature(config.gyro_temperature_coefficient_radps_per_k,
-                           config.self_calibration, config.gyro_bias_corr_time_s,
-                           config.gyro_bias_std_radps, config.temperature_timeout_s)
 
 
 def _mount_of(config: EngineConfig) -> ImuMount:

@@ -33,6 +33,7 @@ from typing import Mapping
 
 import numpy as np
 
+from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.problems import Problem
 
@@ -42,9 +43,6 @@ THERMAL_MAX_BLOCKS = 600       # a drive's blocks kept (10 h)
 THERMAL_MIN_EFFECTIVE_BLOCKS = 4.0  # independent blocks before a slope counts
 THERMAL_T_MIN = 2.0            # the shrinkage's t statistic (x (1 - (t_min / t)^2))
 TEMPERATURE_RANGE_C = (-60.0, 150.0)  # readings outside are taken as broken
-# The EngineConfig fields a GyroTemperature is made from (a change of one makes a new one).
-THERMAL_FIELDS = ('gyro_temperature_coefficient_radps_per_k', 'self_calibration',
-                  'temperature_timeout_s')
 # The keys of the pooled sums in the calibration state.
 STATE_KEYS = ('temperature_sxx', 'temperature_sxy', 'temperature_syy', 'temperature_weight',
               'temperature_blocks', 'temperature_drives')
@@ -65,9 +63,6 @@ class SlopeFit:
         if math.isnan(self.t) or self.t <= THERMAL_T_MIN:
             return 0.0
         return self.slope_radps_per_k * (1.0 - (THERMAL_T_MIN / self.t) ** 2)
-
-
-NO_FIT = SlopeFit(math.nan, math.nan, 0, 0)
 
 
 @dataclass(frozen=True)
@@ -136,22 +131,12 @@ class GyroTemperature:
     """
     The compensation c(t) and its coefficient (module docstring).
 
-    :param configured_radps_per_k: the known coefficient, NaN when unknown.
-    :param learn: use the coefficient of earlier drives when none is configured.
-    :param bias_corr_time_s: the KF bias's correlation time (effective blocks).
-    :param bias_prior_std_radps: the bias's Gauss-Markov std (the blocks' weight floor).
-    :param timeout_s: a reading older than this is no temperature (c is held).
+    :param config: the user's parameters (``reconfigure``).
     """
 
-    def __init__(self, configured_radps_per_k: float, learn: bool, bias_corr_time_s: float,
-                 bias_prior_std_radps: float, timeout_s: float):
-        self._configured = configured_radps_per_k
-        self._learn = learn
-        self._corr_time_s = bias_corr_time_s
-        self._prior_var = bias_prior_std_radps ** 2
-        self._timeout_ns = round(timeout_s * NS_PER_S)
+    def __init__(self, config: EngineConfig):
         self._earlier = PooledSums()
-        self.coefficient_radps_per_k = self._coefficient()
+        self.reconfigure(config)
         self.compensation_radps = 0.0
         self._temperature_c = math.nan
         self._stamp_ns: int | None = None
@@ -159,6 +144,21 @@ class GyroTemperature:
         self._block_start_ns: int | None = None
         self._sums = np.zeros(4)  # T, total bias, weight of one epoch, epochs
         self._blocks: list[tuple[float, float, float]] = []  # (T, total bias, weight)
+
+    def reconfigure(self, config: EngineConfig) -> None:
+        """
+        Take the user's parameters; what was read and learned stays.
+
+        The known coefficient (NaN: unknown), ``self_calibration`` (use the coefficient of
+        earlier drives when none is known), the bias correlation time (the effective blocks), the
+        bias's Gauss-Markov std (the blocks' weight floor) and the timeout of a reading.
+        """
+        self._configured = config.gyro_temperature_coefficient_radps_per_k
+        self._learn = config.self_calibration
+        self._corr_time_s = config.gyro_bias_corr_time_s
+        self._prior_var = config.gyro_bias_std_radps ** 2
+        self._timeout_ns = round(config.temperature_timeout_s * NS_PER_S)
+        self.coefficient_radps_per_k = self._coefficient()
 
     def _coefficient(self) -> float:
         if not math.isnan(self._configured):
@@ -225,16 +225,11 @@ class GyroTemperature:
         self._earlier = earlier
         self.coefficient_radps_per_k = self._coefficient()
 
-    def carry_from(self, other: 'GyroTemperature') -> None:
-        """Keep what another instance learned (a reconfiguration)."""
-        self._earlier, self._blocks = other._earlier, other._blocks
-        self.coefficient_radps_per_k = self._coefficient()
-
     def state(self) -> ThermalState:
         """The coefficient in use, where it came from, the slopes so far."""
         source = ('configured' if not math.isnan(self._configured)
                   else 'earlier drives' if self.coefficient_radps_per_k != 0.0 else 'none')
-        return ThermalState(self.coefficient_radps_per_k, source,
-                            PooledSums.of_blocks(self._blocks).fit(self._corr_time_s),
-                            self.pooled().fit(self._corr_time_s), self._temperature_c,
+        drive = PooledSums.of_blocks(self._blocks)
+        return ThermalState(self.coefficient_radps_per_k, source, drive.fit(self._corr_time_s),
+                            (self._earlier + drive).fit(self._corr_time_s), self._temperature_c,
                             self.compensation_radps)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from riss_kfpci.core.config import DEG
+from riss_kfpci.core.config import DEG, EngineConfig
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.problems import Problem
 from riss_kfpci.core.thermal import (
@@ -22,7 +22,14 @@ PRIOR_STD = 0.03 * DEG
 
 
 def make(configured: float = math.nan, learn: bool = True, timeout_s: float = 10.0):
-    return GyroTemperature(configured, learn, TAU_S, PRIOR_STD, timeout_s)
+    return GyroTemperature(config(configured, learn, timeout_s))
+
+
+def config(configured: float = math.nan, learn: bool = True,
+           timeout_s: float = 10.0) -> EngineConfig:
+    return EngineConfig(gyro_temperature_coefficient_radps_per_k=configured,
+                        self_calibration=learn, temperature_timeout_s=timeout_s,
+                        gyro_bias_corr_time_s=TAU_S, gyro_bias_std_radps=PRIOR_STD)
 
 
 def drive(thermal: GyroTemperature, minutes: int, bias, temperature, t0_s: float = 0.0,
@@ -175,14 +182,18 @@ def test_a_state_without_temperature_sums_is_an_empty_one():
     assert PooledSums(PooledSums.of_blocks([(0.0, 0.0, 1.0)] * 3).state()).sums[4] == 3
 
 
-def test_a_new_instance_carries_what_the_old_one_learned():
-    old = make()
-    drive(old, 60, lambda c: K_TRUE * c, warm_up)
-    old.restore(old.pooled())  # as if from an earlier drive
-    new = make(timeout_s=20.0)
-    new.carry_from(old)
-    assert new.pooled().sums.tolist() == old.pooled().sums.tolist()
-    assert new.coefficient_radps_per_k == old.coefficient_radps_per_k != 0.0
+def test_new_parameters_keep_what_was_read_and_learned():
+    thermal = make()
+    drive(thermal, 60, lambda c: K_TRUE * c, warm_up)
+    thermal.restore(thermal.pooled())  # as if from an earlier drive
+    sums, learned = thermal.pooled().sums.tolist(), thermal.coefficient_radps_per_k
+    assert learned != 0.0
+    thermal.reconfigure(config(timeout_s=20.0))
+    assert thermal.pooled().sums.tolist() == sums
+    assert thermal.coefficient_radps_per_k == learned
+    assert thermal.state().temperature_c == warm_up(3600.0) and thermal.active
+    thermal.reconfigure(config(configured=-K_TRUE))
+    assert thermal.coefficient_radps_per_k == -K_TRUE
 
 
 def test_after_a_clock_step_back_readings_are_taken_again_without_a_step_in_the_rate():
