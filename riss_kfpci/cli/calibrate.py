@@ -114,15 +114,20 @@ def _calibrate(args) -> int:
             recorder.add(sample)
             yield sample
 
-    # One pass: the drive recorded for the fits, and the engine's KF over it (the gyro bias
-    # against the IMU temperature, core.thermal).
-    status: list[EngineStatus] = []
-    for _ in iter_offline(recorded(with_progress(bag.samples(), bag.input_message_count,
-                                                 'calibrate: reading')), config,
-                          final_status=status):
-        pass
+    samples = recorded(with_progress(bag.samples(), bag.input_message_count,
+                                     'calibrate: reading'))
+    thermal = None
+    if bag.topics.temperature in bag.topic_types:
+        # In the same pass the engine's KF: its gyro bias against the IMU temperature
+        status: list[EngineStatus] = []
+        for _ in iter_offline(samples, config, final_status=status):
+            pass
+        thermal = status[0].thermal
+    else:
+        for _ in samples:
+            pass
     try:
-        cal = calibrate(recorder.drive(), config, status[0].thermal)
+        cal = calibrate(recorder.drive(), config, thermal)
     except CalibrationError as error:
         raise CliError(f'{args.bag}: {error}') from None
     _log_figures(cal)
