@@ -22,7 +22,7 @@ only in the direction that keeps the filter honest:
   so sigma_b^2 is a least-squares fit over consecutive pairs. Reported, not applied: the bias
   seen at rest lacks what the bias state absorbs while driving (the rate-dependent errors the
   model does not have); on a gyro with a strong rate nonlinearity the tightened bias model
-  cost one 120 s outage 79.6 m instead of 27.9 m (README).
+  cost one 120 s outage 79.6 m instead of 27.9 m (docs/measurements.md).
 - ``CourseBias``: the Gauss-Markov bias std the GPS courses say while driving, by maximum
   likelihood over a bank of heading-error filters, one per candidate std. Each sees the same
   data, the gyro integrated without any correction against the GPS course, so what the bias

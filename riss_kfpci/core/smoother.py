@@ -29,7 +29,7 @@ after it say, not shrunk towards zero. The smoothed errors made are the targets 
 regression, and a tight f biases them: with f = 1 % (what the courses' likelihood chose on a
 simulated MEMS drive whose turn errors are 1-2 % of the turn) the errors made in turns came out
 at half their true size (regression slope 0.5 on the true structured error, 1.0 with f = 3 %,
-1.2 with 10 % or 100 %), and so did the models fitted to them (README).
+1.2 with 10 % or 100 %), and so did the models fitted to them (docs/measurements.md).
 """
 
 from dataclasses import dataclass

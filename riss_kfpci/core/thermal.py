@@ -19,12 +19,12 @@ the slope's variance is that of n THERMAL_BLOCK_S / (2 tau) independent blocks, 
 used shrunk by max(0, 1 - (THERMAL_T_MIN / t)^2) of its t statistic.
 
 Measured on eight simulated 3600 s drives whose drift is exactly linear in a clean temperature
-(README, "A temperature at all times"): the true coefficient takes the whole thermal headroom
-(`mems` +8.8 / +11.5 % at 60 / 120 s); learned and used within the same drive it takes none and
-makes late outages worse (`mems` 24: a 60 s outage 2.02x), its first blocks (the warm-up, 1 K)
-giving an automotive gyro 7-9 times the true slope; hence from the next drive on. On the real
-Kingston trajectory with the same profile the drift is no headroom: the true coefficient, like
-the drive without the drift, makes the KF's 60 / 120 s outages -0.5 / -3.6 % worse (8 seeds).
+(docs/measurements.md, "A temperature at all times"): the true coefficient takes the whole thermal
+headroom (`mems` +8.8 / +11.5 % at 60 / 120 s); learned and used within the same drive it takes
+none and makes late outages worse (`mems` 24: a 60 s outage 2.02x), its first blocks (the warm-up,
+1 K) giving an automotive gyro 7-9 times the true slope; hence from the next drive on. On the real
+Kingston trajectory with the same profile the drift is no headroom: the true coefficient, like the
+drive without the drift, makes the KF's 60 / 120 s outages -0.5 / -3.6 % worse (8 seeds).
 """
 
 from dataclasses import dataclass

@@ -57,13 +57,13 @@ Why not the shadows' cross-track SSE for ``physical`` as for ``rate``: a shadow'
 the bias drift no model can predict, so even the exact structured error of a simulated MEMS gyro
 removes 21-32 % of the SSE of 50-110 held-out shadows at gain 0.5, with the mean max reduction
 at 0.9-1.7 standard errors: that gate refused every model of it. The errors made are what the
-model predicts; the models used predict them at 3-17 standard errors there (README).
+model predicts; the models used predict them at 3-17 standard errors there (docs/measurements.md).
 The correction is scaled by the gain (``rate``: the least-squares scale on the held-out shadows),
 at most ``max_gain`` (``shadow_result``).
 Not the worst shadow: even the exact model of the structured error makes single outages worse,
 where the structured error had cancelled the bias drift (the worst of some 50 held-out shadows
 2-5x for the exact error of a simulated nonlinear gyro; the worst of 10 real outages 1.6-2.9x
-with the structured terms removed, README).
+with the structured terms removed, docs/measurements.md).
 """
 
 from collections import deque
@@ -134,7 +134,7 @@ class TrainingSettings:
 SHADOW_SPACING_EPOCHS = 10  # held-out shadow outages start this many epochs apart
 ERROR_BLOCK_EPOCHS = 10     # physical: held-out errors made are compared summed over blocks
 MIN_SIGNIFICANCE = 3.0      # physical: t statistic of the held-out errors made on the model
-RATE_MIN_SIGNIFICANCE = 0.7  # rate: standard errors of its held-out shadows' reduction (README)
+RATE_MIN_SIGNIFICANCE = 0.7  # rate: standard errors of its held-out shadows' reduction
 MIN_HELD_OUT_EPOCHS = 10    # fewer held-out epochs cannot say whether a model helps
 
 
@@ -553,7 +553,7 @@ def error_rate(model: pci.PciModel, inputs: np.ndarray, settings: TrainingSettin
     for a left and a right turn is a gyro's only with a strong rate nonlinearity (a scale
     factor is odd; 0.1 % of full scale is 0.003 deg/s at 20 deg/s), yet the smoothed errors
     made of the real drive carry one of 0.3-0.7 % of every turn where the reference shows a few
-    tenths of a percent of either sign (README). The error is at most
+    tenths of a percent of either sign (docs/measurements.md). The error is at most
     ``max_rate_error_fraction`` of the rate, plus for ``physical``
     ``max_accel_error_radps_per_mps2`` times the acceleration.
     """
@@ -594,7 +594,7 @@ def held_out_fit(made_rad: np.ndarray, corrections_rad: Sequence[np.ndarray],
     origin of the errors made on the predictions over all held-out blocks: its slope is the
     gain, its t statistic the significance. A model of what the gyro does in turns predicts
     the smoothed errors made with a slope near 1 and a t statistic of 3-17 on a MEMS drive
-    (README); a model of noise predicts nothing held out.
+    (docs/measurements.md); a model of noise predicts nothing held out.
     """
     made, predicted = [], []
     for fold, correction in zip(folds, corrections_rad):
@@ -643,7 +643,7 @@ def _rate_gate(shadows: ShadowResult, settings: TrainingSettings,
     the worst 1.46x), and the test refused them all. The significance refuses a model whose
     held-out gain is the luck of a few shadows: on Kingston's HG1700 one such model cost the
     120 s outages 2.9 %; a threshold of 1 would also refuse one MEMS model (1.0 SE, -1.2 %)
-    but takes two thirds of the gain on the strongly nonlinear gyro (README).
+    but takes two thirds of the gain on the strongly nonlinear gyro (docs/measurements.md).
     """
     if shadows.score < settings.min_score:
         return f'held-out shadow score {shadows.score:.3f} < {settings.min_score}'
@@ -778,7 +778,7 @@ def _newest_part_gate(model: pci.PciModel, data: TrainingData, newest: slice,
     per-epoch corrections that the rate model is fitted to are the filter's own, so its
     shadows (bias-frozen copies of the filter) judge it without a smoother; the folds and the
     ratio test of ``physical`` refused the rate models of a strongly nonlinear gyro that cut
-    its outage errors by a third (README).
+    its outage errors by a third (docs/measurements.md).
     """
     part = _part(data, newest)
     made = data.kf_correction_rad[newest]
