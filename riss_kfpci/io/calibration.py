@@ -296,6 +296,9 @@ def calibrate(drive: Drive, config: EngineConfig,
     if drive.fix_t.size == 0:
         raise CalibrationError('no valid GPS fix: the stops are confirmed and the odometer '
                                'and GPS noise measured against GPS')
+    if drive.odo_t.size == 0:
+        raise CalibrationError('no valid odometer reading: the stops are where the odometer '
+                               'reads zero, and its lag and scale are measured against GPS')
     dt = float(np.median(np.diff(drive.gyro_t)))
     has_velocity = drive.vel_t.size > 0
     vel_speed = np.hypot(drive.vel_east_mps, drive.vel_north_mps)
@@ -406,7 +409,13 @@ def _position_noise(drive: Drive, velocity_noise_mps: float) -> PositionNoise | 
 
 
 def clamp(name: str, value: float) -> tuple[float, str]:
-    """``value`` inside the EngineConfig field's range, and a note when it had to move."""
+    """
+    ``value`` inside the EngineConfig field's range, and a note when it had to move.
+
+    :raises CalibrationError: ``value`` is not finite (a figure not measured is not written).
+    """
+    if not math.isfinite(value):
+        raise CalibrationError(f'{name}: {value} is not a figure to write')
     low, high = next(f for f in fields(EngineConfig) if f.name == name).metadata['range']
     clamped = value
     if low is not None:
@@ -542,6 +551,8 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
 
 def yaml_value(value: Any) -> str:
     """A scalar as rcl's parameter parser and PyYAML both read it (floats with a dot)."""
+    if isinstance(value, np.generic):  # a numpy scalar: as the Python value it holds
+        value = value.item()
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, int):
