@@ -70,12 +70,15 @@ def _std_from_variance(variance: float) -> float:
     return math.sqrt(variance) if math.isfinite(variance) and variance > 0.0 else math.nan
 
 
-ACCEL_NOT_PROVIDED = -1.0  # linear_acceleration_covariance[0] of an IMU without one (Imu.msg)
+NOT_PROVIDED = -1.0  # covariance[0] of an Imu field the IMU does not provide (Imu.msg)
 
 
-def _gyro_sample(stamp_ns: int, rate_x: float, rate_y: float, rate_z: float, accel_x: float,
-                 accel_y: float, accel_z: float, accel_covariance_0: float) -> GyroSample:
-    if accel_covariance_0 == ACCEL_NOT_PROVIDED or accel_x == accel_y == accel_z == 0.0:
+def _gyro_sample(stamp_ns: int, rate_x: float, rate_y: float, rate_z: float,
+                 rate_covariance_0: float, accel_x: float, accel_y: float, accel_z: float,
+                 accel_covariance_0: float) -> GyroSample:
+    if rate_covariance_0 == NOT_PROVIDED:  # no angular velocity: rejected (non_finite_gyro)
+        rate_x = rate_y = rate_z = math.nan
+    if accel_covariance_0 == NOT_PROVIDED or accel_x == accel_y == accel_z == 0.0:
         return GyroSample(stamp_ns, rate_z, rate_x, rate_y)  # no specific force: NaN
     return GyroSample(stamp_ns, rate_z, rate_x, rate_y, accel_x, accel_y, accel_z)
 
@@ -84,10 +87,14 @@ def imu_to_gyro(msg: RosMessage) -> GyroSample:
     """
     sensor_msgs/Imu -> GyroSample: angular_velocity and linear_acceleration, IMU frame.
 
-    The specific force is NaN when not provided (covariance[0] = -1, or all zero).
+    The specific force is NaN when not provided (covariance[0] = -1, or all zero); the rates
+    are NaN when the angular velocity is not provided (covariance[0] = -1), which the engine's
+    input gate rejects as ``non_finite_gyro``: an IMU that says it has no gyro is not read as
+    one that does not turn.
     """
     rate, accel = msg.angular_velocity, msg.linear_acceleration
     return _gyro_sample(header_stamp_ns(msg), float(rate.x), float(rate.y), float(rate.z),
+                        float(msg.angular_velocity_covariance[0]),
                         float(accel.x), float(accel.y), float(accel.z),
                         float(msg.linear_acceleration_covariance[0]))
 
@@ -108,7 +115,7 @@ def imu_cdr_to_gyro(data: bytes) -> GyroSample:
     """
     Serialized sensor_msgs/Imu (CDR, as a raw subscription gives it) -> GyroSample.
 
-    Reads the stamp, angular_velocity and linear_acceleration (with its covariance[0]) in one
+    Reads the stamp, angular_velocity and linear_acceleration (with their covariance[0]) in one
     unpack (rclpy's full deserialization of an Imu costs about 45 us). Layout after the 4-byte
     encapsulation header: int32 sec, uint32 nanosec, frame_id (uint32 length with the NUL, then
     the text), then float64 fields aligned to 8 from the start of the body: orientation (4),
@@ -129,7 +136,7 @@ def imu_cdr_to_gyro(data: bytes) -> GyroSample:
     except struct.error as err:
         raise ConversionError(f'Imu: {len(data)} bytes is too short ({err})') from None
     return _gyro_sample(sec * 1_000_000_000 + nanosec, values[0], values[1], values[2],
-                        values[12], values[13], values[14], values[15])
+                        values[3], values[12], values[13], values[14], values[15])
 
 
 def imu_cdr_frame_id(data: bytes) -> str:

@@ -153,6 +153,10 @@ def test_serialized_imu_gives_the_gyro_sample_of_the_message(build_rclpy, frame_
     big_endian += struct.pack('>3d', 0.1, 0.2, 0.5) + bytes(8 * 9)
     big_endian += struct.pack('>4d', 1.0, 2.0, 9.0, 0.0) + bytes(8 * 8)
     assert imu_cdr_to_gyro(big_endian) == GyroSample(5_000_000_006, 0.5, 0.1, 0.2, 1.0, 2.0, 9.0)
+    msg.angular_velocity_covariance[0] = -1.0  # Imu.msg: no angular velocity provided
+    for no_rate in (imu_cdr_to_gyro(serialize_message(msg)), imu_to_gyro(msg)):
+        assert math.isnan(no_rate.rate_z_radps) and math.isnan(no_rate.rate_x_radps)
+        assert no_rate.accel_y_mps2 == 9.8  # the specific force stays
     with pytest.raises(ConversionError, match='0007'):
         imu_cdr_to_gyro(b'\x00\x07' + data[2:])  # XCDR2
     with pytest.raises(ConversionError, match='too short'):
