@@ -43,7 +43,7 @@ REJECTIONS: dict[str, tuple[Problem, ...]] = {
     'speed': (Problem.NON_FINITE_SPEED, Problem.SPEED_OUT_OF_RANGE, Problem.DUPLICATE_SPEED,
               Problem.OUT_OF_ORDER_SPEED),
     'gps_fix': (Problem.NO_FIX_STATUS, Problem.NON_FINITE_FIX, Problem.FIX_OUT_OF_RANGE,
-                Problem.FIX_COVARIANCE_OUT_OF_RANGE),
+                Problem.FIX_AT_ZERO_ZERO, Problem.FIX_COVARIANCE_OUT_OF_RANGE),
     'gps_vel': (Problem.NON_FINITE_VELOCITY, Problem.VELOCITY_OUT_OF_RANGE,
                 Problem.BAD_VELOCITY_COVARIANCE),
     'temperature': (Problem.NON_FINITE_TEMPERATURE, Problem.TEMPERATURE_OUT_OF_RANGE,

@@ -57,6 +57,10 @@ def fix_problem(fix: GnssFix) -> Problem | None:
         return Problem.NON_FINITE_FIX
     if abs(fix.lat_rad) > 0.5 * math.pi or abs(fix.lon_rad) > math.pi:
         return Problem.FIX_OUT_OF_RANGE
+    if fix.lat_rad == 0.0 and fix.lon_rad == 0.0:
+        # What some drivers publish, with a fix status, before the receiver has one; as a
+        # first fix it would set the datum 10 000 km away until re-anchoring.
+        return Problem.FIX_AT_ZERO_ZERO
     for std in (fix.std_east_m, fix.std_north_m):
         if not math.isnan(std) and not (0.0 < std < 1.0e4):
             return Problem.FIX_COVARIANCE_OUT_OF_RANGE

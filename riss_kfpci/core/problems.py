@@ -43,6 +43,7 @@ class Problem(enum.Enum):
     NO_FIX_STATUS = 'no_fix_status'
     NON_FINITE_FIX = 'non_finite_fix'
     FIX_OUT_OF_RANGE = 'fix_out_of_range'
+    FIX_AT_ZERO_ZERO = 'fix_at_zero_zero'  # lat = lon = 0 exactly: a receiver's placeholder
     FIX_COVARIANCE_OUT_OF_RANGE = 'fix_covariance_out_of_range'  # the fix is rejected
     NON_FINITE_ALTITUDE = 'non_finite_altitude'                  # the previous one is kept
     GPS_FIX_REJECTED_BY_GATE = 'gps_fix_rejected_by_gate'

@@ -43,6 +43,8 @@ def test_a_good_fix_has_no_problem():
     assert fix_problem(fix()) is None
     assert fix_problem(fix(status=2)) is None  # GBAS fix
     assert fix_problem(fix(std_east_m=math.nan, std_north_m=math.nan)) is None  # no covariance
+    assert fix_problem(fix(lat_rad=0.0, lon_rad=1e-9)) is None  # on the equator: a place
+    assert fix_problem(fix(lat_rad=-1e-9, lon_rad=0.0)) is None  # on the prime meridian
 
 
 @pytest.mark.parametrize('changes, problem', [
@@ -53,6 +55,7 @@ def test_a_good_fix_has_no_problem():
     ({'lat_rad': 1.6}, 'fix_out_of_range'),
     ({'lon_rad': -7.0}, 'fix_out_of_range'),
     ({'lon_rad': math.radians(200.0)}, 'fix_out_of_range'),  # passed as < 2 pi before
+    ({'lat_rad': 0.0, 'lon_rad': 0.0}, 'fix_at_zero_zero'),  # a driver's placeholder
     ({'std_east_m': 0.0}, 'fix_covariance_out_of_range'),
     ({'std_north_m': -1.0}, 'fix_covariance_out_of_range'),
     ({'std_north_m': 1e5}, 'fix_covariance_out_of_range'),
