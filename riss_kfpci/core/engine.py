@@ -161,6 +161,7 @@ class NavigationEngine:
         self._gated_fixes = GatedFixes(self.config.gnss_reanchor_count)
         self._returning = ReturningFixes(self.config.gnss_return_agreeing_fixes)
         self._probation_until_ns: int | None = None  # after an outage: quick re-anchoring
+        self._heading_start_until_ns: int | None = None  # after the heading start: the same
         self._probation_fix_std_m = 0.0  # the largest std of the fixes used in probation
         self._outage.end()
         self._track = track.TrackHeading(self.config)
@@ -430,7 +431,9 @@ class NavigationEngine:
             self.problems.report(Problem.GPS_FIX_REJECTED_BY_GATE, fix.stamp_ns)
             probation = (self._probation_until_ns is not None
                          and fix.stamp_ns <= self._probation_until_ns)
-            count = (max(2, cfg.gnss_return_agreeing_fixes) if probation
+            starting = (self._heading_start_until_ns is not None
+                        and fix.stamp_ns <= self._heading_start_until_ns)
+            count = (max(2, cfg.gnss_return_agreeing_fixes) if probation or starting
                      else cfg.gnss_reanchor_count)
             if not self._gated_fixes.agree(result.innovation, std_m, self._stops.stationary,
                                            count):
@@ -505,7 +508,7 @@ class NavigationEngine:
             if (not from_fixes and gnss_speed >= cfg.heading_init_min_speed_mps
                     and abs(odometer_mps) >= cfg.heading_init_min_speed_mps):
                 kf.initialize_heading(velocity, gnss_speed, std, reversing=odometer_mps < 0.0)
-                self._heading_initialized()
+                self._heading_initialized(velocity.stamp_ns)
             return
         if self._gate.latency_s(velocity.stamp_ns) is None:
             return
@@ -544,7 +547,7 @@ class NavigationEngine:
         speed = self._gate.odometer.at(fix.stamp_ns)
         self._filter.initialize_heading_from_track(
             offset[0], offset[1], speed, self.config.gnss_velocity_std_default_mps)
-        self._heading_initialized()
+        self._heading_initialized(fix.stamp_ns)
 
     def _restart_heading(self, velocity: GnssVelocity, gnss_speed_mps: float,
                          std_mps: float) -> None:
@@ -559,9 +562,14 @@ class NavigationEngine:
         kf.add_variance((IDX.NORTH, IDX.EAST), (2.0 * self._distance_on_heading_m) ** 2)
         kf.initialize_heading(velocity, gnss_speed_mps, std_mps,
                               reversing=self._gate.odometer.at(velocity.stamp_ns) < 0.0)
-        self._heading_initialized()
+        self._heading_initialized(velocity.stamp_ns)
 
-    def _heading_initialized(self) -> None:
+    def _heading_initialized(self, stamp_ns: int) -> None:
+        # The position is the last fix's, which may be a multipath jump (taken as it came while
+        # the heading was unknown), and the heading one GPS velocity's: fixes that then agree
+        # with each other but not with the filter re-anchor it soon (a simulated 30 m jump at
+        # the pull-away held the position off for the 10 fixes of a re-anchoring).
+        self._heading_start_until_ns = stamp_ns + round(RETURN_PROBATION_S * NS_PER_S)
         self._distance_on_heading_m = 0.0
         self._track.clear()
         self._fix_velocity.clear()

@@ -761,6 +761,36 @@ def test_solution_stamps_increase_apart_from_the_loop(bad_input):
     assert np.all(np.diff(stamps[bad_input.loop_start:]) > 0)
 
 
+def test_a_jumped_fix_just_before_the_heading_starts_is_left_soon(drive, kf):
+    """
+    The two fixes before the heading is known 30 m off (a multipath jump at the pull-away).
+
+    Before the heading each fix sets the position, so the heading starts from the jumped one;
+    the fixes after it agree with each other, not with it, and re-anchor the filter after
+    gnss_return_agreeing_fixes of them, as soon as after an outage (before: after the
+    gnss_reanchor_count fixes of a re-anchoring, 10 s at 30 m; seen on the embedded bag).
+    """
+    start_s = heading_init_s(kf)
+    offset_m = 30.0
+    samples = []
+    for sample in drive.samples():
+        if (isinstance(sample, GnssFix)
+                and drive.stamp_ns(start_s - 2.0) <= sample.stamp_ns < drive.stamp_ns(start_s)):
+            scale = (normal_radius_m(sample.lat_rad) + 75.0) * math.cos(sample.lat_rad)
+            sample = dataclasses.replace(sample, lon_rad=sample.lon_rad + offset_m / scale)
+        samples.append(sample)
+    config = EngineConfig()
+    engine = NavigationEngine(config)
+    run = truth_errors(drive, [s for s in map(engine.process, samples) if s is not None])
+    counts = engine.status().counts
+    assert heading_init_s(run) == pytest.approx(start_s, abs=1.0)
+    assert run.horizontal_m[run.between(start_s, start_s + 1.0)].max() > 0.8 * offset_m
+    moved_s = start_s + config.gnss_return_agreeing_fixes + 1.0
+    assert run.horizontal_m[run.between(moved_s, moved_s + 20.0)].max() < 5.0
+    assert counts.get('gps_fix_rejected_by_gate') == config.gnss_return_agreeing_fixes, counts
+    assert counts.get('gps_reanchor') == 1
+
+
 @pytest.fixture(scope='module')
 def gap_drive():
     """Seed 5 drive at 8.8 m/s straight from 110 to 125 s, accelerating 8.6-12.5 m/s at 170-175."""
