@@ -51,6 +51,7 @@ from riss_kfpci.core.measurements import (
 )
 from riss_kfpci.core.mount import ImuMount, up_from_rpy, UpAxis
 from riss_kfpci.core.outage import OutageSolver
+from riss_kfpci.core.plausibility import SensorPlausibility
 from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.riss_filter import RissKalmanFilter
 from riss_kfpci.core.samples import (
@@ -154,6 +155,8 @@ class NavigationEngine:
                                           self.config.estimate_creep_speed, self.config.odo_lag_s)
         self._pci.reset()
         self._thermal.restart_clock()
+        self._plausibility = SensorPlausibility()
+        self._implausible_logged: set[Problem] = set()
         self._start_navigation()
 
     def _start_navigation(self) -> None:
@@ -377,7 +380,9 @@ class NavigationEngine:
         if mount.detecting and mount.observe(sample, dt_s, self._at_rest(sample.stamp_ns)):
             rate_radps = mount.yaw_rate(sample) - thermal_radps
             self._direction.set_up(mount.up)
+            self._plausibility = SensorPlausibility()  # the turns so far were about another axis
             _LOG.info('IMU mount: %s', mount.describe())
+        self._plausibility.observe_gyro(rate_radps, dt_s)
         if self._direction.active:
             self._direction.observe_gyro(sample, rate_radps, dt_s)
         if self._filter.nav is None:
@@ -501,6 +506,8 @@ class NavigationEngine:
                     std, cfg)
         self._stops.observe_gnss_speed(velocity.stamp_ns, gnss_speed)
         kf, odometer = self._filter, self._gate.odometer
+        if not from_fixes:
+            self._check_plausibility(velocity, odometer.at(velocity.stamp_ns))
         if kf.nav is None:
             return
         if not kf.heading_initialized:
@@ -563,6 +570,17 @@ class NavigationEngine:
         kf.initialize_heading(velocity, gnss_speed_mps, std_mps,
                               reversing=self._gate.odometer.at(velocity.stamp_ns) < 0.0)
         self._heading_initialized(velocity.stamp_ns)
+
+    def _check_plausibility(self, velocity: GnssVelocity, odometer_mps: float) -> None:
+        """The odometer's unit and the yaw rate's sense against GPS (core.plausibility)."""
+        plausibility = self._plausibility
+        plausibility.observe_velocity(velocity.stamp_ns / NS_PER_S, velocity.v_east_mps,
+                                      velocity.v_north_mps, odometer_mps)
+        for verdict in plausibility.verdicts():
+            self.problems.report(verdict.problem, velocity.stamp_ns)
+            if verdict.problem not in self._implausible_logged:
+                self._implausible_logged.add(verdict.problem)
+                _LOG.error('%s', verdict.message)
 
     def _heading_initialized(self, stamp_ns: int) -> None:
         # The position is the last fix's, which may be a multipath jump (taken as it came while

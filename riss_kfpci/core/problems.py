@@ -39,6 +39,10 @@ class Problem(enum.Enum):
     DUPLICATE_SPEED = 'duplicate_speed'
     OUT_OF_ORDER_SPEED = 'out_of_order_speed'
     SPEED_TIMEOUT = 'speed_timeout'
+    # the units and sense of the inputs against GPS (core.plausibility)
+    ODOMETER_SCALE_IMPLAUSIBLE = 'odometer_scale_implausible'
+    YAW_RATE_SIGN_WRONG = 'yaw_rate_sign_wrong'
+    YAW_RATE_SCALE_IMPLAUSIBLE = 'yaw_rate_scale_implausible'
     # GPS fix
     NO_FIX_STATUS = 'no_fix_status'
     NON_FINITE_FIX = 'non_finite_fix'
@@ -83,6 +87,9 @@ _SEVERITY = {
     Problem.UNKNOWN_FIX_COVARIANCE: Severity.NOTE,
     Problem.GPS_FIX_AWAITING_AGREEMENT: Severity.NOTE,
     Problem.IMU_TOPIC_SILENT: Severity.ERROR,
+    Problem.ODOMETER_SCALE_IMPLAUSIBLE: Severity.ERROR,
+    Problem.YAW_RATE_SIGN_WRONG: Severity.ERROR,
+    Problem.YAW_RATE_SCALE_IMPLAUSIBLE: Severity.ERROR,
     Problem.NON_FINITE_SOLUTION: Severity.ERROR,
     Problem.IMPLAUSIBLE_SOLUTION: Severity.ERROR,
 }

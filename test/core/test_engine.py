@@ -22,6 +22,7 @@ from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.gnss import drop_gnss_in_outages, OutageWindow
+from riss_kfpci.core.problems import Problem, Severity
 from riss_kfpci.core.replay import run_offline
 from riss_kfpci.core.samples import (
     GnssFix,
@@ -789,6 +790,38 @@ def test_a_jumped_fix_just_before_the_heading_starts_is_left_soon(drive, kf):
     assert run.horizontal_m[run.between(moved_s, moved_s + 20.0)].max() < 5.0
     assert counts.get('gps_fix_rejected_by_gate') == config.gnss_return_agreeing_fixes, counts
     assert counts.get('gps_reanchor') == 1
+
+
+@pytest.mark.parametrize('change, problem, words', [
+    (None, None, None),
+    ('speed_kmh', 'odometer_scale_implausible', 'km/h instead of m/s?'),
+    ('rate_sign', 'yaw_rate_sign_wrong', 'imu_mount_roll_deg: 180'),
+])
+def test_a_wrong_unit_or_sense_of_the_inputs_is_named(drive, caplog, change, problem, words):
+    """
+    A speed in km/h, a yaw rate of the wrong sign: an ERROR problem and one log line.
+
+    Neither can the filter learn away (on a simulated drive: 2.1 km median error with GPS in,
+    and 520 m); the drive as it is has none (nor Kingston, nor the simulated grades, nor
+    reversing, creeping or nonlinear drives: ratios 0.98-1.03, core.plausibility).
+    """
+    samples = []
+    for sample in drive.samples():
+        if change == 'speed_kmh' and isinstance(sample, SpeedSample):
+            sample = dataclasses.replace(sample, speed_mps=3.6 * sample.speed_mps)
+        elif change == 'rate_sign' and isinstance(sample, GyroSample):
+            sample = dataclasses.replace(sample, rate_z_radps=-sample.rate_z_radps)
+        samples.append(sample)
+    engine = NavigationEngine()
+    with caplog.at_level(logging.ERROR, logger='riss_kfpci'):
+        for sample in samples:
+            engine.process(sample)
+    counts = engine.status().counts
+    named = {'odometer_scale_implausible', 'yaw_rate_sign_wrong', 'yaw_rate_scale_implausible'}
+    assert named & set(counts) == ({problem} if problem else set()), counts
+    if problem:
+        assert Problem(problem).severity is Severity.ERROR
+        assert caplog.text.count(words) == 1
 
 
 @pytest.fixture(scope='module')

@@ -1,0 +1,104 @@
+"""
+The odometer's unit and the yaw rate's sense against GPS (``core.plausibility``).
+
+Synthetic drives (seeded): a car at 4-14 m/s turning left and right, a 100 Hz yaw rate, 1 Hz
+GPS velocities of the truth with noise, the odometer's speed at their times. Consistent inputs
+give ratios near 1 and no verdict, also with the GPS velocity 0.3 s late; a speed in km/h or
+mph, a yaw rate of the wrong sign or in deg/s are named, with the unit the ratio suggests; an
+odometer 20 % off (a scale error the filter learns) is not; nothing is said before the evidence.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from riss_kfpci.core.plausibility import SensorPlausibility, SPEED_PAIRS
+from riss_kfpci.core.problems import Problem
+
+GYRO_DT_S = 0.01
+
+
+def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
+          rate_scale: float = 1.0, gnss_late_s: float = 0.0, speed_mps: float | None = None):
+    """Feed a synthetic drive to a SensorPlausibility; return it."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration_s, GYRO_DT_S)
+    # turns of 20-30 s, left and right, up to 0.3 rad/s; speed 4-14 m/s
+    rate = 0.3 * np.sin(2.0 * math.pi * t / rng.uniform(20.0, 30.0)) * np.sign(
+        np.sin(2.0 * math.pi * t / 97.0))
+    speed = (np.full_like(t, speed_mps) if speed_mps is not None
+             else 9.0 + 5.0 * np.sin(2.0 * math.pi * t / 61.0))
+    azimuth = np.cumsum(-rate) * GYRO_DT_S  # the yaw rate is counter-clockwise
+    checker = SensorPlausibility()
+    per_second = round(1.0 / GYRO_DT_S)
+    late = round(gnss_late_s / GYRO_DT_S)
+    for k in range(t.size):
+        checker.observe_gyro(rate_scale * (rate[k] + 0.002 * rng.standard_normal()), GYRO_DT_S)
+        if k % per_second == 0 and k >= late:
+            j = k - late  # the GPS velocity of an earlier instant, arriving now
+            v_east = speed[j] * math.sin(azimuth[j]) + 0.07 * rng.standard_normal()
+            v_north = speed[j] * math.cos(azimuth[j]) + 0.07 * rng.standard_normal()
+            checker.observe_velocity(t[k], v_east, v_north, speed_scale * speed[k])
+    return checker
+
+
+@pytest.mark.parametrize('seed', [1, 2, 3])
+def test_consistent_inputs_give_ratios_near_one_and_no_verdict(seed):
+    """Ratios within 3 % of 1 (measured within 0.2 % over these seeds)."""
+    checker = drive(seed)
+    assert checker.speed_ratio() == pytest.approx(1.0, abs=0.03)
+    assert checker.rate_ratio() == pytest.approx(1.0, abs=0.03)
+    assert checker.verdicts() == []
+
+
+def test_a_late_gps_velocity_keeps_the_rate_ratio():
+    """0.3 s of GPS latency: windows of 5 epochs keep the ratio within 5 % of 1 (0.1 %)."""
+    checker = drive(4, gnss_late_s=0.3)
+    assert checker.rate_ratio() == pytest.approx(1.0, abs=0.05)
+    assert checker.verdicts() == []
+
+
+@pytest.mark.parametrize('scale, hint', [(3.6, 'km/h instead of m/s?'),
+                                         (2.2369, 'mph instead of m/s?'),
+                                         (0.5, '')])
+def test_a_speed_in_another_unit_is_named(scale, hint):
+    """The odometer's ratio to the GPS speed, and the unit it suggests."""
+    (verdict,) = drive(5, speed_scale=scale).verdicts()
+    assert verdict.problem is Problem.ODOMETER_SCALE_IMPLAUSIBLE
+    assert f'the odometer reads {scale:.2f} times the GPS speed' in verdict.message
+    assert (hint in verdict.message) if hint else '?' not in verdict.message
+
+
+def test_a_scale_error_the_filter_learns_is_not_named():
+    """An odometer 20 % fast is a scale error (the KF's state), not a wrong unit."""
+    checker = drive(6, speed_scale=1.2)
+    assert checker.speed_ratio() == pytest.approx(1.2, abs=0.03)
+    assert checker.verdicts() == []
+
+
+def test_a_yaw_rate_of_the_wrong_sign_is_named():
+    """An IMU whose up is the axis taken as down: the rotation against the course."""
+    checker = drive(7, rate_scale=-1.0)
+    assert checker.rate_ratio() == pytest.approx(-1.0, abs=0.03)
+    (verdict,) = checker.verdicts()
+    assert verdict.problem is Problem.YAW_RATE_SIGN_WRONG
+    assert 'imu_mount_roll_deg: 180' in verdict.message
+
+
+def test_a_yaw_rate_in_deg_per_s_is_named():
+    """57.3 times the course's rate: deg/s suggested."""
+    (verdict,) = drive(8, rate_scale=math.degrees(1.0)).verdicts()
+    assert verdict.problem is Problem.YAW_RATE_SCALE_IMPLAUSIBLE
+    assert 'deg/s instead of rad/s?' in verdict.message
+
+
+def test_nothing_is_said_before_the_evidence():
+    """Too short a drive, or too slow for the courses: no ratio, no verdict."""
+    short = drive(9, duration_s=float(SPEED_PAIRS - 5), speed_scale=3.6, rate_scale=-1.0)
+    assert short.speed_ratio() is None and short.rate_ratio() is None
+    assert short.verdicts() == []
+    slow = drive(9, speed_mps=2.0, rate_scale=-1.0)  # under both speed thresholds
+    assert slow.speed_ratio() is None and slow.rate_ratio() is None
+    assert slow.verdicts() == []
+
