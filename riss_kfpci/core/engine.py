@@ -406,6 +406,7 @@ class NavigationEngine:
         std_east = std_or_default(fix.std_east_m, cfg.gnss_position_std_default_m,
                                   cfg.gnss_position_std_floor_m)
         kf = self._filter
+        self._plausibility.observe_fix(fix.stamp_ns / NS_PER_S, fix.lat_rad, fix.lon_rad)
         if not math.isfinite(fix.alt_m):
             # 2D navigation: keep the previous altitude (it only scales the Earth radii).
             self.problems.report(Problem.NON_FINITE_ALTITUDE, fix.stamp_ns)

@@ -43,6 +43,7 @@ class Problem(enum.Enum):
     ODOMETER_SCALE_IMPLAUSIBLE = 'odometer_scale_implausible'
     YAW_RATE_SIGN_WRONG = 'yaw_rate_sign_wrong'
     YAW_RATE_SCALE_IMPLAUSIBLE = 'yaw_rate_scale_implausible'
+    GPS_VELOCITY_AGAINST_FIXES = 'gps_velocity_against_fixes'
     # GPS fix
     NO_FIX_STATUS = 'no_fix_status'
     NON_FINITE_FIX = 'non_finite_fix'
@@ -90,6 +91,7 @@ _SEVERITY = {
     Problem.ODOMETER_SCALE_IMPLAUSIBLE: Severity.ERROR,
     Problem.YAW_RATE_SIGN_WRONG: Severity.ERROR,
     Problem.YAW_RATE_SCALE_IMPLAUSIBLE: Severity.ERROR,
+    Problem.GPS_VELOCITY_AGAINST_FIXES: Severity.ERROR,
     Problem.NON_FINITE_SOLUTION: Severity.ERROR,
     Problem.IMPLAUSIBLE_SOLUTION: Severity.ERROR,
 }

@@ -796,13 +796,14 @@ def test_a_jumped_fix_just_before_the_heading_starts_is_left_soon(drive, kf):
     (None, None, None),
     ('speed_kmh', 'odometer_scale_implausible', 'km/h instead of m/s?'),
     ('rate_sign', 'yaw_rate_sign_wrong', 'imu_mount_roll_deg: 180'),
+    ('velocity_swapped', 'gps_velocity_against_fixes', 'east and north swapped'),
 ])
 def test_a_wrong_unit_or_sense_of_the_inputs_is_named(drive, caplog, change, problem, words):
     """
-    A speed in km/h, a yaw rate of the wrong sign: an ERROR problem and one log line.
+    A speed in km/h, a wrong yaw rate sign, GPS velocity axes swapped: an ERROR, one log line.
 
-    Neither can the filter learn away (on a simulated drive: 2.1 km median error with GPS in,
-    and 520 m); the drive as it is has none (nor Kingston, nor the simulated grades, nor
+    None can the filter learn away (on a simulated drive: 2.1 km, 520 m and 250 m median error
+    with GPS in); the drive as it is has none (nor Kingston, nor the simulated grades, nor
     reversing, creeping or nonlinear drives: ratios 0.98-1.03, core.plausibility).
     """
     samples = []
@@ -811,13 +812,17 @@ def test_a_wrong_unit_or_sense_of_the_inputs_is_named(drive, caplog, change, pro
             sample = dataclasses.replace(sample, speed_mps=3.6 * sample.speed_mps)
         elif change == 'rate_sign' and isinstance(sample, GyroSample):
             sample = dataclasses.replace(sample, rate_z_radps=-sample.rate_z_radps)
+        elif change == 'velocity_swapped' and isinstance(sample, GnssVelocity):
+            sample = dataclasses.replace(sample, v_east_mps=sample.v_north_mps,
+                                         v_north_mps=sample.v_east_mps)
         samples.append(sample)
     engine = NavigationEngine()
     with caplog.at_level(logging.ERROR, logger='riss_kfpci'):
         for sample in samples:
             engine.process(sample)
     counts = engine.status().counts
-    named = {'odometer_scale_implausible', 'yaw_rate_sign_wrong', 'yaw_rate_scale_implausible'}
+    named = {'odometer_scale_implausible', 'yaw_rate_sign_wrong', 'yaw_rate_scale_implausible',
+             'gps_velocity_against_fixes'}
     assert named & set(counts) == ({problem} if problem else set()), counts
     if problem:
         assert Problem(problem).severity is Severity.ERROR

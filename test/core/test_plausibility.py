@@ -2,25 +2,30 @@
 The odometer's unit and the yaw rate's sense against GPS (``core.plausibility``).
 
 Synthetic drives (seeded): a car at 4-14 m/s turning left and right, a 100 Hz yaw rate, 1 Hz
-GPS velocities of the truth with noise, the odometer's speed at their times. Consistent inputs
-give ratios near 1 and no verdict, also with the GPS velocity 0.3 s late; a speed in km/h or
-mph, a yaw rate of the wrong sign or in deg/s are named, with the unit the ratio suggests; an
+GPS fixes and velocities of the truth with noise, the odometer's speed at their times.
+Consistent inputs give ratios near 1 and no verdict, also with the GPS velocity 0.3 s late; a
+speed in km/h or mph, a yaw rate of the wrong sign or in deg/s, a GPS velocity with its axes
+swapped, negated or in the body frame are named, with the unit or axes the ratio suggests; an
 odometer 20 % off (a scale error the filter learns) is not; nothing is said before the evidence.
 """
 
 import math
+import re
 
 import numpy as np
 import pytest
 
+from riss_kfpci.core.earth import meridian_radius_m, normal_radius_m
 from riss_kfpci.core.plausibility import SensorPlausibility, SPEED_PAIRS
 from riss_kfpci.core.problems import Problem
 
 GYRO_DT_S = 0.01
+LAT0_RAD = math.radians(44.23)
 
 
 def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
-          rate_scale: float = 1.0, gnss_late_s: float = 0.0, speed_mps: float | None = None):
+          rate_scale: float = 1.0, gnss_late_s: float = 0.0, speed_mps: float | None = None,
+          velocity_axes=lambda east, north: (east, north)):
     """Feed a synthetic drive to a SensorPlausibility; return it."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration_s, GYRO_DT_S)
@@ -30,6 +35,10 @@ def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
     speed = (np.full_like(t, speed_mps) if speed_mps is not None
              else 9.0 + 5.0 * np.sin(2.0 * math.pi * t / 61.0))
     azimuth = np.cumsum(-rate) * GYRO_DT_S  # the yaw rate is counter-clockwise
+    east = np.cumsum(speed * np.sin(azimuth)) * GYRO_DT_S
+    north = np.cumsum(speed * np.cos(azimuth)) * GYRO_DT_S
+    lat = LAT0_RAD + north / meridian_radius_m(LAT0_RAD)
+    lon = east / (normal_radius_m(LAT0_RAD) * math.cos(LAT0_RAD))
     checker = SensorPlausibility()
     per_second = round(1.0 / GYRO_DT_S)
     late = round(gnss_late_s / GYRO_DT_S)
@@ -37,9 +46,12 @@ def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
         checker.observe_gyro(rate_scale * (rate[k] + 0.002 * rng.standard_normal()), GYRO_DT_S)
         if k % per_second == 0 and k >= late:
             j = k - late  # the GPS velocity of an earlier instant, arriving now
+            checker.observe_fix(t[k], lat[j] + 1e-7 * rng.standard_normal(),
+                                lon[j] + 1e-7 * rng.standard_normal())  # 0.6 m noise
             v_east = speed[j] * math.sin(azimuth[j]) + 0.07 * rng.standard_normal()
             v_north = speed[j] * math.cos(azimuth[j]) + 0.07 * rng.standard_normal()
-            checker.observe_velocity(t[k], v_east, v_north, speed_scale * speed[k])
+            checker.observe_velocity(t[k], *velocity_axes(v_east, v_north),
+                                     speed_scale * speed[k])
     return checker
 
 
@@ -49,6 +61,8 @@ def test_consistent_inputs_give_ratios_near_one_and_no_verdict(seed):
     checker = drive(seed)
     assert checker.speed_ratio() == pytest.approx(1.0, abs=0.03)
     assert checker.rate_ratio() == pytest.approx(1.0, abs=0.03)
+    as_is, swapped = checker.track_angle_rad()
+    assert as_is < math.radians(3.0) < math.radians(30.0) < swapped  # 30 deg: the verdict's
     assert checker.verdicts() == []
 
 
@@ -66,7 +80,8 @@ def test_a_speed_in_another_unit_is_named(scale, hint):
     """The odometer's ratio to the GPS speed, and the unit it suggests."""
     (verdict,) = drive(5, speed_scale=scale).verdicts()
     assert verdict.problem is Problem.ODOMETER_SCALE_IMPLAUSIBLE
-    assert f'the odometer reads {scale:.2f} times the GPS speed' in verdict.message
+    said = re.match(r'the odometer reads ([0-9.]+) times the GPS speed', verdict.message)
+    assert float(said.group(1)) == pytest.approx(scale, rel=0.02)
     assert (hint in verdict.message) if hint else '?' not in verdict.message
 
 
@@ -102,3 +117,15 @@ def test_nothing_is_said_before_the_evidence():
     assert slow.speed_ratio() is None and slow.rate_ratio() is None
     assert slow.verdicts() == []
 
+
+
+@pytest.mark.parametrize('axes, why', [
+    (lambda east, north: (north, east), 'east and north swapped'),
+    (lambda east, north: (-east, -north), 'axes negated'),
+    (lambda east, north: (math.hypot(east, north), 0.0), 'not the ENU velocity'),  # body frame
+])
+def test_a_gps_velocity_that_does_not_follow_the_fixes_is_named(axes, why):
+    """Its axes swapped, negated or the body frame's: named, and the yaw rate not judged."""
+    (verdict,) = drive(10, velocity_axes=axes).verdicts()
+    assert verdict.problem is Problem.GPS_VELOCITY_AGAINST_FIXES
+    assert why in verdict.message
