@@ -237,6 +237,10 @@ class EngineConfig:
     gnss_max_latency_s: float = param(
         0.5, 'GPS measurements older than the filter time by more than this are dropped (s)',
         0.0, 5.0)
+    gnss_stamp_delay_s: float = param(
+        0.0, 'the GPS stamps are this much later than the instant they measure (s; a driver '
+        'that stamps on receipt: its latency), subtracted from them; negative: earlier',
+        -1.0, 2.0)
 
     # Stop detection (zero angular rate update, heading hold).
     stop_min_duration_s: float = param(

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field, replace
 import logging
 import math
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, TypeVar
 
 from riss_kfpci.core import kalman, track, training
 from riss_kfpci.core.calibration import (
@@ -51,8 +51,8 @@ from riss_kfpci.core.measurements import (
 )
 from riss_kfpci.core.mount import ImuMount, up_from_rpy, UpAxis
 from riss_kfpci.core.outage import OutageSolver
-from riss_kfpci.core.plausibility import SensorPlausibility
-from riss_kfpci.core.problems import Problem, ProblemLog
+from riss_kfpci.core.plausibility import GnssDelay, SensorPlausibility
+from riss_kfpci.core.problems import Problem, ProblemLog, Severity
 from riss_kfpci.core.riss_filter import RissKalmanFilter
 from riss_kfpci.core.samples import (
     GnssFix,
@@ -68,6 +68,7 @@ from riss_kfpci.core.stops import StopDetector
 from riss_kfpci.core.thermal import GyroTemperature, PooledSums, ThermalState
 
 _LOG = logging.getLogger(__name__)
+GnssT = TypeVar('GnssT', GnssFix, GnssVelocity)
 
 GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
 STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odometer is silent
@@ -156,6 +157,7 @@ class NavigationEngine:
         self._pci.reset()
         self._thermal.restart_clock()
         self._plausibility = SensorPlausibility()
+        self._gnss_delay = GnssDelay()
         self._implausible_logged: set[Problem] = set()
         self._start_navigation()
 
@@ -267,10 +269,10 @@ class NavigationEngine:
                 self.calibration.lag.observe_odometer(sample.stamp_ns / NS_PER_S,
                                                       sample.speed_mps)
         elif isinstance(sample, GnssFix):
-            self._on_fix(sample)
+            self._on_fix(self._measured_at(sample))
             self._filter.refresh_stds()
         elif isinstance(sample, GnssVelocity):
-            self._on_velocity(sample)
+            self._on_velocity(self._measured_at(sample))
             self._filter.refresh_stds()
         elif isinstance(sample, TemperatureSample):
             problem = self._thermal.observe_temperature(sample.stamp_ns, sample.temperature_c)
@@ -383,6 +385,7 @@ class NavigationEngine:
             self._plausibility = SensorPlausibility()  # the turns so far were about another axis
             _LOG.info('IMU mount: %s', mount.describe())
         self._plausibility.observe_gyro(rate_radps, dt_s)
+        self._gnss_delay.observe_gyro(sample.stamp_ns / NS_PER_S, rate_radps, dt_s)
         if self._direction.active:
             self._direction.observe_gyro(sample, rate_radps, dt_s)
         if self._filter.nav is None:
@@ -396,6 +399,13 @@ class NavigationEngine:
                 self._filter.add_variance((IDX.AZIMUTH,), (GAP_TURN_RATE_RADPS * dt_s) ** 2)
         self._propagate(sample.stamp_ns, rate_radps, dt_s)
         return self._solution()
+
+    def _measured_at(self, sample: GnssT) -> GnssT:
+        """A GPS sample at the instant it measures (``gnss_stamp_delay_s`` before its stamp)."""
+        delay_s = self.config.gnss_stamp_delay_s
+        if delay_s == 0.0:
+            return sample
+        return replace(sample, stamp_ns=sample.stamp_ns - round(delay_s * NS_PER_S))
 
     def _on_fix(self, fix: GnssFix) -> None:
         cfg = self.config
@@ -574,14 +584,20 @@ class NavigationEngine:
 
     def _check_plausibility(self, velocity: GnssVelocity, odometer_mps: float) -> None:
         """The odometer's unit and the yaw rate's sense against GPS (core.plausibility)."""
-        plausibility = self._plausibility
-        plausibility.observe_velocity(velocity.stamp_ns / NS_PER_S, velocity.v_east_mps,
-                                      velocity.v_north_mps, odometer_mps)
-        for verdict in plausibility.verdicts():
+        plausibility, time_s = self._plausibility, velocity.stamp_ns / NS_PER_S
+        plausibility.observe_velocity(time_s, velocity.v_east_mps, velocity.v_north_mps,
+                                      odometer_mps)
+        self._gnss_delay.observe_velocity(time_s, velocity.v_east_mps, velocity.v_north_mps)
+        verdicts = plausibility.verdicts()
+        delay = self._gnss_delay.verdict(self.config.gnss_stamp_delay_s)
+        if delay is not None and not verdicts:  # the courses are judged from a good velocity
+            verdicts.append(delay)
+        for verdict in verdicts:
             self.problems.report(verdict.problem, velocity.stamp_ns)
             if verdict.problem not in self._implausible_logged:
                 self._implausible_logged.add(verdict.problem)
-                _LOG.error('%s', verdict.message)
+                log = _LOG.error if verdict.problem.severity is Severity.ERROR else _LOG.warning
+                log('%s', verdict.message)
 
     def _heading_initialized(self, stamp_ns: int) -> None:
         # The position is the last fix's, which may be a multipath jump (taken as it came while

@@ -186,10 +186,11 @@ class InputGate:
         """Seconds the filter is ahead of a GPS measurement, or None (reported) if unusable."""
         config = self.config
         lag_s = (self.stamp_ns - stamp_ns) / NS_PER_S if self.stamp_ns is not None else 0.0
-        if lag_s > config.gnss_max_latency_s:
+        delay_s = config.gnss_stamp_delay_s  # the stamps were moved back by it: older by it
+        if lag_s > config.gnss_max_latency_s + max(delay_s, 0.0):
             self.problems.report(Problem.STALE_GNSS, stamp_ns)
             return None
-        if -lag_s > config.gnss_max_latency_s + config.max_gyro_gap_s:
+        if -lag_s > config.gnss_max_latency_s + config.max_gyro_gap_s + max(-delay_s, 0.0):
             # Far ahead of the gyro stream: extrapolating the mechanization that far is a guess.
             self.problems.report(Problem.FUTURE_GNSS, stamp_ns)
             return None

@@ -42,6 +42,14 @@ TRACK_EPOCHS = 5          # the fixes' displacement over this many epochs agains
 MIN_TRACK_M = 20.0        # both at least this long (GPS noise a few metres)
 TRACK_PAIRS = 20          # windows before a verdict on the GPS velocity (newest kept: x4)
 MAX_TRACK_ANGLE_RAD = math.radians(30.0)  # median angle between them beyond: not the same
+DELAY_GRID_S = np.round(np.arange(-1.0, 1.0 + 1e-9, 0.05), 2)  # GPS stamp delays tried
+DELAY_EPOCHS = 100        # turning epochs before a verdict on the GPS stamps
+MIN_TURN_EPOCH_RAD = math.radians(2.0)  # a course change (or rotation) in an epoch: turning
+MIN_DELAY_S = 0.25        # a shorter delay is not named (Kingston's GPS course leads its
+                          # denoised gyro by 0.14 s, and moving its stamps by it, either way,
+                          # cost its outages 5-10 %)
+MIN_DELAY_GAIN = 0.1      # the fit at that delay at least 10 % better than at none
+DELAY_HISTORY_S = 5.0     # the gyro's rotation kept this long: an epoch and the shifts
 
 
 class Verdict(NamedTuple):
@@ -191,3 +199,92 @@ class SensorPlausibility:
                                  f"the yaw rate is {rate:.2f} times the GPS course's rate of "
                                  f"change{_unit_hint(rate, RATE_UNITS)}: check the IMU's unit"))
         return found
+
+
+class GnssDelay:
+    """
+    How much later the GPS stamps are than the gyro's, from the courses in turns.
+
+    A driver that stamps GPS messages on receipt makes them its latency late (0.1-0.5 s): on a
+    simulated drive 0.3 s doubled the median error with GPS and 1 s made it 8 m. Each epoch's
+    GPS course change is compared with the gyro's rotation over the same interval shifted by
+    each delay of ``DELAY_GRID_S``; the sums of squares over turning epochs give the delay
+    (a parabola through the best three). The pair of an epoch is judged one epoch later, when
+    the gyro has covered the shifts. Reported, not applied: the comparison gives the delay of
+    GPS against the gyro, and a gyro that lags (a filtered one) looks the same.
+    """
+
+    def __init__(self) -> None:
+        self._rotation_rad = 0.0
+        self._history: deque[tuple[float, float]] = deque()  # (time_s, rotation so far)
+        self._last: tuple[float, float] | None = None  # (time_s, course) of the last epoch
+        self._pending: deque[tuple[float, float, float]] = deque()  # (start, end, change)
+        self._sse = np.zeros(DELAY_GRID_S.size)
+        self.epochs = 0
+
+    def observe_gyro(self, time_s: float, rate_radps: float, dt_s: float) -> None:
+        """A yaw rate (rad/s, counter-clockwise about up) over the dt_s before time_s."""
+        self._rotation_rad += rate_radps * dt_s
+        history = self._history
+        history.append((time_s, self._rotation_rad))
+        while history[0][0] < time_s - DELAY_HISTORY_S:
+            history.popleft()
+
+    def observe_velocity(self, time_s: float, v_east_mps: float, v_north_mps: float) -> None:
+        """A GPS velocity (at its stamp, as the engine takes it)."""
+        self._judge_pending()
+        if math.hypot(v_east_mps, v_north_mps) < MIN_TURN_SPEED_MPS:
+            self._last = None
+            return
+        course_rad = math.atan2(v_east_mps, v_north_mps)
+        last, self._last = self._last, (time_s, course_rad)
+        if last is None or not 0.0 < time_s - last[0] <= MAX_EPOCH_S:
+            return
+        change_rad = math.remainder(course_rad - last[1], math.tau)
+        if abs(change_rad) <= math.radians(45.0):
+            self._pending.append((last[0], time_s, change_rad))
+
+    def _judge_pending(self) -> None:
+        history = self._history
+        if not history:
+            return
+        newest_s = history[-1][0]
+        while self._pending and self._pending[0][1] - DELAY_GRID_S[0] <= newest_s:
+            start_s, end_s, change_rad = self._pending.popleft()
+            times, rotations = np.array(history).T
+            gyro = -(np.interp(end_s - DELAY_GRID_S, times, rotations)
+                     - np.interp(start_s - DELAY_GRID_S, times, rotations))
+            at_zero = gyro[DELAY_GRID_S.size // 2]
+            if max(abs(change_rad), abs(at_zero)) >= MIN_TURN_EPOCH_RAD:
+                self._sse += (change_rad - gyro) ** 2
+                self.epochs += 1
+
+    def estimate_s(self) -> float | None:
+        """The GPS stamps' delay against the gyro (s; None: too few turning epochs yet)."""
+        if self.epochs < DELAY_EPOCHS:
+            return None
+        best = int(np.argmin(self._sse))
+        if 0 < best < DELAY_GRID_S.size - 1:
+            before, at, after = self._sse[best - 1:best + 2]
+            curvature = before - 2.0 * at + after
+            if curvature > 0.0:
+                step = DELAY_GRID_S[1] - DELAY_GRID_S[0]
+                return float(DELAY_GRID_S[best] + 0.5 * step * (before - after) / curvature)
+        return float(DELAY_GRID_S[best])
+
+    def gain(self) -> float:
+        """1 - SSE at the best delay of the grid / SSE at none."""
+        at_zero = self._sse[DELAY_GRID_S.size // 2]
+        return 1.0 - float(np.min(self._sse)) / at_zero if at_zero > 0.0 else 0.0
+
+    def verdict(self, configured_s: float) -> Verdict | None:
+        """A delay worth setting, or None (``configured_s``: gnss_stamp_delay_s in use)."""
+        delay_s = self.estimate_s()
+        if delay_s is None or abs(delay_s) < MIN_DELAY_S or self.gain() < MIN_DELAY_GAIN:
+            return None
+        late, why = (('later', 'stamped on receipt?') if delay_s > 0.0
+                     else ('earlier', 'or the gyro lags (a filtered one)?'))
+        return Verdict(Problem.GPS_STAMP_DELAY,
+                       f"the GPS stamps are {abs(delay_s):.2f} s {late} than the gyro's "
+                       f'(its courses against the yaw rate over {self.epochs} turning epochs):'
+                       f' {why} set gnss_stamp_delay_s: {configured_s + delay_s:.2f}')

@@ -44,6 +44,7 @@ class Problem(enum.Enum):
     YAW_RATE_SIGN_WRONG = 'yaw_rate_sign_wrong'
     YAW_RATE_SCALE_IMPLAUSIBLE = 'yaw_rate_scale_implausible'
     GPS_VELOCITY_AGAINST_FIXES = 'gps_velocity_against_fixes'
+    GPS_STAMP_DELAY = 'gps_stamp_delay'  # the GPS stamps later than the gyro's: set it
     # GPS fix
     NO_FIX_STATUS = 'no_fix_status'
     NON_FINITE_FIX = 'non_finite_fix'

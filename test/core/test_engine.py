@@ -13,6 +13,7 @@ import dataclasses
 import logging
 import math
 from pathlib import Path
+import re
 
 import numpy as np
 import pytest
@@ -817,16 +818,44 @@ def test_a_wrong_unit_or_sense_of_the_inputs_is_named(drive, caplog, change, pro
                                          v_north_mps=sample.v_east_mps)
         samples.append(sample)
     engine = NavigationEngine()
-    with caplog.at_level(logging.ERROR, logger='riss_kfpci'):
+    with caplog.at_level(logging.WARNING, logger='riss_kfpci'):
         for sample in samples:
             engine.process(sample)
     counts = engine.status().counts
     named = {'odometer_scale_implausible', 'yaw_rate_sign_wrong', 'yaw_rate_scale_implausible',
-             'gps_velocity_against_fixes'}
+             'gps_velocity_against_fixes', 'gps_stamp_delay'}
     assert named & set(counts) == ({problem} if problem else set()), counts
     if problem:
         assert Problem(problem).severity is Severity.ERROR
         assert caplog.text.count(words) == 1
+
+
+def test_gps_stamped_late_is_named_and_the_delay_parameter_takes_it_back(caplog):
+    """
+    GPS stamped 0.4 s after its instant (a driver stamping on receipt): named, and fixed.
+
+    A WARN with the delay to set (measured 0.40 s); with gnss_stamp_delay_s at it the median
+    error with GPS is within 15 % of that of the drive as simulated (measured 1.07 against
+    0.96 m; without it 3.0 m).
+    """
+    drive = simulate_drive(seed=5, duration_s=1200.0, config=NO_JUMPS)
+    late = sorted((dataclasses.replace(s, stamp_ns=s.stamp_ns + 400_000_000)
+                   if isinstance(s, (GnssFix, GnssVelocity)) else s for s in drive.samples()),
+                  key=lambda s: s.stamp_ns)
+    medians = {}
+    for delay_s in (0.0, 0.4):
+        engine = NavigationEngine(EngineConfig(gnss_stamp_delay_s=delay_s))
+        with caplog.at_level(logging.WARNING, logger='riss_kfpci'):
+            run = truth_errors(drive, [s for s in map(engine.process, late) if s is not None])
+        medians[delay_s] = float(np.median(run.horizontal_m[run.t_s > 60.0]))
+        assert ('gps_stamp_delay' in engine.status().counts) == (delay_s == 0.0)
+    assert Problem.GPS_STAMP_DELAY.severity is Severity.WARN
+    said = re.search(r'stamped on receipt\? set gnss_stamp_delay_s: ([0-9.]+)', caplog.text)
+    assert float(said.group(1)) == pytest.approx(0.4, abs=0.05)
+    clean = replay(drive)
+    assert medians[0.4] == pytest.approx(float(np.median(clean.horizontal_m[clean.t_s > 60.0])),
+                                         rel=0.15)
+    assert medians[0.0] > 1.5 * medians[0.4]
 
 
 @pytest.fixture(scope='module')

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from riss_kfpci.core.earth import meridian_radius_m, normal_radius_m
-from riss_kfpci.core.plausibility import SensorPlausibility, SPEED_PAIRS
+from riss_kfpci.core.plausibility import GnssDelay, SensorPlausibility, SPEED_PAIRS
 from riss_kfpci.core.problems import Problem
 
 GYRO_DT_S = 0.01
@@ -40,10 +40,13 @@ def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
     lat = LAT0_RAD + north / meridian_radius_m(LAT0_RAD)
     lon = east / (normal_radius_m(LAT0_RAD) * math.cos(LAT0_RAD))
     checker = SensorPlausibility()
+    checker.delay = GnssDelay()  # rides along (a test attribute)
     per_second = round(1.0 / GYRO_DT_S)
     late = round(gnss_late_s / GYRO_DT_S)
     for k in range(t.size):
-        checker.observe_gyro(rate_scale * (rate[k] + 0.002 * rng.standard_normal()), GYRO_DT_S)
+        measured = rate_scale * (rate[k] + 0.002 * rng.standard_normal())
+        checker.observe_gyro(measured, GYRO_DT_S)
+        checker.delay.observe_gyro(t[k], measured, GYRO_DT_S)
         if k % per_second == 0 and k >= late:
             j = k - late  # the GPS velocity of an earlier instant, arriving now
             checker.observe_fix(t[k], lat[j] + 1e-7 * rng.standard_normal(),
@@ -52,6 +55,7 @@ def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
             v_north = speed[j] * math.cos(azimuth[j]) + 0.07 * rng.standard_normal()
             checker.observe_velocity(t[k], *velocity_axes(v_east, v_north),
                                      speed_scale * speed[k])
+            checker.delay.observe_velocity(t[k], *velocity_axes(v_east, v_north))
     return checker
 
 
@@ -71,6 +75,21 @@ def test_a_late_gps_velocity_keeps_the_rate_ratio():
     checker = drive(4, gnss_late_s=0.3)
     assert checker.rate_ratio() == pytest.approx(1.0, abs=0.05)
     assert checker.verdicts() == []
+
+
+@pytest.mark.parametrize('late_s', [0.0, 0.3, 0.6])
+def test_the_gps_stamps_delay_against_the_gyro_is_measured(late_s):
+    """The GPS velocity stamped late_s after its instant: the delay within 0.05 s."""
+    # measured within 0.014 s here; on simulated drives 0.006-0.015 s with none, 0.30-0.32 for 0.3
+    delay = drive(11, gnss_late_s=late_s).delay
+    assert delay.estimate_s() == pytest.approx(late_s, abs=0.05)
+    verdict = delay.verdict(configured_s=0.1)
+    if late_s == 0.0:
+        assert verdict is None and delay.gain() < 0.01
+    else:
+        assert verdict.problem is Problem.GPS_STAMP_DELAY and delay.gain() > 0.3
+        said = re.search(r'set gnss_stamp_delay_s: ([0-9.]+)$', verdict.message)
+        assert float(said.group(1)) == pytest.approx(0.1 + late_s, abs=0.05)
 
 
 @pytest.mark.parametrize('scale, hint', [(3.6, 'km/h instead of m/s?'),
