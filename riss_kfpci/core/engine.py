@@ -51,7 +51,7 @@ from riss_kfpci.core.measurements import (
 )
 from riss_kfpci.core.mount import ImuMount, up_from_rpy, UpAxis
 from riss_kfpci.core.outage import OutageSolver
-from riss_kfpci.core.plausibility import GnssDelay, SensorPlausibility
+from riss_kfpci.core.plausibility import GnssDelay, SensorPlausibility, Verdict
 from riss_kfpci.core.problems import Problem, ProblemLog, Severity
 from riss_kfpci.core.riss_filter import RissKalmanFilter
 from riss_kfpci.core.samples import (
@@ -72,6 +72,7 @@ GnssT = TypeVar('GnssT', GnssFix, GnssVelocity)
 
 GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
 STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odometer is silent
+VERDICT_EPOCHS = 10           # the inputs' plausibility judged every this many GPS velocities
 RETURN_PROBATION_S = 30.0      # after an outage, gated fixes that agree re-anchor sooner
 CALIBRATION_PERIOD_S = 10.0    # GPS time between the self-calibration's decisions
 
@@ -158,6 +159,8 @@ class NavigationEngine:
         self._thermal.restart_clock()
         self._plausibility = SensorPlausibility()
         self._gnss_delay = GnssDelay()
+        self._plausibility_epochs = 0
+        self._verdicts: list[Verdict] = []  # reported at every GPS velocity while they hold
         self._implausible_logged: set[Problem] = set()
         self._start_navigation()
 
@@ -588,11 +591,14 @@ class NavigationEngine:
         plausibility.observe_velocity(time_s, velocity.v_east_mps, velocity.v_north_mps,
                                       odometer_mps)
         self._gnss_delay.observe_velocity(time_s, velocity.v_east_mps, velocity.v_north_mps)
-        verdicts = plausibility.verdicts()
-        delay = self._gnss_delay.verdict(self.config.gnss_stamp_delay_s)
-        if delay is not None and not verdicts:  # the courses are judged from a good velocity
-            verdicts.append(delay)
-        for verdict in verdicts:
+        self._plausibility_epochs += 1
+        if self._plausibility_epochs % VERDICT_EPOCHS == 0:  # the medians cost 0.1 ms
+            verdicts = plausibility.verdicts()
+            delay = self._gnss_delay.verdict(self.config.gnss_stamp_delay_s)
+            if delay is not None and not verdicts:  # the courses judged from a good velocity
+                verdicts.append(delay)
+            self._verdicts = verdicts
+        for verdict in self._verdicts:
             self.problems.report(verdict.problem, velocity.stamp_ns)
             if verdict.problem not in self._implausible_logged:
                 self._implausible_logged.add(verdict.problem)

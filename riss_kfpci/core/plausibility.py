@@ -131,11 +131,13 @@ class SensorPlausibility:
         (start_s, start_lat, start_lon), (end_s, end_lat, end_lon) = fixes[0], fixes[-2]
         north_m = (end_lat - start_lat) * meridian_radius_m(end_lat)
         east_m = (end_lon - start_lon) * normal_radius_m(end_lat) * math.cos(end_lat)
-        inside = np.array([v for v in self._velocities if start_s <= v[0] <= end_s])
+        inside = [v for v in self._velocities if start_s <= v[0] <= end_s]
         if len(inside) < TRACK_EPOCHS + 1:
             return
-        dt = np.diff(inside[:, 0])
-        v_east, v_north = (0.5 * (inside[1:, 1:] + inside[:-1, 1:]) * dt[:, None]).sum(axis=0)
+        v_east = v_north = 0.0
+        for (t0, east0, north0), (t1, east1, north1) in zip(inside, inside[1:]):
+            v_east += 0.5 * (east0 + east1) * (t1 - t0)
+            v_north += 0.5 * (north0 + north1) * (t1 - t0)
         if min(math.hypot(east_m, north_m), math.hypot(v_east, v_north)) < MIN_TRACK_M:
             return
         track = math.atan2(east_m, north_m)
