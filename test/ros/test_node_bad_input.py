@@ -338,3 +338,17 @@ def test_a_broken_temperature_is_named_and_the_good_ones_are_read(faults_run):
     assert float(calibration['gyro_temperature_compensation_deg_s']) == 0.0
     inputs = diagnostic_values(diagnostic_status(faults_run.diagnostics[-1], 'inputs'))
     assert int(inputs['received_temperature']) == 70
+
+
+def test_a_speed_in_km_per_h_is_an_error_in_diagnostics(tmp_path):
+    """The speed topic in km/h: /diagnostics names it as an ERROR, the log says the unit."""
+    drive = simulate_drive(100.0, seed=10, imu_hz=50.0)
+    drive = modify(drive, SpeedSample, (0.0, 1e6),
+                   lambda s: replace(s, speed_mps=3.6 * s.speed_mps))
+    run = run_node(tmp_path, drive, RELIABLE_INPUTS, ('--rate', '8'))
+    assert_finite_outputs(run)
+    assert run.exit_code == 0
+    named = [diagnostic_status(a, 'navigation') for a in run.diagnostics
+             if 'odometer_scale_implausible' in diagnostic_status(a, 'navigation').message]
+    assert named and all(status.level == DiagnosticStatus.ERROR for status in named)
+    assert 'km/h instead of m/s?' in run.node_output
