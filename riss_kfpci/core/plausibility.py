@@ -59,7 +59,8 @@ class Verdict(NamedTuple):
     message: str
 
 
-def _unit_hint(ratio: float, units: tuple[tuple[float, str], ...]) -> str:
+def unit_hint(ratio: float, units: tuple[tuple[float, str], ...]) -> str:
+    """' (km/h instead of m/s?)' where the ratio is a unit's factor, else ''."""
     for factor, hint in units:
         if abs(ratio / factor - 1.0) < UNIT_TOLERANCE:
             return f' ({hint})'
@@ -171,7 +172,7 @@ class SensorPlausibility:
         if speed is not None and not 1.0 / MAX_RATIO <= speed <= MAX_RATIO:
             found.append(Verdict(Problem.ODOMETER_SCALE_IMPLAUSIBLE,
                                  f'the odometer reads {speed:.2f} times the GPS speed'
-                                 f"{_unit_hint(speed, SPEED_UNITS)}: check the speed topic's"
+                                 f"{unit_hint(speed, SPEED_UNITS)}: check the speed topic's"
                                  ' unit'))
         track = self.track_angle_rad()
         if track is not None and track[0] > MAX_TRACK_ANGLE_RAD:
@@ -199,7 +200,7 @@ class SensorPlausibility:
         elif rate is not None and not 1.0 / MAX_RATIO <= rate <= MAX_RATIO:
             found.append(Verdict(Problem.YAW_RATE_SCALE_IMPLAUSIBLE,
                                  f"the yaw rate is {rate:.2f} times the GPS course's rate of "
-                                 f"change{_unit_hint(rate, RATE_UNITS)}: check the IMU's unit"))
+                                 f"change{unit_hint(rate, RATE_UNITS)}: check the IMU's unit"))
         return found
 
 

@@ -68,6 +68,7 @@ from riss_kfpci.core.mount import (
     UpAxis,
     Z_UP,
 )
+from riss_kfpci.core.plausibility import GnssDelay, MAX_RATIO, SPEED_UNITS, unit_hint
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, Sample, SpeedSample
 from riss_kfpci.core.thermal import SlopeFit, ThermalState
 
@@ -210,6 +211,7 @@ class Calibration:
     position: PositionNoise | None
     course_bias: CourseBias | None  # the GPS courses' bias std (None: no GPS velocity)
     temperature: SlopeFit | None  # the gyro bias on the IMU temperature (None: no temperature)
+    gnss_delay: GnssDelay  # the GPS stamps' delay against the gyro, from the courses in turns
     reported_position_std_m: float
     reported_velocity_std_mps: float
     entries: Mapping[str, Entry]
@@ -248,6 +250,13 @@ class Calibration:
                          " the whole drive's mean, and learn_odo_lag is true: the engine "
                          f'follows the drift (a line through the lags of its {LAG_CHUNK_S:.0f} s '
                          'chunks)')
+        if self.lag is not None and not 1.0 / MAX_RATIO <= 1.0 + self.lag.odometer_error \
+                <= MAX_RATIO:
+            ratio = 1.0 + self.lag.odometer_error
+            found.append(f'the odometer reads {ratio:.2f} times the GPS speed'
+                         f"{unit_hint(ratio, SPEED_UNITS)}: check the speed topic's unit; "
+                         'odo_lag_s, odo_offset_mps and odo_scale_init_std are measured against'
+                         ' it')
         fit = self.temperature
         if fit is not None and fit.coefficient_radps_per_k == 0.0:
             found.append('the IMU temperature came in, but the gyro bias against it '
@@ -344,8 +353,25 @@ def calibrate(drive: Drive, config: EngineConfig,
         position=position, course_bias=_course_bias(drive, yaw, config, white),
         reported_position_std_m=_median(drive.fix_std_m),
         reported_velocity_std_mps=_median(drive.vel_std_mps),
-        temperature=thermal.drive if thermal is not None else None, entries={})
+        temperature=thermal.drive if thermal is not None else None,
+        gnss_delay=_gnss_delay(drive, yaw), entries={})
     return _with_entries(calibration, config, white)
+
+
+def _gnss_delay(drive: Drive, yaw_radps: np.ndarray) -> GnssDelay:
+    """The GPS stamps' delay against the gyro, as the engine measures it (core.plausibility)."""
+    delay = GnssDelay()
+    gyro_t = drive.gyro_t.tolist()
+    dt = np.diff(drive.gyro_t, prepend=drive.gyro_t[0]).tolist()
+    rates = yaw_radps.tolist()
+    k = 0
+    for time_s, v_east, v_north in zip(drive.vel_t.tolist(), drive.vel_east_mps.tolist(),
+                                       drive.vel_north_mps.tolist()):
+        while k < len(gyro_t) and gyro_t[k] <= time_s:
+            delay.observe_gyro(gyro_t[k], rates[k], dt[k])
+            k += 1
+        delay.observe_velocity(time_s, v_east, v_north)
+    return delay
 
 
 def _course_bias(drive: Drive, yaw_radps: np.ndarray, config: EngineConfig,
@@ -537,6 +563,13 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
             f"the engine's bias against the IMU temperature over {fit.blocks} blocks of 60 s: "
             f'slope {_deg(fit.slope_radps_per_k)}/K, t {fit.t:.3g} with the blocks correlated '
             f'over the bias correlation time, shrunk by (1 - (2 / t)^2)')
+    verdict = cal.gnss_delay.verdict(config.gnss_stamp_delay_s)
+    if verdict is not None:
+        delay = cal.gnss_delay
+        put('gnss_stamp_delay_s', config.gnss_stamp_delay_s + float(delay.estimate_s() or 0.0),
+            f'the GPS courses against the yaw rate over {delay.epochs} turning epochs: the '
+            f'best shift of the stamps (sums of squares {100 * delay.gain():.0f} % below those '
+            'of none; a driver that stamps GPS on receipt)')
     entries['self_calibration'] = Entry(
         False, 'the values above were measured on this drive: the engine keeps them (true: it '
         'goes on learning the lag and the gyro noise online, these as its priors)')

@@ -507,3 +507,29 @@ def test_the_gps_courses_set_the_bias_std_written():
                    max(prior, at_rest))
     assert entry.value == pytest.approx(expected, rel=1e-3)
     assert 2.0 * at_rest < entry.value < prior  # the courses, neither bound, decide here
+
+
+def test_gps_stamped_late_is_measured_and_written():
+    """GPS stamped 0.4 s after its instant: gnss_stamp_delay_s within 0.05 s; none if not."""
+    # the engine's measure (core.plausibility.GnssDelay): 0.30-0.32 s for 0.3 s on simulated
+    # drives; a 1200 s drive has some 140 turning epochs (100 needed)
+    drive, _ = simulated(5, 1200.0)
+    late = sorted((dataclasses.replace(s, stamp_ns=s.stamp_ns + 400_000_000)
+                   if isinstance(s, (GnssFix, GnssVelocity)) else s for s in drive.samples()),
+                  key=lambda s: s.stamp_ns)
+    cal = calibrate(record(late), EngineConfig())
+    entry = cal.entries['gnss_stamp_delay_s']
+    assert entry.value == pytest.approx(0.4, abs=0.05)
+    assert 'turning epochs' in entry.source
+    assert 'gnss_stamp_delay_s' not in calibrate(simulated(5, 1200.0)[1], EngineConfig()).entries
+
+
+def test_a_speed_in_km_per_h_is_warned_about():
+    """The odometer 3.6 times the GPS speed: a warning that names km/h."""
+    drive, _ = simulated(2)
+    kmh = (dataclasses.replace(s, speed_mps=3.6 * s.speed_mps) if isinstance(s, SpeedSample)
+           else s for s in drive.samples())
+    cal = calibrate(record(kmh), EngineConfig())
+    assert any(re.match(r'the odometer reads 3\.[56]\d times the GPS speed \(km/h instead of '
+                        r'm/s\?\)', w) for w in cal.warnings()), cal.warnings()
+    assert not any('times the GPS speed' in w for w in calibrated(2)[1].warnings())
