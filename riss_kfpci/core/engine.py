@@ -203,6 +203,8 @@ class NavigationEngine:
         self._stops.restart()
         self._thermal.restart_clock()
         self._pci.break_segment()
+        self._plausibility = SensorPlausibility()  # its windows are in the old clock's time
+        self._gnss_delay = GnssDelay()
         self._start_navigation()
         self.problems.report(problem, sample.stamp_ns)
         self._gate.restart_clock()
