@@ -42,6 +42,7 @@ TRACK_EPOCHS = 5          # the fixes' displacement over this many epochs agains
 MIN_TRACK_M = 20.0        # both at least this long (GPS noise a few metres)
 TRACK_PAIRS = 20          # windows before a verdict on the GPS velocity (newest kept: x4)
 MAX_TRACK_ANGLE_RAD = math.radians(30.0)  # median angle between them beyond: not the same
+SWAP_MARGIN_RAD = math.radians(5.0)  # one of as is / swapped fits this much better (and x3)
 DELAY_GRID_S = np.round(np.arange(-1.0, 1.0 + 1e-9, 0.05), 2)  # GPS stamp delays tried
 DELAY_EPOCHS = 100        # turning epochs before a verdict on the GPS stamps
 MIN_TURN_EPOCH_RAD = math.radians(2.0)  # a course change (or rotation) in an epoch: turning
@@ -145,12 +146,14 @@ class SensorPlausibility:
         self._track_angles.append((math.remainder(math.atan2(v_east, v_north) - track, math.tau),
                                    math.remainder(math.atan2(v_north, v_east) - track, math.tau)))
 
-    def track_angle_rad(self) -> tuple[float, float] | None:
-        """Median |angle| of the GPS velocity against the fixes' track, as is and swapped."""
+    def track_angle_rad(self) -> tuple[float, float, float] | None:
+        """Median |angle| of the GPS velocity against the fixes' track: as is, swapped, negated."""
         if len(self._track_angles) < TRACK_PAIRS:
             return None
-        angles = np.abs(np.array(self._track_angles))
-        return float(np.median(angles[:, 0])), float(np.median(angles[:, 1]))
+        angles = np.array(self._track_angles)
+        negated = np.abs(np.remainder(angles[:, 0], math.tau) - math.pi)
+        return (float(np.median(np.abs(angles[:, 0]))), float(np.median(np.abs(angles[:, 1]))),
+                float(np.median(negated)))
 
     def speed_ratio(self) -> float | None:
         """The median odometer / GPS speed over the newest pairs (None: too few yet)."""
@@ -175,21 +178,26 @@ class SensorPlausibility:
                                  f"{unit_hint(speed, SPEED_UNITS)}: check the speed topic's"
                                  ' unit'))
         track = self.track_angle_rad()
-        if track is not None and track[0] > MAX_TRACK_ANGLE_RAD:
-            as_is, swapped = (math.degrees(angle) for angle in track)
-            why = ('follows it with east and north swapped (x north, y east?)'
-                   if swapped < math.degrees(MAX_TRACK_ANGLE_RAD) / 2.0 else
-                   'points against it: its axes negated (west, south?)'
-                   if as_is > 150.0 else
-                   'is not the ENU velocity of the fixes (a body-frame twist?)')
+        if track is None:
+            return found  # the yaw rate is judged by the courses of a GPS velocity found good
+        as_is, swapped, negated = track
+
+        def fits_better(other: float) -> bool:
+            return as_is >= 3.0 * other + SWAP_MARGIN_RAD
+
+        why = ('follows it with east and north swapped (x north, y east?)'
+               if fits_better(swapped) and swapped <= negated else
+               'points against it: its axes negated (west, south?)'
+               if fits_better(negated) else
+               'is not the ENU velocity of the fixes (a body-frame twist?)'
+               if as_is > MAX_TRACK_ANGLE_RAD else None)
+        if why is not None:
             found.append(Verdict(Problem.GPS_VELOCITY_AGAINST_FIXES,
-                                 f'the GPS velocity is {as_is:.0f} deg off the track of the fixes'
-                                 f' (median over 5 s windows): it {why}'))
+                                 f'the GPS velocity is {math.degrees(as_is):.0f} deg off the '
+                                 f'track of the fixes (median over 5 s windows): it {why}'))
             return found
-        if track is None or track[1] <= MAX_TRACK_ANGLE_RAD:
-            # The yaw rate is judged by the courses of a GPS velocity found good, and found
-            # not to be swapped (on a drive along one diagonal the two cannot be told apart).
-            return found
+        if swapped < 3.0 * as_is + SWAP_MARGIN_RAD:
+            return found  # swapped fits about as well (a drive along one diagonal): no verdict
         rate = self.rate_ratio()
         if rate is not None and rate < 0.0:
             found.append(Verdict(Problem.YAW_RATE_SIGN_WRONG,

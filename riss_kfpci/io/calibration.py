@@ -68,7 +68,14 @@ from riss_kfpci.core.mount import (
     UpAxis,
     Z_UP,
 )
-from riss_kfpci.core.plausibility import GnssDelay, MAX_RATIO, SPEED_UNITS, unit_hint
+from riss_kfpci.core.plausibility import (
+    GnssDelay,
+    MAX_RATIO,
+    SensorPlausibility,
+    SPEED_UNITS,
+    unit_hint,
+)
+from riss_kfpci.core.problems import Problem
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, Sample, SpeedSample
 from riss_kfpci.core.thermal import SlopeFit, ThermalState
 
@@ -212,6 +219,7 @@ class Calibration:
     course_bias: CourseBias | None  # the GPS courses' bias std (None: no GPS velocity)
     temperature: SlopeFit | None  # the gyro bias on the IMU temperature (None: no temperature)
     gnss_delay: GnssDelay  # the GPS stamps' delay against the gyro, from the courses in turns
+    input_checks: tuple[str, ...]  # what of the yaw rate and GPS velocity does not fit GPS
     reported_position_std_m: float
     reported_velocity_std_mps: float
     entries: Mapping[str, Entry]
@@ -257,6 +265,8 @@ class Calibration:
                          f"{unit_hint(ratio, SPEED_UNITS)}: check the speed topic's unit; "
                          'odo_lag_s, odo_offset_mps and odo_scale_init_std are measured against'
                          ' it')
+        found.extend(f'{message}; the figures measured against it are not to be trusted'
+                     for message in self.input_checks)
         fit = self.temperature
         if fit is not None and fit.coefficient_radps_per_k == 0.0:
             found.append('the IMU temperature came in, but the gyro bias against it '
@@ -343,6 +353,7 @@ def calibrate(drive: Drive, config: EngineConfig,
                                 max_gap_s=READING_AGE_S)
     velocity_noise, velocity_epochs = _velocity_noise(drive, segments)
     position = _position_noise(drive, velocity_noise)
+    delay, input_checks = _input_checks(drive, yaw)
     calibration = Calibration(
         drive_span_s=span, dt_s=dt, up=up, up_source=up_source,
         segments_s=tuple((float(drive.gyro_t[a]), (b - a) * dt) for a, b in segments),
@@ -354,24 +365,39 @@ def calibrate(drive: Drive, config: EngineConfig,
         reported_position_std_m=_median(drive.fix_std_m),
         reported_velocity_std_mps=_median(drive.vel_std_mps),
         temperature=thermal.drive if thermal is not None else None,
-        gnss_delay=_gnss_delay(drive, yaw), entries={})
+        gnss_delay=delay, input_checks=input_checks, entries={})
     return _with_entries(calibration, config, white)
 
 
-def _gnss_delay(drive: Drive, yaw_radps: np.ndarray) -> GnssDelay:
-    """The GPS stamps' delay against the gyro, as the engine measures it (core.plausibility)."""
-    delay = GnssDelay()
-    gyro_t = drive.gyro_t.tolist()
+def _input_checks(drive: Drive, yaw_radps: np.ndarray) -> tuple[GnssDelay, tuple[str, ...]]:
+    """
+    The engine's checks of the inputs over the drive (core.plausibility), in stamp order.
+
+    The GPS stamps' delay against the gyro, and what of the odometer's unit, the yaw rate's
+    sense and the GPS velocity's axes does not fit GPS at the end of the drive.
+    """
+    delay, checks = GnssDelay(), SensorPlausibility()
+    gyro_t, rates = drive.gyro_t.tolist(), yaw_radps.tolist()
     dt = np.diff(drive.gyro_t, prepend=drive.gyro_t[0]).tolist()
-    rates = yaw_radps.tolist()
+    odo_at_vel = np.interp(drive.vel_t, drive.odo_t, drive.odo_mps).tolist() \
+        if drive.odo_t.size else [0.0] * drive.vel_t.size
+    gnss = sorted([(t, 1, i) for i, t in enumerate(drive.fix_t.tolist())]
+                  + [(t, 2, i) for i, t in enumerate(drive.vel_t.tolist())])
     k = 0
-    for time_s, v_east, v_north in zip(drive.vel_t.tolist(), drive.vel_east_mps.tolist(),
-                                       drive.vel_north_mps.tolist()):
+    for time_s, kind, i in gnss:
         while k < len(gyro_t) and gyro_t[k] <= time_s:
             delay.observe_gyro(gyro_t[k], rates[k], dt[k])
+            checks.observe_gyro(rates[k], dt[k])
             k += 1
-        delay.observe_velocity(time_s, v_east, v_north)
-    return delay
+        if kind == 1:
+            checks.observe_fix(time_s, float(drive.fix_lat_rad[i]), float(drive.fix_lon_rad[i]))
+        else:
+            v_east, v_north = float(drive.vel_east_mps[i]), float(drive.vel_north_mps[i])
+            delay.observe_velocity(time_s, v_east, v_north)
+            checks.observe_velocity(time_s, v_east, v_north, odo_at_vel[i])
+    found = tuple(v.message for v in checks.verdicts()
+                  if v.problem is not Problem.ODOMETER_SCALE_IMPLAUSIBLE)  # warned of above
+    return delay, found
 
 
 def _course_bias(drive: Drive, yaw_radps: np.ndarray, config: EngineConfig,

@@ -65,7 +65,7 @@ def test_consistent_inputs_give_ratios_near_one_and_no_verdict(seed):
     checker = drive(seed)
     assert checker.speed_ratio() == pytest.approx(1.0, abs=0.03)
     assert checker.rate_ratio() == pytest.approx(1.0, abs=0.03)
-    as_is, swapped = checker.track_angle_rad()
+    as_is, swapped, _ = checker.track_angle_rad()
     assert as_is < math.radians(3.0) < math.radians(30.0) < swapped  # 30 deg: the verdict's
     assert checker.verdicts() == []
 

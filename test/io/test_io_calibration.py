@@ -533,3 +533,25 @@ def test_a_speed_in_km_per_h_is_warned_about():
     assert any(re.match(r'the odometer reads 3\.[56]\d times the GPS speed \(km/h instead of '
                         r'm/s\?\)', w) for w in cal.warnings()), cal.warnings()
     assert not any('times the GPS speed' in w for w in calibrated(2)[1].warnings())
+
+
+@pytest.mark.parametrize('change, words', [
+    ('rate_sign', 'the yaw rate turns against the GPS course'),
+    ('velocity_swapped', 'east and north swapped'),
+])
+def test_a_wrong_yaw_sense_or_gps_velocity_axes_is_warned_about(change, words):
+    """The engine's checks of the inputs (core.plausibility) over the drive, as warnings."""
+    drive, _ = simulated(3, 1200.0)
+
+    def changed(sample):
+        if change == 'rate_sign' and isinstance(sample, GyroSample):
+            return dataclasses.replace(sample, rate_z_radps=-sample.rate_z_radps)
+        if change == 'velocity_swapped' and isinstance(sample, GnssVelocity):
+            return dataclasses.replace(sample, v_east_mps=sample.v_north_mps,
+                                       v_north_mps=sample.v_east_mps)
+        return sample
+
+    cal = calibrate(record(map(changed, drive.samples())), EngineConfig())
+    assert any(words in w and w.endswith('not to be trusted') for w in cal.warnings()), \
+        cal.warnings()
+    assert calibrate(simulated(3, 1200.0)[1], EngineConfig()).input_checks == ()
