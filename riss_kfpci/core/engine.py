@@ -51,7 +51,7 @@ from riss_kfpci.core.measurements import (
 )
 from riss_kfpci.core.mount import ImuMount, up_from_rpy, UpAxis
 from riss_kfpci.core.outage import OutageSolver
-from riss_kfpci.core.plausibility import GnssDelay, SensorPlausibility, Verdict
+from riss_kfpci.core.plausibility import SensorPlausibility, Verdict
 from riss_kfpci.core.problems import Problem, ProblemLog, Severity
 from riss_kfpci.core.riss_filter import RissKalmanFilter
 from riss_kfpci.core.samples import (
@@ -158,7 +158,6 @@ class NavigationEngine:
         self._pci.reset()
         self._thermal.restart_clock()
         self._plausibility = SensorPlausibility()
-        self._gnss_delay = GnssDelay()
         self._plausibility_epochs = 0
         self._verdicts: list[Verdict] = []  # reported at every GPS velocity while they hold
         self._implausible_logged: set[Problem] = set()
@@ -204,7 +203,6 @@ class NavigationEngine:
         self._thermal.restart_clock()
         self._pci.break_segment()
         self._plausibility = SensorPlausibility()  # its windows are in the old clock's time
-        self._gnss_delay = GnssDelay()
         self._start_navigation()
         self.problems.report(problem, sample.stamp_ns)
         self._gate.restart_clock()
@@ -389,8 +387,7 @@ class NavigationEngine:
             self._direction.set_up(mount.up)
             self._plausibility = SensorPlausibility()  # the turns so far were about another axis
             _LOG.info('IMU mount: %s', mount.describe())
-        self._plausibility.observe_gyro(rate_radps, dt_s)
-        self._gnss_delay.observe_gyro(sample.stamp_ns / NS_PER_S, rate_radps, dt_s)
+        self._plausibility.observe_gyro(sample.stamp_ns / NS_PER_S, rate_radps, dt_s)
         if self._direction.active:
             self._direction.observe_gyro(sample, rate_radps, dt_s)
         if self._filter.nav is None:
@@ -592,11 +589,10 @@ class NavigationEngine:
         plausibility, time_s = self._plausibility, velocity.stamp_ns / NS_PER_S
         plausibility.observe_velocity(time_s, velocity.v_east_mps, velocity.v_north_mps,
                                       odometer_mps)
-        self._gnss_delay.observe_velocity(time_s, velocity.v_east_mps, velocity.v_north_mps)
         self._plausibility_epochs += 1
         if self._plausibility_epochs % VERDICT_EPOCHS == 0:  # the medians cost 0.1 ms
             verdicts = plausibility.verdicts()
-            delay = self._gnss_delay.verdict(self.config.gnss_stamp_delay_s)
+            delay = plausibility.delay.verdict(self.config.gnss_stamp_delay_s)
             if delay is not None and not verdicts:  # the courses judged from a good velocity
                 verdicts.append(delay)
             self._verdicts = verdicts

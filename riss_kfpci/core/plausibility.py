@@ -81,10 +81,12 @@ class SensorPlausibility:
         self._fixes: deque[tuple[float, float, float]] = deque(maxlen=TRACK_EPOCHS + 2)
         self._velocities: deque[tuple[float, float, float]] = deque(maxlen=4 * TRACK_EPOCHS)
         self._track_angles: deque[tuple[float, float]] = deque(maxlen=4 * TRACK_PAIRS)
+        self.delay = GnssDelay()  # fed the same gyro and GPS velocity
 
-    def observe_gyro(self, rate_radps: float, dt_s: float) -> None:
-        """A yaw rate (rad/s, counter-clockwise about up) over dt_s."""
+    def observe_gyro(self, time_s: float, rate_radps: float, dt_s: float) -> None:
+        """A yaw rate (rad/s, counter-clockwise about up) over the dt_s before time_s."""
         self._rotation_rad += rate_radps * dt_s
+        self.delay.observe_gyro(time_s, rate_radps, dt_s)
 
     def observe_velocity(self, time_s: float, v_east_mps: float, v_north_mps: float,
                          odometer_mps: float) -> None:
@@ -96,6 +98,7 @@ class SensorPlausibility:
         course noise on Kingston); windows are chosen by the gyro's rotation, so that the GPS
         course's noise does not choose them.
         """
+        self.delay.observe_velocity(time_s, v_east_mps, v_north_mps)
         gnss_mps = math.hypot(v_east_mps, v_north_mps)
         self._velocities.append((time_s, v_east_mps, v_north_mps))
         if gnss_mps >= MIN_SPEED_MPS and abs(odometer_mps) >= MIN_SPEED_MPS / MAX_RATIO ** 2:

@@ -376,7 +376,7 @@ def _input_checks(drive: Drive, yaw_radps: np.ndarray) -> tuple[GnssDelay, tuple
     The GPS stamps' delay against the gyro, and what of the odometer's unit, the yaw rate's
     sense and the GPS velocity's axes does not fit GPS at the end of the drive.
     """
-    delay, checks = GnssDelay(), SensorPlausibility()
+    checks = SensorPlausibility()
     gyro_t, rates = drive.gyro_t.tolist(), yaw_radps.tolist()
     dt = np.diff(drive.gyro_t, prepend=drive.gyro_t[0]).tolist()
     odo_at_vel = np.interp(drive.vel_t, drive.odo_t, drive.odo_mps).tolist() \
@@ -386,18 +386,16 @@ def _input_checks(drive: Drive, yaw_radps: np.ndarray) -> tuple[GnssDelay, tuple
     k = 0
     for time_s, kind, i in gnss:
         while k < len(gyro_t) and gyro_t[k] <= time_s:
-            delay.observe_gyro(gyro_t[k], rates[k], dt[k])
-            checks.observe_gyro(rates[k], dt[k])
+            checks.observe_gyro(gyro_t[k], rates[k], dt[k])
             k += 1
         if kind == 1:
             checks.observe_fix(time_s, float(drive.fix_lat_rad[i]), float(drive.fix_lon_rad[i]))
         else:
             v_east, v_north = float(drive.vel_east_mps[i]), float(drive.vel_north_mps[i])
-            delay.observe_velocity(time_s, v_east, v_north)
             checks.observe_velocity(time_s, v_east, v_north, odo_at_vel[i])
     found = tuple(v.message for v in checks.verdicts()
                   if v.problem is not Problem.ODOMETER_SCALE_IMPLAUSIBLE)  # warned of above
-    return delay, found
+    return checks.delay, found
 
 
 def _course_bias(drive: Drive, yaw_radps: np.ndarray, config: EngineConfig,

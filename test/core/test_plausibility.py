@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from riss_kfpci.core.earth import meridian_radius_m, normal_radius_m
-from riss_kfpci.core.plausibility import GnssDelay, SensorPlausibility, SPEED_PAIRS
+from riss_kfpci.core.plausibility import SensorPlausibility, SPEED_PAIRS
 from riss_kfpci.core.problems import Problem
 
 GYRO_DT_S = 0.01
@@ -40,13 +40,11 @@ def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
     lat = LAT0_RAD + north / meridian_radius_m(LAT0_RAD)
     lon = east / (normal_radius_m(LAT0_RAD) * math.cos(LAT0_RAD))
     checker = SensorPlausibility()
-    checker.delay = GnssDelay()  # rides along (a test attribute)
     per_second = round(1.0 / GYRO_DT_S)
     late = round(gnss_late_s / GYRO_DT_S)
     for k in range(t.size):
         measured = rate_scale * (rate[k] + 0.002 * rng.standard_normal())
-        checker.observe_gyro(measured, GYRO_DT_S)
-        checker.delay.observe_gyro(t[k], measured, GYRO_DT_S)
+        checker.observe_gyro(t[k], measured, GYRO_DT_S)
         if k % per_second == 0 and k >= late:
             j = k - late  # the GPS velocity of an earlier instant, arriving now
             checker.observe_fix(t[k], lat[j] + 1e-7 * rng.standard_normal(),
@@ -55,7 +53,6 @@ def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
             v_north = speed[j] * math.cos(azimuth[j]) + 0.07 * rng.standard_normal()
             checker.observe_velocity(t[k], *velocity_axes(v_east, v_north),
                                      speed_scale * speed[k])
-            checker.delay.observe_velocity(t[k], *velocity_axes(v_east, v_north))
     return checker
 
 
