@@ -60,8 +60,7 @@ class Verdict(NamedTuple):
     message: str
 
 
-def unit_hint(ratio: float, units: tuple[tuple[float, str], ...]) -> str:
-    """' (km/h instead of m/s?)' where the ratio is a unit's factor, else ''."""
+def _unit_hint(ratio: float, units: tuple[tuple[float, str], ...]) -> str:
     for factor, hint in units:
         if abs(ratio / factor - 1.0) < UNIT_TOLERANCE:
             return f' ({hint})'
@@ -178,7 +177,7 @@ class SensorPlausibility:
         if speed is not None and not 1.0 / MAX_RATIO <= speed <= MAX_RATIO:
             found.append(Verdict(Problem.ODOMETER_SCALE_IMPLAUSIBLE,
                                  f'the odometer reads {speed:.2f} times the GPS speed'
-                                 f"{unit_hint(speed, SPEED_UNITS)}: check the speed topic's"
+                                 f"{_unit_hint(speed, SPEED_UNITS)}: check the speed topic's"
                                  ' unit'))
         track = self.track_angle_rad()
         if track is None:
@@ -211,7 +210,7 @@ class SensorPlausibility:
         elif rate is not None and not 1.0 / MAX_RATIO <= rate <= MAX_RATIO:
             found.append(Verdict(Problem.YAW_RATE_SCALE_IMPLAUSIBLE,
                                  f"the yaw rate is {rate:.2f} times the GPS course's rate of "
-                                 f"change{unit_hint(rate, RATE_UNITS)}: check the IMU's unit"))
+                                 f"change{_unit_hint(rate, RATE_UNITS)}: check the IMU's unit"))
         return found
 
 

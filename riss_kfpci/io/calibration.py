@@ -68,14 +68,7 @@ from riss_kfpci.core.mount import (
     UpAxis,
     Z_UP,
 )
-from riss_kfpci.core.plausibility import (
-    GnssDelay,
-    MAX_RATIO,
-    SensorPlausibility,
-    SPEED_UNITS,
-    unit_hint,
-)
-from riss_kfpci.core.problems import Problem
+from riss_kfpci.core.plausibility import GnssDelay, SensorPlausibility
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, Sample, SpeedSample
 from riss_kfpci.core.thermal import SlopeFit, ThermalState
 
@@ -219,7 +212,7 @@ class Calibration:
     course_bias: CourseBias | None  # the GPS courses' bias std (None: no GPS velocity)
     temperature: SlopeFit | None  # the gyro bias on the IMU temperature (None: no temperature)
     gnss_delay: GnssDelay  # the GPS stamps' delay against the gyro, from the courses in turns
-    input_checks: tuple[str, ...]  # what of the yaw rate and GPS velocity does not fit GPS
+    input_checks: tuple[str, ...]  # what of the odometer, yaw rate, GPS velocity does not fit
     reported_position_std_m: float
     reported_velocity_std_mps: float
     entries: Mapping[str, Entry]
@@ -258,13 +251,6 @@ class Calibration:
                          " the whole drive's mean, and learn_odo_lag is true: the engine "
                          f'follows the drift (a line through the lags of its {LAG_CHUNK_S:.0f} s '
                          'chunks)')
-        if self.lag is not None and not 1.0 / MAX_RATIO <= 1.0 + self.lag.odometer_error \
-                <= MAX_RATIO:
-            ratio = 1.0 + self.lag.odometer_error
-            found.append(f'the odometer reads {ratio:.2f} times the GPS speed'
-                         f"{unit_hint(ratio, SPEED_UNITS)}: check the speed topic's unit; "
-                         'odo_lag_s, odo_offset_mps and odo_scale_init_std are measured against'
-                         ' it')
         found.extend(f'{message}; the figures measured against it are not to be trusted'
                      for message in self.input_checks)
         fit = self.temperature
@@ -393,9 +379,7 @@ def _input_checks(drive: Drive, yaw_radps: np.ndarray) -> tuple[GnssDelay, tuple
         else:
             v_east, v_north = float(drive.vel_east_mps[i]), float(drive.vel_north_mps[i])
             checks.observe_velocity(time_s, v_east, v_north, odo_at_vel[i])
-    found = tuple(v.message for v in checks.verdicts()
-                  if v.problem is not Problem.ODOMETER_SCALE_IMPLAUSIBLE)  # warned of above
-    return checks.delay, found
+    return checks.delay, tuple(v.message for v in checks.verdicts())
 
 
 def _course_bias(drive: Drive, yaw_radps: np.ndarray, config: EngineConfig,
