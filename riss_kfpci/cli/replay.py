@@ -83,8 +83,7 @@ def _replay(args) -> int:
     bag = open_inputs(args.bag, node)
     outages = []
     if args.outage:  # relative to the first stamp: one quick pass over the stamps
-        origin_ns = min((s.stamp_ns for s in bag.samples()), default=0)
-        outages = outage_windows(args.outage, origin_ns)
+        outages = outage_windows(args.outage, bag.first_stamp_ns() or 0)
     expected = bag.input_message_count
     _LOG.info('%s: %d input messages, method %s, error model %s, %d outage(s)', args.bag,
               expected, method.value, config.error_model.value, len(outages))

@@ -49,6 +49,7 @@ from riss_kfpci.io.converters import (
     input_converter,
     ReferenceHeading,
     RosMessage,
+    serialized_stamp_ns,
     UnsupportedMessageTypeError,
 )
 from riss_kfpci.io.mcap_files import ChecksummedMcapStorage, McapDamageError, verify_mcap
@@ -352,6 +353,28 @@ class InputBag:
                 raise
             except Exception as err:  # a truncated or corrupt storage file
                 raise BagError(f'cannot read bag {self.path}: {err}') from err
+
+    def first_stamp_ns(self) -> int | None:
+        """
+        The earliest stamp of the input samples (what ``min`` over ``samples`` gives), or None.
+
+        One pass that reads the stamps from the serialized headers, without deserializing the
+        messages (a third of a full pass on a 1 h bag).
+        """
+        references = {self.topics.reference_fix, self.topics.reference_odometry}
+        first: int | None = None
+        with open_reader(self.path, verify=False) as reader:
+            ros1 = not reader.is2
+            connections = [c for c in reader.connections
+                           if c.topic in self._converters and c.topic not in references]
+            try:
+                for _, _, raw in reader.messages(connections=connections):
+                    stamp_ns = serialized_stamp_ns(raw, ros1)
+                    if first is None or stamp_ns < first:
+                        first = stamp_ns
+            except Exception as err:  # a truncated or corrupt storage file
+                raise BagError(f'cannot read bag {self.path}: {err}') from err
+        return first
 
     def samples(self) -> Iterator[Sample]:
         """One pass over the input samples (no reference items)."""

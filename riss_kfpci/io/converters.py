@@ -139,6 +139,33 @@ def imu_cdr_to_gyro(data: bytes) -> GyroSample:
                         values[3], values[12], values[13], values[14], values[15])
 
 
+_ROS1_STAMP = struct.Struct('<II')  # std_msgs/Header (ROS 1): after its uint32 seq, secs, nsecs
+
+
+def serialized_stamp_ns(data: bytes | memoryview, ros1: bool = False) -> int:
+    """
+    The header stamp of a serialized stamped message, without deserializing it.
+
+    Every input message type begins with a std_msgs/Header: in CDR (rosbag2, rclpy) its stamp
+    comes right after the 4-byte encapsulation header, in the ROS 1 serialization after the
+    uint32 ``seq``. The stamp is the one the converters read (``header_stamp_ns``).
+
+    :raises ConversionError: not plain CDR (another encapsulation) or too short.
+    """
+    try:
+        if ros1:
+            sec, nanosec = _ROS1_STAMP.unpack_from(data, 4)
+        else:
+            readers = _CDR_READERS.get(bytes(data[:2]))
+            if readers is None:
+                raise ConversionError(
+                    f'CDR encapsulation {bytes(data[:2]).hex()} not supported')
+            sec, nanosec, _ = readers[0].unpack_from(data, 4)
+    except struct.error as err:
+        raise ConversionError(f'{len(data)} bytes is too short for a header ({err})') from None
+    return sec * 1_000_000_000 + nanosec
+
+
 def imu_cdr_frame_id(data: bytes) -> str:
     """The header.frame_id of a serialized Imu (plain CDR); ConversionError if not readable."""
     readers = _CDR_READERS.get(bytes(data[:2]))

@@ -238,6 +238,23 @@ def test_samples_come_in_log_time_order(tmp_path):
     assert_same_samples(in_stamp_order(data.samples), samples)
 
 
+@pytest.mark.parametrize('storage,name', FORMATS)
+def test_first_stamp_is_the_earliest_input_stamp_wherever_it_was_logged(tmp_path, storage,
+                                                                       name):
+    """A GPS fix stamped before the first gyro sample, logged after it (receiver latency)."""
+    samples = make_samples()
+    records = [bags.BagRecord(r.topic, r.spec, r.log_time_ns + 10_000_000)
+               for r in bags.sample_records(samples)]
+    early = GnssFix(T0_NS - 300_000_000, LAT0, LON0, 74.0)
+    records.append(bags.BagRecord('/gps/fix', fix_spec(early), T0_NS + 20_000_000))
+    references = [ReferencePose(T0_NS - 900_000_000, LAT0, LON0, 74.0, 0.0)]  # not an input
+    records += bags.reference_records(references)
+    bags.write_records(tmp_path / name, sorted(records, key=lambda r: r.log_time_ns), storage)
+    bag = bags.InputBag(tmp_path / name)
+    assert next(bag.samples()).stamp_ns == T0_NS  # the early fix comes later
+    assert bag.first_stamp_ns() == min(s.stamp_ns for s in bag.samples()) == early.stamp_ns
+
+
 def test_reference_heading_merge_tolerance(tmp_path):
     refs = make_references()
     records = [bags.BagRecord('/reference/fix', reference_fix_spec(r), r.stamp_ns)

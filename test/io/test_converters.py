@@ -4,6 +4,7 @@ import math
 import struct
 
 import pytest
+from rosbags.typesys import get_typestore, Stores
 
 from riss_kfpci.core.earth import LocalTangentPlane
 from riss_kfpci.core.samples import (
@@ -27,6 +28,7 @@ from riss_kfpci.io.converters import (
     odometry_azimuth_rad,
     odometry_to_heading,
     ReferenceHeading,
+    serialized_stamp_ns,
     temperature_to_sample,
     twist_stamped_to_gnss_velocity,
     twist_with_covariance_to_gnss_velocity,
@@ -34,11 +36,13 @@ from riss_kfpci.io.converters import (
 )
 from riss_kfpci.io.messages import (
     body_velocity,
+    build_message,
     fix_spec,
     gnss_velocity_spec,
     gyro_spec,
     reference_fix_spec,
     reference_odometry_spec,
+    rosbags_factory,
     speed_spec,
     temperature_spec,
 )
@@ -161,6 +165,36 @@ def test_serialized_imu_gives_the_gyro_sample_of_the_message(build_rclpy, frame_
         imu_cdr_to_gyro(b'\x00\x07' + data[2:])  # XCDR2
     with pytest.raises(ConversionError, match='too short'):
         imu_cdr_to_gyro(data[:40])
+
+
+def _input_specs():
+    """A spec of every input message type (the speed as each of its types)."""
+    fix = GnssFix(STAMP_NS, LAT0, LON0, 70.0, 0, 1.0, 2.0)
+    velocity = GnssVelocity(STAMP_NS, 1.0, 2.0, 0.1)
+    speed = SpeedSample(STAMP_NS, 3.0)
+    return [gyro_spec(GyroSample(STAMP_NS, 0.1), 'imu_link'), fix_spec(fix),
+            gnss_velocity_spec(velocity, TWIST_WITH_COVARIANCE_STAMPED),
+            gnss_velocity_spec(velocity, TWIST_STAMPED), speed_spec(speed, TWIST_STAMPED),
+            speed_spec(speed, TWIST_WITH_COVARIANCE_STAMPED), speed_spec(speed, ODOMETRY),
+            temperature_spec(TemperatureSample(STAMP_NS, 21.5))]
+
+
+@pytest.mark.parametrize('store', [Stores.ROS2_JAZZY, Stores.ROS1_NOETIC])
+def test_serialized_stamp_is_the_header_stamp_of_every_input_type(store):
+    typestore = get_typestore(store)
+    factory = rosbags_factory(typestore)
+    ros1 = store is Stores.ROS1_NOETIC
+    for spec in _input_specs():
+        msg = build_message(spec, factory)
+        data = (typestore.serialize_ros1(msg, spec.msgtype) if ros1
+                else typestore.serialize_cdr(msg, spec.msgtype))
+        assert serialized_stamp_ns(data, ros1) == header_stamp_ns(msg) == STAMP_NS, spec.msgtype
+    big_endian = b'\x00\x00\x00\x00' + struct.pack('>iII', 5, 6, 1) + bytes(4)
+    assert serialized_stamp_ns(big_endian) == 5_000_000_006
+    with pytest.raises(ConversionError, match='0007'):
+        serialized_stamp_ns(b'\x00\x07' + big_endian[2:])
+    with pytest.raises(ConversionError, match='too short'):
+        serialized_stamp_ns(big_endian[:10])
 
 
 def test_reference_odometry_to_reference_pose(build):
