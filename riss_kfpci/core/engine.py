@@ -35,7 +35,7 @@ from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.direction import TravelDirection
 from riss_kfpci.core.error_model import IDX, make_error_model
-from riss_kfpci.core.gnss import GatedFixes, ReturningFixes, std_or_default
+from riss_kfpci.core.gnss import altitude_problem, GatedFixes, ReturningFixes, std_or_default
 from riss_kfpci.core.inputs import (
     GyroAdmission,
     InputGate,
@@ -378,6 +378,7 @@ class NavigationEngine:
             elif dt_s is GyroAdmission.FIRST:
                 return self._solution()  # a fix may have come first
             return None
+        sample = self._gate.checked_specific_force(sample)
         thermal_radps = self._thermal.compensation_at(sample.stamp_ns)
         rate_radps -= thermal_radps
         if cfg.self_calibration:
@@ -419,9 +420,11 @@ class NavigationEngine:
                                   cfg.gnss_position_std_floor_m)
         kf = self._filter
         self._plausibility.observe_fix(fix.stamp_ns / NS_PER_S, fix.lat_rad, fix.lon_rad)
-        if not math.isfinite(fix.alt_m):
-            # 2D navigation: keep the previous altitude (it only scales the Earth radii).
-            self.problems.report(Problem.NON_FINITE_ALTITUDE, fix.stamp_ns)
+        altitude = altitude_problem(fix.alt_m)
+        if altitude is not None:
+            # 2D navigation: keep the previous altitude (it only scales the Earth radii; a
+            # -1e300 m one had frozen the position and overflowed the updates).
+            self.problems.report(altitude, fix.stamp_ns)
             fix = replace(fix, alt_m=kf.nav.alt_m if kf.nav is not None else 0.0)
         if kf.nav is None or not kf.heading_initialized:
             kf.initialize_position(fix, std_north, std_east)

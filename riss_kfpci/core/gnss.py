@@ -12,6 +12,10 @@ from riss_kfpci.core.problems import Problem
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, Sample
 
 STATUS_FIX = 0  # sensor_msgs/NavSatStatus.STATUS_FIX: a fix is valid when status >= STATUS_FIX
+# Heights a car's fix can have (ellipsoidal: the shore of the Dead Sea is at -430 m, the geoid
+# within 110 m of the ellipsoid; the highest roads near 5800 m). Beyond them the receiver is wrong.
+MIN_ALTITUDE_M = -1000.0
+MAX_ALTITUDE_M = 9000.0
 REANCHOR_AGREEMENT_M = 3.0  # how closely gated fixes' innovations agree (plus 2 sigma)
 
 
@@ -64,6 +68,15 @@ def fix_problem(fix: GnssFix) -> Problem | None:
     for std in (fix.std_east_m, fix.std_north_m):
         if not math.isnan(std) and not (0.0 < std < 1.0e4):
             return Problem.FIX_COVARIANCE_OUT_OF_RANGE
+    return None
+
+
+def altitude_problem(alt_m: float) -> Problem | None:
+    """Why a fix's altitude cannot be used (its position still can), or None."""
+    if not math.isfinite(alt_m):
+        return Problem.NON_FINITE_ALTITUDE
+    if not MIN_ALTITUDE_M <= alt_m <= MAX_ALTITUDE_M:
+        return Problem.ALTITUDE_OUT_OF_RANGE
     return None
 
 

@@ -6,6 +6,7 @@ problem log by name, and nothing non-finite or out of order goes further. The ga
 filter time (the newest accepted gyro stamp) and the odometer's last reading.
 """
 
+from dataclasses import replace
 import enum
 import math
 
@@ -18,6 +19,7 @@ from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSamp
 STANDSTILL_SPEED_MPS = 0.01    # an odometer reading at or below this is a zero reading
 MAX_EXTRAPOLATION_S = 1.5      # the odometer speed is extrapolated at most this far
 MAX_CUTOFF_MPS = 3.0           # no odometer reads zero above this (~11 km/h)
+MAX_SPECIFIC_FORCE_MPS2 = 300.0  # beyond the range of any IMU (automotive ones: 2-16 g)
 
 
 class OdometerSpeed:
@@ -110,6 +112,21 @@ class InputGate:
         self.config = config
         self.odometer.lag_s = config.odo_lag_s
 
+    def checked_specific_force(self, sample: GyroSample) -> GyroSample:
+        """
+        The sample, its specific force dropped when beyond any IMU's range.
+
+        An axis infinite or beyond ``MAX_SPECIFIC_FORCE_MPS2`` makes the specific force NaN
+        (as not published) and is reported; the rates stay.
+        """
+        limit = MAX_SPECIFIC_FORCE_MPS2
+        if not (abs(sample.accel_x_mps2) > limit or abs(sample.accel_y_mps2) > limit
+                or abs(sample.accel_z_mps2) > limit):  # NaN (none published) passes
+            return sample
+        self.problems.report(Problem.SPECIFIC_FORCE_OUT_OF_RANGE, sample.stamp_ns)
+        return replace(sample, accel_x_mps2=math.nan, accel_y_mps2=math.nan,
+                       accel_z_mps2=math.nan)
+
     def admit_gyro(self, sample: GyroSample, rate: float) -> float | GyroAdmission:
         """
         The time step (s) since the previous gyro sample, or why there is none.
@@ -151,6 +168,15 @@ class InputGate:
             return False
         if not -self.config.max_reverse_speed_mps <= speed <= self.config.max_speed_mps:
             self.problems.report(Problem.SPEED_OUT_OF_RANGE, sample.stamp_ns)
+            return False
+        if self.stamp_ns is not None and not (
+                -max(self.config.time_jump_back_s, self.config.speed_timeout_s) * NS_PER_S
+                <= sample.stamp_ns - self.stamp_ns
+                <= self.config.time_jump_forward_s * NS_PER_S):
+            # Far from the gyro's time: a glitched stamp. A loop or a clock step shows in the
+            # gyro stream too, which starts the filter time again; a reading stamped 0 taken
+            # as one had aged the odometer by decades and blown up the covariance.
+            self.problems.report(Problem.OUT_OF_ORDER_SPEED, sample.stamp_ns)
             return False
         last = self.odometer.last_stamp_ns
         if last is not None and sample.stamp_ns <= last:

@@ -33,6 +33,7 @@ class Problem(enum.Enum):
     TIME_JUMP_BACK = 'time_jump_back'
     TIME_JUMP_FORWARD = 'time_jump_forward'
     GYRO_GAP = 'gyro_gap'
+    SPECIFIC_FORCE_OUT_OF_RANGE = 'specific_force_out_of_range'  # taken as not published
     # odometer
     NON_FINITE_SPEED = 'non_finite_speed'
     SPEED_OUT_OF_RANGE = 'speed_out_of_range'
@@ -52,6 +53,7 @@ class Problem(enum.Enum):
     FIX_AT_ZERO_ZERO = 'fix_at_zero_zero'  # lat = lon = 0 exactly: a receiver's placeholder
     FIX_COVARIANCE_OUT_OF_RANGE = 'fix_covariance_out_of_range'  # the fix is rejected
     NON_FINITE_ALTITUDE = 'non_finite_altitude'                  # the previous one is kept
+    ALTITUDE_OUT_OF_RANGE = 'altitude_out_of_range'              # the previous one is kept
     GPS_FIX_REJECTED_BY_GATE = 'gps_fix_rejected_by_gate'
     GPS_REANCHOR = 'gps_reanchor'
     HEADING_REINITIALIZED = 'heading_reinitialized'  # GPS courses at speed showed it turned round

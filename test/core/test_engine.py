@@ -14,6 +14,7 @@ import logging
 import math
 from pathlib import Path
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -23,8 +24,8 @@ from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.engine import NavigationEngine
 from riss_kfpci.core.gnss import drop_gnss_in_outages, OutageWindow
-from riss_kfpci.core.problems import Problem, Severity
-from riss_kfpci.core.replay import run_offline
+from riss_kfpci.core.problems import Problem, ProblemLog, Severity
+from riss_kfpci.core.replay import iter_offline, run_offline
 from riss_kfpci.core.samples import (
     GnssFix,
     GnssVelocity,
@@ -36,6 +37,7 @@ from riss_kfpci.core.samples import (
 from riss_kfpci.io import bags
 from riss_kfpci.io.metrics import error_series, track_from_poses
 from riss_kfpci.io.outages import place_outages, PlacementRule
+from riss_kfpci.io.serializer import check_solution
 from riss_kfpci.io.simulator import simulate_drive, SimulationConfig
 
 SEED = 7
@@ -527,8 +529,10 @@ def test_bad_input_counts_name_each_problem(bad_input):
     expected = {'no_fix_status': 20, 'non_finite_gyro': 3, 'gyro_out_of_range': 1,
                 'non_finite_speed': 1, 'speed_out_of_range': 1, 'non_finite_fix': 1,
                 'fix_covariance_out_of_range': 1, 'non_finite_velocity': 1, 'duplicate_gyro': 1,
-                'out_of_order_gyro': 1, 'duplicate_speed': 1, 'out_of_order_speed': 1,
+                'out_of_order_gyro': 1, 'duplicate_speed': 1, 'out_of_order_speed': 2,
                 'gyro_gap': 1, 'gps_fix_rejected_by_gate': 5, 'time_jump_back': 1}
+    # out_of_order_speed: the late one of 66 s, and the loop's first reading, which comes
+    # before the gyro shows the jump (a stamp far behind the gyro's time is a glitch until then)
     assert {name: counts.get(name, 0) for name in expected} == expected
     assert counts['speed_timeout'] >= 10  # every gyro sample while the odometer is silent
     # the loop's first fix and velocity arrive before the gyro shows the jump: too old
@@ -755,6 +759,104 @@ def test_a_burst_as_long_as_the_agreement_run_is_covered_by_the_published_std(se
     std_m = np.maximum(run.std_east_m, run.std_north_m)
     assert np.all(run.horizontal_m[after] < 3.0 * std_m[after])
     assert np.max(run.horizontal_m[run.between(end_s + 8.0, end_s + 30.0)]) < 4.0
+
+
+def _replaced_at(samples, kind, times_s, start_ns, **fields):
+    """The samples with those of ``kind`` stamped at ``times_s`` (s of the drive) changed."""
+    at_ns = {start_ns + round(t * NS_PER_S) for t in times_s}
+    return [dataclasses.replace(s, **fields) if isinstance(s, kind) and s.stamp_ns in at_ns
+            else s for s in samples]
+
+
+@pytest.mark.parametrize('alt_m', [-1e300, 1e300, 2.0e5, -5000.0])
+def test_a_fix_at_an_impossible_altitude_keeps_the_last_one(alt_m):
+    """
+    Its position is used, its altitude is not.
+
+    2D navigation: the altitude scales the Earth radii; -1e300 m had frozen the position and
+    overflowed the updates. Found by feeding the engine seeded random corruptions.
+    """
+    drive = simulate_drive(seed=5, duration_s=200.0, config=NO_JUMPS)
+    samples = _replaced_at(drive.samples(), GnssFix, [100.0, 101.0, 150.0], drive.start_ns,
+                           alt_m=alt_m)
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')  # no overflow anywhere
+        problems = ProblemLog()
+        solutions = list(iter_offline(samples, problems=problems))
+    assert problems.counts[Problem.ALTITUDE_OUT_OF_RANGE] == 3
+    assert all(abs(s.alt_m - 75.0) < 20.0 for s in solutions)
+    run = truth_errors(drive, solutions)
+    assert np.max(run.horizontal_m[run.between(90.0, 200.0)]) < 6.0
+
+
+def test_an_impossible_specific_force_is_taken_as_not_published():
+    """
+    The rates of the sample are used, its specific force beyond any IMU's range is not.
+
+    1e300 m/s^2 had overflowed the mount's estimate from gravity (an exception).
+    """
+    drive = simulate_drive(seed=5, duration_s=200.0,
+                           config=dataclasses.replace(NO_JUMPS, accelerometer=True))
+    samples = _replaced_at(drive.samples(), GyroSample, [5.0, 60.0], drive.start_ns,
+                           accel_x_mps2=1e300, accel_z_mps2=-math.inf)
+    engine = NavigationEngine()
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        solutions = [s for s in map(engine.process, samples) if s is not None]
+    status = engine.status()
+    assert status.counts['specific_force_out_of_range'] == 2
+    assert status.imu_mount_source == 'gravity'
+    run = truth_errors(drive, solutions)
+    assert np.max(run.horizontal_m[run.between(60.0, 200.0)]) < 6.0
+
+
+@pytest.mark.parametrize('seed', [1, 3, 44])  # each failed before (overflow, crash, 1e9 m)
+def test_seeded_random_corruption_never_crashes_or_publishes_garbage(seed):
+    """
+    Any field bad, stamps glitched, samples lost: every solution may be published.
+
+    In 1-20 % of the samples a field is NaN, inf, +-1e300, 0 or the smallest float (statuses
+    odd integers), the stamp moved by seconds or to 0 or a day away, or the sample dropped or
+    duplicated, and the clock steps in the middle: every solution of KF, KF-PCI and DR passes
+    ``io.serializer.check_solution``, with no numpy overflow.
+    """
+    rng = np.random.default_rng(seed)
+    drive = simulate_drive(seed=seed % 7, duration_s=300.0,
+                           config=SimulationConfig(accelerometer=bool(seed % 2)))
+    samples = []
+    rate = float(rng.choice([0.01, 0.05, 0.2]))
+    for sample in drive.samples():
+        if rng.random() >= rate:
+            samples.append(sample)
+            continue
+        kind = rng.integers(0, 6)
+        names = [f.name for f in dataclasses.fields(sample) if f.name != 'stamp_ns']
+        name = names[rng.integers(len(names))]
+        if kind <= 2 and isinstance(getattr(sample, name), int):
+            samples.append(dataclasses.replace(sample, **{name: int(rng.integers(-99, 99))}))
+        elif kind <= 2:
+            value = rng.choice([math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0, 5e-324])
+            samples.append(dataclasses.replace(sample, **{name: float(value)}))
+        elif kind == 3:
+            shift_ns = int(rng.choice([-3, -1, 1, 5])) * NS_PER_S
+            samples.append(dataclasses.replace(sample, stamp_ns=sample.stamp_ns + shift_ns))
+        elif kind == 4:
+            stamp_ns = int(rng.choice([0, 1, sample.stamp_ns + 86_400 * NS_PER_S]))
+            samples.append(dataclasses.replace(sample, stamp_ns=stamp_ns))
+        else:
+            samples += [sample] * int(rng.integers(0, 3))  # dropped or duplicated
+    middle = len(samples) // 2
+    samples[middle:] = [dataclasses.replace(s, stamp_ns=s.stamp_ns + 100 * NS_PER_S)
+                        for s in samples[middle:]]
+    outage = [OutageWindow(drive.stamp_ns(150.0), 60 * NS_PER_S)]
+    for method in (Method.KF, Method.KFPCI, Method.DR):
+        with warnings.catch_warnings():
+            warnings.simplefilter('error')
+            solutions = list(iter_offline(samples, EngineConfig(pci_min_train_s=60.0), method,
+                                          outage))
+        assert solutions, method
+        for solution in solutions:
+            check_solution(solution)
 
 
 def test_solution_stamps_increase_apart_from_the_loop(bad_input):

@@ -82,6 +82,29 @@ def test_a_speed_loop_restarts_the_odometer():
     assert g.odometer.accel_mps2 == 0.0 and g.odometer.last_mps == 2.0
 
 
+def test_a_speed_stamped_far_from_the_gyro_time_is_rejected():
+    """
+    A glitched stamp (0, or a day ahead) is not a loop: the gyro says whether the clock stepped.
+
+    A reading stamped 0 taken as a loop had aged the odometer by 38 years and blown up the
+    covariance (found by seeded random corruption).
+    """
+    g = gate(time_jump_back_s=1.0, speed_timeout_s=3.0, time_jump_forward_s=10.0)
+    g.admit_gyro(*gyro(T0, 0.0))
+    assert g.admit_speed(SpeedSample(T0, 5.0))
+    assert not g.admit_speed(SpeedSample(0, 6.0))
+    assert not g.admit_speed(SpeedSample(T0 + 86_400 * NS, 6.0))
+    assert not g.admit_speed(SpeedSample(T0 - 4 * NS, 6.0))  # beyond the speed timeout
+    assert g.admit_speed(SpeedSample(T0 + 9 * NS, 7.0))  # ahead within a gyro gap's bound
+    assert g.admit_speed(SpeedSample(T0 - 2 * NS, 6.0))  # behind the last, not the gyro: taken
+    assert g.odometer.last_stamp_ns == T0 - 2 * NS
+    assert g.problems.named_counts() == {'out_of_order_speed': 3}
+    g.restart_clock()  # the gyro's clock stepped back: the readings follow it
+    g.admit_gyro(*gyro(T0 - 3600 * NS, 0.0))
+    assert g.admit_speed(SpeedSample(T0 - 3600 * NS, 4.0))
+    assert g.odometer.last_mps == 4.0
+
+
 def test_gnss_latency():
     g = gate(gnss_max_latency_s=0.5, max_gyro_gap_s=1.0)
     assert g.latency_s(T0) == 0.0  # no gyro yet: nothing to be late against
