@@ -130,12 +130,12 @@ riss_kfpci_node:
     # 60.0]
     speed_timeout_s: 3.0
     # a gyro stamp this far behind the filter time (a bag loop, a clock step) restarts the
-    # navigation from the next fixes; the sensor errors learned are kept (s); range [0.01,
-    # 1000000.0]
+    # navigation from the next fixes once the next gyro stamp follows it (one alone is dropped:
+    # gyro_stamp_glitch); the sensor errors learned are kept (s); range [0.01, 1000000.0]
     time_jump_back_s: 1.0
     # a gyro stamp this far ahead of the filter time (a paused bag, a clock step) restarts the
-    # navigation from the next fixes; the sensor errors learned are kept (s); range [1.0,
-    # 1000000.0]
+    # navigation from the next fixes once the next gyro stamp follows it; the sensor errors learned
+    # are kept (s); range [1.0, 1000000.0]
     time_jump_forward_s: 10.0
     # gyro readings beyond this magnitude are rejected (rad/s); range [0.1, 100.0]
     max_gyro_rate_radps: 10.0

@@ -39,7 +39,7 @@ ROLE_OF: dict[type, str] = {GyroSample: 'imu', SpeedSample: 'speed', GnssFix: 'g
 # re-anchoring are events of the run, not rejected inputs).
 REJECTIONS: dict[str, tuple[Problem, ...]] = {
     'imu': (Problem.NON_FINITE_GYRO, Problem.GYRO_OUT_OF_RANGE, Problem.DUPLICATE_GYRO,
-            Problem.OUT_OF_ORDER_GYRO),
+            Problem.OUT_OF_ORDER_GYRO, Problem.GYRO_STAMP_GLITCH),
     'speed': (Problem.NON_FINITE_SPEED, Problem.SPEED_OUT_OF_RANGE, Problem.DUPLICATE_SPEED,
               Problem.OUT_OF_ORDER_SPEED),
     'gps_fix': (Problem.NO_FIX_STATUS, Problem.NON_FINITE_FIX, Problem.FIX_OUT_OF_RANGE,

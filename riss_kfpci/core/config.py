@@ -266,10 +266,12 @@ class EngineConfig:
         0.1, 60.0)
     time_jump_back_s: float = param(
         1.0, 'a gyro stamp this far behind the filter time (a bag loop, a clock step) restarts '
-        'the navigation from the next fixes; the sensor errors learned are kept (s)', 0.01, 1e6)
+        'the navigation from the next fixes once the next gyro stamp follows it (one alone is '
+        'dropped: gyro_stamp_glitch); the sensor errors learned are kept (s)', 0.01, 1e6)
     time_jump_forward_s: float = param(
         10.0, 'a gyro stamp this far ahead of the filter time (a paused bag, a clock step) '
-        'restarts the navigation from the next fixes; the sensor errors learned are kept (s)',
+        'restarts the navigation from the next fixes once the next gyro stamp follows it; the '
+        'sensor errors learned are kept (s)',
         1.0, 1e6)
     max_gyro_rate_radps: float = param(
         10.0, 'gyro readings beyond this magnitude are rejected (rad/s)', 0.1, 100.0)

@@ -88,7 +88,7 @@ class GyroAdmission(enum.Enum):
     """What the gate made of a gyro sample that brings no time step."""
 
     FIRST = 'first'            # the first sample: the filter clock starts
-    REJECTED = 'rejected'      # invalid, duplicate or out of order (reported)
+    REJECTED = 'rejected'      # invalid, duplicate, out of order (reported), or off the clock
     JUMPED_BACK = 'jumped_back'  # far behind the filter time: the caller restarts
     JUMPED_FORWARD = 'jumped_forward'  # far ahead of it: the caller restarts
 
@@ -105,6 +105,7 @@ class InputGate:
         self.problems = problems
         self.stamp_ns: int | None = None  # filter time: the newest accepted gyro stamp
         self.jump_s = 0.0  # how far the last JUMPED_* sample was ahead of the filter time
+        self._jump_ns: int | None = None  # a gyro stamp far off the clock, awaiting the next
         self.odometer = OdometerSpeed(config.odo_lag_s)
 
     def reconfigure(self, config: EngineConfig) -> None:
@@ -143,22 +144,44 @@ class InputGate:
             self.stamp_ns = sample.stamp_ns
             return GyroAdmission.FIRST
         dt_s = (sample.stamp_ns - self.stamp_ns) / NS_PER_S
+        if -dt_s > self.config.time_jump_back_s or dt_s > self.config.time_jump_forward_s:
+            return self._jumped(sample.stamp_ns, dt_s)
+        if self._jump_ns is not None:  # back on the clock: the stamp off it was a glitch
+            self.problems.report(Problem.GYRO_STAMP_GLITCH, self._jump_ns)
+            self._jump_ns = None
         if dt_s <= 0.0:
-            if -dt_s > self.config.time_jump_back_s:
-                self.jump_s = dt_s
-                return GyroAdmission.JUMPED_BACK
             self.problems.report(Problem.DUPLICATE_GYRO if dt_s == 0.0
                                  else Problem.OUT_OF_ORDER_GYRO, sample.stamp_ns)
             return GyroAdmission.REJECTED
-        if dt_s > self.config.time_jump_forward_s:
-            self.jump_s = dt_s
-            return GyroAdmission.JUMPED_FORWARD
         self.stamp_ns = sample.stamp_ns
         return dt_s
+
+    def _jumped(self, stamp_ns: int, dt_s: float) -> GyroAdmission:
+        """
+        A gyro stamp far off the filter time: a jump of the clock once the next agrees.
+
+        A loop or a clock step moves every later stamp; a single glitched one (a stamp of 0, a
+        stale one, a day ahead) does not, and restarting the navigation for it would lose the
+        heading (in an outage, the solution until GPS returns). The first stamp off the clock
+        waits; the next, within a gyro gap after it, confirms the jump. (A stamp glitched ahead
+        by less than ``time_jump_forward_s`` is a gyro gap: it is taken, and the stamps after
+        it are a jump back.)
+        """
+        pending, self._jump_ns = self._jump_ns, stamp_ns
+        if pending is None or not 0 < stamp_ns - pending <= (self.config.max_gyro_gap_s
+                                                             * NS_PER_S):
+            if pending is not None:
+                self.problems.report(Problem.GYRO_STAMP_GLITCH, pending)
+            return GyroAdmission.REJECTED
+        self._jump_ns = None
+        assert self.stamp_ns is not None
+        self.jump_s = (pending - self.stamp_ns) / NS_PER_S  # where the new clock began
+        return GyroAdmission.JUMPED_BACK if dt_s < 0.0 else GyroAdmission.JUMPED_FORWARD
 
     def restart_clock(self) -> None:
         """Forget the filter time (after a jump): the next gyro sample starts it again."""
         self.stamp_ns = None
+        self._jump_ns = None
 
     def admit_speed(self, sample: SpeedSample) -> bool:
         """Take an odometer reading into ``odometer``; False (reported) when it is not usable."""

@@ -32,6 +32,7 @@ class Problem(enum.Enum):
     OUT_OF_ORDER_GYRO = 'out_of_order_gyro'
     TIME_JUMP_BACK = 'time_jump_back'
     TIME_JUMP_FORWARD = 'time_jump_forward'
+    GYRO_STAMP_GLITCH = 'gyro_stamp_glitch'  # one stamp far off the clock, the next on it
     GYRO_GAP = 'gyro_gap'
     SPECIFIC_FORCE_OUT_OF_RANGE = 'specific_force_out_of_range'  # taken as not published
     # odometer

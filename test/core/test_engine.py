@@ -661,6 +661,34 @@ def test_a_forward_clock_step_restarts_the_navigation_and_keeps_the_sensor_error
     assert np.max([s.std_east_m for s in solutions]) < 100.0
 
 
+@pytest.mark.parametrize('glitch_s', [-1_214_222_400.0, -30.0, 86_400.0])
+def test_one_gyro_stamp_off_the_clock_in_an_outage_does_not_restart_the_navigation(glitch_s):
+    """
+    A single gyro sample stamped 0, 30 s stale or a day ahead, in the middle of an outage.
+
+    Taken as a jump of the clock it restarted the navigation: no heading, and no solution
+    until GPS came back. Now it is dropped (``gyro_stamp_glitch``) and the outage goes on.
+    """
+    drive = simulate_drive(seed=5, duration_s=200.0, config=NO_JUMPS)
+    outage = OutageWindow(drive.stamp_ns(120.0), 60 * NS_PER_S)
+    samples = drive.samples()
+    at = next(i for i, s in enumerate(samples)
+              if isinstance(s, GyroSample) and s.stamp_ns > drive.stamp_ns(150.0))
+    samples[at] = dataclasses.replace(samples[at], stamp_ns=samples[at].stamp_ns
+                                      + round(glitch_s * NS_PER_S))
+    problems = ProblemLog()
+    solutions = list(iter_offline(samples, outages=[outage], problems=problems))
+    assert problems.named_counts().get('gyro_stamp_glitch') == 1
+    assert not {'time_jump_back', 'time_jump_forward'} & set(problems.named_counts())
+    clean = list(iter_offline(drive.samples(), outages=[outage]))
+    assert len(solutions) == len(clean) - 1  # every gyro sample but the glitched one
+    run, clean_run = truth_errors(drive, solutions), truth_errors(drive, clean)
+    in_outage = run.between(125.0, 180.0)
+    assert np.all(run.modes[in_outage] == NavMode.OUTAGE)
+    assert np.max(run.horizontal_m[in_outage]) == pytest.approx(
+        np.max(clean_run.horizontal_m[clean_run.between(125.0, 180.0)]), rel=0.03)
+
+
 def test_a_gyro_gap_below_the_jump_bound_keeps_the_covariance_bounded():
     """8 s without gyro while driving: propagated in steps, the heading std grows, GPS goes on."""
     drive = simulate_drive(seed=5, duration_s=200.0, config=NO_JUMPS)

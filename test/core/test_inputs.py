@@ -35,12 +35,27 @@ def test_gyro_time_steps_and_rejections():
                                          'non_finite_gyro': 1, 'gyro_out_of_range': 1}
 
 
-def test_a_jump_back_beyond_the_bound_is_not_a_rejection():
+def test_a_jump_back_beyond_the_bound_is_a_jump_once_the_next_stamp_agrees():
     g = gate(time_jump_back_s=1.0)
     g.admit_gyro(*gyro(T0, 0.0))
-    assert g.admit_gyro(*gyro(T0 - 2 * NS, 0.0)) is GyroAdmission.JUMPED_BACK
-    assert g.admit_gyro(*gyro(T0 - NS // 2, 0.0)) is GyroAdmission.REJECTED
-    assert g.problems.named_counts() == {'out_of_order_gyro': 1}
+    assert g.admit_gyro(*gyro(T0 - 2 * NS, 0.0)) is GyroAdmission.REJECTED  # waits
+    assert g.admit_gyro(*gyro(T0 - 2 * NS + NS // 10, 0.0)) is GyroAdmission.JUMPED_BACK
+    assert g.jump_s == -2.0  # where the new clock began
+    assert g.problems.named_counts() == {}
+
+
+@pytest.mark.parametrize('glitch_ns', [0, T0 - 5 * NS, T0 + 11 * NS, T0 + 86_400 * NS])
+def test_a_single_gyro_stamp_off_the_clock_is_a_glitch_not_a_jump(glitch_ns):
+    """The next stamp is on the old clock: the off one is dropped, the clock goes on."""
+    g = gate(time_jump_back_s=1.0, time_jump_forward_s=10.0)
+    g.admit_gyro(*gyro(T0, 0.0))
+    for k in (1, 2):
+        assert g.admit_gyro(*gyro(glitch_ns, 0.0)) is GyroAdmission.REJECTED
+        assert g.admit_gyro(*gyro(T0 + k * NS // 10, 0.0)) == pytest.approx(0.1)
+    assert g.admit_gyro(*gyro(glitch_ns, 0.0)) is GyroAdmission.REJECTED
+    assert g.admit_gyro(*gyro(glitch_ns + 2 * NS, 0.0)) is GyroAdmission.REJECTED  # 2 s later
+    assert g.stamp_ns == T0 + 2 * NS // 10
+    assert g.problems.named_counts() == {'gyro_stamp_glitch': 3}
 
 
 def test_speed_order_and_range():
