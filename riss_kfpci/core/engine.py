@@ -278,7 +278,10 @@ class NavigationEngine:
             self._on_velocity(self._measured_at(sample))
             self._filter.refresh_stds()
         elif isinstance(sample, TemperatureSample):
-            problem = self._thermal.observe_temperature(sample.stamp_ns, sample.temperature_c)
+            problem = (Problem.OUT_OF_ORDER_TEMPERATURE
+                       if self._gate.far_from_the_clock(sample.stamp_ns)
+                       else self._thermal.observe_temperature(sample.stamp_ns,
+                                                              sample.temperature_c))
             if problem is not None:
                 self.problems.report(problem, sample.stamp_ns)
         else:

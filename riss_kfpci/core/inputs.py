@@ -183,6 +183,21 @@ class InputGate:
         self.stamp_ns = None
         self._jump_ns = None
 
+    def far_from_the_clock(self, stamp_ns: int) -> bool:
+        """
+        Whether a slower input's stamp is far from the gyro's time: a glitched stamp.
+
+        More than ``speed_timeout_s`` (at least ``time_jump_back_s``) behind the filter time or
+        ``time_jump_forward_s`` ahead of it. A loop or a clock step shows in the gyro stream
+        too, which starts the filter time again.
+        """
+        if self.stamp_ns is None:
+            return False
+        config = self.config
+        behind_s = max(config.time_jump_back_s, config.speed_timeout_s)
+        return not (-behind_s * NS_PER_S <= stamp_ns - self.stamp_ns
+                    <= config.time_jump_forward_s * NS_PER_S)
+
     def admit_speed(self, sample: SpeedSample) -> bool:
         """Take an odometer reading into ``odometer``; False (reported) when it is not usable."""
         speed = sample.speed_mps
@@ -192,13 +207,9 @@ class InputGate:
         if not -self.config.max_reverse_speed_mps <= speed <= self.config.max_speed_mps:
             self.problems.report(Problem.SPEED_OUT_OF_RANGE, sample.stamp_ns)
             return False
-        if self.stamp_ns is not None and not (
-                -max(self.config.time_jump_back_s, self.config.speed_timeout_s) * NS_PER_S
-                <= sample.stamp_ns - self.stamp_ns
-                <= self.config.time_jump_forward_s * NS_PER_S):
-            # Far from the gyro's time: a glitched stamp. A loop or a clock step shows in the
-            # gyro stream too, which starts the filter time again; a reading stamped 0 taken
-            # as one had aged the odometer by decades and blown up the covariance.
+        if self.far_from_the_clock(sample.stamp_ns):
+            # A reading stamped 0 taken as a loop had aged the odometer by decades and blown
+            # up the covariance.
             self.problems.report(Problem.OUT_OF_ORDER_SPEED, sample.stamp_ns)
             return False
         last = self.odometer.last_stamp_ns

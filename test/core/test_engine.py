@@ -1196,6 +1196,18 @@ def test_a_broken_temperature_is_named_and_the_last_good_one_kept():
     assert NavigationEngine().status().thermal is None  # no temperature: no compensation
 
 
+def test_a_temperature_stamped_far_from_the_gyro_time_does_not_block_the_next():
+    """A reading stamped a day ahead had made every later one out of order."""
+    engine = NavigationEngine(EngineConfig(gyro_temperature_coefficient_radps_per_k=1e-4))
+    engine.process(GyroSample(NS_PER_S, 0.0))
+    engine.process(TemperatureSample(NS_PER_S, 30.0))
+    engine.process(TemperatureSample(86_400 * NS_PER_S, 35.0))
+    engine.process(GyroSample(2 * NS_PER_S, 0.0))
+    engine.process(TemperatureSample(2 * NS_PER_S, 31.0))
+    assert engine.problems.named_counts() == {'out_of_order_temperature': 1}
+    assert engine.status().thermal.temperature_c == 31.0
+
+
 @pytest.mark.slow
 def test_the_coefficient_learned_on_a_drive_is_used_from_the_next_one(tmp_path):
     drive = simulate_drive(seed=23, duration_s=3000.0, config=WARM_MEMS)
