@@ -24,6 +24,7 @@ import sys
 from typing import Any, Iterable, Iterator, Sequence
 
 from riss_kfpci.cli.common import (
+    BAG_HELP,
     check_bag_path,
     check_output_path,
     check_report_path,
@@ -67,7 +68,7 @@ def _parser() -> argparse.ArgumentParser:
                'defaults (floors only where the receiver reports less than half the measured), '
                'each with a comment saying where it came from; what the drive cannot tell keeps '
                'its default, with a warning.')
-    parser.add_argument('bag', type=Path, help='input bag (rosbag2 directory/MCAP or ROS 1)')
+    parser.add_argument('bag', type=Path, help=BAG_HELP)
     parser.add_argument('--output', '-o', type=Path, required=True, metavar='PARAMS.yaml',
                         help='params file to write (must not exist)')
     parser.add_argument('--report', type=Path, default=None, metavar='DIR',

@@ -29,6 +29,8 @@ _LOG = logging.getLogger('riss_kfpci')
 EXIT_ERROR = 2
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
+BAG_HELP = ('input bag: a rosbag2 directory, one of its storage files (.mcap, .db3; also '
+            'without its metadata.yaml) or a ROS 1 .bag')
 
 
 class CliError(Exception):

@@ -28,6 +28,7 @@ import sys
 from typing import Any, Sequence
 
 from riss_kfpci.cli.common import (
+    BAG_HELP,
     check_bag_path,
     check_report_path,
     CliError,
@@ -185,7 +186,7 @@ def _parser() -> argparse.ArgumentParser:
         prog='riss_kfpci_evaluate', dash_values=('--outage',),
         description='Per-outage RMS / max horizontal error, time to 5 m and improvement of '
                     "each method against /reference/fix (the paper's section 5).")
-    parser.add_argument('bag', type=Path, help='input bag with /reference/fix')
+    parser.add_argument('bag', type=Path, help=BAG_HELP + ', with a reference')
     parser.add_argument('--durations', type=positive_float, nargs='+', default=None,
                         metavar='S', help='outage durations in seconds (default: 60 120)')
     parser.add_argument('--count', type=positive_int, default=10,

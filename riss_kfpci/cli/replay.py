@@ -23,6 +23,7 @@ import sys
 from typing import Iterator, Sequence
 
 from riss_kfpci.cli.common import (
+    BAG_HELP,
     check_bag_path,
     check_output_path,
     CliError,
@@ -48,7 +49,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = OnelineParser(
         prog='riss_kfpci_replay', dash_values=('--outage',),
         description='Run the RISS/GPS engine over a bag and write the solution as an MCAP bag.')
-    parser.add_argument('bag', type=Path, help='input bag (rosbag2 directory/MCAP or ROS 1)')
+    parser.add_argument('bag', type=Path, help=BAG_HELP)
     parser.add_argument('--output', '-o', type=Path, required=True,
                         help='output bag path (must not exist)')
     parser.add_argument('--outage', type=outage_spec, action='append', default=[],

@@ -157,7 +157,7 @@ class SolutionWriteSummary:
 
 
 def _bag_location(path: Path | str) -> tuple[Path, bool]:
-    """(path to hand to AnyReader, is_rosbag2) for a bag directory, its storage file or a .bag."""
+    """(path to hand to AnyReader, is_rosbag2) for a bag directory, a storage file or a .bag."""
     bag = Path(path)
     if not bag.exists():
         raise BagError(f'no bag at {bag}')
@@ -167,8 +167,10 @@ def _bag_location(path: Path | str) -> tuple[Path, bool]:
         return bag.parent, True
     if bag.is_dir() and (bag / 'metadata.yaml').exists():
         return bag, True
-    raise BagError(f'{bag} is neither a rosbag2 directory (with metadata.yaml) nor a ROS 1 '
-                   f'.bag file')
+    if bag.is_file() and bag.suffix in ('.mcap', '.db3'):
+        return bag, True  # a storage file on its own (its metadata.yaml lost): rosbags reads it
+    raise BagError(f'{bag} is neither a rosbag2 directory (with metadata.yaml), a rosbag2 '
+                   f'storage file (.mcap, .db3) nor a ROS 1 .bag file')
 
 
 def storage_files(path: Path | str) -> list[Path]:

@@ -105,6 +105,23 @@ def test_bag_storage_file_path_is_accepted(tmp_path):
     assert len(bags.read_bag(storage_file).samples) == 65
 
 
+@pytest.mark.parametrize('storage,suffix', [(bags.BagFormat.MCAP, '.mcap'),
+                                            (bags.BagFormat.SQLITE3, '.db3')])
+def test_a_storage_file_without_its_metadata_is_read_alone(tmp_path, storage, suffix):
+    """An .mcap or .db3 passed on without its metadata.yaml (as ros2 bag reads it)."""
+    samples = make_samples()
+    bags.write_samples_bag(tmp_path / 'b', samples, storage=storage)
+    alone = tmp_path / 'alone' / f'drive{suffix}'
+    alone.parent.mkdir()
+    next((tmp_path / 'b').glob(f'*{suffix}')).rename(alone)
+    data = bags.read_bag(alone)
+    assert_same_samples(in_stamp_order(data.samples), samples)
+    assert bags.InputBag(alone).first_stamp_ns() == T0_NS
+    (tmp_path / 'alone' / 'notes.txt').write_text('x')
+    with pytest.raises(bags.BagError, match='storage file'):
+        bags.read_bag(tmp_path / 'alone' / 'notes.txt')
+
+
 @pytest.mark.parametrize('speed_type', [TWIST_WITH_COVARIANCE_STAMPED, ODOMETRY])
 def test_speed_and_velocity_types_are_detected(tmp_path, speed_type):
     samples = make_samples()
