@@ -108,7 +108,7 @@ def _calibrate(args) -> int:
     check_report_path(args.report)
     config, node = load_config(args.params, None)
     bag = open_inputs(args.bag, node)
-    recorder = DriveRecorder()
+    recorder = DriveRecorder(config)
 
     def recorded(samples: Iterable[Sample]) -> Iterator[Sample]:
         for sample in samples:

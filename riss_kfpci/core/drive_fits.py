@@ -176,7 +176,10 @@ def _lag_search(odo_t: np.ndarray, odo_mps: np.ndarray, gps_t: np.ndarray,
     cost = np.empty(grid_s.size)
     for k, lag in enumerate(grid_s):
         odo = np.interp(t + lag, odo_t, magnitude)
-        cost[k] = float(np.mean((speed - float(odo @ speed) / float(odo @ odo) * odo) ** 2))
+        power = float(odo @ odo)
+        if power == 0.0:
+            return None  # the odometer reads zero while GPS moves: no scale, no lag
+        cost[k] = float(np.mean((speed - float(odo @ speed) / power * odo) ** 2))
     return t, speed, parabola_minimum(grid_s, cost), cost
 
 

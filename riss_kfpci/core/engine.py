@@ -526,7 +526,9 @@ class NavigationEngine:
         self._stops.observe_gnss_speed(velocity.stamp_ns, gnss_speed)
         kf, odometer = self._filter, self._gate.odometer
         if not from_fixes:
-            self._check_plausibility(velocity, odometer.at(velocity.stamp_ns))
+            fresh = odometer.age_s(velocity.stamp_ns) <= cfg.speed_timeout_s
+            self._check_plausibility(velocity, odometer.at(velocity.stamp_ns) if fresh
+                                     else math.nan)
         if kf.nav is None:
             return
         if not kf.heading_initialized:

@@ -22,6 +22,31 @@ MAX_CUTOFF_MPS = 3.0           # no odometer reads zero above this (~11 km/h)
 MAX_SPECIFIC_FORCE_MPS2 = 300.0  # beyond the range of any IMU (automotive ones: 2-16 g)
 
 
+def gyro_rate_problem(rate_radps: float, config: EngineConfig) -> Problem | None:
+    """Why a gyro rate cannot be used (not finite, beyond ``max_gyro_rate_radps``), or None."""
+    if not math.isfinite(rate_radps):
+        return Problem.NON_FINITE_GYRO
+    if abs(rate_radps) > config.max_gyro_rate_radps:
+        return Problem.GYRO_OUT_OF_RANGE
+    return None
+
+
+def speed_problem(speed_mps: float, config: EngineConfig) -> Problem | None:
+    """Why an odometer reading cannot be used (not finite, beyond the speed limits), or None."""
+    if not math.isfinite(speed_mps):
+        return Problem.NON_FINITE_SPEED
+    if not -config.max_reverse_speed_mps <= speed_mps <= config.max_speed_mps:
+        return Problem.SPEED_OUT_OF_RANGE
+    return None
+
+
+def specific_force_out_of_range(sample: GyroSample) -> bool:
+    """Whether an axis of the specific force is infinite or beyond any IMU's range (NaN: not)."""
+    limit = MAX_SPECIFIC_FORCE_MPS2
+    return (abs(sample.accel_x_mps2) > limit or abs(sample.accel_y_mps2) > limit
+            or abs(sample.accel_z_mps2) > limit)
+
+
 class OdometerSpeed:
     """
     Forward speed at the gyro epochs from a slower odometer.
@@ -120,9 +145,7 @@ class InputGate:
         An axis infinite or beyond ``MAX_SPECIFIC_FORCE_MPS2`` makes the specific force NaN
         (as not published) and is reported; the rates stay.
         """
-        limit = MAX_SPECIFIC_FORCE_MPS2
-        if not (abs(sample.accel_x_mps2) > limit or abs(sample.accel_y_mps2) > limit
-                or abs(sample.accel_z_mps2) > limit):  # NaN (none published) passes
+        if not specific_force_out_of_range(sample):
             return sample
         self.problems.report(Problem.SPECIFIC_FORCE_OUT_OF_RANGE, sample.stamp_ns)
         return replace(sample, accel_x_mps2=math.nan, accel_y_mps2=math.nan,
@@ -134,11 +157,9 @@ class InputGate:
 
         :param rate: the sample's yaw rate (``core.mount``), the one the filter would use.
         """
-        if not math.isfinite(rate):
-            self.problems.report(Problem.NON_FINITE_GYRO, sample.stamp_ns)
-            return GyroAdmission.REJECTED
-        if abs(rate) > self.config.max_gyro_rate_radps:
-            self.problems.report(Problem.GYRO_OUT_OF_RANGE, sample.stamp_ns)
+        problem = gyro_rate_problem(rate, self.config)
+        if problem is not None:
+            self.problems.report(problem, sample.stamp_ns)
             return GyroAdmission.REJECTED
         if self.stamp_ns is None:
             self.stamp_ns = sample.stamp_ns
@@ -201,11 +222,9 @@ class InputGate:
     def admit_speed(self, sample: SpeedSample) -> bool:
         """Take an odometer reading into ``odometer``; False (reported) when it is not usable."""
         speed = sample.speed_mps
-        if not math.isfinite(speed):
-            self.problems.report(Problem.NON_FINITE_SPEED, sample.stamp_ns)
-            return False
-        if not -self.config.max_reverse_speed_mps <= speed <= self.config.max_speed_mps:
-            self.problems.report(Problem.SPEED_OUT_OF_RANGE, sample.stamp_ns)
+        problem = speed_problem(speed, self.config)
+        if problem is not None:
+            self.problems.report(problem, sample.stamp_ns)
             return False
         if self.far_from_the_clock(sample.stamp_ns):
             # A reading stamped 0 taken as a loop had aged the odometer by decades and blown

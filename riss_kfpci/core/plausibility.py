@@ -35,6 +35,7 @@ MAX_EPOCH_S = 1.5         # consecutive GPS velocities at most this far apart
 SPEED_PAIRS = 30          # pairs before a verdict on the odometer (and the newest kept: x4)
 TURN_PAIRS = 20           # turning windows before a verdict on the yaw rate (newest kept: x4)
 MAX_RATIO = 1.5           # a speed or rate ratio beyond 1.5 (or under 1/1.5) is no scale error
+STUCK_RATIO = 0.05        # an odometer this far under the GPS speed reads zero as it moves
 SPEED_UNITS = ((3.6, 'km/h instead of m/s?'), (2.2369, 'mph instead of m/s?'))
 RATE_UNITS = ((math.degrees(1.0), 'deg/s instead of rad/s?'),)
 UNIT_TOLERANCE = 0.1      # a ratio within 10 % of a unit factor names that unit
@@ -90,7 +91,7 @@ class SensorPlausibility:
     def observe_velocity(self, time_s: float, v_east_mps: float, v_north_mps: float,
                          odometer_mps: float) -> None:
         """
-        A GPS velocity and the odometer's speed at its time.
+        A GPS velocity and the odometer's speed at its time (NaN: no fresh reading).
 
         The course change over ``TURN_EPOCHS`` epochs is paired with the gyro's rotation over
         them (a per-epoch pair loses a third of its slope to the GPS velocity's latency and the
@@ -100,7 +101,7 @@ class SensorPlausibility:
         self.delay.observe_velocity(time_s, v_east_mps, v_north_mps)
         gnss_mps = math.hypot(v_east_mps, v_north_mps)
         self._velocities.append((time_s, v_east_mps, v_north_mps))
-        if gnss_mps >= MIN_SPEED_MPS and abs(odometer_mps) >= MIN_SPEED_MPS / MAX_RATIO ** 2:
+        if gnss_mps >= MIN_SPEED_MPS and math.isfinite(odometer_mps):  # zero too: stuck
             self._speed_ratios.append(abs(odometer_mps) / gnss_mps)
         rotation_rad, self._rotation_rad = self._rotation_rad, 0.0
         epochs = self._epochs
@@ -174,7 +175,12 @@ class SensorPlausibility:
         """What is implausible now (nothing while the evidence is short)."""
         found = []
         speed = self.speed_ratio()
-        if speed is not None and not 1.0 / MAX_RATIO <= speed <= MAX_RATIO:
+        if speed is not None and speed <= STUCK_RATIO:
+            found.append(Verdict(Problem.ODOMETER_SCALE_IMPLAUSIBLE,
+                                 f'the odometer reads {speed:.2f} times the GPS speed: it reads '
+                                 'zero while the car moves (a stuck reading, or the wrong '
+                                 'topic or field?)'))
+        elif speed is not None and not 1.0 / MAX_RATIO <= speed <= MAX_RATIO:
             found.append(Verdict(Problem.ODOMETER_SCALE_IMPLAUSIBLE,
                                  f'the odometer reads {speed:.2f} times the GPS speed'
                                  f"{_unit_hint(speed, SPEED_UNITS)}: check the speed topic's"

@@ -59,7 +59,12 @@ from riss_kfpci.core.drive_fits import (
 )
 from riss_kfpci.core.earth import EARTH_RATE_RADPS, LocalTangentPlane
 from riss_kfpci.core.gnss import fix_problem, std_or_default, velocity_problem
-from riss_kfpci.core.inputs import STANDSTILL_SPEED_MPS
+from riss_kfpci.core.inputs import (
+    gyro_rate_problem,
+    specific_force_out_of_range,
+    speed_problem,
+    STANDSTILL_SPEED_MPS,
+)
 from riss_kfpci.core.mount import (
     MAX_GRAVITY_MPS2,
     MIN_GRAVITY_MPS2,
@@ -145,12 +150,15 @@ class DriveRecorder:
     """
     Collects one pass of input samples into a ``Drive``.
 
-    Fixes and GPS velocities only where the engine would take them (``core.gnss``).
+    Only samples whose values the engine would take (``core.inputs``, ``core.gnss``): rates
+    and speeds within ``config``'s limits, a specific force beyond any IMU's range as not
+    published (a 1e300 m/s speed had made the odometer fit's scale 0, and ended the tool).
 
     About 60 bytes per gyro sample: a 3 h drive at 200 Hz takes 130 MB.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, config: EngineConfig | None = None) -> None:
+        self.config = config or EngineConfig()
         self.gyro = _Columns(6, 3)
         self.odo = _Columns(1, 1)
         self.fixes = _Columns(3, 2)
@@ -158,12 +166,17 @@ class DriveRecorder:
 
     def add(self, sample: Sample) -> None:
         """Keep one sample."""
+        config = self.config
         if isinstance(sample, GyroSample):
-            self.gyro.add(sample.stamp_ns, sample.rate_x_radps, sample.rate_y_radps,
-                          sample.rate_z_radps, sample.accel_x_mps2, sample.accel_y_mps2,
-                          sample.accel_z_mps2)
+            rates = (sample.rate_x_radps, sample.rate_y_radps, sample.rate_z_radps)
+            if any(gyro_rate_problem(rate, config) for rate in rates):
+                return  # about any axis: the mount may take it as the yaw rate
+            force = ((math.nan,) * 3 if specific_force_out_of_range(sample) else
+                     (sample.accel_x_mps2, sample.accel_y_mps2, sample.accel_z_mps2))
+            self.gyro.add(sample.stamp_ns, *rates, *force)
         elif isinstance(sample, SpeedSample):
-            self.odo.add(sample.stamp_ns, sample.speed_mps)
+            if speed_problem(sample.speed_mps, config) is None:
+                self.odo.add(sample.stamp_ns, sample.speed_mps)
         elif isinstance(sample, GnssFix):
             if fix_problem(sample) is None:  # what the engine would take
                 self.fixes.add(sample.stamp_ns, sample.lat_rad, sample.lon_rad,
@@ -366,7 +379,7 @@ def _input_checks(drive: Drive, yaw_radps: np.ndarray) -> tuple[GnssDelay, tuple
     gyro_t, rates = drive.gyro_t.tolist(), yaw_radps.tolist()
     dt = np.diff(drive.gyro_t, prepend=drive.gyro_t[0]).tolist()
     odo_at_vel = np.interp(drive.vel_t, drive.odo_t, drive.odo_mps).tolist() \
-        if drive.odo_t.size else [0.0] * drive.vel_t.size
+        if drive.odo_t.size else [math.nan] * drive.vel_t.size
     gnss = sorted([(t, 1, i) for i, t in enumerate(drive.fix_t.tolist())]
                   + [(t, 2, i) for i, t in enumerate(drive.vel_t.tolist())])
     k = 0

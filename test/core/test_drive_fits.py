@@ -56,6 +56,12 @@ def test_odometer_lag_needs_moving_epochs():
     assert odometer_lag(t, np.zeros(t.size), t, np.full(t.size, 1.0), 1.5) is None
 
 
+def test_an_odometer_reading_zero_while_gps_moves_has_no_lag_or_scale():
+    """Stuck at zero: no fit (it divided by zero and ended riss_kfpci_calibrate)."""
+    t = np.arange(0.0, 600.0)
+    assert odometer_lag(t, np.zeros(t.size), t + 0.5, np.full(t.size, 10.0), 2.0) is None
+
+
 def test_position_noise_of_white_and_correlated_errors():
     rng = np.random.default_rng(2)
     n, white, correlated, corr_time = 4000, 0.3, 1.2, 30.0

@@ -926,12 +926,13 @@ def test_a_jumped_fix_just_before_the_heading_starts_is_left_soon(drive, kf):
 @pytest.mark.parametrize('change, problem, words', [
     (None, None, None),
     ('speed_kmh', 'odometer_scale_implausible', 'km/h instead of m/s?'),
+    ('speed_zero', 'odometer_scale_implausible', 'reads zero while the car moves'),
     ('rate_sign', 'yaw_rate_sign_wrong', 'imu_mount_roll_deg: 180'),
     ('velocity_swapped', 'gps_velocity_against_fixes', 'east and north swapped'),
 ])
 def test_a_wrong_unit_or_sense_of_the_inputs_is_named(drive, caplog, change, problem, words):
     """
-    A speed in km/h, a wrong yaw rate sign, GPS velocity axes swapped: an ERROR, one log line.
+    A speed in km/h or stuck at 0, a wrong yaw rate sign, GPS velocity axes swapped: an ERROR.
 
     None can the filter learn away (on a simulated drive: 2.1 km, 520 m and 250 m median error
     with GPS in); the drive as it is has none (nor Kingston, nor the simulated grades, nor
@@ -941,6 +942,8 @@ def test_a_wrong_unit_or_sense_of_the_inputs_is_named(drive, caplog, change, pro
     for sample in drive.samples():
         if change == 'speed_kmh' and isinstance(sample, SpeedSample):
             sample = dataclasses.replace(sample, speed_mps=3.6 * sample.speed_mps)
+        elif change == 'speed_zero' and isinstance(sample, SpeedSample):
+            sample = dataclasses.replace(sample, speed_mps=0.0)  # a stuck field
         elif change == 'rate_sign' and isinstance(sample, GyroSample):
             sample = dataclasses.replace(sample, rate_z_radps=-sample.rate_z_radps)
         elif change == 'velocity_swapped' and isinstance(sample, GnssVelocity):

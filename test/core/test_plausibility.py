@@ -101,6 +101,13 @@ def test_a_speed_in_another_unit_is_named(scale, hint):
     assert (hint in verdict.message) if hint else '?' not in verdict.message
 
 
+def test_an_odometer_stuck_at_zero_is_named_and_a_silent_one_is_not():
+    (verdict,) = drive(5, speed_scale=0.0).verdicts()
+    assert verdict.problem is Problem.ODOMETER_SCALE_IMPLAUSIBLE
+    assert 'reads zero while the car moves' in verdict.message
+    assert drive(5, speed_scale=math.nan).speed_ratio() is None  # no fresh reading: no pair
+
+
 def test_a_scale_error_the_filter_learns_is_not_named():
     """An odometer 20 % fast is a scale error (the KF's state), not a wrong unit."""
     checker = drive(6, speed_scale=1.2)

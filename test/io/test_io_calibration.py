@@ -249,6 +249,22 @@ def test_the_recorder_keeps_rows_in_stamp_order_without_repeats_or_non_finite_va
     assert drive.span_s == 3.5
 
 
+def test_the_recorder_keeps_only_values_the_engine_would_take():
+    """A 1e300 m/s speed had made the odometer fit's scale 0 and ended riss_kfpci_calibrate."""
+    recorder = DriveRecorder(EngineConfig(max_speed_mps=70.0))
+    recorder.add(GyroSample(1_000_000_000, 0.1))
+    recorder.add(GyroSample(2_000_000_000, 1e300))                # beyond the rate range
+    recorder.add(GyroSample(3_000_000_000, 0.1, 1e300))           # about any axis
+    recorder.add(GyroSample(4_000_000_000, 0.1, 0.0, 0.0, 1e300, 0.0, 9.8))  # force dropped
+    recorder.add(SpeedSample(1_000_000_000, 1e300))
+    recorder.add(SpeedSample(2_000_000_000, 71.0))
+    recorder.add(SpeedSample(3_000_000_000, 12.0))
+    drive = recorder.drive()
+    assert drive.gyro_t.tolist() == [0.0, 3.0]
+    assert np.isnan(drive.accels).all()
+    assert drive.odo_t.tolist() == [2.0] and drive.odo_mps.tolist() == [12.0]
+
+
 # calibrate: the figures of simulated drives
 
 @pytest.mark.parametrize('grade, seed', [('adi', 1), ('adi', 2), ('mems', 3), ('tactical', 4),
