@@ -80,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="publish the IMU's temperature (sensor_msgs/Temperature at 1 Hz on "
                              "/imu/temperature): the one that drives the profile's thermal "
                              'drift, 0.01 deg/s per K, with 0.05 K noise and 1/16 K steps')
+    parser.add_argument('--gps-rate-hz', type=positive_float, default=1.0, metavar='HZ',
+                        help='GPS fixes and velocities per second (a ublox at 5 or 10 Hz); the '
+                             'same error processes sampled finer (default: %(default)g)')
     add_storage_argument(parser)
     parser.add_argument('--quiet', '-q', action='store_true', help='log warnings only')
     return parser
@@ -98,7 +101,8 @@ def _simulate(args: argparse.Namespace) -> int:
             odo_clock_drift_ppm=args.obd_clock_drift_ppm,
             creep_probability=args.creep_probability,
             accelerometer=args.accelerometer,
-            reverse_probability=args.reverse_probability, temperature=args.temperature))
+            reverse_probability=args.reverse_probability, temperature=args.temperature,
+            gps_dt_s=1.0 / args.gps_rate_hz))
     except ValueError as err:
         raise CliError(str(err)) from None
     counts = write_drive_bag(args.out_bag, drive, BagFormat(args.storage))

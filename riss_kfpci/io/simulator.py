@@ -146,6 +146,7 @@ class SimulationConfig:
     gps_jump_reported_std_m: float = 4.0
     gps_velocity_noise_mps: float = 0.07
     gps_velocity_reported_std_mps: float = 0.08
+    gps_dt_s: float = 1.0  # a 5-10 Hz receiver: 0.2-0.1 (the same error processes, sampled finer)
     # The IMU's temperature (sensor_msgs/Temperature at 1 Hz), when ``temperature``: the one
     # that drives the profile's thermal drift, ambient + drift / coefficient (the drift exactly
     # linear in it: kinder than a real gyro's hysteresis), with noise and 1/16 K steps.
@@ -472,16 +473,26 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
     ref_speed = node_speed[idx]
     ref_ve, ref_vn = ref_speed * np.sin(ref_az), ref_speed * np.cos(ref_az)
 
+    # GPS epochs every gps_dt_s (at 1 s the reference's whole seconds).
+    if cfg.gps_dt_s == 1.0:
+        gps_t, gps_lat, gps_lon, gps_ve, gps_vn = sec_t, ref_lat, ref_lon, ref_ve, ref_vn
+    else:
+        gps_t = np.arange(0.0, truth_t[-1] + 1e-9, cfg.gps_dt_s)
+        gi = np.round(gps_t / cfg.truth_dt_s).astype(int)
+        gps_lat, gps_lon = lat[gi], lon[gi]
+        gps_ve = node_speed[gi] * np.sin(azimuth[gi])
+        gps_vn = node_speed[gi] * np.cos(azimuth[gi])
+
     # GPS position: Gauss-Markov + white + multipath jumps; ENU offsets -> geodetic.
-    m = sec_t.size
+    m = gps_t.size
     error = np.column_stack([
-        _gauss_markov(m, 1.0, cfg.gps_gm_std_m, cfg.gps_gm_corr_time_s, rng_gps)
+        _gauss_markov(m, cfg.gps_dt_s, cfg.gps_gm_std_m, cfg.gps_gm_corr_time_s, rng_gps)
         + cfg.gps_white_std_m * rng_gps.standard_normal(m) for _ in range(2)])
-    jumps, jump_flag = _gps_jumps(sec_t, cfg, rng_gps)
+    jumps, jump_flag = _gps_jumps(gps_t, cfg, rng_gps)
     error += jumps
     up_error = cfg.gps_vertical_std_m * rng_gps.standard_normal(m)
-    north_scale = np.array([meridian_radius_m(x) for x in ref_lat]) + cfg.alt_m
-    east_scale = (np.array([normal_radius_m(x) for x in ref_lat]) + cfg.alt_m) * np.cos(ref_lat)
+    north_scale = np.array([meridian_radius_m(x) for x in gps_lat]) + cfg.alt_m
+    east_scale = (np.array([normal_radius_m(x) for x in gps_lat]) + cfg.alt_m) * np.cos(gps_lat)
     gps_std = np.where(jump_flag, cfg.gps_jump_reported_std_m, cfg.gps_reported_std_m)
 
     # GPS velocity.
@@ -501,10 +512,10 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
         gyro_t_s=gyro_t, gyro_true_radps=gyro_true, gyro_radps=gyro, gyro_errors=errors,
         gyro_extra_nonlinear_radps=extra, accel_mps2=accel,
         speed_t_s=sec_t, speed_mps=odo, odo_scale_error=float(odo_scale),
-        gps_t_s=sec_t, gps_lat_rad=ref_lat + error[:, 1] / north_scale,
-        gps_lon_rad=ref_lon + error[:, 0] / east_scale, gps_alt_m=cfg.alt_m + up_error,
+        gps_t_s=gps_t, gps_lat_rad=gps_lat + error[:, 1] / north_scale,
+        gps_lon_rad=gps_lon + error[:, 0] / east_scale, gps_alt_m=cfg.alt_m + up_error,
         gps_std_m=gps_std, gps_error_enu_m=error, gps_jump=jump_flag,
-        gps_v_east_mps=ref_ve + vel_noise[:, 0], gps_v_north_mps=ref_vn + vel_noise[:, 1],
+        gps_v_east_mps=gps_ve + vel_noise[:, 0], gps_v_north_mps=gps_vn + vel_noise[:, 1],
         ref_t_s=sec_t, ref_lat_rad=ref_lat, ref_lon_rad=ref_lon,
         ref_alt_m=np.full(m, cfg.alt_m), ref_azimuth_rad=ref_az,
         ref_v_east_mps=ref_ve, ref_v_north_mps=ref_vn,

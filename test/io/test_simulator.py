@@ -364,3 +364,18 @@ def test_the_imu_temperature_drives_the_thermal_drift():
     plain = simulate_drive(seed=3, duration_s=300.0, config=SimulationConfig(gyro_profile='mems'))
     assert np.array_equal(plain.gyro_radps, drive.gyro_radps)
     assert np.array_equal(plain.gps_lat_rad, drive.gps_lat_rad)
+
+
+def test_a_faster_receiver_samples_the_same_error_processes():
+    """gps_dt_s 0.1: ten times the epochs, the errors of the same size, the truth under them."""
+    fast = simulate_drive(seed=3, duration_s=600.0,
+                          config=SimulationConfig(gps_dt_s=0.1, gps_jump_mean_interval_s=1e9))
+    assert fast.gps_t_s.size == 6001 and fast.ref_t_s.size == 601
+    assert np.allclose(np.diff(fast.gps_t_s), 0.1)
+    error = np.hypot(*fast.gps_error_enu_m.T)
+    assert 0.8 < np.sqrt(np.mean(error ** 2)) < 2.6  # GM 1.2 m per axis and 0.3 m white
+    lag1 = np.corrcoef(fast.gps_error_enu_m[:-10, 0], fast.gps_error_enu_m[10:, 0])[0, 1]
+    assert lag1 > 0.7  # correlated over 30 s: 1 s apart much the same
+    speeds = np.hypot(fast.gps_v_east_mps, fast.gps_v_north_mps)
+    truth = np.interp(fast.gps_t_s, fast.truth_t_s, fast.truth_speed_mps)
+    assert np.median(np.abs(speeds - truth)) < 0.1
