@@ -237,6 +237,11 @@ class EngineConfig:
     gnss_max_latency_s: float = param(
         0.5, 'GPS measurements older than the filter time by more than this are dropped (s)',
         0.0, 5.0)
+    gnss_update_interval_s: float = param(
+        1.0, 'one GPS fix and one velocity per this interval are used; those closer to the last '
+        'used are skipped (a 5-10 Hz receiver: its errors are correlated over tens of seconds, '
+        'its extra fixes add overconfidence, and the checks count epochs of about 1 s); 0: '
+        'every one (s)', 0.0, 10.0)
     gnss_stamp_delay_s: float = param(
         0.0, 'the GPS stamps are this much later than the instant they measure (s; a driver '
         'that stamps on receipt: its latency), subtracted from them; negative: earlier',

@@ -35,7 +35,13 @@ from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.direction import TravelDirection
 from riss_kfpci.core.error_model import IDX, make_error_model
-from riss_kfpci.core.gnss import altitude_problem, GatedFixes, ReturningFixes, std_or_default
+from riss_kfpci.core.gnss import (
+    altitude_problem,
+    GatedFixes,
+    GnssDecimator,
+    ReturningFixes,
+    std_or_default,
+)
 from riss_kfpci.core.inputs import (
     GyroAdmission,
     InputGate,
@@ -161,12 +167,15 @@ class NavigationEngine:
         self._plausibility_epochs = 0
         self._verdicts: list[Verdict] = []  # reported at every GPS velocity while they hold
         self._implausible_logged: set[Problem] = set()
+        self._decimation_logged = False
         self._start_navigation()
 
     def _start_navigation(self) -> None:
         """Wait for a fix and a heading again (the filter, clock and stops set up already)."""
         self._gated_fixes = GatedFixes(self.config.gnss_reanchor_count)
         self._returning = ReturningFixes(self.config.gnss_return_agreeing_fixes)
+        self._fix_rate = GnssDecimator(self.config.gnss_update_interval_s)
+        self._velocity_rate = GnssDecimator(self.config.gnss_update_interval_s)
         self._probation_until_ns: int | None = None  # after an outage: quick re-anchoring
         self._heading_start_until_ns: int | None = None  # after the heading start: the same
         self._probation_fix_std_m = 0.0  # the largest std of the fixes used in probation
@@ -406,6 +415,16 @@ class NavigationEngine:
         self._propagate(sample.stamp_ns, rate_radps, dt_s)
         return self._solution()
 
+    def _kept(self, rate: GnssDecimator, stamp_ns: int) -> bool:
+        """Whether a GPS measurement is used at ``gnss_update_interval_s`` (logged once)."""
+        if rate.keep(stamp_ns):
+            return True
+        if not self._decimation_logged:
+            self._decimation_logged = True
+            _LOG.info('GPS measurements come faster than one per gnss_update_interval_s '
+                      '(%.2f s): one per interval is used', self.config.gnss_update_interval_s)
+        return False
+
     def _measured_at(self, sample: GnssT) -> GnssT:
         """A GPS sample at the instant it measures (``gnss_stamp_delay_s`` before its stamp)."""
         delay_s = self.config.gnss_stamp_delay_s
@@ -415,7 +434,7 @@ class NavigationEngine:
 
     def _on_fix(self, fix: GnssFix) -> None:
         cfg = self.config
-        if not self._gate.admit_fix(fix):
+        if not self._gate.admit_fix(fix) or not self._kept(self._fix_rate, fix.stamp_ns):
             return
         std_north = std_or_default(fix.std_north_m, cfg.gnss_position_std_default_m,
                                    cfg.gnss_position_std_floor_m)
@@ -510,7 +529,8 @@ class NavigationEngine:
 
     def _on_velocity(self, velocity: GnssVelocity, from_fixes: bool = False) -> None:
         cfg = self.config
-        if not self._gate.admit_velocity(velocity):
+        if not self._gate.admit_velocity(velocity) or (
+                not from_fixes and not self._kept(self._velocity_rate, velocity.stamp_ns)):
             return
         gnss_speed = math.hypot(velocity.v_east_mps, velocity.v_north_mps)
         std = std_or_default(velocity.std_mps, cfg.gnss_velocity_std_default_mps,

@@ -8,6 +8,7 @@ from typing import Iterable, Iterator, Sequence
 import numpy as np
 from scipy.special import chdtri
 
+from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.problems import Problem
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, Sample
 
@@ -16,6 +17,7 @@ STATUS_FIX = 0  # sensor_msgs/NavSatStatus.STATUS_FIX: a fix is valid when statu
 # within 110 m of the ellipsoid; the highest roads near 5800 m). Beyond them the receiver is wrong.
 MIN_ALTITUDE_M = -1000.0
 MAX_ALTITUDE_M = 9000.0
+DECIMATION_TOLERANCE = 0.25  # of gnss_update_interval_s: a shorter gap is a faster receiver
 REANCHOR_AGREEMENT_M = 3.0  # how closely gated fixes' innovations agree (plus 2 sigma)
 
 
@@ -140,6 +142,30 @@ class GatedFixes:
         """A fix passed the gate (or the filter was re-anchored)."""
         self._recent.clear()
         self._consecutive = 0
+
+
+class GnssDecimator:
+    """
+    One GPS measurement per ``gnss_update_interval_s`` of a faster receiver.
+
+    A measurement closer than ``DECIMATION_TOLERANCE`` of the interval to the last one kept is
+    skipped (a 10 Hz receiver: every eighth kept; a 1 Hz one's stamp jitter keeps every one).
+    One older than the last kept is kept (the later checks judge it: a loop, a stale one).
+    """
+
+    def __init__(self, interval_s: float) -> None:
+        self.interval_ns = round(interval_s * (1.0 - DECIMATION_TOLERANCE) * NS_PER_S)
+        self._last_ns: int | None = None
+        self.skipped = 0
+
+    def keep(self, stamp_ns: int) -> bool:
+        """Whether to use a measurement at ``stamp_ns``."""
+        last = self._last_ns
+        if last is not None and 0 <= stamp_ns - last < self.interval_ns:
+            self.skipped += 1
+            return False
+        self._last_ns = stamp_ns
+        return True
 
 
 class ReturningFixes:

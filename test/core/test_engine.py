@@ -704,6 +704,32 @@ def test_a_gyro_gap_below_the_jump_bound_keeps_the_covariance_bounded():
     assert np.max(run.horizontal_m[run.between(140.0, 200.0)]) < 4.0
 
 
+@pytest.mark.parametrize('seed', [4, 5])
+def test_a_10_hz_receiver_gives_its_outages_what_1_hz_does(seed, caplog):
+    """
+    GPS at 10 Hz with errors correlated over 30 s: every fix used, the filter overconfident.
+
+    Measured on tactical drives (seeds 3-7, 60 s outages): with every fix 4.5-6.9 m, one per
+    gnss_update_interval_s 2.6-5.0 m; the simulated MEMS and automotive grades the same way
+    (mean 9.0 -> 7.5 m and 7.2 -> 5.6 m, at 1 Hz 7.3 and 5.9 m).
+    """
+    drive = simulate_drive(seed=seed, duration_s=900.0, config=dataclasses.replace(
+        NO_JUMPS, gps_dt_s=0.1, gyro_profile='tactical'))
+    starts_s = (300.0, 500.0, 700.0)
+    outages = [OutageWindow(drive.stamp_ns(s), 60 * NS_PER_S) for s in starts_s]
+
+    def outage_mean_m(interval_s):
+        run = truth_errors(drive, list(iter_offline(
+            drive.samples(), EngineConfig(gnss_update_interval_s=interval_s), Method.KF,
+            outages)))
+        return np.mean([np.max(run.horizontal_m[run.between(s, s + 60.0)]) for s in starts_s])
+
+    with caplog.at_level(logging.INFO, logger='riss_kfpci'):
+        decimated = outage_mean_m(1.0)
+    assert caplog.text.count('GPS measurements come faster than one per') == 1
+    assert decimated < 0.8 * outage_mean_m(0.0)
+
+
 def test_gps_back_inside_a_multipath_burst_does_not_capture_the_filter():
     """
     The embedded drive's 120 s outage at 417 s ends inside a multipath burst.

@@ -11,6 +11,7 @@ from riss_kfpci.core.gnss import (
     drop_gnss_in_outages,
     fix_problem,
     GatedFixes,
+    GnssDecimator,
     in_any_outage,
     OutageWindow,
     ReturningFixes,
@@ -163,3 +164,18 @@ def test_returning_fixes_wait_for_a_run_that_agrees():
     assert len(returning) == 3
     returning.clear()
     assert len(returning) == 0 and ReturningFixes(count=1).add(drift, 1.3) == (True, 0)
+
+
+def test_a_faster_receiver_is_decimated_to_about_the_interval():
+    """10 Hz: every eighth kept (0.8 s apart); 1 Hz with stamp jitter: every one."""
+    ten_hz = GnssDecimator(1.0)
+    kept = [k for k in range(100) if ten_hz.keep(k * 100_000_000)]
+    assert kept == list(range(0, 100, 8)) and ten_hz.skipped == 100 - len(kept)
+    one_hz = GnssDecimator(1.0)
+    jitter = np.random.default_rng(3).uniform(-0.1, 0.1, 60)  # a stamp on receipt
+    assert all(one_hz.keep(round((k + jitter[k]) * 1e9)) for k in range(60))
+    every = GnssDecimator(0.0)
+    assert all(every.keep(k * 100_000_000) for k in range(20))
+    loop = GnssDecimator(1.0)
+    assert loop.keep(50 * 1_000_000_000) and loop.keep(10 * 1_000_000_000)  # older: kept
+    assert not loop.keep(10 * 1_000_000_000 + 100_000_000)
