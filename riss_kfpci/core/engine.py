@@ -79,6 +79,7 @@ GnssT = TypeVar('GnssT', GnssFix, GnssVelocity)
 GAP_TURN_RATE_RADPS = 0.1      # turn rate assumed possible during a gyro gap
 STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odometer is silent
 VERDICT_EPOCHS = 10           # the inputs' plausibility judged every this many GPS velocities
+PLAUSIBILITY_BIAS_STD_RADPS = math.radians(0.2)  # the yaw rate judged once its bias is known
 RETURN_PROBATION_S = 30.0      # after an outage, gated fixes that agree re-anchor sooner
 CALIBRATION_PERIOD_S = 10.0    # GPS time between the self-calibration's decisions
 
@@ -400,7 +401,8 @@ class NavigationEngine:
             self._direction.set_up(mount.up)
             self._plausibility = SensorPlausibility()  # the turns so far were about another axis
             _LOG.info('IMU mount: %s', mount.describe())
-        self._plausibility.observe_gyro(sample.stamp_ns / NS_PER_S, rate_radps, dt_s)
+        self._plausibility.observe_gyro(sample.stamp_ns / NS_PER_S,
+                                        rate_radps - self._filter.gyro_bias_radps, dt_s)
         if self._direction.active:
             self._direction.observe_gyro(sample, rate_radps, dt_s)
         if self._filter.nav is None:
@@ -615,8 +617,9 @@ class NavigationEngine:
     def _check_plausibility(self, velocity: GnssVelocity, odometer_mps: float) -> None:
         """The odometer's unit and the yaw rate's sense against GPS (core.plausibility)."""
         plausibility, time_s = self._plausibility, velocity.stamp_ns / NS_PER_S
-        plausibility.observe_velocity(time_s, velocity.v_east_mps, velocity.v_north_mps,
-                                      odometer_mps)
+        plausibility.observe_velocity(
+            time_s, velocity.v_east_mps, velocity.v_north_mps, odometer_mps,
+            rate_known=self._filter.gyro_bias_variance <= PLAUSIBILITY_BIAS_STD_RADPS ** 2)
         self._plausibility_epochs += 1
         if self._plausibility_epochs % VERDICT_EPOCHS == 0:  # the medians cost 0.1 ms
             verdicts = plausibility.verdicts()

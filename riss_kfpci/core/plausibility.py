@@ -89,26 +89,30 @@ class SensorPlausibility:
         self.delay.observe_gyro(time_s, rate_radps, dt_s)
 
     def observe_velocity(self, time_s: float, v_east_mps: float, v_north_mps: float,
-                         odometer_mps: float) -> None:
+                         odometer_mps: float, rate_known: bool = True) -> None:
         """
         A GPS velocity and the odometer's speed at its time (NaN: no fresh reading).
+
+        ``rate_known``: the yaw rate's bias is known (its estimate subtracted from the rates
+        given); while not, no turns are paired (a 5 deg/s bias of a cheap IMU, 25 deg in a
+        window, made every window a turn and named a right yaw rate wrong).
 
         The course change over ``TURN_EPOCHS`` epochs is paired with the gyro's rotation over
         them (a per-epoch pair loses a third of its slope to the GPS velocity's latency and the
         course noise on Kingston); windows are chosen by the gyro's rotation, so that the GPS
         course's noise does not choose them.
         """
-        self.delay.observe_velocity(time_s, v_east_mps, v_north_mps)
+        self.delay.observe_velocity(time_s, v_east_mps, v_north_mps, rate_known)
         gnss_mps = math.hypot(v_east_mps, v_north_mps)
         self._velocities.append((time_s, v_east_mps, v_north_mps))
         if gnss_mps >= MIN_SPEED_MPS and math.isfinite(odometer_mps):  # zero too: stuck
             self._speed_ratios.append(abs(odometer_mps) / gnss_mps)
         rotation_rad, self._rotation_rad = self._rotation_rad, 0.0
         epochs = self._epochs
-        if gnss_mps < MIN_TURN_SPEED_MPS or (epochs and not 0.0 < time_s - epochs[-1][0]
-                                             <= MAX_EPOCH_S):
+        if not rate_known or gnss_mps < MIN_TURN_SPEED_MPS or (
+                epochs and not 0.0 < time_s - epochs[-1][0] <= MAX_EPOCH_S):
             epochs.clear()
-        if gnss_mps < MIN_TURN_SPEED_MPS:
+        if not rate_known or gnss_mps < MIN_TURN_SPEED_MPS:
             return
         epochs.append((time_s, math.atan2(v_east_mps, v_north_mps), rotation_rad))
         if len(epochs) <= TURN_EPOCHS:
@@ -249,10 +253,15 @@ class GnssDelay:
         while history[0][0] < time_s - DELAY_HISTORY_S:
             history.popleft()
 
-    def observe_velocity(self, time_s: float, v_east_mps: float, v_north_mps: float) -> None:
-        """A GPS velocity (at its stamp, as the engine takes it)."""
+    def observe_velocity(self, time_s: float, v_east_mps: float, v_north_mps: float,
+                         rate_known: bool = True) -> None:
+        """
+        A GPS velocity (at its stamp, as the engine takes it).
+
+        None is paired while not ``rate_known`` (the yaw rate's bias not yet known).
+        """
         self._judge_pending()
-        if math.hypot(v_east_mps, v_north_mps) < MIN_TURN_SPEED_MPS:
+        if not rate_known or math.hypot(v_east_mps, v_north_mps) < MIN_TURN_SPEED_MPS:
             self._last = None
             return
         course_rad = math.atan2(v_east_mps, v_north_mps)

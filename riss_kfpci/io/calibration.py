@@ -352,7 +352,7 @@ def calibrate(drive: Drive, config: EngineConfig,
                                 max_gap_s=READING_AGE_S)
     velocity_noise, velocity_epochs = _velocity_noise(drive, segments)
     position = _position_noise(drive, velocity_noise)
-    delay, input_checks = _input_checks(drive, yaw)
+    delay, input_checks = _input_checks(drive, yaw - np.interp(drive.gyro_t, times, means))
     calibration = Calibration(
         drive_span_s=span, dt_s=dt, up=up, up_source=up_source,
         segments_s=tuple((float(drive.gyro_t[a]), (b - a) * dt) for a, b in segments),
@@ -371,6 +371,9 @@ def calibrate(drive: Drive, config: EngineConfig,
 def _input_checks(drive: Drive, yaw_radps: np.ndarray) -> tuple[GnssDelay, tuple[str, ...]]:
     """
     The engine's checks of the inputs over the drive (core.plausibility), in stamp order.
+
+    ``yaw_radps``: the yaw rate less its bias (at rest, between the stops), as the engine
+    gives the checks its rate less the KF's bias.
 
     The GPS stamps' delay against the gyro, and what of the odometer's unit, the yaw rate's
     sense and the GPS velocity's axes does not fit GPS at the end of the drive.

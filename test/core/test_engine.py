@@ -951,6 +951,7 @@ def test_a_jumped_fix_just_before_the_heading_starts_is_left_soon(drive, kf):
 
 @pytest.mark.parametrize('change, problem, words', [
     (None, None, None),
+    ('bias_5dps', None, None),  # a cheap IMU's bias: learned at the stops, not a wrong rate
     ('speed_kmh', 'odometer_scale_implausible', 'km/h instead of m/s?'),
     ('speed_zero', 'odometer_scale_implausible', 'reads zero while the car moves'),
     ('rate_sign', 'yaw_rate_sign_wrong', 'imu_mount_roll_deg: 180'),
@@ -970,6 +971,9 @@ def test_a_wrong_unit_or_sense_of_the_inputs_is_named(drive, caplog, change, pro
             sample = dataclasses.replace(sample, speed_mps=3.6 * sample.speed_mps)
         elif change == 'speed_zero' and isinstance(sample, SpeedSample):
             sample = dataclasses.replace(sample, speed_mps=0.0)  # a stuck field
+        elif change == 'bias_5dps' and isinstance(sample, GyroSample):
+            sample = dataclasses.replace(sample, rate_z_radps=sample.rate_z_radps
+                                         + math.radians(5.0))
         elif change == 'rate_sign' and isinstance(sample, GyroSample):
             sample = dataclasses.replace(sample, rate_z_radps=-sample.rate_z_radps)
         elif change == 'velocity_swapped' and isinstance(sample, GnssVelocity):
