@@ -121,7 +121,7 @@ class BagSurvey:
 
     @property
     def start_ns(self) -> int:
-        return self.tally.min_ns or 0
+        return self.tally.clock.start_ns() or 0
 
     @property
     def end_ns(self) -> int:

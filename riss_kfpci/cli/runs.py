@@ -17,6 +17,7 @@ from typing import Any, Iterable, Iterator, Sequence
 
 from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.gnss import in_any_outage, OutageWindow
+from riss_kfpci.core.ordering import ClockStart
 from riss_kfpci.core.problems import Problem, ProblemLog
 from riss_kfpci.core.replay import iter_offline
 from riss_kfpci.core.samples import (
@@ -66,6 +67,7 @@ class InputTally:
     withheld_fixes: int = 0
     min_ns: int | None = None
     max_ns: int | None = None
+    clock: ClockStart = field(default_factory=ClockStart)  # the start, glitches left out
 
     @property
     def total(self) -> int:
@@ -81,6 +83,7 @@ class InputTally:
             self.min_ns = stamp_ns
         if self.max_ns is None or stamp_ns > self.max_ns:
             self.max_ns = stamp_ns
+        self.clock.add(stamp_ns)
         if isinstance(sample, GnssFix) and self.outages and in_any_outage(stamp_ns,
                                                                           self.outages):
             self.withheld_fixes += 1

@@ -19,6 +19,42 @@ from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.samples import GyroSample, Sample, TIE_RANK
 
 HOLD_LIMIT_S = 10.0  # inputs stamped further ahead of the gyro are not held back
+CLOCK_START_SAMPLES = 10    # the clock starts at the first stamp with this many (itself too)
+CLOCK_START_SPAN_S = 10.0   # within this span from it; earlier ones are glitches (a stamp of 0)
+CLOCK_START_KEPT = 64       # the smallest stamps kept (more glitches than this: the smallest)
+
+
+class ClockStart:
+    """
+    The earliest stamp of a stream that is not a glitch, in bounded memory.
+
+    The minimum takes one message stamped 0 (a driver before its time sync) or a stale one for
+    the start, and outages placed relative to it (``riss_kfpci_replay --outage``) miss the
+    drive. The start is the first of the ``CLOCK_START_KEPT`` smallest stamps with
+    ``CLOCK_START_SAMPLES`` stamps within ``CLOCK_START_SPAN_S`` from it; the smallest when none
+    has (a short stream).
+    """
+
+    def __init__(self) -> None:
+        self._negated: list[int] = []  # the smallest stamps, negated: a heap of the largest
+
+    def add(self, stamp_ns: int) -> None:
+        """Take one stamp."""
+        heap = self._negated
+        if len(heap) < CLOCK_START_KEPT:
+            heapq.heappush(heap, -stamp_ns)
+        elif stamp_ns < -heap[0]:
+            heapq.heapreplace(heap, -stamp_ns)
+
+    def start_ns(self) -> int | None:
+        """The start of the clock (None: no stamp)."""
+        smallest = sorted(-stamp for stamp in self._negated)
+        span_ns = round(CLOCK_START_SPAN_S * NS_PER_S)
+        last = CLOCK_START_SAMPLES - 1
+        for k in range(len(smallest) - last):
+            if smallest[k + last] - smallest[k] <= span_ns:
+                return smallest[k]
+        return smallest[0] if smallest else None
 
 
 class StampOrderBuffer:

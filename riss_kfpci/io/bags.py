@@ -31,6 +31,7 @@ from rosbags.typesys import get_typestore, Stores
 import yaml
 
 from riss_kfpci.core.earth import LocalTangentPlane
+from riss_kfpci.core.ordering import ClockStart
 from riss_kfpci.core.samples import (
     GnssFix,
     GnssVelocity,
@@ -117,8 +118,9 @@ class BagData:
     """
     What ``read_bag`` found.
 
-    ``samples`` are in the bag's (log time) order, none dropped; ``start_ns`` and ``end_ns`` are
-    their first and last stamp. ``topic_types`` and ``message_counts`` cover the topics that
+    ``samples`` are in the bag's (log time) order, none dropped; ``start_ns`` is the start of
+    their clock (the first stamp but a glitch, ``core.ordering.ClockStart``), ``end_ns`` their
+    last stamp. ``topic_types`` and ``message_counts`` cover the topics that
     were read.
     """
 
@@ -358,25 +360,24 @@ class InputBag:
 
     def first_stamp_ns(self) -> int | None:
         """
-        The earliest stamp of the input samples (what ``min`` over ``samples`` gives), or None.
+        The start of the input samples' clock (``core.ordering.ClockStart``), or None.
 
-        One pass that reads the stamps from the serialized headers, without deserializing the
-        messages (a third of a full pass on a 1 h bag).
+        The earliest stamp but a glitch (a message stamped 0). One pass that reads the stamps
+        from the serialized headers, without deserializing the messages (a third of a full
+        pass on a 1 h bag).
         """
         references = {self.topics.reference_fix, self.topics.reference_odometry}
-        first: int | None = None
+        clock = ClockStart()
         with open_reader(self.path, verify=False) as reader:
             ros1 = not reader.is2
             connections = [c for c in reader.connections
                            if c.topic in self._converters and c.topic not in references]
             try:
                 for _, _, raw in reader.messages(connections=connections):
-                    stamp_ns = serialized_stamp_ns(raw, ros1)
-                    if first is None or stamp_ns < first:
-                        first = stamp_ns
+                    clock.add(serialized_stamp_ns(raw, ros1))
             except Exception as err:  # a truncated or corrupt storage file
                 raise BagError(f'cannot read bag {self.path}: {err}') from err
-        return first
+        return clock.start_ns()
 
     def samples(self) -> Iterator[Sample]:
         """One pass over the input samples (no reference items)."""
@@ -416,10 +417,13 @@ def read_bag(path: Path | str, topics: TopicNames = TopicNames(),
     reference = bag.read(samples.append)
     if not samples:
         raise BagError(f'{Path(path)}: no input samples')
-    by_stamp = operator.attrgetter('stamp_ns')
+    clock = ClockStart()
+    for sample in samples:
+        clock.add(sample.stamp_ns)
+    start_ns = clock.start_ns()
+    assert start_ns is not None
     return BagData(
-        path=Path(path), samples=samples, reference=reference,
-        start_ns=min(map(by_stamp, samples)),
+        path=Path(path), samples=samples, reference=reference, start_ns=start_ns,
         topic_types=dict(bag.topic_types), message_counts=dict(bag.message_counts))
 
 

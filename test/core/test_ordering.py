@@ -2,7 +2,7 @@
 
 import random
 
-from riss_kfpci.core.ordering import StampOrderBuffer
+from riss_kfpci.core.ordering import ClockStart, StampOrderBuffer
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, SpeedSample, TIE_RANK
 
 MS = 1_000_000
@@ -131,3 +131,17 @@ def test_a_delay_holds_gyro_samples_too():
     assert order.push(speed(5)) == []
     assert order.push(gyro(60)) == [gyro(0), speed(5), gyro(10)]
     assert order.push(speed(8)) == [speed(8)]  # later than the window: released at once
+
+
+def test_the_clock_starts_at_the_first_stamp_that_is_no_glitch():
+    """Stamps of 0 and a stale one before a 10 Hz stream: the stream's first stamp."""
+    t0 = 1_700_000_000 * 1_000_000_000
+    clock = ClockStart()
+    assert clock.start_ns() is None
+    for stamp in [t0 + k * 100 * MS for k in range(500)] + [0, 0, t0 - 30_000 * MS]:
+        clock.add(stamp)
+    assert clock.start_ns() == t0
+    short = ClockStart()
+    for stamp in (5, 3, 9):
+        short.add(stamp)
+    assert short.start_ns() == 3  # too few to tell: the smallest

@@ -270,6 +270,11 @@ def test_first_stamp_is_the_earliest_input_stamp_wherever_it_was_logged(tmp_path
     bag = bags.InputBag(tmp_path / name)
     assert next(bag.samples()).stamp_ns == T0_NS  # the early fix comes later
     assert bag.first_stamp_ns() == min(s.stamp_ns for s in bag.samples()) == early.stamp_ns
+    zero = bags.BagRecord('/imu/data', gyro_spec(GyroSample(0, 0.0)), T0_NS + 30_000_000)
+    glitch = tmp_path / f'glitch_{name}'
+    bags.write_records(glitch, sorted(records + [zero], key=lambda r: r.log_time_ns), storage)
+    glitched = bags.InputBag(glitch)  # a driver's message before its time sync
+    assert glitched.first_stamp_ns() == bags.read_bag(glitch).start_ns == early.stamp_ns
 
 
 def test_reference_heading_merge_tolerance(tmp_path):
