@@ -59,15 +59,14 @@ _REJECTED = frozenset(p for problems in REJECTIONS.values() for p in problems)
 
 @dataclass
 class InputTally:
-    """Samples per input role, zero stamps, the stamp range, GPS fixes withheld by outages."""
+    """Samples per input role, zero stamps, the clock's start and end, GPS fixes withheld."""
 
     outages: Sequence[OutageWindow] = ()
     counts: Counter[str] = field(default_factory=Counter)
     zero_stamps: int = 0
     withheld_fixes: int = 0
-    min_ns: int | None = None
-    max_ns: int | None = None
     clock: ClockStart = field(default_factory=ClockStart)  # the start, glitches left out
+    max_ns: int | None = None
 
     @property
     def total(self) -> int:
@@ -79,8 +78,6 @@ class InputTally:
         self.counts[ROLE_OF[type(sample)]] += 1
         if stamp_ns == 0:
             self.zero_stamps += 1
-        if self.min_ns is None or stamp_ns < self.min_ns:
-            self.min_ns = stamp_ns
         if self.max_ns is None or stamp_ns > self.max_ns:
             self.max_ns = stamp_ns
         self.clock.add(stamp_ns)
