@@ -116,7 +116,8 @@ riss_kfpci_node:
     # the GPS stamps are this much later than the instant they measure (s; a driver that stamps on
     # receipt: its latency), subtracted from them; negative: earlier; range [-1.0, 2.0]
     gnss_stamp_delay_s: 0.0
-    # odometer must read zero this long before the car counts as stopped (s); range [0.0, 60.0]
+    # odometer must read still (zero, or a jitter of a few cm/s) this long before the car counts as
+    # stopped (s); range [0.0, 60.0]
     stop_min_duration_s: 2.0
     # the stop test looks at the gyro rate over this window: its mean and spread (s); range [0.1,
     # 10.0]

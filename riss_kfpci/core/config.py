@@ -249,7 +249,8 @@ class EngineConfig:
 
     # Stop detection (zero angular rate update, heading hold).
     stop_min_duration_s: float = param(
-        2.0, 'odometer must read zero this long before the car counts as stopped (s)', 0.0, 60.0)
+        2.0, 'odometer must read still (zero, or a jitter of a few cm/s) this long before the '
+        'car counts as stopped (s)', 0.0, 60.0)
     stop_window_s: float = param(
         1.0, 'the stop test looks at the gyro rate over this window: its mean and spread (s)',
         0.1, 10.0)

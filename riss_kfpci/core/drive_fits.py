@@ -55,16 +55,17 @@ def _last_at_or_before(stamps: np.ndarray, values: np.ndarray, at: np.ndarray,
     return values[index], fresh
 
 
-def at_rest_mask(gyro_t: np.ndarray, odo_t: np.ndarray, odo_mps: np.ndarray,
+def at_rest_mask(gyro_t: np.ndarray, odo_t: np.ndarray, odo_still: np.ndarray,
                  gps_t: np.ndarray | None, gps_speed_mps: np.ndarray | None,
-                 gps_speed_max_mps: float, max_age_s: float, zero_mps: float) -> np.ndarray:
+                 gps_speed_max_mps: float, max_age_s: float) -> np.ndarray:
     """
     Gyro samples at rest by the odometer and the GPS speed.
 
-    At rest: between two zero odometer readings and, with GPS velocity, between two GPS speeds
-    at most ``gps_speed_max_mps`` (readings at most ``max_age_s`` apart from the sample).
+    At rest: between two odometer readings that read still (``odo_still``, per reading:
+    ``core.stops.still_readings``) and, with GPS velocity, between two GPS speeds at most
+    ``gps_speed_max_mps`` (readings at most ``max_age_s`` apart from the sample).
     """
-    zero = np.abs(odo_mps) <= zero_mps
+    zero = odo_still
     before, fresh = _last_at_or_before(odo_t, zero, gyro_t, max_age_s)
     after, fresh_after = _last_at_or_before(-odo_t[::-1], zero[::-1], -gyro_t, max_age_s)
     mask = before & fresh & after & fresh_after

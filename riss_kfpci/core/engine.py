@@ -276,7 +276,7 @@ class NavigationEngine:
             return self._on_gyro(sample)
         if isinstance(sample, SpeedSample):
             if self._gate.admit_speed(sample):
-                self._stops.observe_odometer(sample.stamp_ns, self._gate.odometer.last_mps)
+                self._stops.observe_odometer(sample.stamp_ns, sample.speed_mps)
                 self._direction.observe_speed(sample.stamp_ns, self._gate.odometer.last_mps)
                 self._gate.odometer.direction = self._direction.sign
                 self.calibration.lag.observe_odometer(sample.stamp_ns / NS_PER_S,

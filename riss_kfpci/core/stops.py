@@ -4,7 +4,9 @@ Stop detection for the zero-angular-rate update (ZARU) and the heading hold.
 The odometer alone cannot tell a stop: OBD speed reads zero below a few km/h while the car
 still creeps and turns. The car counts as stopped only when
 
-- the odometer has read zero for ``stop_min_duration_s``,
+- the odometer has read still for ``stop_min_duration_s``: zero, or (an odometer that jitters at
+  rest, a filtered wheel odometry) readings of at most ``STILL_READING_MAX_MPS`` whose mean over
+  the last ``stop_window_s`` is at most ``STILL_MEAN_SPEED_MPS``,
 - a recent GPS speed, if any, is below ``stop_gnss_speed_max_mps``, and
 - the gyro's own statistics over the last ``stop_window_s`` say so: the window's mean rate, less
   the bias estimate and the Earth rate, lies within ``stop_test_sigmas`` of what the at-rest
@@ -24,6 +26,8 @@ from collections import deque
 from dataclasses import dataclass
 import math
 
+import numpy as np
+
 from riss_kfpci.core.config import EngineConfig
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import EARTH_RATE_RADPS
@@ -33,6 +37,11 @@ GNSS_SPEED_MAX_AGE_S = 2.0  # a GPS speed older than this says nothing about a s
 REST_NOISE_PRIOR_BLOCKS = 10     # the configured density weighs as much as this many windows
 REST_NOISE_MEMORY_BLOCKS = 600   # the learned density follows changes over this many windows
 MIN_WINDOW_SAMPLES = 5  # a window spans at least this many gyro samples (a slow gyro)
+# An odometer that never reads exactly zero at rest (noise of a few cm/s) is still when its
+# readings stay small and average to under a few cm/s over the window; a real creep (OBD's 0.3-1
+# m/s under the cut-off, a wheel odometer's) is above both.
+STILL_READING_MAX_MPS = 0.2
+STILL_MEAN_SPEED_MPS = 0.05
 
 
 def chi_square_ratio(dof: int, sigmas: float) -> float:
@@ -129,6 +138,44 @@ class _Window:
         return n, mean + self.offset, variance, dt_s
 
 
+class StillOdometer:
+    """
+    Whether the odometer reads still: zero, or a jitter of a few cm/s at rest.
+
+    A reading at or below ``STANDSTILL_SPEED_MPS`` is still; one above ``STILL_READING_MAX_MPS``
+    is motion; between the two the readings of the last ``window_s`` (this one included) must
+    average at most ``STILL_MEAN_SPEED_MPS`` in magnitude. An OBD-II odometer (zero, or a km/h
+    and more) reads still exactly when it reads zero.
+    """
+
+    def __init__(self, window_s: float):
+        self.window_ns = round(window_s * NS_PER_S)
+        self._readings: deque[tuple[int, float]] = deque()  # (stamp, |m/s|)
+        self._sum_mps = 0.0
+
+    def observe(self, stamp_ns: int, speed_mps: float) -> bool:
+        """Take a reading (stamps increasing; m/s, negative reversing); whether it reads still."""
+        magnitude = abs(speed_mps)
+        readings = self._readings
+        if magnitude > STILL_READING_MAX_MPS:
+            readings.clear()
+            self._sum_mps = 0.0
+            return False
+        readings.append((stamp_ns, magnitude))
+        self._sum_mps += magnitude
+        while len(readings) > 1 and readings[0][0] <= stamp_ns - self.window_ns:
+            self._sum_mps -= readings.popleft()[1]
+        return (magnitude <= STANDSTILL_SPEED_MPS
+                or self._sum_mps / len(readings) <= STILL_MEAN_SPEED_MPS)
+
+
+def still_readings(odo_t_s: np.ndarray, odo_mps: np.ndarray, window_s: float) -> np.ndarray:
+    """``StillOdometer``'s verdict on each reading of a recorded drive (times in s)."""
+    still = StillOdometer(window_s)
+    return np.array([still.observe(round(t * NS_PER_S), float(v))
+                     for t, v in zip(odo_t_s, odo_mps)], dtype=bool)
+
+
 class StopDetector:
     """The stop test, the learned at-rest noise, and the zero-rate samples of a stop."""
 
@@ -145,7 +192,8 @@ class StopDetector:
         """Forget the stop in progress and the samples collected (a restart of navigation)."""
         self.stationary = False
         self._ended_by_gyro = False  # the last test failed on the gyro's statistics
-        self._zero_speed_since_ns: int | None = None
+        self._zero_speed_since_ns: int | None = None  # the odometer still since
+        self._still = StillOdometer(self.config.stop_window_s)
         self._gnss_speed: tuple[int, float] | None = None  # (stamp, m/s) of the last velocity
         self._window.clear()
         self._block.clear()
@@ -161,10 +209,11 @@ class StopDetector:
     def reconfigure(self, config: EngineConfig) -> None:
         """Take new parameters (what was learned kept, the at-rest noise's prior too)."""
         self.config = config
+        self._still.window_ns = round(config.stop_window_s * NS_PER_S)
 
     def observe_odometer(self, stamp_ns: int, speed_mps: float) -> None:
-        """An accepted odometer reading (m/s, negative reversing)."""
-        if abs(speed_mps) <= STANDSTILL_SPEED_MPS:
+        """An accepted odometer reading as read (m/s, negative reversing; no offset added)."""
+        if self._still.observe(stamp_ns, speed_mps):
             if self._zero_speed_since_ns is None:
                 self._zero_speed_since_ns = stamp_ns
         else:

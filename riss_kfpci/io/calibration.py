@@ -63,7 +63,6 @@ from riss_kfpci.core.inputs import (
     gyro_rate_problem,
     specific_force_out_of_range,
     speed_problem,
-    STANDSTILL_SPEED_MPS,
 )
 from riss_kfpci.core.mount import (
     MAX_GRAVITY_MPS2,
@@ -75,6 +74,7 @@ from riss_kfpci.core.mount import (
 )
 from riss_kfpci.core.plausibility import GnssDelay, SensorPlausibility
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, GyroSample, Sample, SpeedSample
+from riss_kfpci.core.stops import still_readings
 from riss_kfpci.core.thermal import SlopeFit, ThermalState
 
 MIN_SPAN_S = 60.0           # a shorter bag cannot show stops and driving
@@ -320,9 +320,10 @@ def calibrate(drive: Drive, config: EngineConfig,
     dt = float(np.median(np.diff(drive.gyro_t)))
     has_velocity = drive.vel_t.size > 0
     vel_speed = np.hypot(drive.vel_east_mps, drive.vel_north_mps)
-    at_rest = at_rest_mask(drive.gyro_t, drive.odo_t, drive.odo_mps,
+    at_rest = at_rest_mask(drive.gyro_t, drive.odo_t,
+                           still_readings(drive.odo_t, drive.odo_mps, config.stop_window_s),
                            drive.vel_t if has_velocity else None, vel_speed,
-                           config.stop_gnss_speed_max_mps, READING_AGE_S, STANDSTILL_SPEED_MPS)
+                           config.stop_gnss_speed_max_mps, READING_AGE_S)
     up, up_source = _up(drive, at_rest, config)
     yaw = drive.rates @ np.array(up)
     segments = stationary_segments(drive.gyro_t, yaw, at_rest, dt, MIN_STOP_S)

@@ -97,10 +97,10 @@ def test_at_rest_needs_zero_odometer_and_low_gps_speed_on_both_sides():
     odo_t = np.arange(0.0, 21.0)
     odo = np.where((odo_t >= 5) & (odo_t <= 15), 0.0, 3.0)
     gps_speed = np.where(odo_t >= 12, 0.5, 0.05)
-    mask = at_rest_mask(gyro_t, odo_t, odo, odo_t, gps_speed, 0.3, 2.0, 0.01)
+    mask = at_rest_mask(gyro_t, odo_t, np.abs(odo) <= 0.01, odo_t, gps_speed, 0.3, 2.0)
     rest = gyro_t[mask]
     assert rest.min() == pytest.approx(5.0) and rest.max() == pytest.approx(11.0)
-    no_gps = at_rest_mask(gyro_t, odo_t, odo, None, None, 0.3, 2.0, 0.01)
+    no_gps = at_rest_mask(gyro_t, odo_t, np.abs(odo) <= 0.01, None, None, 0.3, 2.0)
     assert gyro_t[no_gps].max() == pytest.approx(15.0)
 
 

@@ -52,6 +52,54 @@ def test_a_stop_at_rest_is_found_once_the_odometer_read_zero_long_enough():
     assert not run(stops, rates[:1], start_s=10.0)[0]
 
 
+def interleaved(stops: StopDetector, rates, readings_mps, readings_dt_s: float) -> list[bool]:
+    """The stop test at 10 Hz gyro samples with odometer readings every ``readings_dt_s``."""
+    decisions, next_reading = [], 0
+    for k, rate in enumerate(rates):
+        stamp = round(k * DT_S * NS)
+        while (next_reading < len(readings_mps)
+               and round(next_reading * readings_dt_s * NS) <= stamp):
+            stops.observe_odometer(round(next_reading * readings_dt_s * NS),
+                                   float(readings_mps[next_reading]))
+            next_reading += 1
+        stopped = stops.test(stamp, float(rate), BIAS, BIAS_VARIANCE, LAT)
+        stops.stationary = stopped
+        if stopped:
+            stops.hold(stamp, float(rate), BIAS, LAT, DT_S)
+        decisions.append(stopped)
+    return decisions
+
+
+@pytest.mark.parametrize('signed', [True, False])
+def test_an_odometer_jittering_at_rest_still_tells_a_stop(signed):
+    # A filtered wheel odometry at rest: 20 Hz readings of 0.02 m/s noise, never exactly zero
+    # (as magnitudes when unsigned); the rule of zero readings alone found no stop in it.
+    jitter = np.random.default_rng(5).normal(0.0, 0.02, 400)
+    readings = jitter if signed else np.abs(jitter)
+    rates = BIAS + EARTH + at_rest_noise(CONFIG.gyro_noise_radps, 200, seed=6)
+    decisions = interleaved(StopDetector(CONFIG), rates, readings, 0.05)
+    assert not any(decisions[:20])
+    assert np.mean(decisions[20:]) > 0.97
+
+
+@pytest.mark.parametrize('speed_mps', [0.08, 0.3])
+def test_an_odometer_reading_a_slow_roll_is_not_still(speed_mps):
+    # Steady readings above the mean bound (a creep of a few cm/s or more) are motion.
+    rates = BIAS + EARTH + at_rest_noise(CONFIG.gyro_noise_radps, 100, seed=7)
+    readings = np.full(200, speed_mps) + np.random.default_rng(8).normal(0.0, 0.01, 200)
+    assert not any(interleaved(StopDetector(CONFIG), rates, readings, 0.05))
+
+
+def test_one_reading_above_the_jitter_bound_ends_the_stillness():
+    stops = StopDetector(CONFIG)
+    rates = BIAS + EARTH + at_rest_noise(CONFIG.gyro_noise_radps, 100, seed=9)
+    readings = np.full(200, 0.01)
+    readings[120] = 0.25  # at 6 s: the car sets off
+    decisions = interleaved(stops, rates, readings, 0.05)
+    assert all(decisions[25:60])
+    assert not any(decisions[60:80])  # 2 s of still readings again before a stop
+
+
 @pytest.mark.parametrize('turn_rate_deg_s', [0.5, -0.5, 1.2])
 def test_a_creeping_turn_with_the_odometer_at_zero_is_never_a_stop(turn_rate_deg_s):
     stops = StopDetector(CONFIG)

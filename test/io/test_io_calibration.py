@@ -540,6 +540,21 @@ def test_gps_stamped_late_is_measured_and_written():
     assert 'gnss_stamp_delay_s' not in calibrate(simulated(5, 1200.0)[1], EngineConfig()).entries
 
 
+def test_an_odometer_jittering_at_rest_still_gives_the_stretches_at_rest():
+    """Readings of a few cm/s at rest (never exactly zero) read still (core.stops)."""
+    drive, clean = calibrated(1)
+    rng = np.random.default_rng(4)
+
+    def jittering(sample):
+        if isinstance(sample, SpeedSample) and sample.speed_mps == 0.0:
+            return dataclasses.replace(sample, speed_mps=float(rng.normal(0.0, 0.015)))
+        return sample
+
+    cal = calibrate(record(map(jittering, drive.samples())), EngineConfig())
+    assert cal.stop_time_s >= 0.9 * clean.stop_time_s
+    assert cal.noise.white_radps == pytest.approx(clean.noise.white_radps, rel=0.1)
+
+
 def test_a_speed_in_km_per_h_is_warned_about():
     """The odometer 3.6 times the GPS speed: a warning that names km/h."""
     drive, _ = simulated(2)
