@@ -46,7 +46,6 @@ from riss_kfpci.core.inputs import (
     GyroAdmission,
     InputGate,
     MAX_EXTRAPOLATION_S,
-    STANDSTILL_SPEED_MPS,
 )
 from riss_kfpci.core.kfpci import KfPci, NoPci, PciComponent
 from riss_kfpci.core.measurements import (
@@ -675,11 +674,9 @@ class NavigationEngine:
                                   velocity.std_mps)
 
     def _at_rest(self, stamp_ns: int) -> bool:
-        """Whether the odometer reads zero (recently): the IMU then senses gravity alone."""
-        odometer = self._gate.odometer
-        return (odometer.last_stamp_ns is not None
-                and abs(odometer.last_mps) <= STANDSTILL_SPEED_MPS
-                and odometer.age_s(stamp_ns) <= self.config.speed_timeout_s)
+        """Whether the odometer reads still (recently): the IMU then senses gravity alone."""
+        return (self._stops.odometer_still
+                and self._gate.odometer.age_s(stamp_ns) <= self.config.speed_timeout_s)
 
     # ---------------------------------------------------------------------------- the filter
 

@@ -206,6 +206,11 @@ class StopDetector:
         self._stop_start_ns = 0         # the first one's stamp
         self._stop_confirmed = True     # and whether GPS saw every one of them stopped
 
+    @property
+    def odometer_still(self) -> bool:
+        """Whether the last odometer reading read still (``StillOdometer``)."""
+        return self._zero_speed_since_ns is not None
+
     def reconfigure(self, config: EngineConfig) -> None:
         """Take new parameters (what was learned kept, the at-rest noise's prior too)."""
         self.config = config

@@ -35,6 +35,7 @@ from riss_kfpci.core.samples import (
     TemperatureSample,
 )
 from riss_kfpci.io import bags
+from riss_kfpci.io.foreign import remount_imu
 from riss_kfpci.io.metrics import error_series, track_from_poses
 from riss_kfpci.io.outages import place_outages, PlacementRule
 from riss_kfpci.io.serializer import check_solution
@@ -368,20 +369,24 @@ def test_a_creeping_turn_at_obd_zero_is_never_a_stop(creeping):
     assert not np.any(stationary & turning)  # the odometer-only test: 420 such samples
 
 
-def test_true_stops_are_found_with_obd_speed(creeping):
-    run, _ = creeping
-    speed = run.drive.truth_speed_mps
-    index = np.round(run.t_s / 0.01).astype(int)
-    stopped_long = np.zeros(speed.size, dtype=bool)  # at rest for 3 s and more
-    at_rest = speed == 0.0
+def stopped_3_s(truth_speed_mps: np.ndarray) -> np.ndarray:
+    """The 100 Hz truth samples at rest for 3 s and more."""
+    at_rest = truth_speed_mps == 0.0
+    stopped = np.zeros(at_rest.size, dtype=bool)
     run_start = 0
-    for k in range(speed.size):
+    for k in range(at_rest.size):
         if not at_rest[k]:
             run_start = k + 1
         elif k - run_start >= 300:
-            stopped_long[k] = True
+            stopped[k] = True
+    return stopped
+
+
+def test_true_stops_are_found_with_obd_speed(creeping):
+    run, _ = creeping
+    index = np.round(run.t_s / 0.01).astype(int)
     stationary = np.array([s.stationary for s in run.solutions])
-    inside = stopped_long[index] & (run.t_s > 31.0)
+    inside = stopped_3_s(run.drive.truth_speed_mps)[index] & (run.t_s > 31.0)
     assert np.mean(stationary[inside]) > 0.9
 
 
@@ -403,6 +408,43 @@ def test_outages_with_creeping_turns_stay_bounded(creeping):
                                   < 3.0 * run.std_north_m[inside]))
     assert max(maxima) < 16.0 and np.mean(maxima) < 9.0
     assert np.mean(inside_3_sigma) > 0.95
+
+
+def jittering_wheel_odometer(drive, seed: int) -> list:
+    """The drive's samples with a 20 Hz signed odometer of 0.02 m/s noise, at rest too."""
+    t_s = np.arange(0.0, drive.duration_s, 0.05)
+    noise = np.random.default_rng(seed).normal(0.0, 0.02, t_s.size)
+    speed = np.interp(t_s, drive.truth_t_s, drive.truth_speed_mps) + noise
+    samples = [s for s in drive.samples() if not isinstance(s, SpeedSample)]
+    samples += [SpeedSample(drive.stamp_ns(t), float(v)) for t, v in zip(t_s, speed)]
+    return sorted(samples, key=lambda s: s.stamp_ns)
+
+
+def test_an_odometer_jittering_at_rest_gives_the_stops_and_the_mount_at_rest():
+    """
+    Never exactly zero at rest: still all the same (core.stops), for stops and the IMU mount.
+
+    The rule of zero readings found no stop in such an odometer.
+    """
+    drive = simulate_drive(seed=11, duration_s=400.0,
+                           config=dataclasses.replace(NO_JUMPS, accelerometer=True))
+    samples = remount_imu(jittering_wheel_odometer(drive, seed=3), math.pi, 0.0)
+    engine = NavigationEngine()
+    first_motion_s = drive.truth_t_s[np.argmax(drive.truth_speed_mps > 0.0)]
+    for sample in samples:
+        if sample.stamp_ns >= drive.stamp_ns(first_motion_s):
+            break
+        engine.process(sample)
+    assert engine.status().imu_mount_source == 'gravity'  # from the first stop
+    solutions = [s for s in map(NavigationEngine().process, samples) if s is not None]
+    t_s = np.array([(s.stamp_ns - drive.start_ns) / NS_PER_S for s in solutions])
+    index = np.minimum(np.round(t_s / 0.01).astype(int), drive.truth_t_s.size - 1)
+    stationary = np.array([s.stationary for s in solutions])
+    inside = stopped_3_s(drive.truth_speed_mps)[index]
+    assert inside.sum() > 500
+    assert np.mean(stationary[inside]) > 0.9
+    # in a pull-away, until the next reading above 0.2 m/s (measured: at most 0.17 m/s)
+    assert np.max(drive.truth_speed_mps[index][stationary]) < 0.2
 
 
 # ------------------------------------------------------------------------ sensor estimation
