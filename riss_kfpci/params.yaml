@@ -116,6 +116,12 @@ riss_kfpci_node:
     # the GPS stamps are this much later than the instant they measure (s; a driver that stamps on
     # receipt: its latency), subtracted from them; negative: earlier; range [-1.0, 2.0]
     gnss_stamp_delay_s: 0.0
+    # the GPS antenna lies this far ahead of the vehicle frame (m; base_link, the rear axle of a
+    # car, where the velocity points along the heading): fixes and velocities are moved to the
+    # vehicle frame (in turns the antenna moves sideways by yaw rate x this); range [-20.0, 20.0]
+    gnss_antenna_forward_m: 0.0
+    # the GPS antenna lies this far left of the vehicle frame (m); range [-20.0, 20.0]
+    gnss_antenna_left_m: 0.0
     # odometer must read still (zero, or a jitter of a few cm/s) this long before the car counts as
     # stopped (s); range [0.0, 60.0]
     stop_min_duration_s: 2.0

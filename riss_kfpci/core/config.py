@@ -246,6 +246,13 @@ class EngineConfig:
         0.0, 'the GPS stamps are this much later than the instant they measure (s; a driver '
         'that stamps on receipt: its latency), subtracted from them; negative: earlier',
         -1.0, 2.0)
+    gnss_antenna_forward_m: float = param(
+        0.0, 'the GPS antenna lies this far ahead of the vehicle frame (m; base_link, the rear '
+        'axle of a car, where the velocity points along the heading): fixes and velocities are '
+        'moved to the vehicle frame (in turns the antenna moves sideways by yaw rate x this)',
+        -20.0, 20.0)
+    gnss_antenna_left_m: float = param(
+        0.0, 'the GPS antenna lies this far left of the vehicle frame (m)', -20.0, 20.0)
 
     # Stop detection (zero angular rate update, heading hold).
     stop_min_duration_s: float = param(

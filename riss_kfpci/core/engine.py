@@ -35,12 +35,16 @@ from riss_kfpci.core.config import EngineConfig, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.direction import TravelDirection
 from riss_kfpci.core.error_model import IDX, make_error_model
+from riss_kfpci.core.frames import azimuth_from_velocity
 from riss_kfpci.core.gnss import (
     altitude_problem,
+    fix_at_vehicle,
     GatedFixes,
     GnssDecimator,
     ReturningFixes,
     std_or_default,
+    velocity_at_vehicle,
+    velocity_problem,
 )
 from riss_kfpci.core.inputs import (
     GyroAdmission,
@@ -281,10 +285,10 @@ class NavigationEngine:
                 self.calibration.lag.observe_odometer(sample.stamp_ns / NS_PER_S,
                                                       sample.speed_mps)
         elif isinstance(sample, GnssFix):
-            self._on_fix(self._measured_at(sample))
+            self._on_fix(self._fix_at_vehicle(self._measured_at(sample)))
             self._filter.refresh_stds()
         elif isinstance(sample, GnssVelocity):
-            self._on_velocity(self._measured_at(sample))
+            self._on_velocity(self._velocity_at_vehicle(self._measured_at(sample)))
             self._filter.refresh_stds()
         elif isinstance(sample, TemperatureSample):
             problem = (Problem.OUT_OF_ORDER_TEMPERATURE
@@ -432,6 +436,31 @@ class NavigationEngine:
         if delay_s == 0.0:
             return sample
         return replace(sample, stamp_ns=sample.stamp_ns - round(delay_s * NS_PER_S))
+
+    def _fix_at_vehicle(self, fix: GnssFix) -> GnssFix:
+        """The fix of the vehicle frame (``gnss_antenna_*_m``), once the heading is known."""
+        cfg, kf = self.config, self._filter
+        if ((cfg.gnss_antenna_forward_m == 0.0 and cfg.gnss_antenna_left_m == 0.0)
+                or kf.nav is None or not kf.heading_initialized
+                or not (math.isfinite(fix.lat_rad) and math.isfinite(fix.lon_rad))):
+            return fix
+        return fix_at_vehicle(fix, kf.nav.azimuth_rad, cfg.gnss_antenna_forward_m,
+                              cfg.gnss_antenna_left_m)
+
+    def _velocity_at_vehicle(self, velocity: GnssVelocity) -> GnssVelocity:
+        """
+        The velocity of the vehicle frame: the antenna's less its turning about it.
+
+        The heading is the filter's, or before it is known the velocity's own course.
+        """
+        cfg, kf = self.config, self._filter
+        if ((cfg.gnss_antenna_forward_m == 0.0 and cfg.gnss_antenna_left_m == 0.0)
+                or velocity_problem(velocity) is not None):
+            return velocity
+        azimuth = (kf.nav.azimuth_rad if kf.nav is not None and kf.heading_initialized
+                   else azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps))
+        return velocity_at_vehicle(velocity, azimuth, self._compensated_rate,
+                                   cfg.gnss_antenna_forward_m, cfg.gnss_antenna_left_m)
 
     def _on_fix(self, fix: GnssFix) -> None:
         cfg = self.config

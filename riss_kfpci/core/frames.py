@@ -36,6 +36,12 @@ def azimuth_from_velocity(v_east_mps: float, v_north_mps: float) -> float:
     return wrap_two_pi(math.atan2(v_east_mps, v_north_mps))
 
 
+def body_to_enu(forward: float, left: float, azimuth_rad: float) -> tuple[float, float]:
+    """A vehicle-frame vector (forward, left) in (east, north) at azimuth A."""
+    sin_a, cos_a = math.sin(azimuth_rad), math.cos(azimuth_rad)
+    return forward * sin_a - left * cos_a, forward * cos_a + left * sin_a
+
+
 def yaw_to_quaternion(yaw_rad: float) -> tuple[float, float, float, float]:
     """Planar yaw -> quaternion (x, y, z, w)."""
     half = 0.5 * yaw_rad

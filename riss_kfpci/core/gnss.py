@@ -1,7 +1,7 @@
 """GPS validity: fix status, finite values, covariance, chi-square gate, simulated outages."""
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import Iterable, Iterator, Sequence
 
@@ -9,6 +9,8 @@ import numpy as np
 from scipy.special import chdtri
 
 from riss_kfpci.core.constants import NS_PER_S
+from riss_kfpci.core.earth import LocalTangentPlane
+from riss_kfpci.core.frames import body_to_enu
 from riss_kfpci.core.problems import Problem
 from riss_kfpci.core.samples import GnssFix, GnssVelocity, Sample
 
@@ -80,6 +82,28 @@ def altitude_problem(alt_m: float) -> Problem | None:
     if not MIN_ALTITUDE_M <= alt_m <= MAX_ALTITUDE_M:
         return Problem.ALTITUDE_OUT_OF_RANGE
     return None
+
+
+def fix_at_vehicle(fix: GnssFix, azimuth_rad: float, forward_m: float,
+                   left_m: float) -> GnssFix:
+    """The antenna's fix moved to the vehicle frame, the antenna (forward, left) of it."""
+    east_m, north_m = body_to_enu(forward_m, left_m, azimuth_rad)
+    lat, lon, _ = LocalTangentPlane(fix.lat_rad, fix.lon_rad, fix.alt_m).to_geodetic(
+        -east_m, -north_m)
+    return replace(fix, lat_rad=float(lat), lon_rad=float(lon))
+
+
+def velocity_at_vehicle(velocity: GnssVelocity, azimuth_rad: float, yaw_rate_radps: float,
+                        forward_m: float, left_m: float) -> GnssVelocity:
+    """
+    The antenna's velocity less its turning about the vehicle frame: v - w x r.
+
+    w is the yaw rate (counter-clockwise about up), r = (forward, left) the antenna's offset:
+    w x r = w (-left, forward) in the vehicle frame.
+    """
+    east, north = body_to_enu(-yaw_rate_radps * left_m, yaw_rate_radps * forward_m, azimuth_rad)
+    return replace(velocity, v_east_mps=velocity.v_east_mps - east,
+                   v_north_mps=velocity.v_north_mps - north)
 
 
 def std_or_default(std: float, default: float, floor: float) -> float:

@@ -234,7 +234,8 @@ class GnssDelay:
     each delay of ``DELAY_GRID_S``; the sums of squares over turning epochs give the delay
     (a parabola through the best three). The pair of an epoch is judged one epoch later, when
     the gyro has covered the shifts. Reported, not applied: the comparison gives the delay of
-    GPS against the gyro, and a gyro that lags (a filtered one) looks the same.
+    GPS against the gyro, and a gyro that lags (a filtered one) looks the same, as does an antenna
+    ahead of the rear axle (in a turn its course leads the heading by about L w / v).
     """
 
     def __init__(self) -> None:
@@ -311,7 +312,8 @@ class GnssDelay:
         if delay_s is None or abs(delay_s) < MIN_DELAY_S or self.gain() < MIN_DELAY_GAIN:
             return None
         late, why = (('later', 'stamped on receipt?') if delay_s > 0.0
-                     else ('earlier', 'or the gyro lags (a filtered one)?'))
+                     else ('earlier', 'or the gyro lags (a filtered one), or the antenna is '
+                           'ahead of the rear axle (gnss_antenna_forward_m)?'))
         return Verdict(Problem.GPS_STAMP_DELAY,
                        f"the GPS stamps are {abs(delay_s):.2f} s {late} than the gyro's "
                        f'(its courses against the yaw rate over {self.epochs} turning epochs):'

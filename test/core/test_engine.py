@@ -23,6 +23,7 @@ from riss_kfpci.core.config import EngineConfig, ErrorModelKind, Method
 from riss_kfpci.core.constants import NS_PER_S
 from riss_kfpci.core.earth import LocalTangentPlane, meridian_radius_m, normal_radius_m
 from riss_kfpci.core.engine import NavigationEngine
+from riss_kfpci.core.frames import wrap_pi
 from riss_kfpci.core.gnss import drop_gnss_in_outages, OutageWindow
 from riss_kfpci.core.problems import Problem, ProblemLog, Severity
 from riss_kfpci.core.replay import iter_offline, run_offline
@@ -445,6 +446,61 @@ def test_an_odometer_jittering_at_rest_gives_the_stops_and_the_mount_at_rest():
     assert np.mean(stationary[inside]) > 0.9
     # in a pull-away, until the next reading above 0.2 m/s (measured: at most 0.17 m/s)
     assert np.max(drive.truth_speed_mps[index][stationary]) < 0.2
+
+
+def with_antenna_ahead(drive, forward_m: float) -> list:
+    """The drive's GPS measured at an antenna forward_m ahead of the vehicle frame."""
+    samples = []
+    for sample in drive.samples():
+        if isinstance(sample, (GnssFix, GnssVelocity)):
+            k = min(round((sample.stamp_ns - drive.start_ns) / NS_PER_S / 0.01),
+                    drive.truth_t_s.size - 2)
+            azimuth, rate = drive.truth_azimuth_rad[k], drive.truth_yaw_rate_radps[k]
+            if isinstance(sample, GnssFix):
+                plane = LocalTangentPlane(sample.lat_rad, sample.lon_rad, sample.alt_m)
+                lat, lon, _ = plane.to_geodetic(forward_m * math.sin(azimuth),
+                                                forward_m * math.cos(azimuth))
+                sample = dataclasses.replace(sample, lat_rad=float(lat), lon_rad=float(lon))
+            else:  # turning left (rate > 0) the antenna moves to the left of the heading
+                sample = dataclasses.replace(
+                    sample, v_east_mps=sample.v_east_mps - rate * forward_m * math.cos(azimuth),
+                    v_north_mps=sample.v_north_mps + rate * forward_m * math.sin(azimuth))
+        samples.append(sample)
+    return samples
+
+
+def test_an_antenna_ahead_of_the_vehicle_frame_is_moved_back_to_it():
+    """
+    gnss_antenna_forward_m: an antenna 2 m ahead gives what one at the frame does.
+
+    Not set, the solution is the antenna's, 2 m ahead of the frame, and the antenna's sideways
+    speed in turns (yaw rate x 2 m) is taken for a heading error.
+    """
+    drive = simulate_drive(seed=3, duration_s=900.0, config=NO_JUMPS)
+    starts_s = (200.0, 400.0, 600.0, 800.0)
+    windows = [OutageWindow(drive.stamp_ns(t), int(60 * NS_PER_S)) for t in starts_s]
+
+    def figures(samples, config) -> tuple[float, float, float]:
+        """(median error with GPS, rms azimuth error with GPS (deg), outages' mean max)."""
+        solutions = run_offline(samples, config, Method.KF, windows)
+        run = truth_errors(drive, solutions)
+        in_outage = np.any([run.between(t, t + 90.0) for t in starts_s], axis=0)
+        gps = (run.t_s > 100.0) & ~in_outage
+        truth = drive.truth_azimuth_rad[np.round(run.t_s / 0.01).astype(int)]
+        azimuth_error = np.array([wrap_pi(s.azimuth_rad - a) for s, a in zip(solutions, truth)])
+        return (float(np.median(run.horizontal_m[gps])),
+                math.degrees(float(np.sqrt(np.mean(azimuth_error[gps] ** 2)))),
+                float(np.mean([np.max(run.horizontal_m[run.between(t, t + 60.0)])
+                               for t in starts_s])))
+
+    at_frame = figures(drive.samples(), EngineConfig())
+    ahead = with_antenna_ahead(drive, 2.0)
+    not_set = figures(ahead, EngineConfig())
+    moved = figures(ahead, EngineConfig(gnss_antenna_forward_m=2.0))
+    # measured: 1.70 m, 0.34 deg, 5.80 m at the frame; 1.93 m, 0.59 deg, 5.47 m not set
+    assert moved == pytest.approx(at_frame, rel=0.05)
+    assert not_set[0] > at_frame[0] + 0.1
+    assert not_set[1] > 1.4 * at_frame[1]
 
 
 # ------------------------------------------------------------------------ sensor estimation

@@ -8,6 +8,7 @@ import pytest
 from riss_kfpci.core.frames import (
     azimuth_from_velocity,
     azimuth_to_yaw,
+    body_to_enu,
     quaternion_to_yaw,
     wrap_pi,
     wrap_two_pi,
@@ -122,3 +123,15 @@ def test_azimuth_from_velocity_quadrants(v_east, v_north, azimuth_deg):
     speed = math.hypot(v_east, v_north)
     assert speed * math.sin(azimuth) == pytest.approx(v_east, abs=1e-12)
     assert speed * math.cos(azimuth) == pytest.approx(v_north, abs=1e-12)
+
+
+@pytest.mark.parametrize('azimuth_deg, forward_enu, left_enu', [
+    (0.0, (0.0, 1.0), (-1.0, 0.0)),    # facing north: left is west
+    (90.0, (1.0, 0.0), (0.0, 1.0)),    # facing east: left is north
+    (180.0, (0.0, -1.0), (1.0, 0.0)),  # facing south: left is east
+])
+def test_body_to_enu_turns_forward_and_left_by_the_azimuth(azimuth_deg, forward_enu,
+                                                            left_enu):
+    azimuth = math.radians(azimuth_deg)
+    assert body_to_enu(1.0, 0.0, azimuth) == pytest.approx(forward_enu, abs=1e-12)
+    assert body_to_enu(0.0, 1.0, azimuth) == pytest.approx(left_enu, abs=1e-12)

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from riss_kfpci.core.earth import horizontal_distance_m, LocalTangentPlane
 from riss_kfpci.core.gnss import (
     chi_square_gate,
     drop_gnss_in_outages,
+    fix_at_vehicle,
     fix_problem,
     GatedFixes,
     GnssDecimator,
@@ -16,6 +18,7 @@ from riss_kfpci.core.gnss import (
     OutageWindow,
     ReturningFixes,
     STATUS_FIX,
+    velocity_at_vehicle,
     velocity_problem,
 )
 from riss_kfpci.core.problems import Problem
@@ -179,3 +182,29 @@ def test_a_faster_receiver_is_decimated_to_about_the_interval():
     loop = GnssDecimator(1.0)
     assert loop.keep(50 * 1_000_000_000) and loop.keep(10 * 1_000_000_000)  # older: kept
     assert not loop.keep(10 * 1_000_000_000 + 100_000_000)
+
+
+@pytest.mark.parametrize('azimuth_deg', [0.0, 37.0, 90.0, 200.0])
+def test_a_fix_moves_from_the_antenna_to_the_vehicle_frame(azimuth_deg):
+    """1.5 m ahead and 0.4 m left of the vehicle frame: back by that, turned by the heading."""
+    antenna = GnssFix(0, math.radians(44.23), math.radians(-76.5), 90.0)
+    vehicle = fix_at_vehicle(antenna, math.radians(azimuth_deg), 1.5, 0.4)
+    plane = LocalTangentPlane(vehicle.lat_rad, vehicle.lon_rad, vehicle.alt_m)
+    east, north = plane.to_enu(antenna.lat_rad, antenna.lon_rad)[:2]
+    a = math.radians(azimuth_deg)
+    forward = east * math.sin(a) + north * math.cos(a)
+    left = -east * math.cos(a) + north * math.sin(a)
+    assert (forward, left) == pytest.approx((1.5, 0.4), abs=1e-6)
+    assert horizontal_distance_m(antenna.lat_rad, antenna.lon_rad, vehicle.lat_rad,
+                                 vehicle.lon_rad) == pytest.approx(math.hypot(1.5, 0.4), rel=1e-4)
+
+
+def test_a_velocity_loses_the_antennas_turning_about_the_vehicle_frame():
+    """Turning left at 0.3 rad/s facing north, an antenna 1.5 m ahead moves west at 0.45 m/s."""
+    antenna = GnssVelocity(0, -0.45, 5.0, 0.1)
+    vehicle = velocity_at_vehicle(antenna, 0.0, 0.3, 1.5, 0.0)
+    assert (vehicle.v_east_mps, vehicle.v_north_mps) == pytest.approx((0.0, 5.0), abs=1e-12)
+    # 1 m left of the frame, turning left: the antenna lags, 0.3 m/s slower forward
+    beside = velocity_at_vehicle(GnssVelocity(0, 0.0, 4.7, 0.1), 0.0, 0.3, 0.0, 1.0)
+    assert (beside.v_east_mps, beside.v_north_mps) == pytest.approx((0.0, 5.0), abs=1e-12)
+    assert vehicle.std_mps == 0.1
