@@ -1,7 +1,7 @@
 """
 What a recorded drive says about its sensors, from the inputs alone (the calibrate tool's maths).
 
-- ``stationary_segments``: stretches at rest, where the odometer reads zero, the GPS speed (where
+- ``stationary_segments``: stretches at rest, where the odometer reads still, the GPS speed (where
   the bag has GPS velocity) is near zero and the gyro is steady (no 1 s block mean far from the
   stretch's median, in units of the blocks' own robust spread).
 - ``odometer_lag``: the lag L and scale k with GPS speed ~ k |odometer(t + L)|, over a grid of
@@ -65,9 +65,8 @@ def at_rest_mask(gyro_t: np.ndarray, odo_t: np.ndarray, odo_still: np.ndarray,
     ``core.stops.still_readings``) and, with GPS velocity, between two GPS speeds at most
     ``gps_speed_max_mps`` (readings at most ``max_age_s`` apart from the sample).
     """
-    zero = odo_still
-    before, fresh = _last_at_or_before(odo_t, zero, gyro_t, max_age_s)
-    after, fresh_after = _last_at_or_before(-odo_t[::-1], zero[::-1], -gyro_t, max_age_s)
+    before, fresh = _last_at_or_before(odo_t, odo_still, gyro_t, max_age_s)
+    after, fresh_after = _last_at_or_before(-odo_t[::-1], odo_still[::-1], -gyro_t, max_age_s)
     mask = before & fresh & after & fresh_after
     if gps_t is not None and gps_speed_mps is not None and gps_t.size:
         slow = gps_speed_mps <= gps_speed_max_mps

@@ -95,7 +95,7 @@ class StopRecord:
 
 @dataclass
 class StopCounts:
-    """Why the odometer's zero readings were or were not taken as stops (gyro samples)."""
+    """Why the odometer's still readings were or were not taken as stops (gyro samples)."""
 
     stopped: int = 0
     gyro_mean: int = 0    # the window's mean rate too large: turning
@@ -192,7 +192,7 @@ class StopDetector:
         """Forget the stop in progress and the samples collected (a restart of navigation)."""
         self.stationary = False
         self._ended_by_gyro = False  # the last test failed on the gyro's statistics
-        self._zero_speed_since_ns: int | None = None  # the odometer still since
+        self._still_since_ns: int | None = None  # the odometer still since
         self._still = StillOdometer(self.config.stop_window_s)
         self._gnss_speed: tuple[int, float] | None = None  # (stamp, m/s) of the last velocity
         self._window.clear()
@@ -209,7 +209,7 @@ class StopDetector:
     @property
     def odometer_still(self) -> bool:
         """Whether the last odometer reading read still (``StillOdometer``)."""
-        return self._zero_speed_since_ns is not None
+        return self._still_since_ns is not None
 
     def reconfigure(self, config: EngineConfig) -> None:
         """Take new parameters (what was learned kept, the at-rest noise's prior too)."""
@@ -219,10 +219,10 @@ class StopDetector:
     def observe_odometer(self, stamp_ns: int, speed_mps: float) -> None:
         """An accepted odometer reading as read (m/s, negative reversing; no offset added)."""
         if self._still.observe(stamp_ns, speed_mps):
-            if self._zero_speed_since_ns is None:
-                self._zero_speed_since_ns = stamp_ns
+            if self._still_since_ns is None:
+                self._still_since_ns = stamp_ns
         else:
-            self._zero_speed_since_ns = None
+            self._still_since_ns = None
             self._window.clear()
             self._block.clear()
 
@@ -248,14 +248,14 @@ class StopDetector:
         :param bias_radps: the filter's gyro bias estimate, ``bias_variance`` its variance.
         """
         config = self.config
-        since_ns = self._zero_speed_since_ns
+        since_ns = self._still_since_ns
         self._ended_by_gyro = False
         if since_ns is None:
             return False
         window = self._window
         window.add(stamp_ns, raw_rate_radps, round(config.stop_window_s * NS_PER_S))
-        zero_s = (stamp_ns - since_ns) / NS_PER_S
-        if (zero_s < config.stop_min_duration_s or zero_s < config.stop_window_s
+        still_s = (stamp_ns - since_ns) / NS_PER_S
+        if (still_s < config.stop_min_duration_s or still_s < config.stop_window_s
                 or len(window.samples) < MIN_WINDOW_SAMPLES):
             return False
         n, mean, variance, dt_s = window.statistics()
