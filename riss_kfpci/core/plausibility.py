@@ -234,17 +234,19 @@ class GnssDelay:
     each delay of ``DELAY_GRID_S``; the sums of squares over turning epochs give the delay
     (a parabola through the best three). The pair of an epoch is judged one epoch later, when
     the gyro has covered the shifts. Reported, not applied: the comparison gives the delay of
-    GPS against the gyro, and a gyro that lags (a filtered one) looks the same, as does an antenna
-    ahead of the rear axle (in a turn its course leads the heading by about L w / v).
+    GPS against the gyro, and a gyro that lags (a filtered one) looks the same, as does (leading)
+    an antenna ahead of the rear axle (in a turn its course leads the heading by about L w / v).
     """
 
     def __init__(self) -> None:
         self._rotation_rad = 0.0
         self._history: deque[tuple[float, float]] = deque()  # (time_s, rotation so far)
         self._last: tuple[float, float] | None = None  # (time_s, course) of the last epoch
-        self._pending: deque[tuple[float, float, float]] = deque()  # (start, end, change)
+        self._pending: deque[tuple[float, float, float, float]] = deque()
+        # (start, end, course change, GPS speed at the end)
         self._sse = np.zeros(DELAY_GRID_S.size)
         self.epochs = 0
+        self._speed_sum_mps = 0.0  # of the turning epochs counted
 
     def observe_gyro(self, time_s: float, rate_radps: float, dt_s: float) -> None:
         """A yaw rate (rad/s, counter-clockwise about up) over the dt_s before time_s."""
@@ -271,7 +273,8 @@ class GnssDelay:
             return
         change_rad = math.remainder(course_rad - last[1], math.tau)
         if abs(change_rad) <= math.radians(45.0):
-            self._pending.append((last[0], time_s, change_rad))
+            self._pending.append((last[0], time_s, change_rad,
+                                  math.hypot(v_east_mps, v_north_mps)))
 
     def _judge_pending(self) -> None:
         history = self._history
@@ -279,7 +282,7 @@ class GnssDelay:
             return
         newest_s = history[-1][0]
         while self._pending and self._pending[0][1] - DELAY_GRID_S[0] <= newest_s:
-            start_s, end_s, change_rad = self._pending.popleft()
+            start_s, end_s, change_rad, speed_mps = self._pending.popleft()
             times, rotations = np.array(history).T
             gyro = -(np.interp(end_s - DELAY_GRID_S, times, rotations)
                      - np.interp(start_s - DELAY_GRID_S, times, rotations))
@@ -287,6 +290,7 @@ class GnssDelay:
             if max(abs(change_rad), abs(at_zero)) >= MIN_TURN_EPOCH_RAD:
                 self._sse += (change_rad - gyro) ** 2
                 self.epochs += 1
+                self._speed_sum_mps += speed_mps
 
     def estimate_s(self) -> float | None:
         """The GPS stamps' delay against the gyro (s; None: too few turning epochs yet)."""
@@ -307,14 +311,27 @@ class GnssDelay:
         return 1.0 - float(np.min(self._sse)) / at_zero if at_zero > 0.0 else 0.0
 
     def verdict(self, configured_s: float) -> Verdict | None:
-        """A delay worth setting, or None (``configured_s``: gnss_stamp_delay_s in use)."""
+        """
+        A delay worth naming, or None (``configured_s``: gnss_stamp_delay_s in use).
+
+        Late GPS stamps (a driver stamping on receipt) come with the delay to set. A course that
+        leads the gyro cannot be stamps set before their instant: an antenna ahead of the rear
+        axle (L about the lead times the turns' speed) or a gyro that lags; shifting the stamps
+        by it made the outages worse (an antenna 1.5 m ahead: 4.29 -> 4.84 m at 60 s; Kingston,
+        whose denoised gyro lags 0.14 s: 5-10 %), so none is advised.
+        """
         delay_s = self.estimate_s()
         if delay_s is None or abs(delay_s) < MIN_DELAY_S or self.gain() < MIN_DELAY_GAIN:
             return None
-        late, why = (('later', 'stamped on receipt?') if delay_s > 0.0
-                     else ('earlier', 'or the gyro lags (a filtered one), or the antenna is '
-                           'ahead of the rear axle (gnss_antenna_forward_m)?'))
+        how = f'(its courses against the yaw rate over {self.epochs} turning epochs)'
+        if delay_s > 0.0:
+            return Verdict(Problem.GPS_STAMP_DELAY,
+                           f"the GPS stamps are {delay_s:.2f} s later than the gyro's {how}: "
+                           f'stamped on receipt? set gnss_stamp_delay_s: '
+                           f'{configured_s + delay_s:.2f}')
+        speed_mps = self._speed_sum_mps / self.epochs
         return Verdict(Problem.GPS_STAMP_DELAY,
-                       f"the GPS stamps are {abs(delay_s):.2f} s {late} than the gyro's "
-                       f'(its courses against the yaw rate over {self.epochs} turning epochs):'
-                       f' {why} set gnss_stamp_delay_s: {configured_s + delay_s:.2f}')
+                       f"the GPS course leads the gyro's rotation by {-delay_s:.2f} s in turns "
+                       f'{how}: an antenna about {-delay_s * speed_mps:.1f} m ahead of the rear '
+                       f'axle (turning at {speed_mps:.1f} m/s; set gnss_antenna_forward_m), '
+                       'or a gyro that lags (a filtered one)')

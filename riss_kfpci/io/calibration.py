@@ -266,6 +266,9 @@ class Calibration:
                          'chunks)')
         found.extend(f'{message}; the figures measured against it are not to be trusted'
                      for message in self.input_checks)
+        leads = self.gnss_delay.verdict(0.0)
+        if leads is not None and (self.gnss_delay.estimate_s() or 0.0) < 0.0:
+            found.append(f'{leads.message}: no gnss_stamp_delay_s written')
         fit = self.temperature
         if fit is not None and fit.coefficient_radps_per_k == 0.0:
             found.append('the IMU temperature came in, but the gyro bias against it '
@@ -589,7 +592,7 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
             f'slope {_deg(fit.slope_radps_per_k)}/K, t {fit.t:.3g} with the blocks correlated '
             f'over the bias correlation time, shrunk by (1 - (2 / t)^2)')
     verdict = cal.gnss_delay.verdict(config.gnss_stamp_delay_s)
-    if verdict is not None:
+    if verdict is not None and (cal.gnss_delay.estimate_s() or 0.0) > 0.0:  # late: see verdict
         delay = cal.gnss_delay
         put('gnss_stamp_delay_s', config.gnss_stamp_delay_s + float(delay.estimate_s() or 0.0),
             f'the GPS courses against the yaw rate over {delay.epochs} turning epochs: the '

@@ -25,7 +25,7 @@ LAT0_RAD = math.radians(44.23)
 
 def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
           rate_scale: float = 1.0, gnss_late_s: float = 0.0, speed_mps: float | None = None,
-          velocity_axes=lambda east, north: (east, north)):
+          velocity_axes=lambda east, north: (east, north), antenna_forward_m: float = 0.0):
     """Feed a synthetic drive to a SensorPlausibility; return it."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration_s, GYRO_DT_S)
@@ -49,8 +49,12 @@ def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
             j = k - late  # the GPS velocity of an earlier instant, arriving now
             checker.observe_fix(t[k], lat[j] + 1e-7 * rng.standard_normal(),
                                 lon[j] + 1e-7 * rng.standard_normal())  # 0.6 m noise
-            v_east = speed[j] * math.sin(azimuth[j]) + 0.07 * rng.standard_normal()
-            v_north = speed[j] * math.cos(azimuth[j]) + 0.07 * rng.standard_normal()
+            # an antenna ahead of the rear axle moves left at rate x L in a left turn
+            sideways = rate[j] * antenna_forward_m
+            v_east = (speed[j] * math.sin(azimuth[j]) - sideways * math.cos(azimuth[j])
+                      + 0.07 * rng.standard_normal())
+            v_north = (speed[j] * math.cos(azimuth[j]) + sideways * math.sin(azimuth[j])
+                       + 0.07 * rng.standard_normal())
             checker.observe_velocity(t[k], *velocity_axes(v_east, v_north),
                                      speed_scale * speed[k])
     return checker
@@ -87,6 +91,24 @@ def test_the_gps_stamps_delay_against_the_gyro_is_measured(late_s):
         assert verdict.problem is Problem.GPS_STAMP_DELAY and delay.gain() > 0.3
         said = re.search(r'set gnss_stamp_delay_s: ([0-9.]+)$', verdict.message)
         assert float(said.group(1)) == pytest.approx(0.1 + late_s, abs=0.05)
+
+
+def test_an_antenna_ahead_of_the_rear_axle_is_named_with_its_length():
+    """
+    A course that leads the heading in turns (by about L w / v) is named as the antenna.
+
+    Or a gyro that lags; L from the lead and the turning speed; no stamp shift advised. Here a
+    lead of less than L / v (0.23 s for 0.33 s with 2 m at 6 m/s; 3 m here): the yaw rate of
+    these drives steps at its sign flips, where a lead and a lever arm differ; on simulated
+    drives the length within 0.2 m (test_io_calibration).
+    """
+    delay = drive(12, speed_mps=6.0, antenna_forward_m=3.0).delay
+    assert delay.estimate_s() < -0.25
+    verdict = delay.verdict(configured_s=0.0)
+    assert verdict.problem is Problem.GPS_STAMP_DELAY
+    said = re.search(r'an antenna about ([0-9.]+) m ahead of the rear axle', verdict.message)
+    assert float(said.group(1)) == pytest.approx(-6.0 * delay.estimate_s(), abs=0.05)
+    assert 'set gnss_stamp_delay_s' not in verdict.message
 
 
 @pytest.mark.parametrize('scale, hint', [(3.6, 'km/h instead of m/s?'),

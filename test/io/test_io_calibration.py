@@ -540,6 +540,34 @@ def test_gps_stamped_late_is_measured_and_written():
     assert 'gnss_stamp_delay_s' not in calibrate(simulated(5, 1200.0)[1], EngineConfig()).entries
 
 
+def test_an_antenna_ahead_of_the_rear_axle_is_named_and_no_delay_written():
+    """
+    GPS at an antenna 1.5 m ahead: its course leads in turns (0.26 s), named with its length.
+
+    The stamps shifted by that lead (what was written before) made the outages worse on such
+    drives (docs/measurements.md, "A GPS antenna ahead of the rear axle").
+    """
+    drive, _ = simulated(5, 1200.0)
+    forward_m = 1.5
+
+    def at_antenna(sample):
+        if not isinstance(sample, (GnssFix, GnssVelocity)):
+            return sample
+        k = min(round((sample.stamp_ns - drive.start_ns) / 1e7), drive.truth_t_s.size - 2)
+        azimuth, rate = drive.truth_azimuth_rad[k], drive.truth_yaw_rate_radps[k]
+        if isinstance(sample, GnssVelocity):  # moving left at rate x L in a left turn
+            return dataclasses.replace(
+                sample, v_east_mps=sample.v_east_mps - rate * forward_m * math.cos(azimuth),
+                v_north_mps=sample.v_north_mps + rate * forward_m * math.sin(azimuth))
+        return sample
+
+    cal = calibrate(record(map(at_antenna, drive.samples())), EngineConfig())
+    assert 'gnss_stamp_delay_s' not in cal.entries
+    (said,) = [re.search(r'an antenna about ([0-9.]+) m ahead', w) for w in cal.warnings()
+               if 'leads the gyro' in w]
+    assert float(said.group(1)) == pytest.approx(forward_m, abs=0.2)
+
+
 def test_an_odometer_jittering_at_rest_still_gives_the_stretches_at_rest():
     """Readings of a few cm/s at rest (never exactly zero) read still (core.stops)."""
     drive, clean = calibrated(1)
