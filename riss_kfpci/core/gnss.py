@@ -86,9 +86,15 @@ def altitude_problem(alt_m: float) -> Problem | None:
 
 def fix_at_vehicle(fix: GnssFix, azimuth_rad: float, forward_m: float,
                    left_m: float) -> GnssFix:
-    """The antenna's fix moved to the vehicle frame, the antenna (forward, left) of it."""
+    """
+    The antenna's fix moved to the vehicle frame, the antenna (forward, left) of it.
+
+    At the fix's altitude, or at the ellipsoid when that is one the engine mends (NaN, out of
+    range: ``altitude_problem``), which changes metres of offset by micrometres.
+    """
     east_m, north_m = body_to_enu(forward_m, left_m, azimuth_rad)
-    lat, lon, _ = LocalTangentPlane(fix.lat_rad, fix.lon_rad, fix.alt_m).to_geodetic(
+    alt_m = fix.alt_m if altitude_problem(fix.alt_m) is None else 0.0
+    lat, lon, _ = LocalTangentPlane(fix.lat_rad, fix.lon_rad, alt_m).to_geodetic(
         -east_m, -north_m)
     return replace(fix, lat_rad=float(lat), lon_rad=float(lon))
 

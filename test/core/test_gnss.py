@@ -199,6 +199,15 @@ def test_a_fix_moves_from_the_antenna_to_the_vehicle_frame(azimuth_deg):
                                  vehicle.lon_rad) == pytest.approx(math.hypot(1.5, 0.4), rel=1e-4)
 
 
+@pytest.mark.parametrize('alt_m', [math.nan, -6.4e6, 1e300])
+def test_a_fix_with_an_altitude_the_engine_mends_still_moves_to_the_vehicle_frame(alt_m):
+    """The altitude plays no part: a NaN one had made the moved fix NaN (then rejected)."""
+    antenna = GnssFix(0, math.radians(44.23), math.radians(-76.5), alt_m)
+    vehicle = fix_at_vehicle(antenna, 0.0, 1.5, 0.0)
+    assert horizontal_distance_m(antenna.lat_rad, antenna.lon_rad, vehicle.lat_rad,
+                                 vehicle.lon_rad) == pytest.approx(1.5, rel=1e-4)
+
+
 def test_a_velocity_loses_the_antennas_turning_about_the_vehicle_frame():
     """Turning left at 0.3 rad/s facing north, an antenna 1.5 m ahead moves west at 0.45 m/s."""
     antenna = GnssVelocity(0, -0.45, 5.0, 0.1)
