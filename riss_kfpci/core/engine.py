@@ -44,7 +44,6 @@ from riss_kfpci.core.gnss import (
     ReturningFixes,
     std_or_default,
     velocity_at_vehicle,
-    velocity_problem,
 )
 from riss_kfpci.core.inputs import (
     GyroAdmission,
@@ -438,11 +437,14 @@ class NavigationEngine:
         return replace(sample, stamp_ns=sample.stamp_ns - round(delay_s * NS_PER_S))
 
     def _fix_at_vehicle(self, fix: GnssFix) -> GnssFix:
-        """The fix of the vehicle frame (``gnss_antenna_*_m``), once the heading is known."""
+        """
+        The fix of the vehicle frame (``gnss_antenna_*_m``), once the heading is known.
+
+        A bad fix stays as bad (a NaN position NaN), for ``_on_fix`` to name.
+        """
         cfg, kf = self.config, self._filter
         if ((cfg.gnss_antenna_forward_m == 0.0 and cfg.gnss_antenna_left_m == 0.0)
-                or kf.nav is None or not kf.heading_initialized
-                or not (math.isfinite(fix.lat_rad) and math.isfinite(fix.lon_rad))):
+                or kf.nav is None or not kf.heading_initialized):
             return fix
         return fix_at_vehicle(fix, kf.nav.azimuth_rad, cfg.gnss_antenna_forward_m,
                               cfg.gnss_antenna_left_m)
@@ -451,11 +453,11 @@ class NavigationEngine:
         """
         The velocity of the vehicle frame: the antenna's less its turning about it.
 
-        The heading is the filter's, or before it is known the velocity's own course.
+        The heading is the filter's, or before it is known the velocity's own course. A bad
+        velocity stays as bad, for ``_on_velocity`` to name.
         """
         cfg, kf = self.config, self._filter
-        if ((cfg.gnss_antenna_forward_m == 0.0 and cfg.gnss_antenna_left_m == 0.0)
-                or velocity_problem(velocity) is not None):
+        if cfg.gnss_antenna_forward_m == 0.0 and cfg.gnss_antenna_left_m == 0.0:
             return velocity
         azimuth = (kf.nav.azimuth_rad if kf.nav is not None and kf.heading_initialized
                    else azimuth_from_velocity(velocity.v_east_mps, velocity.v_north_mps))

@@ -264,7 +264,8 @@ class GnssDelay:
         None is paired while not ``rate_known`` (the yaw rate's bias not yet known).
         """
         self._judge_pending()
-        if not rate_known or math.hypot(v_east_mps, v_north_mps) < MIN_TURN_SPEED_MPS:
+        speed_mps = math.hypot(v_east_mps, v_north_mps)
+        if not rate_known or speed_mps < MIN_TURN_SPEED_MPS:
             self._last = None
             return
         course_rad = math.atan2(v_east_mps, v_north_mps)
@@ -273,8 +274,7 @@ class GnssDelay:
             return
         change_rad = math.remainder(course_rad - last[1], math.tau)
         if abs(change_rad) <= math.radians(45.0):
-            self._pending.append((last[0], time_s, change_rad,
-                                  math.hypot(v_east_mps, v_north_mps)))
+            self._pending.append((last[0], time_s, change_rad, speed_mps))
 
     def _judge_pending(self) -> None:
         history = self._history
@@ -310,6 +310,18 @@ class GnssDelay:
         at_zero = self._sse[DELAY_GRID_S.size // 2]
         return 1.0 - float(np.min(self._sse)) / at_zero if at_zero > 0.0 else 0.0
 
+    def _named_s(self) -> float | None:
+        """The delay when it is worth naming (long enough, fitting better than none)."""
+        delay_s = self.estimate_s()
+        if delay_s is None or abs(delay_s) < MIN_DELAY_S or self.gain() < MIN_DELAY_GAIN:
+            return None
+        return delay_s
+
+    def delay_to_set_s(self) -> float | None:
+        """The delay named as late GPS stamps (``verdict``), to add to the configured one."""
+        delay_s = self._named_s()
+        return delay_s if delay_s is not None and delay_s > 0.0 else None
+
     def verdict(self, configured_s: float) -> Verdict | None:
         """
         A delay worth naming, or None (``configured_s``: gnss_stamp_delay_s in use).
@@ -320,8 +332,8 @@ class GnssDelay:
         by it made the outages worse (an antenna 1.5 m ahead: 4.29 -> 4.84 m at 60 s; Kingston,
         whose denoised gyro lags 0.14 s: 5-10 %), so none is advised.
         """
-        delay_s = self.estimate_s()
-        if delay_s is None or abs(delay_s) < MIN_DELAY_S or self.gain() < MIN_DELAY_GAIN:
+        delay_s = self._named_s()
+        if delay_s is None:
             return None
         how = f'(its courses against the yaw rate over {self.epochs} turning epochs)'
         if delay_s > 0.0:

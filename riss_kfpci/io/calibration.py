@@ -266,9 +266,9 @@ class Calibration:
                          'chunks)')
         found.extend(f'{message}; the figures measured against it are not to be trusted'
                      for message in self.input_checks)
-        leads = self.gnss_delay.verdict(0.0)
-        if leads is not None and (self.gnss_delay.estimate_s() or 0.0) < 0.0:
-            found.append(f'{leads.message}: no gnss_stamp_delay_s written')
+        named = self.gnss_delay.verdict(0.0)
+        if named is not None and self.gnss_delay.delay_to_set_s() is None:  # a lead
+            found.append(f'{named.message}: no gnss_stamp_delay_s written')
         fit = self.temperature
         if fit is not None and fit.coefficient_radps_per_k == 0.0:
             found.append('the IMU temperature came in, but the gyro bias against it '
@@ -591,10 +591,10 @@ def _with_entries(cal: Calibration, config: EngineConfig, white: float) -> Calib
             f"the engine's bias against the IMU temperature over {fit.blocks} blocks of 60 s: "
             f'slope {_deg(fit.slope_radps_per_k)}/K, t {fit.t:.3g} with the blocks correlated '
             f'over the bias correlation time, shrunk by (1 - (2 / t)^2)')
-    verdict = cal.gnss_delay.verdict(config.gnss_stamp_delay_s)
-    if verdict is not None and (cal.gnss_delay.estimate_s() or 0.0) > 0.0:  # late: see verdict
-        delay = cal.gnss_delay
-        put('gnss_stamp_delay_s', config.gnss_stamp_delay_s + float(delay.estimate_s() or 0.0),
+    delay = cal.gnss_delay
+    late_s = delay.delay_to_set_s()
+    if late_s is not None:
+        put('gnss_stamp_delay_s', config.gnss_stamp_delay_s + late_s,
             f'the GPS courses against the yaw rate over {delay.epochs} turning epochs: the '
             f'best shift of the stamps (sums of squares {100 * delay.gain():.0f} % below those '
             'of none; a driver that stamps GPS on receipt)')
