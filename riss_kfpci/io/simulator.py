@@ -517,7 +517,7 @@ def simulate_drive(seed: int = 7, duration_s: float = 600.0,
         gps_std_m=gps_std, gps_error_enu_m=error, gps_jump=jump_flag,
         gps_v_east_mps=gps_ve + vel_noise[:, 0], gps_v_north_mps=gps_vn + vel_noise[:, 1],
         ref_t_s=sec_t, ref_lat_rad=ref_lat, ref_lon_rad=ref_lon,
-        ref_alt_m=np.full(m, cfg.alt_m), ref_azimuth_rad=ref_az,
+        ref_alt_m=np.full(sec_t.size, cfg.alt_m), ref_azimuth_rad=ref_az,
         ref_v_east_mps=ref_ve, ref_v_north_mps=ref_vn,
         gps_velocity_std_mps=cfg.gps_velocity_reported_std_mps,
         temperature_t_s=sec_t if temperature is not None else None, temperature_c=temperature)

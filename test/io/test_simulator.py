@@ -371,6 +371,7 @@ def test_a_faster_receiver_samples_the_same_error_processes():
     fast = simulate_drive(seed=3, duration_s=600.0,
                           config=SimulationConfig(gps_dt_s=0.1, gps_jump_mean_interval_s=1e9))
     assert fast.gps_t_s.size == 6001 and fast.ref_t_s.size == 601
+    assert fast.ref_alt_m.size == fast.ref_lat_rad.size == 601  # the reference at 1 Hz
     assert np.allclose(np.diff(fast.gps_t_s), 0.1)
     error = np.hypot(*fast.gps_error_enu_m.T)
     assert 0.8 < np.sqrt(np.mean(error ** 2)) < 2.6  # GM 1.2 m per axis and 0.3 m white
