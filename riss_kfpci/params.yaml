@@ -116,6 +116,10 @@ riss_kfpci_node:
     # the GPS stamps are this much later than the instant they measure (s; a driver that stamps on
     # receipt: its latency), subtracted from them; negative: earlier; range [-1.0, 2.0]
     gnss_stamp_delay_s: 0.0
+    # the IMU stamps are this much later than the instant its rates measure (s; a filtered or CAN
+    # yaw rate, a driver that stamps on receipt), subtracted from them before the inputs are put in
+    # stamp order; negative: earlier; range [-1.0, 1.0]
+    imu_stamp_delay_s: 0.0
     # the GPS antenna lies this far ahead of the vehicle frame (m; base_link, the rear axle of a
     # car, where the velocity points along the heading): fixes and velocities are moved to the
     # vehicle frame (in turns the antenna moves sideways by yaw rate x this); range [-20.0, 20.0]

@@ -246,6 +246,10 @@ class EngineConfig:
         0.0, 'the GPS stamps are this much later than the instant they measure (s; a driver '
         'that stamps on receipt: its latency), subtracted from them; negative: earlier',
         -1.0, 2.0)
+    imu_stamp_delay_s: float = param(
+        0.0, 'the IMU stamps are this much later than the instant its rates measure (s; a '
+        'filtered or CAN yaw rate, a driver that stamps on receipt), subtracted from them '
+        'before the inputs are put in stamp order; negative: earlier', -1.0, 1.0)
     gnss_antenna_forward_m: float = param(
         0.0, 'the GPS antenna lies this far ahead of the vehicle frame (m; base_link, the rear '
         'axle of a car, where the velocity points along the heading): fixes and velocities are '

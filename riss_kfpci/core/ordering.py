@@ -8,9 +8,13 @@ a gyro sample stamped later. Samples are released in the order of the offline re
 (``io.bags.read_bag``: by stamp, ties in ``samples.TIE_RANK`` order) once the gyro stream has
 passed their stamp by ``delay_ns``. With no delay a gyro sample is processed at once and only
 samples stamped ahead of the gyro stream wait; a delay makes the order immune to arrival jitter
-up to that size, at the price of that much output latency.
+up to that size, at the price of that much output latency. Gyro samples are first moved to
+the instant they measure (``imu_stamp_delay_s`` before their stamps: a filtered yaw rate, a
+driver that stamps on receipt), so the order is that of the measurements and the engine's time
+is the vehicle's.
 """
 
+from dataclasses import replace
 import heapq
 import itertools
 
@@ -67,11 +71,13 @@ class StampOrderBuffer:
     :param jump_back_ns: a gyro stamp this far behind the newest one is a jump back in time (a
         bag loop): everything held is released before it.
     :param max_held: bound on the held samples (the gyro silent for long).
+    :param imu_delay_ns: gyro samples are taken as measured this long before their stamps.
     """
 
     def __init__(self, delay_ns: int, hold_limit_ns: int, jump_back_ns: int,
-                 max_held: int = 10000) -> None:
+                 max_held: int = 10000, imu_delay_ns: int = 0) -> None:
         self.delay_ns = delay_ns
+        self.imu_delay_ns = imu_delay_ns
         self.hold_limit_ns = hold_limit_ns
         self.jump_back_ns = jump_back_ns
         self.max_held = max_held
@@ -83,13 +89,16 @@ class StampOrderBuffer:
     def for_inputs(cls, config: EngineConfig, delay_s: float = 0.0) -> 'StampOrderBuffer':
         """The buffer in front of an engine (node and replay): ``delay_s`` behind the gyro."""
         return cls(round(delay_s * NS_PER_S), round(HOLD_LIMIT_S * NS_PER_S),
-                   round(config.time_jump_back_s * NS_PER_S))
+                   round(config.time_jump_back_s * NS_PER_S),
+                   imu_delay_ns=round(config.imu_stamp_delay_s * NS_PER_S))
 
     def __len__(self) -> int:
         return len(self._held)
 
     def push(self, sample: Sample) -> list[Sample]:
         """Add a sample; return the samples to process now, in order."""
+        if self.imu_delay_ns and type(sample) is GyroSample:
+            sample = replace(sample, stamp_ns=sample.stamp_ns - self.imu_delay_ns)
         if not self._held and self.delay_ns == 0:
             # Nothing held and no delay (the replay, the node's default): a sample that need
             # not wait is released at once, without the heap.

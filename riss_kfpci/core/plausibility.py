@@ -322,15 +322,16 @@ class GnssDelay:
         delay_s = self._named_s()
         return delay_s if delay_s is not None and delay_s > 0.0 else None
 
-    def verdict(self, configured_s: float) -> Verdict | None:
+    def verdict(self, configured_s: float, configured_imu_s: float = 0.0) -> Verdict | None:
         """
-        A delay worth naming, or None (``configured_s``: gnss_stamp_delay_s in use).
+        A delay worth naming, or None (the gnss_ and imu_stamp_delay_s in use given).
 
         Late GPS stamps (a driver stamping on receipt) come with the delay to set. A course that
         leads the gyro cannot be stamps set before their instant: an antenna ahead of the rear
-        axle (L about the lead times the turns' speed) or a gyro that lags; shifting the stamps
-        by it made the outages worse (an antenna 1.5 m ahead: 4.29 -> 4.84 m at 60 s; Kingston,
-        whose denoised gyro lags 0.14 s: 5-10 %), so none is advised.
+        axle (L about the lead times the turns' speed) or a gyro that lags (``imu_stamp_delay_s``
+        moves its samples back); shifting the GPS stamps by it made the outages worse (an
+        antenna 1.5 m ahead: 4.29 -> 4.84 m at 60 s; Kingston, whose GPS course leads a gyro that
+        keeps time with the reference's heading by 0.14 s: 5-10 %), so no GPS shift is advised.
         """
         delay_s = self._named_s()
         if delay_s is None:
@@ -346,4 +347,5 @@ class GnssDelay:
                        f"the GPS course leads the gyro's rotation by {-delay_s:.2f} s in turns "
                        f'{how}: an antenna about {-delay_s * speed_mps:.1f} m ahead of the rear '
                        f'axle (turning at {speed_mps:.1f} m/s; set gnss_antenna_forward_m), '
-                       'or a gyro that lags (a filtered one)')
+                       f'or a gyro that lags (a filtered one; set imu_stamp_delay_s: '
+                       f'{configured_imu_s - delay_s:.2f})')

@@ -335,6 +335,7 @@ class NavigationNode(Node):
             self._engine.reconfigure(config, method, training.BackgroundTrainer)
             self._config, self._method = config, method
             self._order.jump_back_ns = round(config.time_jump_back_s * NS_PER_S)
+            self._order.imu_delay_ns = round(config.imu_stamp_delay_s * NS_PER_S)
             self.get_logger().info(
                 f'parameters changed: the running filter takes them (method {method.value})')
 

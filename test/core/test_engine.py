@@ -448,6 +448,26 @@ def test_an_odometer_jittering_at_rest_gives_the_stops_and_the_mount_at_rest():
     assert np.max(drive.truth_speed_mps[index][stationary]) < 0.2
 
 
+def four_outage_figures(drive, samples, config: EngineConfig) -> tuple[float, float, float]:
+    """
+    KF over four 60 s outages of a 900 s drive (at 200, 400, 600, 800 s).
+
+    :return: (median error with GPS (m), rms azimuth error with GPS (deg), outages' mean max (m)).
+    """
+    starts_s = (200.0, 400.0, 600.0, 800.0)
+    windows = [OutageWindow(drive.stamp_ns(t), int(60 * NS_PER_S)) for t in starts_s]
+    solutions = run_offline(samples, config, Method.KF, windows)
+    run = truth_errors(drive, solutions)
+    in_outage = np.any([run.between(t, t + 90.0) for t in starts_s], axis=0)
+    gps = (run.t_s > 100.0) & ~in_outage
+    truth = drive.truth_azimuth_rad[np.round(run.t_s / 0.01).astype(int)]
+    azimuth_error = np.array([wrap_pi(s.azimuth_rad - a) for s, a in zip(solutions, truth)])
+    return (float(np.median(run.horizontal_m[gps])),
+            math.degrees(float(np.sqrt(np.mean(azimuth_error[gps] ** 2)))),
+            float(np.mean([np.max(run.horizontal_m[run.between(t, t + 60.0)])
+                           for t in starts_s])))
+
+
 def with_antenna_ahead(drive, forward_m: float) -> list:
     """The drive's GPS measured at an antenna forward_m ahead of the vehicle frame."""
     samples = []
@@ -469,38 +489,40 @@ def with_antenna_ahead(drive, forward_m: float) -> list:
     return samples
 
 
-def test_an_antenna_ahead_of_the_vehicle_frame_is_moved_back_to_it():
-    """
-    gnss_antenna_forward_m: an antenna 2 m ahead gives what one at the frame does.
+def with_gyro_lagging(drive, lag_s: float) -> list:
+    """The drive's gyro samples carrying the rate of lag_s before their stamps (interpolated)."""
+    samples = drive.samples()
+    gyros = [s for s in samples if isinstance(s, GyroSample)]
+    t_s = np.array([s.stamp_ns for s in gyros]) / NS_PER_S
+    lagged = iter(np.interp(t_s - lag_s, t_s, [s.rate_z_radps for s in gyros]).tolist())
+    return [dataclasses.replace(s, rate_z_radps=next(lagged)) if isinstance(s, GyroSample)
+            else s for s in samples]
 
-    Not set, the solution is the antenna's, 2 m ahead of the frame, and the antenna's sideways
-    speed in turns (yaw rate x 2 m) is taken for a heading error.
+
+@pytest.mark.parametrize('offset, setting', [
+    (lambda drive: with_antenna_ahead(drive, 2.0), {'gnss_antenna_forward_m': 2.0}),
+    (lambda drive: with_gyro_lagging(drive, 0.15), {'imu_stamp_delay_s': 0.15}),
+], ids=['antenna 2 m ahead', 'gyro stamped 0.15 s late'])
+def test_a_sensor_offset_set_in_its_parameter_gives_what_none_does(offset, setting):
+    """
+    gnss_antenna_forward_m, imu_stamp_delay_s: an offset sensor, set, is as one without.
+
+    Not set, the GPS antenna's sideways speed in turns (yaw rate x 2 m) is taken for a heading
+    error, and the solution is the antenna's; a gyro stamped late makes the heading lag the
+    car's in every turn by yaw rate x 0.15 s, which the GPS velocity pulls back.
     """
     drive = simulate_drive(seed=3, duration_s=900.0, config=NO_JUMPS)
-    starts_s = (200.0, 400.0, 600.0, 800.0)
-    windows = [OutageWindow(drive.stamp_ns(t), int(60 * NS_PER_S)) for t in starts_s]
-
-    def figures(samples, config) -> tuple[float, float, float]:
-        """(median error with GPS, rms azimuth error with GPS (deg), outages' mean max)."""
-        solutions = run_offline(samples, config, Method.KF, windows)
-        run = truth_errors(drive, solutions)
-        in_outage = np.any([run.between(t, t + 90.0) for t in starts_s], axis=0)
-        gps = (run.t_s > 100.0) & ~in_outage
-        truth = drive.truth_azimuth_rad[np.round(run.t_s / 0.01).astype(int)]
-        azimuth_error = np.array([wrap_pi(s.azimuth_rad - a) for s, a in zip(solutions, truth)])
-        return (float(np.median(run.horizontal_m[gps])),
-                math.degrees(float(np.sqrt(np.mean(azimuth_error[gps] ** 2)))),
-                float(np.mean([np.max(run.horizontal_m[run.between(t, t + 60.0)])
-                               for t in starts_s])))
-
-    at_frame = figures(drive.samples(), EngineConfig())
-    ahead = with_antenna_ahead(drive, 2.0)
-    not_set = figures(ahead, EngineConfig())
-    moved = figures(ahead, EngineConfig(gnss_antenna_forward_m=2.0))
-    # measured: 1.70 m, 0.34 deg, 5.80 m at the frame; 1.93 m, 0.59 deg, 5.47 m not set
-    assert moved == pytest.approx(at_frame, rel=0.05)
-    assert not_set[0] > at_frame[0] + 0.1
-    assert not_set[1] > 1.4 * at_frame[1]
+    true = four_outage_figures(drive, drive.samples(), EngineConfig())
+    offset_samples = offset(drive)
+    not_set = four_outage_figures(drive, offset_samples, EngineConfig())
+    moved = four_outage_figures(drive, offset_samples, EngineConfig(**setting))
+    # measured (median with GPS, heading rms with GPS, outages' mean max): 1.70 m, 0.34 deg,
+    # 5.80 m without an offset; antenna not set 1.93 m, 0.59 deg, 5.47 m; gyro not set 1.70 m,
+    # 0.56 deg, 5.79 m, set 1.70 m, 0.35 deg, 5.83 m
+    assert moved == pytest.approx(true, rel=0.05)
+    assert not_set[1] > 1.3 * true[1]
+    if 'gnss_antenna_forward_m' in setting:
+        assert not_set[0] > true[0] + 0.1
 
 
 # ------------------------------------------------------------------------ sensor estimation

@@ -53,6 +53,16 @@ def test_a_gyro_backlog_is_undone():
     assert released == sorted(gyros + others, key=offline_key)
 
 
+def test_gyro_samples_are_ordered_at_the_instant_they_measure():
+    # imu_stamp_delay_s 0.15 s: the gyro stamped 150 ms late is moved back, and a fix stamped
+    # between its instant and its stamp comes after it
+    order = StampOrderBuffer(delay_ns=0, hold_limit_ns=2000 * MS, jump_back_ns=1000 * MS,
+                             imu_delay_ns=150 * MS)
+    assert order.push(gyro(1000)) == [gyro(850)]
+    assert order.push(fix(900)) == []
+    assert order.push(gyro(1100)) == [fix(900), gyro(950)]
+
+
 def test_ties_go_gyro_first_then_speed_fix_velocity():
     order = buffer()
     assert order.push(gyro(0)) == [gyro(0)]

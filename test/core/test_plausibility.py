@@ -109,6 +109,11 @@ def test_an_antenna_ahead_of_the_rear_axle_is_named_with_its_length():
     said = re.search(r'an antenna about ([0-9.]+) m ahead of the rear axle', verdict.message)
     assert float(said.group(1)) == pytest.approx(-6.0 * delay.estimate_s(), abs=0.05)
     assert 'set gnss_stamp_delay_s' not in verdict.message
+    # the other reading, a gyro that lags, with the delay to set beside the one in use
+    lag_s = float(re.search(r'set imu_stamp_delay_s: ([0-9.]+)', verdict.message).group(1))
+    assert lag_s == pytest.approx(-delay.estimate_s(), abs=0.005)
+    in_use = delay.verdict(configured_s=0.0, configured_imu_s=0.1).message
+    assert f'set imu_stamp_delay_s: {0.1 + lag_s:.2f}' in in_use
 
 
 @pytest.mark.parametrize('scale, hint', [(3.6, 'km/h instead of m/s?'),
