@@ -321,7 +321,8 @@ def test_a_parameter_change_in_an_outage_keeps_the_outputs_going(ros, collect, t
     Engine parameters changed while GPS is out: the running filter takes them.
 
     Before, the engine was re-created: 20 s without output in the middle of the outage while
-    the diagnostics said OK. Now the outputs go on at every IMU sample, still in outage mode.
+    the diagnostics said OK. Now the outputs go on at every IMU sample, still in outage mode;
+    imu_stamp_delay_s changed with them moves the gyro samples (and the solutions) back by it.
     """
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
@@ -339,7 +340,8 @@ def test_a_parameter_change_in_an_outage_keeps_the_outputs_going(ros, collect, t
     assert client.wait_for_service(timeout_sec=10.0)
     future = client.call_async(SetParameters.Request(parameters=[
         Parameter('gyro_noise_radps', value=0.002).to_parameter_msg(),
-        Parameter('gnss_gate_probability', value=0.999).to_parameter_msg()]))
+        Parameter('gnss_gate_probability', value=0.999).to_parameter_msg(),
+        Parameter('imu_stamp_delay_s', value=0.03).to_parameter_msg()]))
     collector.wait_for(future.done, 10.0, 'set_parameters')
     assert all(result.successful for result in future.result().results)
     changed_ns = header_stamp_ns(collector.get('/riss_kfpci/fix')[-1])
@@ -348,6 +350,10 @@ def test_a_parameter_change_in_an_outage_keeps_the_outputs_going(ros, collect, t
     stamps = np.array([header_stamp_ns(m) for m in collector.get('/riss_kfpci/fix')])
     assert np.max(np.diff(stamps[stamps > changed_ns - 5 * NS_PER_S])) <= 0.05 * NS_PER_S
     assert stamps.max() > changed_ns + 20 * NS_PER_S
+    # the 50 Hz IMU's stamps, 30 ms earlier after the change: 10 ms off its 20 ms grid
+    off_grid_ms = (stamps - stamps[0]) % 20_000_000 / 1e6
+    assert np.all(off_grid_ms[stamps < changed_ns] == 0)
+    assert np.all(off_grid_ms[stamps > changed_ns + NS_PER_S] == 10)
     assert 'the running filter takes them' in node.output()
     assert node.stop(signal.SIGINT) == 0
 
