@@ -653,8 +653,9 @@ class NavigationEngine:
         self._plausibility_epochs += 1
         if self._plausibility_epochs % VERDICT_EPOCHS == 0:  # the medians cost 0.1 ms
             verdicts = plausibility.verdicts()
-            delay = plausibility.delay.verdict(self.config.gnss_stamp_delay_s,
-                                               self.config.imu_stamp_delay_s)
+            cfg = self.config
+            delay = plausibility.delay.verdict(cfg.gnss_stamp_delay_s, cfg.imu_stamp_delay_s,
+                                               cfg.gnss_antenna_forward_m)
             if delay is not None and not verdicts:  # the courses judged from a good velocity
                 verdicts.append(delay)
             self._verdicts = verdicts

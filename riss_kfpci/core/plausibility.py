@@ -52,6 +52,7 @@ MIN_DELAY_S = 0.25        # a shorter delay is not named (Kingston's GPS course 
                           # cost its outages 5-10 %)
 MIN_DELAY_GAIN = 0.1      # the fit at that delay at least 10 % better than at none
 DELAY_HISTORY_S = 5.0     # the gyro's rotation kept this long: an epoch and the shifts
+RATE_HALF_WINDOW_S = 0.25  # the yaw rate at an epoch's end: its rotation over +- this
 
 
 class Verdict(NamedTuple):
@@ -235,18 +236,22 @@ class GnssDelay:
     (a parabola through the best three). The pair of an epoch is judged one epoch later, when
     the gyro has covered the shifts. Reported, not applied: the comparison gives the delay of
     GPS against the gyro, and a gyro that lags (a filtered one) looks the same, as does (leading)
-    an antenna ahead of the rear axle (in a turn its course leads the heading by about L w / v).
+    an antenna L ahead of the rear axle: in a turn its course is the heading less w L / v (w
+    counter-clockwise), so an epoch's course change is the rotation's less L d(w / v). The same
+    sums with that term fitted by least squares at each shift (``antenna_fit``) tell the two
+    apart where the turns' speeds differ: a lead that is an antenna shrinks with the speed.
     """
 
     def __init__(self) -> None:
         self._rotation_rad = 0.0
         self._history: deque[tuple[float, float]] = deque()  # (time_s, rotation so far)
-        self._last: tuple[float, float] | None = None  # (time_s, course) of the last epoch
-        self._pending: deque[tuple[float, float, float, float]] = deque()
-        # (start, end, course change, GPS speed at the end)
-        self._sse = np.zeros(DELAY_GRID_S.size)
+        self._last: tuple[float, float, float] | None = None  # (time_s, course, speed)
+        self._pending: deque[tuple[float, float, float, float, float]] = deque()
+        # (start, end, course change, GPS speed at the start, at the end)
+        self._sse = np.zeros(DELAY_GRID_S.size)  # sums of y^2, y = course change - rotation
+        self._sxy = np.zeros(DELAY_GRID_S.size)  # of x y, x = -d(w / v): the antenna's term
+        self._sxx = np.zeros(DELAY_GRID_S.size)
         self.epochs = 0
-        self._speed_sum_mps = 0.0  # of the turning epochs counted
 
     def observe_gyro(self, time_s: float, rate_radps: float, dt_s: float) -> None:
         """A yaw rate (rad/s, counter-clockwise about up) over the dt_s before time_s."""
@@ -269,28 +274,39 @@ class GnssDelay:
             self._last = None
             return
         course_rad = math.atan2(v_east_mps, v_north_mps)
-        last, self._last = self._last, (time_s, course_rad)
+        last, self._last = self._last, (time_s, course_rad, speed_mps)
         if last is None or not 0.0 < time_s - last[0] <= MAX_EPOCH_S:
             return
         change_rad = math.remainder(course_rad - last[1], math.tau)
         if abs(change_rad) <= math.radians(45.0):
-            self._pending.append((last[0], time_s, change_rad, speed_mps))
+            self._pending.append((last[0], time_s, change_rad, last[2], speed_mps))
 
     def _judge_pending(self) -> None:
         history = self._history
         if not history:
             return
         newest_s = history[-1][0]
-        while self._pending and self._pending[0][1] - DELAY_GRID_S[0] <= newest_s:
-            start_s, end_s, change_rad, speed_mps = self._pending.popleft()
+        ready_s = newest_s + DELAY_GRID_S[0] - RATE_HALF_WINDOW_S
+        while self._pending and self._pending[0][1] <= ready_s:
+            start_s, end_s, change_rad, start_mps, end_mps = self._pending.popleft()
             times, rotations = np.array(history).T
-            gyro = -(np.interp(end_s - DELAY_GRID_S, times, rotations)
-                     - np.interp(start_s - DELAY_GRID_S, times, rotations))
+
+            def rotation(at_s: float) -> np.ndarray:
+                return np.interp(at_s - DELAY_GRID_S, times, rotations)
+
+            def rate(at_s: float) -> np.ndarray:
+                return ((rotation(at_s + RATE_HALF_WINDOW_S) - rotation(at_s - RATE_HALF_WINDOW_S))
+                        / (2.0 * RATE_HALF_WINDOW_S))
+
+            gyro = -(rotation(end_s) - rotation(start_s))
             at_zero = gyro[DELAY_GRID_S.size // 2]
             if max(abs(change_rad), abs(at_zero)) >= MIN_TURN_EPOCH_RAD:
-                self._sse += (change_rad - gyro) ** 2
+                y = change_rad - gyro
+                x = -(rate(end_s) / end_mps - rate(start_s) / start_mps)
+                self._sse += y * y
+                self._sxy += x * y
+                self._sxx += x * x
                 self.epochs += 1
-                self._speed_sum_mps += speed_mps
 
     def estimate_s(self) -> float | None:
         """The GPS stamps' delay against the gyro (s; None: too few turning epochs yet)."""
@@ -310,6 +326,18 @@ class GnssDelay:
         at_zero = self._sse[DELAY_GRID_S.size // 2]
         return 1.0 - float(np.min(self._sse)) / at_zero if at_zero > 0.0 else 0.0
 
+    def lever_fit(self) -> tuple[float, float, float]:
+        """
+        The courses read as an antenna ahead of the rear axle against a delay.
+
+        :return: (L, the sums of squares with L and no shift, those at the best shift alone):
+            L (m, positive ahead) fitted by least squares at no shift.
+        """
+        mid = DELAY_GRID_S.size // 2
+        sxx, sxy = float(self._sxx[mid]), float(self._sxy[mid])
+        lever_m = sxy / sxx if sxx > 0.0 else 0.0
+        return lever_m, float(self._sse[mid]) - lever_m * sxy, float(np.min(self._sse))
+
     def _named_s(self) -> float | None:
         """The delay when it is worth naming (long enough, fitting better than none)."""
         delay_s = self.estimate_s()
@@ -322,16 +350,18 @@ class GnssDelay:
         delay_s = self._named_s()
         return delay_s if delay_s is not None and delay_s > 0.0 else None
 
-    def verdict(self, configured_s: float, configured_imu_s: float = 0.0) -> Verdict | None:
+    def verdict(self, configured_s: float, configured_imu_s: float = 0.0,
+                configured_antenna_m: float = 0.0) -> Verdict | None:
         """
-        A delay worth naming, or None (the gnss_ and imu_stamp_delay_s in use given).
+        A delay worth naming, or None (the stamp delays and antenna offset in use given).
 
         Late GPS stamps (a driver stamping on receipt) come with the delay to set. A course that
         leads the gyro cannot be stamps set before their instant: an antenna ahead of the rear
-        axle (L about the lead times the turns' speed) or a gyro that lags (``imu_stamp_delay_s``
-        moves its samples back); shifting the GPS stamps by it made the outages worse (an
-        antenna 1.5 m ahead: 4.29 -> 4.84 m at 60 s; Kingston, whose GPS course leads a gyro that
-        keeps time with the reference's heading by 0.14 s: 5-10 %), so no GPS shift is advised.
+        axle or a gyro that lags (``imu_stamp_delay_s`` moves its samples back), named in the
+        order of their fit (``lever_fit``), each with its value; shifting the GPS stamps by the
+        lead made the outages worse (an antenna 1.5 m ahead: 4.29 -> 4.84 m at 60 s; Kingston,
+        whose GPS course leads a gyro that keeps time with the reference's heading by 0.14 s:
+        5-10 %), so no GPS shift is advised.
         """
         delay_s = self._named_s()
         if delay_s is None:
@@ -342,10 +372,12 @@ class GnssDelay:
                            f"the GPS stamps are {delay_s:.2f} s later than the gyro's {how}: "
                            f'stamped on receipt? set gnss_stamp_delay_s: '
                            f'{configured_s + delay_s:.2f}')
-        speed_mps = self._speed_sum_mps / self.epochs
+        lever_m, lever_sse, delay_sse = self.lever_fit()
+        antenna = (f'an antenna {lever_m:.1f} m ahead of the rear axle (gnss_antenna_forward_m: '
+                   f'{configured_antenna_m + lever_m:.1f})')
+        gyro = (f'a gyro that lags (a filtered one; imu_stamp_delay_s: '
+                f'{configured_imu_s - delay_s:.2f})')
+        first, second = (antenna, gyro) if lever_sse <= delay_sse else (gyro, antenna)
         return Verdict(Problem.GPS_STAMP_DELAY,
                        f"the GPS course leads the gyro's rotation by {-delay_s:.2f} s in turns "
-                       f'{how}: an antenna about {-delay_s * speed_mps:.1f} m ahead of the rear '
-                       f'axle (turning at {speed_mps:.1f} m/s; set gnss_antenna_forward_m), '
-                       f'or a gyro that lags (a filtered one; set imu_stamp_delay_s: '
-                       f'{configured_imu_s - delay_s:.2f})')
+                       f'{how}: it fits {first} better than {second}')

@@ -25,7 +25,8 @@ LAT0_RAD = math.radians(44.23)
 
 def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
           rate_scale: float = 1.0, gnss_late_s: float = 0.0, speed_mps: float | None = None,
-          velocity_axes=lambda east, north: (east, north), antenna_forward_m: float = 0.0):
+          velocity_axes=lambda east, north: (east, north), antenna_forward_m: float = 0.0,
+          gyro_late_s: float = 0.0):
     """Feed a synthetic drive to a SensorPlausibility; return it."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration_s, GYRO_DT_S)
@@ -42,8 +43,9 @@ def drive(seed: int, duration_s: float = 600.0, speed_scale: float = 1.0,
     checker = SensorPlausibility()
     per_second = round(1.0 / GYRO_DT_S)
     late = round(gnss_late_s / GYRO_DT_S)
+    gyro_late = round(gyro_late_s / GYRO_DT_S)
     for k in range(t.size):
-        measured = rate_scale * (rate[k] + 0.002 * rng.standard_normal())
+        measured = rate_scale * (rate[max(k - gyro_late, 0)] + 0.002 * rng.standard_normal())
         checker.observe_gyro(t[k], measured, GYRO_DT_S)
         if k % per_second == 0 and k >= late:
             j = k - late  # the GPS velocity of an earlier instant, arriving now
@@ -93,27 +95,36 @@ def test_the_gps_stamps_delay_against_the_gyro_is_measured(late_s):
         assert float(said.group(1)) == pytest.approx(0.1 + late_s, abs=0.05)
 
 
-def test_an_antenna_ahead_of_the_rear_axle_is_named_with_its_length():
+@pytest.mark.parametrize('offset, first, key, value', [
+    ({'antenna_forward_m': 3.0}, 'an antenna', 'gnss_antenna_forward_m', 3.0),
+    ({'antenna_forward_m': 3.0, 'speed_mps': 6.0}, 'an antenna', 'gnss_antenna_forward_m', 3.0),
+    ({'gyro_late_s': 0.4}, 'a gyro that lags', 'imu_stamp_delay_s', 0.4),
+], ids=['antenna 3 m ahead', 'antenna, constant speed', 'gyro 0.4 s late'])
+def test_a_course_that_leads_names_the_antenna_or_the_gyro_that_fits_better(offset, first, key,
+                                                                            value):
     """
-    A course that leads the heading in turns (by about L w / v) is named as the antenna.
+    An antenna ahead of the rear axle (its course leads by L w / v) or a gyro stamped late.
 
-    Or a gyro that lags; L from the lead and the turning speed; no stamp shift advised. Here a
-    lead of less than L / v (0.23 s for 0.33 s with 2 m at 6 m/s; 3 m here): the yaw rate of
-    these drives steps at its sign flips, where a lead and a lever arm differ; on simulated
-    drives the length within 0.2 m (test_io_calibration).
+    The reading that fits the course changes better comes first, each with its value, and no
+    GPS stamp shift is advised. The lead alone would not tell them apart (0.31 s for the
+    antenna, 0.40 s for the gyro), the antenna's term, shrinking with the speed (and, on
+    these synthetic drives, the yaw rate's steps at its sign flips), does: sums of squares
+    0.24 against 0.60 (antenna), 0.25 against 0.13 (gyro).
     """
-    delay = drive(12, speed_mps=6.0, antenna_forward_m=3.0).delay
+    delay = drive(12, **offset).delay
     assert delay.estimate_s() < -0.25
     verdict = delay.verdict(configured_s=0.0)
     assert verdict.problem is Problem.GPS_STAMP_DELAY
-    said = re.search(r'an antenna about ([0-9.]+) m ahead of the rear axle', verdict.message)
-    assert float(said.group(1)) == pytest.approx(-6.0 * delay.estimate_s(), abs=0.05)
+    assert f'it fits {first}' in verdict.message
     assert 'set gnss_stamp_delay_s' not in verdict.message
-    # the other reading, a gyro that lags, with the delay to set beside the one in use
-    lag_s = float(re.search(r'set imu_stamp_delay_s: ([0-9.]+)', verdict.message).group(1))
-    assert lag_s == pytest.approx(-delay.estimate_s(), abs=0.005)
-    in_use = delay.verdict(configured_s=0.0, configured_imu_s=0.1).message
-    assert f'set imu_stamp_delay_s: {0.1 + lag_s:.2f}' in in_use
+    said = float(re.search(key + r': ([0-9.]+)', verdict.message).group(1))
+    assert said == pytest.approx(value, rel=0.1)
+    # with the values in use, the values to set are theirs plus the residual
+    in_use = delay.verdict(configured_s=0.0, configured_imu_s=0.1, configured_antenna_m=1.0)
+    imu = float(re.search(r'imu_stamp_delay_s: ([0-9.]+)', in_use.message).group(1))
+    antenna = float(re.search(r'gnss_antenna_forward_m: ([0-9.]+)', in_use.message).group(1))
+    assert imu == pytest.approx(0.1 - delay.estimate_s(), abs=0.005)
+    assert antenna == pytest.approx(1.0 + delay.lever_fit()[0], abs=0.05)
 
 
 @pytest.mark.parametrize('scale, hint', [(3.6, 'km/h instead of m/s?'),

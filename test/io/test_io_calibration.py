@@ -540,15 +540,16 @@ def test_gps_stamped_late_is_measured_and_written():
     assert 'gnss_stamp_delay_s' not in calibrate(simulated(5, 1200.0)[1], EngineConfig()).entries
 
 
-def test_an_antenna_ahead_of_the_rear_axle_is_named_and_no_delay_written():
+def test_an_antenna_ahead_or_a_gyro_stamped_late_is_named_and_no_delay_written():
     """
-    GPS at an antenna 1.5 m ahead: its course leads in turns (0.26 s), named with its length.
+    GPS at an antenna 1.5 m ahead, or a gyro stamped 0.3 s late: the course leads in turns.
 
-    The stamps shifted by that lead (what was written before) made the outages worse on such
-    drives (docs/measurements.md, "A GPS antenna ahead of the rear axle").
+    Each is named first, with its value (the other reading after it), and no GPS stamp delay
+    is written: the stamps shifted by the lead (what was written before) made the outages
+    worse on such drives (docs/measurements.md, "A GPS antenna ahead of the rear axle").
     """
     drive, _ = simulated(5, 1200.0)
-    forward_m = 1.5
+    forward_m, gyro_late_s = 1.5, 0.3
 
     def at_antenna(sample):
         if not isinstance(sample, (GnssFix, GnssVelocity)):
@@ -561,11 +562,21 @@ def test_an_antenna_ahead_of_the_rear_axle_is_named_and_no_delay_written():
                 v_north_mps=sample.v_north_mps + rate * forward_m * math.sin(azimuth))
         return sample
 
-    cal = calibrate(record(map(at_antenna, drive.samples())), EngineConfig())
-    assert 'gnss_stamp_delay_s' not in cal.entries
-    (said,) = [re.search(r'an antenna about ([0-9.]+) m ahead', w) for w in cal.warnings()
-               if 'leads the gyro' in w]
-    assert float(said.group(1)) == pytest.approx(forward_m, abs=0.2)
+    samples = drive.samples()
+    gyro_t_s = np.array([s.stamp_ns for s in samples if isinstance(s, GyroSample)]) / 1e9
+    gyro_rates = [s.rate_z_radps for s in samples if isinstance(s, GyroSample)]
+    lagged = iter(np.interp(gyro_t_s - gyro_late_s, gyro_t_s, gyro_rates).tolist())
+    gyro_late = [dataclasses.replace(s, rate_z_radps=next(lagged))
+                 if isinstance(s, GyroSample) else s for s in samples]
+    for inputs, first, value in ((map(at_antenna, samples), 'an antenna', forward_m),
+                                 (gyro_late, 'a gyro that lags', gyro_late_s)):
+        cal = calibrate(record(inputs), EngineConfig())
+        assert 'gnss_stamp_delay_s' not in cal.entries
+        (said,) = [w for w in cal.warnings() if 'leads the gyro' in w]
+        assert f'it fits {first}' in said
+        key = 'gnss_antenna_forward_m' if first == 'an antenna' else 'imu_stamp_delay_s'
+        assert float(re.search(key + r': ([0-9.]+)', said).group(1)) == pytest.approx(
+            value, rel=0.15)
 
 
 def test_an_odometer_jittering_at_rest_still_gives_the_stretches_at_rest():
