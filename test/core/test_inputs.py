@@ -140,14 +140,25 @@ def test_fix_and_velocity_validation_is_reported():
     assert g.problems.counts == {Problem.NO_FIX_STATUS: 1, Problem.NON_FINITE_VELOCITY: 1}
 
 
+def test_an_odometer_that_lags_is_never_extrapolated_backwards():
+    odometer = OdometerSpeed(lag_s=0.2)
+    odometer.add(T0, 10.0)
+    odometer.add(T0 + NS, 12.0)
+    assert odometer.at(T0 + NS) == pytest.approx(12.0 + 2.0 * 0.2)
+    assert odometer.at(T0 + NS // 2) == pytest.approx(12.0)  # a gyro stamped before it
+
+
 def test_odometer_extrapolates_with_its_acceleration_and_lag():
     odometer = OdometerSpeed(lag_s=-0.25)
     assert odometer.at(T0) == 0.0 and odometer.age_s(T0) == math.inf
     odometer.add(T0, 10.0)
     odometer.add(T0 + NS, 12.0)  # 2 m/s^2
     assert odometer.accel_mps2 == pytest.approx(2.0)
+    # an odometer that leads by 0.25 s reads at t the speed of t + 0.25 s: moved back by it,
+    # also within 0.25 s of its reading (that had read 12 m/s before), and no further
     assert odometer.at(T0 + NS + NS // 2) == pytest.approx(12.0 + 2.0 * 0.25)
-    assert odometer.at(T0 + NS) == pytest.approx(12.0)  # never extrapolated backwards
+    assert odometer.at(T0 + NS) == pytest.approx(12.0 - 2.0 * 0.25)
+    assert odometer.at(T0 + NS // 2) == pytest.approx(12.0 - 2.0 * 0.25)
     assert odometer.at(T0 + 10 * NS) == pytest.approx(12.0 + 2.0 * MAX_EXTRAPOLATION_S)
     assert odometer.age_s(T0 + 3 * NS) == pytest.approx(2.0)
     odometer.add(T0 + 5 * NS, 0.0)  # readings more than 2 s apart: no acceleration
