@@ -83,6 +83,7 @@ STALE_SPEED_ACCEL_MPS2 = 1.0   # acceleration assumed possible while the odomete
 VERDICT_EPOCHS = 10           # the inputs' plausibility judged every this many GPS velocities
 PLAUSIBILITY_BIAS_STD_RADPS = math.radians(0.2)  # the yaw rate judged once its bias is known
 RETURN_PROBATION_S = 30.0      # after an outage, gated fixes that agree re-anchor sooner
+RETURN_PROBATION_MIN_GAP_S = 10.0  # ... an outage this long: a shorter one drifts too little
 CALIBRATION_PERIOD_S = 10.0    # GPS time between the self-calibration's decisions
 
 
@@ -180,6 +181,7 @@ class NavigationEngine:
         self._fix_rate = GnssDecimator(self.config.gnss_update_interval_s)
         self._velocity_rate = GnssDecimator(self.config.gnss_update_interval_s)
         self._probation_until_ns: int | None = None  # after an outage: quick re-anchoring
+        self._return_gap_s = math.inf  # the GPS gap that the returning fixes end
         self._heading_start_until_ns: int | None = None  # after the heading start: the same
         self._probation_fix_std_m = 0.0  # the largest std of the fixes used in probation
         self._outage.end()
@@ -493,9 +495,11 @@ class NavigationEngine:
         std_north, std_east = std_north * inflation, std_east * inflation
         std_m = max(std_north, std_east)
         measurement = self._positions.of_fix(kf.state(), fix, std_north, std_east, lag_s)
-        returning = (self._last_fix_ns is None
-                     or (fix.stamp_ns - self._last_fix_ns) / NS_PER_S > cfg.gnss_timeout_s
-                     or len(self._returning) > 0)
+        gap_s = (math.inf if self._last_fix_ns is None
+                 else (fix.stamp_ns - self._last_fix_ns) / NS_PER_S)
+        if gap_s > cfg.gnss_timeout_s and not len(self._returning):
+            self._return_gap_s = gap_s  # the outage the returning fixes end
+        returning = gap_s > cfg.gnss_timeout_s or len(self._returning) > 0
         self._last_fix_ns = fix.stamp_ns
         if returning and not self._fixes_agree(fix, measurement, std_m):
             return
@@ -539,7 +543,8 @@ class NavigationEngine:
             self.problems.report(Problem.GPS_FIX_AWAITING_AGREEMENT, fix.stamp_ns)
             return False
         self._returning.clear()
-        self._probation_until_ns = fix.stamp_ns + round(RETURN_PROBATION_S * NS_PER_S)
+        if self._return_gap_s >= RETURN_PROBATION_MIN_GAP_S:
+            self._probation_until_ns = fix.stamp_ns + round(RETURN_PROBATION_S * NS_PER_S)
         return True
 
     def _note_fix_std(self, stamp_ns: int, std_m: float) -> None:

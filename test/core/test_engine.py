@@ -888,10 +888,17 @@ def run_with_burst_at_outage_end(seed: int, burst_fixes: int) -> tuple[Run, floa
     start_s = float(np.flatnonzero((speed > 5.0) & (np.arange(420.0) > 200.0))[0])
     window = OutageWindow(drive.stamp_ns(start_s), 60 * NS_PER_S)
     burst_s = start_s + 60.0 + np.arange(burst_fixes)
+    samples = with_burst(drive, drive.samples(), burst_s, rng)
+    return truth_errors(drive, run_offline(samples, EngineConfig(), Method.KF, [window])), \
+        start_s + 60.0
+
+
+def with_burst(drive, samples, burst_s, rng) -> list:
+    """The fixes stamped at ``burst_s`` (s of the drive) 15-30 m off (seeded), reported 4 m."""
     direction = rng.uniform(0.0, 2.0 * math.pi)
     offset_m = rng.uniform(15.0, 30.0) * np.array([math.sin(direction), math.cos(direction)])
-    samples = []
-    for sample in drive.samples():
+    out = []
+    for sample in samples:
         t_s = (sample.stamp_ns - drive.start_ns) / NS_PER_S
         if isinstance(sample, GnssFix) and np.any(np.isclose(t_s, burst_s)):
             north_scale = meridian_radius_m(sample.lat_rad) + 75.0
@@ -900,9 +907,30 @@ def run_with_burst_at_outage_end(seed: int, burst_fixes: int) -> tuple[Run, floa
                 sample, lat_rad=sample.lat_rad + offset_m[1] / north_scale,
                 lon_rad=sample.lon_rad + offset_m[0] / east_scale, std_east_m=4.0,
                 std_north_m=4.0)
-        samples.append(sample)
-    return truth_errors(drive, run_offline(samples, EngineConfig(), Method.KF, [window])), \
-        start_s + 60.0
+        out.append(sample)
+    return out
+
+
+@pytest.mark.parametrize('seed', [11, 12, 13])
+def test_a_burst_after_a_short_gps_gap_is_not_taken_for_an_outage_drift(seed):
+    """
+    One GPS epoch missing, then six fixes 15-30 m off (reported 4 m): they stay rejected.
+
+    Every gap longer than gnss_timeout_s was followed by the 30 s probation of an outage's end
+    (gated fixes that agree re-anchor after 3, not gnss_reanchor_count), so a burst right
+    after one dropped epoch moved the position to it (20 % of the epochs dropped on simulated
+    drives: single 60 s outages 4 -> 22 m that started after one). The probation now follows
+    gaps of 10 s or more: in 2 s without GPS a filter does not drift 15 m.
+    """
+    drive = simulate_drive(seed=seed, duration_s=420.0, config=NO_JUMPS)
+    gap_s, burst_s = 250.0, 251.0 + np.arange(6)
+    samples = [s for s in drive.samples()
+               if not (isinstance(s, (GnssFix, GnssVelocity))
+                       and s.stamp_ns == drive.stamp_ns(gap_s))]
+    samples = with_burst(drive, samples, burst_s, np.random.default_rng(seed))
+    run = truth_errors(drive, run_offline(samples, EngineConfig(), Method.KF))
+    # measured: 1.70, 1.63, 1.76 m; before 23.7, 1.63, 29.96 m
+    assert np.max(run.horizontal_m[run.between(gap_s, gap_s + 40.0)]) < 4.0
 
 
 @pytest.mark.parametrize('seed, burst_fixes', [(11, 1), (12, 2), (13, 1), (14, 2), (15, 2)])
