@@ -497,9 +497,10 @@ class NavigationEngine:
         measurement = self._positions.of_fix(kf.state(), fix, std_north, std_east, lag_s)
         gap_s = (math.inf if self._last_fix_ns is None
                  else (fix.stamp_ns - self._last_fix_ns) / NS_PER_S)
-        if gap_s > cfg.gnss_timeout_s and not len(self._returning):
+        after_gap = gap_s > cfg.gnss_timeout_s
+        if after_gap and len(self._returning) == 0:
             self._return_gap_s = gap_s  # the outage the returning fixes end
-        returning = gap_s > cfg.gnss_timeout_s or len(self._returning) > 0
+        returning = after_gap or len(self._returning) > 0
         self._last_fix_ns = fix.stamp_ns
         if returning and not self._fixes_agree(fix, measurement, std_m):
             return

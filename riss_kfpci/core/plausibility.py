@@ -238,8 +238,8 @@ class GnssDelay:
     GPS against the gyro, and a gyro that lags (a filtered one) looks the same, as does (leading)
     an antenna L ahead of the rear axle: in a turn its course is the heading less w L / v (w
     counter-clockwise), so an epoch's course change is the rotation's less L d(w / v). The same
-    sums with that term fitted by least squares at each shift (``antenna_fit``) tell the two
-    apart where the turns' speeds differ: a lead that is an antenna shrinks with the speed.
+    sums with that term fitted by least squares (``lever_fit``) tell the two apart where the
+    turns' speeds differ: a lead that is an antenna shrinks with the speed.
     """
 
     def __init__(self) -> None:
