@@ -53,6 +53,9 @@ MIN_DELAY_S = 0.25        # a shorter delay is not named (Kingston's GPS course 
 MIN_DELAY_GAIN = 0.1      # the fit at that delay at least 10 % better than at none
 DELAY_HISTORY_S = 5.0     # the gyro's rotation kept this long: an epoch and the shifts
 RATE_HALF_WINDOW_S = 0.25  # the yaw rate at an epoch's end: its rotation over +- this
+ANTENNA_CLEARLY = 0.95    # a lag is an antenna behind, not late stamps, only at this fraction
+                          # of the shift's sums of squares (drivers stamping on receipt are
+                          # common; on simulated drives the two differ by 1-3 %)
 
 
 class Verdict(NamedTuple):
@@ -345,20 +348,29 @@ class GnssDelay:
             return None
         return delay_s
 
+    def _antenna_fits_better(self, by: float = 1.0) -> bool:
+        """Whether the courses fit an antenna off the rear axle better than a shift, by ``by``."""
+        _, lever_sse, delay_sse = self.lever_fit()
+        return lever_sse <= by * delay_sse
+
     def delay_to_set_s(self) -> float | None:
         """The delay named as late GPS stamps (``verdict``), to add to the configured one."""
         delay_s = self._named_s()
-        return delay_s if delay_s is not None and delay_s > 0.0 else None
+        if delay_s is None or delay_s <= 0.0 or self._antenna_fits_better(ANTENNA_CLEARLY):
+            return None
+        return delay_s
 
     def verdict(self, configured_s: float, configured_imu_s: float = 0.0,
                 configured_antenna_m: float = 0.0) -> Verdict | None:
         """
         A delay worth naming, or None (the stamp delays and antenna offset in use given).
 
-        Late GPS stamps (a driver stamping on receipt) come with the delay to set. A course that
-        leads the gyro cannot be stamps set before their instant: an antenna ahead of the rear
-        axle or a gyro that lags (``imu_stamp_delay_s`` moves its samples back), named in the
-        order of their fit (``lever_fit``), each with its value; shifting the GPS stamps by the
+        Late GPS stamps (a driver stamping on receipt) come with the delay to set, unless an
+        antenna behind the rear axle fits the lag clearly better (``lever_fit``,
+        ``ANTENNA_CLEARLY``). A course that leads
+        the gyro cannot be stamps set before their instant: an antenna ahead of the rear axle or
+        a gyro that lags (``imu_stamp_delay_s`` moves its samples back), named in the order of
+        their fit, each with its value; shifting the GPS stamps by the
         lead made the outages worse (an antenna 1.5 m ahead: 4.29 -> 4.84 m at 60 s; Kingston,
         whose GPS course leads a gyro that keeps time with the reference's heading by 0.14 s:
         5-10 %), so no GPS shift is advised.
@@ -367,17 +379,21 @@ class GnssDelay:
         if delay_s is None:
             return None
         how = f'(its courses against the yaw rate over {self.epochs} turning epochs)'
+        lever_m = self.lever_fit()[0]
+        antenna = (f'an antenna {abs(lever_m):.1f} m {"ahead of" if lever_m >= 0.0 else "behind"} '
+                   f'the rear axle (gnss_antenna_forward_m: {configured_antenna_m + lever_m:.1f})')
         if delay_s > 0.0:
+            stamps = f'gnss_stamp_delay_s: {configured_s + delay_s:.2f}'
+            if self.delay_to_set_s() is not None:
+                return Verdict(Problem.GPS_STAMP_DELAY,
+                               f"the GPS stamps are {delay_s:.2f} s later than the gyro's {how}: "
+                               f'stamped on receipt? set {stamps}')
             return Verdict(Problem.GPS_STAMP_DELAY,
-                           f"the GPS stamps are {delay_s:.2f} s later than the gyro's {how}: "
-                           f'stamped on receipt? set gnss_stamp_delay_s: '
-                           f'{configured_s + delay_s:.2f}')
-        lever_m, lever_sse, delay_sse = self.lever_fit()
-        antenna = (f'an antenna {lever_m:.1f} m ahead of the rear axle (gnss_antenna_forward_m: '
-                   f'{configured_antenna_m + lever_m:.1f})')
+                           f"the GPS course lags the gyro's rotation by {delay_s:.2f} s in turns "
+                           f'{how}: it fits {antenna} better than GPS stamps set late ({stamps})')
         gyro = (f'a gyro that lags (a filtered one; imu_stamp_delay_s: '
                 f'{configured_imu_s - delay_s:.2f})')
-        first, second = (antenna, gyro) if lever_sse <= delay_sse else (gyro, antenna)
+        first, second = (antenna, gyro) if self._antenna_fits_better() else (gyro, antenna)
         return Verdict(Problem.GPS_STAMP_DELAY,
                        f"the GPS course leads the gyro's rotation by {-delay_s:.2f} s in turns "
                        f'{how}: it fits {first} better than {second}')

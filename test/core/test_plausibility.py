@@ -127,6 +127,25 @@ def test_a_course_that_leads_names_the_antenna_or_the_gyro_that_fits_better(offs
     assert antenna == pytest.approx(1.0 + delay.lever_fit()[0], abs=0.05)
 
 
+def test_an_antenna_behind_the_rear_axle_is_no_late_gps_stamps():
+    """
+    An antenna 3 m behind makes the course lag the gyro in turns, as late stamps would.
+
+    It had been named (and riss_kfpci_calibrate had written it) as GPS stamps 0.42 s late;
+    the antenna's term fits clearly better (sums of squares 0.19 against 0.32): named first,
+    with its value, and no delay to set. GPS stamps 0.3 s late still are (0.12 against 0.23).
+    """
+    behind = drive(12, antenna_forward_m=-3.0).delay
+    assert behind.estimate_s() > 0.25
+    assert behind.delay_to_set_s() is None
+    message = behind.verdict(configured_s=0.0).message
+    assert 'it fits an antenna 3.1 m behind the rear axle' in message
+    said = float(re.search(r'gnss_antenna_forward_m: (-?[0-9.]+)', message).group(1))
+    assert said == pytest.approx(-3.0, abs=0.2)
+    late = drive(12, gnss_late_s=0.3).delay
+    assert late.delay_to_set_s() == pytest.approx(0.3, abs=0.02)
+
+
 @pytest.mark.parametrize('scale, hint', [(3.6, 'km/h instead of m/s?'),
                                          (2.2369, 'mph instead of m/s?'),
                                          (0.5, '')])

@@ -546,12 +546,14 @@ def test_an_antenna_ahead_or_a_gyro_stamped_late_is_named_and_no_delay_written()
 
     Each is named first, with its value (the other reading after it), and no GPS stamp delay
     is written: the stamps shifted by the lead (what was written before) made the outages
-    worse on such drives (docs/measurements.md, "A GPS antenna ahead of the rear axle").
+    worse on such drives (docs/measurements.md, "A GPS antenna ahead of the rear axle"). An
+    antenna 3 m behind makes the course lag 0.56 s, which had been written as GPS stamps set
+    late (one 1.5 m behind fits the two readings within 1 %: written as stamps still).
     """
     drive, _ = simulated(5, 1200.0)
-    forward_m, gyro_late_s = 1.5, 0.3
+    gyro_late_s = 0.3
 
-    def at_antenna(sample):
+    def at_antenna(sample, forward_m):
         if not isinstance(sample, (GnssFix, GnssVelocity)):
             return sample
         k = min(round((sample.stamp_ns - drive.start_ns) / 1e7), drive.truth_t_s.size - 2)
@@ -568,14 +570,15 @@ def test_an_antenna_ahead_or_a_gyro_stamped_late_is_named_and_no_delay_written()
     lagged = iter(np.interp(gyro_t_s - gyro_late_s, gyro_t_s, gyro_rates).tolist())
     gyro_late = [dataclasses.replace(s, rate_z_radps=next(lagged))
                  if isinstance(s, GyroSample) else s for s in samples]
-    for inputs, first, value in ((map(at_antenna, samples), 'an antenna', forward_m),
+    for inputs, first, value in (([at_antenna(s, 1.5) for s in samples], 'an antenna', 1.5),
+                                 ([at_antenna(s, -3.0) for s in samples], 'an antenna', -3.0),
                                  (gyro_late, 'a gyro that lags', gyro_late_s)):
         cal = calibrate(record(inputs), EngineConfig())
         assert 'gnss_stamp_delay_s' not in cal.entries
-        (said,) = [w for w in cal.warnings() if 'leads the gyro' in w]
+        (said,) = [w for w in cal.warnings() if 'the gyro' in w and 'fits' in w]
         assert f'it fits {first}' in said
         key = 'gnss_antenna_forward_m' if first == 'an antenna' else 'imu_stamp_delay_s'
-        assert float(re.search(key + r': ([0-9.]+)', said).group(1)) == pytest.approx(
+        assert float(re.search(key + r': (-?[0-9.]+)', said).group(1)) == pytest.approx(
             value, rel=0.15)
 
 
