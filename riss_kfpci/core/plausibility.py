@@ -367,13 +367,12 @@ class GnssDelay:
 
         Late GPS stamps (a driver stamping on receipt) come with the delay to set, unless an
         antenna behind the rear axle fits the lag clearly better (``lever_fit``,
-        ``ANTENNA_CLEARLY``). A course that leads
-        the gyro cannot be stamps set before their instant: an antenna ahead of the rear axle or
-        a gyro that lags (``imu_stamp_delay_s`` moves its samples back), named in the order of
-        their fit, each with its value; shifting the GPS stamps by the
-        lead made the outages worse (an antenna 1.5 m ahead: 4.29 -> 4.84 m at 60 s; Kingston,
-        whose GPS course leads a gyro that keeps time with the reference's heading by 0.14 s:
-        5-10 %), so no GPS shift is advised.
+        ``ANTENNA_CLEARLY``). A course that leads the gyro cannot be stamps set before their
+        instant: an antenna ahead of the rear axle or a gyro that lags (``imu_stamp_delay_s``
+        moves its samples back), named in the order of their fit, each with its value; shifting
+        the GPS stamps by the lead made the outages worse (an antenna 1.5 m ahead: 4.29 -> 4.84
+        m at 60 s; Kingston, whose GPS course leads a gyro that keeps time with the reference's
+        heading by 0.14 s: 5-10 %), so no GPS shift is advised.
         """
         delay_s = self._named_s()
         if delay_s is None:
