@@ -267,7 +267,7 @@ class Calibration:
         found.extend(f'{message}; the figures measured against it are not to be trusted'
                      for message in self.input_checks)
         named = self.gnss_delay.verdict(0.0)
-        if named is not None and self.gnss_delay.delay_to_set_s() is None:  # a lead
+        if named is not None and self.gnss_delay.delay_to_set_s() is None:  # not late stamps
             found.append(f'{named.message}: no gnss_stamp_delay_s written')
         fit = self.temperature
         if fit is not None and fit.coefficient_radps_per_k == 0.0:
